@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -96,7 +95,7 @@ class Control:
     r_cap_position: float = 0.95        # ERRATA 15: barrier cap, |r|/M, position components
     r_cap_velocity: float = 0.85        # ... velocity components
     leader_accel: str = "published"     # "published" (leader's target) | "derivative" | "none"
-    compensate: str = "after_detection"  # "after_detection" | "always" | "never"
+    compensate: str = "always"           # "after_detection" | "always" | "never"
     neighbour_signal: str = "S_j eps_j"  # ERRATA 13: "S_j eps_j" (29) or "S_i eps_j" (25)
 
 
@@ -362,7 +361,7 @@ def _check_choice(value: str, choices: tuple[str, ...], where: str) -> None:
 
 
 def default_scenario_path() -> Path:
-    return Path(str(resources.files("mavform") / "scenarios" / "paper.toml"))
+    return Path(__file__).resolve().parent / "scenarios" / "paper.toml"
 
 
 def load_scenario(path: str | Path | None = None) -> Scenario:

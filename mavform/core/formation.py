@@ -1,0 +1,135 @@
+"""One control tick for all followers: detection (15), DET observer (21)+(23), PPC (11)-(13), law (26) or (50).
+
+:class:`FormationCore` is the pure heart shared by the offline loop (``mavform reproduce``) and the MAVLink
+supervisor, so both produce the same commands from the same samples. Time is an argument (seconds since the
+formation started); nothing here touches a clock or a socket.
+
+Fault lifecycle per follower (a table, STYLE 3)::
+
+    healthy --‖z‖ > γ--> detected --(compensate)--> estimated: u includes −f̂
+    (``compensate="always"`` applies −f̂ from the start; ``"never"`` never does)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mavform.core.control import LeaderAccel, limit_norm, network_feedback, perturbed
+from mavform.core.detection import FaultDetected, FaultDetector
+from mavform.core.gains import GainSet
+from mavform.core.graph import Topology
+from mavform.core.observer import EventTriggeredObserver, TriggerFired
+from mavform.core.ppc import Funnels, FunnelSpec, cap_for_factor
+
+VARIANTS = ("proposed", "baseline_hinf", "baseline_hinf_matched")
+
+
+@dataclass
+class TickResult:
+    u: np.ndarray                      # (N, 3) command, ENU, m/s²
+    h: np.ndarray                      # (N, 6) tracking error
+    bound: np.ndarray                  # (N, 6) funnel M ρ
+    f_hat: np.ndarray                  # (N, 3)
+    residual: np.ndarray               # (N,)
+    saturated: np.ndarray              # (N,) command limited
+    detections: list[FaultDetected] = field(default_factory=list)
+    triggers: list[TriggerFired] = field(default_factory=list)
+    capped: np.ndarray | None = None   # (N, 6) guard active
+
+
+class FormationCore:
+    """Supervisor-side state for N followers; ``tick`` once per telemetry sample."""
+
+    def __init__(self, scn, gains: GainSet, variant: str = "proposed"):
+        if variant not in VARIANTS:
+            raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
+        self.scn, self.gains, self.variant = scn, gains, variant
+        ctl = scn.control
+        self.n = n = scn.n_followers
+        self.dt = scn.dt_s
+        self.topology = Topology.from_scenario(scn)
+        self.topology.check()
+        self.active = np.ones(n, dtype=bool)
+        self._graph = self.topology
+        self.offsets = np.hstack([scn.offsets_m, np.zeros((n, 3))])
+        spec = FunnelSpec.from_scenario(scn.funnel)
+        s_hi = gains.s_range[1]
+        cap = min(cap_for_factor(s_hi), 0.999)
+        r_cap = np.repeat([min(ctl.r_cap_position, cap), min(ctl.r_cap_velocity, cap)], 3)
+        self.funnels = Funnels(spec, n, r_cap=r_cap, floor=ctl.gain_floor)
+        self.normaliser = spec.normaliser
+        # The paper's perturbation acts on S ε; on the normalised signal y it is M' = M D∞⁻¹.
+        self.W = scn.W
+        if variant == "baseline_hinf":
+            # (50) as the paper compares: the same K1, K2 (in the paper's coordinates, K D∞) on raw errors.
+            self.K1 = gains.K1 * self.normaliser
+            self.K2 = gains.K2 * self.normaliser
+            self.Mp = scn.M
+        else:
+            self.K1, self.K2 = gains.K1, gains.K2
+            self.Mp = scn.M / self.normaliser
+        self.omega = scn.perturbation_omega_radps
+        self.u_max = scn.command_limit_mps2
+        self.detector = FaultDetector(n, gamma_gain=scn.gamma_gain, d_bar=scn.disturbance.d_bar_mps2, dt=self.dt)
+        self.observer = EventTriggeredObserver(
+            n, L=gains.L, G=gains.G, dt=self.dt, eta=scn.eta, pi_gain=scn.pi_gain,
+            min_interval_s=scn.min_interval_s, rule=ctl.trigger, hold=ctl.trigger_hold,
+            perturbation_amplitude=scn.observer_perturbation, perturbation_omega=self.omega)
+        self.leader_accel = LeaderAccel(ctl.leader_accel if variant != "baseline_hinf" else "none")
+        self.compensate = ctl.compensate if variant == "proposed" else "never"
+
+    # -- graph changes (lost / re-admitted followers) ----------------------------------------------------
+    def set_active(self, active: np.ndarray) -> list[int]:
+        """Use only the ``active`` followers; returns the active followers the leader can no longer reach."""
+        self.active = np.asarray(active, dtype=bool).copy()
+        self._graph = self.topology.restricted(self.active)
+        return self._graph.unreachable(self.active)
+
+    def readmit(self, uav: int, xi: np.ndarray) -> None:
+        """Re-initialise follower ``uav`` (1-based) at its sample Ξ (N, 6) when it comes back."""
+        rows = np.zeros(self.n, dtype=bool)
+        rows[uav - 1] = True
+        self.observer.reset(xi, rows)
+        if self.detector.x_hat is not None:
+            self.detector.x_hat[uav - 1] = xi[uav - 1]
+            self.detector.z[uav - 1] = 0.0
+
+    # -- the tick ----------------------------------------------------------------------------------------
+    def tick(self, t: float, xi: np.ndarray, xi0: np.ndarray, *, leader_accel: np.ndarray | None = None,
+             fresh: np.ndarray | None = None) -> TickResult:
+        """Compute the commands for the samples Ξ (N, 6) and Ξ0 (6,) taken at time t (s since start)."""
+        xi = np.asarray(xi, dtype=float)
+        fresh = np.ones(self.n, dtype=bool) if fresh is None else np.asarray(fresh, dtype=bool) & self.active
+        h = xi - xi0 - self.offsets
+        a0 = self.leader_accel.update(t, xi0[3:], leader_accel)
+        detections = self.detector.measure(t, xi, fresh)
+        triggers = self.observer.sample(t, xi, fresh)
+        f_hat = self.observer.f_hat
+        g = self._graph
+        K1 = perturbed(self.K1, self.W, self.Mp, t, self.omega)
+        K2 = perturbed(self.K2, self.W, self.Mp, t, self.omega)
+        capped = None
+        if self.variant == "proposed":
+            ppc = self.funnels.transform(t, h, self.active)
+            y, bound, capped = ppc.y, ppc.bound, ppc.capped
+            y_neigh = None
+            if self.scn.control.neighbour_signal == "S_i eps_j":
+                # (25): S_i ε_j, i.e. follower i's own factor on the neighbour's transformed error
+                scale = self.normaliser * ppc.S
+                y_neigh = scale[:, None, :] * ppc.epsilon[None, :, :]
+            u = a0 - network_feedback(K1, K2, g.pinning, g.adjacency, y, y_neigh)
+            comp = {"always": np.ones(self.n, bool), "never": np.zeros(self.n, bool),
+                    "after_detection": self.detector.detected}[self.compensate]
+            u = u - comp[:, None] * f_hat
+        else:
+            bound = self.funnels.rho(t)[0] * self.funnels.spec.M
+            u = a0 - network_feedback(K1, K2, g.pinning, g.adjacency, h)
+        u = np.where(self.active[:, None], u, 0.0)
+        u, sat = limit_norm(u, self.u_max)
+        if self.variant == "proposed":
+            self.funnels.freeze(self.dt, sat)
+        self.detector.predict(xi, u)
+        self.observer.propagate(t, u)
+        return TickResult(u, h, bound, f_hat, self.detector.residual.copy(), sat, detections, triggers, capped)

@@ -1,0 +1,124 @@
+"""Gain sets for the law (26) and the observer (21), and the documented hand design.
+
+Coordinates (docs/control.md): K1, K2 act on the *normalised* PPC signal
+
+    y_i = D∞ S_i ε_i,   D∞ = diag((M ρ_∞,c)²),
+
+so that near the origin and at the end of the funnel y_i ≈ h_i: K is then read in plain PD units (m/s² per m,
+per m/s). The paper's K acting on S_i ε_i directly is ``K @ D∞`` (:meth:`GainSet.paper_K1`). Near the origin
+y_c = s_c² h_c with the PPC factor s_c² = (ρ_∞,c/ρ_c)² · g(r_c) (g ≥ 1 grows toward the funnel edge) and the
+gain floor (ERRATA 16) keeps s_c ≥ s_floor; ``s_range`` is the range of s over which the design is certified.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mavform.errors import MavformError
+
+#: The paper's printed G_i (Section 5); eig(G𝔓) = 0.0115 ± 0.140j, 0.417 (ERRATA 8: τ ≈ 87 s).
+G_PRINTED = np.array([[0, 0, 0, 0.15, -0.15, -0.08],
+                      [0, 0, 0, 0.08, 0.28, -0.30],
+                      [0, 0, 0, 0.20, -0.15, 0.01]])
+
+LAMBDA = np.block([[np.zeros((3, 3)), np.eye(3)], [np.zeros((3, 3)), np.zeros((3, 3))]])
+PFRAK = np.vstack([np.zeros((3, 3)), np.eye(3)])   # 𝔓 of (4)
+
+
+@dataclass(frozen=True)
+class GainSet:
+    """K1, K2 (3×6, on the normalised PPC signal), L (6×6), G (3×6) and what certifies them."""
+
+    K1: np.ndarray
+    K2: np.ndarray
+    L: np.ndarray
+    G: np.ndarray
+    s_range: tuple[float, float]
+    source: str                       # "hand" | "synthesized" | "file:<path>"
+    rho: float | None = None          # tracking-loop H∞ level (LMI)
+    verified_hinf: float | None = None
+    rho_composite: float | None = None
+    solver: str | None = None
+    status: str | None = None
+    solve_time_s: float | None = None
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name, shape in (("K1", (3, 6)), ("K2", (3, 6)), ("L", (6, 6)), ("G", (3, 6))):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.shape != shape:
+                raise MavformError(f"gains.{name}: expected shape {shape}, got {value.shape}")
+            if not np.all(np.isfinite(value)):
+                raise MavformError(f"gains.{name}: non-finite entry")
+            object.__setattr__(self, name, value)
+        lo, hi = self.s_range
+        if not 0 <= lo <= hi:
+            raise MavformError(f"gains.s_range: expected 0 <= lo <= hi, got {self.s_range}")
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        for k in ("K1", "K2", "L", "G"):
+            d[k] = getattr(self, k).tolist()
+        d["s_range"] = list(self.s_range)
+        extra = d.pop("extra")
+        d.update(extra)
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict, source: str = "file") -> "GainSet":
+        try:
+            return cls(np.asarray(d["K1"]), np.asarray(d["K2"]), np.asarray(d["L"]), np.asarray(d["G"]),
+                       tuple(d["s_range"]), source, d.get("rho"), d.get("verified_hinf"),
+                       d.get("rho_composite"), d.get("solver"), d.get("status"), d.get("solve_time_s"))
+        except KeyError as exc:
+            raise MavformError(f"gains file: missing key {exc.args[0]!r}") from None
+
+    @classmethod
+    def load(cls, path: str | Path) -> "GainSet":
+        try:
+            return cls.from_json(json.loads(Path(path).read_text()), source=f"file:{path}")
+        except (OSError, ValueError) as exc:
+            raise MavformError(f"gains file {str(path)!r}: {exc}") from None
+
+
+def observer_error_matrix(L: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """The 9×9 error system of (22) with Ξ̃* = Ξ* − Ξ: [[Λ + 𝔓G − L, 𝔓], [−G(Λ + 𝔓G), −G𝔓]] (DESIGN §9)."""
+    A = LAMBDA + PFRAK @ G
+    return np.block([[A - L, PFRAK], [-G @ A, -G @ PFRAK]])
+
+
+def hand_observer(pole: float = 15.0, g: float = 15.0) -> tuple[np.ndarray, np.ndarray]:
+    """G = [0 | g I₃] and a structured L placing the per-axis observer error poles at −pole (triple).
+
+    Per axis the error system of (22) is 3×3 in (p̃, ṽ, ξ̃); with L = [[l1 I, 0], [l3 I, l4 I]] its characteristic
+    polynomial is (s + l1)[(s − a)(s + g) + g²] + l3 (s + g), a = g − l4; matching (s + p)³ gives
+    b = g − a = 3p²/g − p³/g², l1 = 3p − b, l3 = 3p² − g b − 3p b + b² (derivation in docs/control.md).
+    """
+    b = 3 * pole**2 / g - pole**3 / g**2
+    l1, l4 = 3 * pole - b, b
+    l3 = 3 * pole**2 - g * b - 3 * pole * b + b * b
+    I3 = np.eye(3)
+    L = np.block([[l1 * I3, np.zeros((3, 3))], [l3 * I3, l4 * I3]])
+    G = np.hstack([np.zeros((3, 3)), g * I3])
+    return L, G
+
+
+def hand_gains(kp: float = 9.0, kv: float = 6.0, s_range: tuple[float, float] = (1.0, 1.5)) -> GainSet:
+    """The documented hand design (before/alongside the LMI synthesis).
+
+    K1 = K2 = [kp I₃, kv I₃] on the normalised signal: with the default gain floor (s ≥ 1) every mode of
+    (H + C) ⊗ 𝔓K is a damped double integrator, s² + λ kv s + λ kp, for λ in spec(H + C) (real, 0.83 … 4.48 on
+    the Section 5 graph). kp = 9, kv = 6 (pole placement: ωn = 3 rad/s, ζ = 1 at λ = 1) gives ωn = 2.7 rad/s,
+    ζ = 0.91 at the slowest mode (λ = 0.83) and keeps λ_max kv s_hi² T = 1.2 < 2 in the sampled loop for
+    s ≤ s_hi = 1.5; it stays Hurwitz at both perturbation vertices (ΔK = ±W M', kp ∈ [5.8, 12.2]).
+    The observer: :func:`hand_observer` (error poles at −15, τ ≈ 0.07 s; a slower observer cannot follow the
+    time-varying fault of Section 5 to 10 %: the estimation error of a triple pole at −p to a signal of
+    frequency ω is ≈ 3ω/p).
+    """
+    K = np.hstack([kp * np.eye(3), kv * np.eye(3)])
+    L, G = hand_observer()
+    return GainSet(K, K.copy(), L, G, s_range, "hand")

@@ -1,0 +1,163 @@
+"""Prescribed performance: funnel ρ(t) (Definition 2), bounds (9), r, ε (11), S and σ (12)-(13), the guard.
+
+Everything is vectorised over followers: errors have shape (N, 6) (3 position, 3 velocity components).
+
+The guard (ERRATA 15-16, docs/control.md):
+
+* the barrier is never evaluated at |r| ≥ M: r is clipped to ±r_cap·M before (11), so S and ε stay finite and
+  the effective gain stays inside the range the (sampled-data) design certifies;
+* if an error does leave its funnel (|h| ≥ Mρ) that component's funnel is re-initialised around the present
+  error (ρ0 := |h| / (M·r_restart), decay restarting now) and the event is recorded: the guarantee was lost;
+* while the command saturates, the follower's funnel decay is frozen;
+* a linear gain floor keeps the normalised signal y = D∞ S ε at least ``floor``·h (never softer than the PD).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mavform.errors import FunnelError
+
+
+@dataclass(frozen=True)
+class FunnelSpec:
+    """ρ(t) = (ρ0 − ρ∞) e^{−l t} + ρ∞ per component (Definition 2) and the scalars M of (9); shapes (6,)."""
+
+    rho0: np.ndarray
+    rho_inf: np.ndarray
+    decay: np.ndarray
+    M: np.ndarray
+
+    @classmethod
+    def from_scenario(cls, funnel) -> "FunnelSpec":
+        return cls(funnel.rho0, funnel.rho_inf, np.full(6, funnel.decay_per_s), np.full(6, funnel.M))
+
+    def rho(self, t: float | np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)[..., None]
+        return (self.rho0 - self.rho_inf) * np.exp(-self.decay * t) + self.rho_inf
+
+    @property
+    def normaliser(self) -> np.ndarray:
+        """D∞ = (M ρ∞)², shape (6,): y = D∞ S ε ≈ h at the end of the funnel."""
+        return (self.M * self.rho_inf) ** 2
+
+
+def check_separation(offsets_m: np.ndarray, spec: FunnelSpec, safe_distance_m: float) -> float:
+    """Pre-flight check of (10) in the usable form of ERRATA 14; returns the worst margin (m).
+
+    For every pair: ‖ν_pi − ν_pj‖ − ‖M_i ρ_i(0) + M_j ρ_j(0)‖_position ≥ d_s. Raises :class:`FunnelError`.
+    """
+    offsets_m = np.asarray(offsets_m, dtype=float)
+    reach = 2.0 * np.linalg.norm(spec.M[:3] * spec.rho0[:3])
+    worst = np.inf
+    n = offsets_m.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            margin = np.linalg.norm(offsets_m[i] - offsets_m[j]) - reach - safe_distance_m
+            if margin < 0:
+                raise FunnelError(
+                    f"funnel/formation.offsets_m: UAV {i + 1} and UAV {j + 1} are "
+                    f"{np.linalg.norm(offsets_m[i] - offsets_m[j]):.1f} m apart, but their funnels reach "
+                    f"{reach:.1f} m and d_s = {safe_distance_m} m (condition (10), ERRATA 14): "
+                    "shrink funnel.position_rho0_m or spread the offsets")
+            worst = min(worst, margin)
+    return float(worst)
+
+
+def barrier_factor(r_over_m: np.ndarray) -> np.ndarray:
+    """g(r) = atanh(r) / (r (1 − r²)) ≥ 1: how much the barrier multiplies the gain at |r|/M = r (g(0) = 1)."""
+    r = np.abs(np.asarray(r_over_m, dtype=float))
+    safe = np.where(r < 1e-6, 1e-6, r)
+    return np.where(r < 1e-6, 1.0, np.arctanh(safe) / (safe * (1.0 - safe * safe)))
+
+
+def cap_for_factor(s_hi: float) -> float:
+    """The largest |r|/M whose barrier factor g(r) does not exceed s_hi² (bisection)."""
+    target = max(float(s_hi) ** 2, 1.0 + 1e-9)
+    lo, hi = 0.0, 1.0 - 1e-9
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if barrier_factor(mid) <= target else (lo, mid)
+    return lo
+
+
+@dataclass
+class PPCOutput:
+    r: np.ndarray          # h / ρ, (N, 6) (unguarded)
+    epsilon: np.ndarray    # (11), guarded
+    S: np.ndarray          # (12), guarded
+    sigma: np.ndarray      # (12), −ρ̇/ρ
+    y: np.ndarray          # normalised signal D∞ S ε with the floor, (N, 6)
+    capped: np.ndarray     # (N, 6) bool, guard active
+    bound: np.ndarray      # M ρ, (N, 6)
+
+
+class Funnels:
+    """Per-follower, per-component funnel state with the guard; pure (time is an argument)."""
+
+    def __init__(self, spec: FunnelSpec, n: int, *, r_cap: np.ndarray, floor: float, r_restart: float = 0.5):
+        self.spec = spec
+        self.rho0 = np.tile(spec.rho0, (n, 1))
+        self.t0 = np.zeros((n, 6))
+        self.r_cap = np.asarray(r_cap, dtype=float) * np.ones(6)
+        self.floor = float(floor)
+        self.r_restart = r_restart
+        self.violations: list[tuple[float, int, int, float]] = []   # (t, follower, component, |r|)
+        self.guard_events: list[tuple[float, int, int]] = []        # guard engaged (rising edges)
+        self._capped = np.zeros((n, 6), dtype=bool)
+        self.started = False
+
+    def start(self, h: np.ndarray, r_start: float = 0.8) -> None:
+        """Open the funnels around the first errors h (N, 6): ρ0 := max(ρ0, |h| / (M r_start)).
+
+        A funnel must contain the initial error (Definition 2 / (9)); for the paper's scenario the initial errors
+        are inside ρ0 and nothing changes, but a supervisor that takes over a fleet in flight (a restart) needs it.
+        """
+        self.rho0 = np.maximum(self.rho0, np.abs(h) / (self.spec.M * r_start))
+        self.started = True
+
+    def rho(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(ρ, ρ̇), each (N, 6)."""
+        spec = self.spec
+        e = np.exp(-spec.decay * (t - self.t0))
+        rho = (self.rho0 - spec.rho_inf) * e + spec.rho_inf
+        return rho, -spec.decay * (self.rho0 - spec.rho_inf) * e
+
+    def transform(self, t: float, h: np.ndarray, active: np.ndarray | None = None) -> PPCOutput:
+        """r, ε (11), S (12), σ and the normalised, floored signal y for errors h (N, 6) at time t."""
+        spec = self.spec
+        M = spec.M
+        if not self.started:
+            self.start(h)
+        rho, rho_dot = self.rho(t)
+        r = h / rho
+        outside = np.abs(r) >= M
+        if active is not None:
+            outside &= np.asarray(active, dtype=bool)[:, None]
+        if np.any(outside):
+            for i, c in zip(*np.nonzero(outside)):
+                self.violations.append((t, int(i), int(c), float(abs(r[i, c]) / M[c])))
+            # re-initialise the component's funnel around the present error (the guarantee was lost)
+            self.rho0 = np.where(outside, np.abs(h) / (M * self.r_restart), self.rho0)
+            self.t0 = np.where(outside, t, self.t0)
+            rho, rho_dot = self.rho(t)
+            r = h / rho
+        lim = self.r_cap * M
+        capped = np.abs(r) > lim
+        rising = capped & ~self._capped
+        if np.any(rising):
+            self.guard_events.extend((t, int(i), int(c)) for i, c in zip(*np.nonzero(rising)))
+        self._capped = capped
+        rg = np.clip(r, -lim, lim)
+        epsilon = np.arctanh(rg / M)                      # ½ ln((M + r)/(M − r)), (11)
+        S = M / ((M * M - rg * rg) * rho)                 # (12)
+        y = spec.normaliser * S * epsilon
+        if self.floor > 0:
+            y = np.sign(h) * np.maximum(np.abs(y), self.floor * np.abs(h))
+        return PPCOutput(r, epsilon, S, -rho_dot / rho, y, capped, M * rho)
+
+    def freeze(self, dt: float, mask: np.ndarray) -> None:
+        """Hold the decay of the followers in ``mask`` for ``dt`` (their command saturated)."""
+        self.t0 = self.t0 + dt * np.asarray(mask, dtype=float)[:, None]

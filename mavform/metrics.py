@@ -1,0 +1,109 @@
+"""metrics.json (DESIGN §7) from a :class:`~mavform.runlog.RunLog`; pure."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mavform.core.ppc import FunnelSpec
+from mavform.runlog import RunLog
+
+SETTLE_THRESHOLD_M = 1.0
+AFTER_S = 5.0
+
+
+def _finite(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def settle_time(t: np.ndarray, err: np.ndarray, threshold: float = SETTLE_THRESHOLD_M) -> float | None:
+    """First time after which every follower's position error stays below ``threshold``."""
+    bad = np.any(err >= threshold, axis=1)
+    if not bad.any():
+        return float(t[0])
+    last = int(np.flatnonzero(bad)[-1])
+    return float(t[last + 1]) if last + 1 < len(t) else None
+
+
+def min_separation(log: RunLog) -> float:
+    """Smallest distance between any two vehicles, leader included, over the run."""
+    pos = np.concatenate([log.leader[:, None, :3], log.xi[:, :, :3]], axis=1)
+    diff = pos[:, :, None, :] - pos[:, None, :, :]
+    dist = np.linalg.norm(diff, axis=3)
+    iu = np.triu_indices(pos.shape[1], 1)
+    return float(dist[:, iu[0], iu[1]].min())
+
+
+def funnel_violations(log: RunLog, spec: FunnelSpec) -> int:
+    """Follower-samples with any component outside the nominal funnel M ρ(t) of (9)."""
+    bound = spec.M * spec.rho(log.t)                      # (K, 6)
+    outside = np.abs(log.h) >= bound[:, None, :]
+    return int(np.any(outside, axis=2).sum())
+
+
+def controller_metrics(log: RunLog, scn) -> dict:
+    t, err = log.t, log.position_error
+    late = t >= AFTER_S
+    per_uav = []
+    for i in range(log.n):
+        e = err[:, i]
+        per_uav.append({"id": i + 1,
+                        "mean_abs_err_m": float(e.mean()), "max_abs_err_m": float(e.max()),
+                        "mean_abs_err_after_5s_m": float(e[late].mean()) if late.any() else None,
+                        "max_abs_err_after_5s_m": float(e[late].max()) if late.any() else None})
+    spec = FunnelSpec.from_scenario(scn.funnel)
+    return {
+        "per_uav": per_uav,
+        "settle_time_s": settle_time(t, err),
+        "min_separation_m": min_separation(log),
+        "funnel_violations": funnel_violations(log, spec),
+        "fault": fault_metrics(log, scn),
+        "event_trigger": trigger_metrics(log, scn),
+        "guard": {"activations": int(log.guard_events), "funnel_reinitialisations": int(log.funnel_reinits)},
+        "envelope_saturations": int(log.envelope_saturations),
+    }
+
+
+def fault_metrics(log: RunLog, scn) -> dict:
+    t = log.t
+    detect = log.detect_time if log.detect_time is not None else np.full(log.n, np.nan)
+    onsets = {f.uav: f for f in scn.faults}
+    false_alarms = 0
+    for i in range(log.n):
+        spec = onsets.get(i + 1)
+        if np.isfinite(detect[i]) and (spec is None or detect[i] < spec.onset_s):
+            false_alarms += 1
+    events = []
+    for spec in scn.faults:
+        i = spec.uav - 1
+        after = t >= spec.onset_s
+        ev = {"uav": spec.uav, "kind": spec.kind, "onset_s": spec.onset_s, "magnitude": None,
+              "detect_delay_s": None, "estimate_rms_after_detect": None, "estimate_rms_vs_fault": None}
+        if log.f_true is not None and after.any():
+            ev["magnitude"] = float(np.sqrt(np.mean(np.sum(log.f_true[after, i] ** 2, axis=1))))
+        td = detect[i]
+        if np.isfinite(td) and td >= spec.onset_s:
+            ev["detect_delay_s"] = float(td - spec.onset_s)
+            window = t >= td + 2.0
+            if window.any() and log.f_true is not None:
+                lumped = log.f_true[window, i] + (log.d_true[window, i] if log.d_true is not None else 0.0)
+                ev["estimate_rms_after_detect"] = float(
+                    np.sqrt(np.mean(np.sum((lumped - log.f_hat[window, i]) ** 2, axis=1))))
+                ev["estimate_rms_vs_fault"] = float(
+                    np.sqrt(np.mean(np.sum((log.f_true[window, i] - log.f_hat[window, i]) ** 2, axis=1))))
+        events.append(ev)
+    return {"false_alarms": false_alarms, "threshold": _finite(log.gamma), "events": events}
+
+
+def trigger_metrics(log: RunLog, scn) -> dict:
+    fractions = log.triggers.mean(axis=0)
+    gaps = []
+    for i in range(log.n):
+        times = log.t[log.triggers[:, i]]
+        if len(times) > 1:
+            gaps.append(np.diff(times).min())
+    return {"fraction_of_samples": [float(f) for f in fractions],
+            "min_interval_s": float(min(gaps)) if gaps else None,
+            "rule": scn.control.trigger, "hold": scn.control.trigger_hold}
