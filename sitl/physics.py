@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mavform.frames import G_MPS2, rotation_D
+from mavform.frames import G_MPS2
 
 FAULT_SHAPE_CODES = {"const": 0, "sin": 1, "ramp": 2, "one_minus_cos": 3}
 
@@ -86,26 +86,41 @@ class State:
         return self.speed.shape[0]
 
 
-def _derivatives(pos, v, phi, mu, u, env: Envelope):
-    """RHS of (1)-(2) with the inner loop ς = Dᵀ(u + g e_z) and the envelope clamp; returns (..., saturated)."""
-    D = rotation_D(phi, mu)
-    s = np.einsum("nji,nj->ni", D, u + np.array([0.0, 0.0, G_MPS2]))
-    ax = np.clip(s[:, 0], env.ax_min_mps2, env.ax_max_mps2)
-    ay = np.clip(s[:, 1], -env.ay_max_mps2, env.ay_max_mps2)
-    az = np.clip(s[:, 2], env.az_min_mps2, env.az_max_mps2)
-    sm, cm = np.sin(mu), np.cos(mu)
+def _derivatives(x: np.ndarray, w: np.ndarray, env: Envelope) -> tuple[np.ndarray, np.ndarray]:
+    """RHS of (1)-(2) for the packed state x = [ϖ (3), v, φ, μ] (n, 6) with the inner loop ς = Dᵀ w.
+
+    ``w = u + g e_z`` is the produced inertial acceleration plus gravity (n, 3). The columns of D (3) are the
+    velocity axis e_v = (cμcφ, cμsφ, sμ), the lateral axis (−sφ, cφ, 0) and the normal axis (−sμcφ, −sμsφ, cμ),
+    so ς is three dot products; the envelope then clamps ς. Returns (ẋ, touched-the-envelope mask).
+    """
+    v, phi, mu = x[:, 3], x[:, 4], x[:, 5]
+    cp, sp, cm, sm = np.cos(phi), np.sin(phi), np.cos(mu), np.sin(mu)
+    wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
+    horizontal = wx * cp + wy * sp
+    ax0 = cm * horizontal + sm * wz
+    ay0 = wy * cp - wx * sp
+    az0 = cm * wz - sm * horizontal
+    ax = np.minimum(np.maximum(ax0, env.ax_min_mps2), env.ax_max_mps2)
+    ay = np.minimum(np.maximum(ay0, -env.ay_max_mps2), env.ay_max_mps2)
+    az = np.minimum(np.maximum(az0, env.az_min_mps2), env.az_max_mps2)
+    g_sm, g_cm = G_MPS2 * sm, G_MPS2 * cm
     # speed band: no further deceleration at v_min, no further acceleration at v_max
-    ax = np.where((v <= env.speed_min_mps) & (ax < G_MPS2 * sm), G_MPS2 * sm, ax)
-    ax = np.where((v >= env.speed_max_mps) & (ax > G_MPS2 * sm), G_MPS2 * sm, ax)
-    # flight-path bound: mu cannot pass +-mu_max
-    az = np.where((mu >= env.mu_max_rad) & (az > G_MPS2 * cm), G_MPS2 * cm, az)
-    az = np.where((mu <= -env.mu_max_rad) & (az < G_MPS2 * cm), G_MPS2 * cm, az)
-    saturated = np.any(np.abs(np.stack([ax, ay, az], 1) - s) > 1e-9, axis=1)
-    dpos = v[:, None] * np.stack([cm * np.cos(phi), cm * np.sin(phi), sm], 1)
-    dv = ax - G_MPS2 * sm
-    dphi = ay / (v * cm)
-    dmu = (az - G_MPS2 * cm) / v
-    return dpos, dv, dphi, dmu, saturated
+    ax = np.where(((v <= env.speed_min_mps) & (ax < g_sm)) | ((v >= env.speed_max_mps) & (ax > g_sm)), g_sm, ax)
+    # flight-path bound: μ cannot pass ±μ_max
+    az = np.where(((mu >= env.mu_max_rad) & (az > g_cm)) | ((mu <= -env.mu_max_rad) & (az < g_cm)), g_cm, az)
+    touched = (ax != ax0) | (ay != ay0) | (az != az0)
+    dx = np.empty_like(x)
+    vc = v * cm
+    dx[:, 0] = vc * cp
+    dx[:, 1] = vc * sp
+    dx[:, 2] = v * sm
+    dx[:, 3] = ax - g_sm
+    dx[:, 4] = ay / vc
+    dx[:, 5] = (az - g_cm) / v
+    return dx, touched
+
+
+_GRAVITY = np.array([0.0, 0.0, G_MPS2])
 
 
 def step(state: State, accel: np.ndarray, dt: float, env: Envelope = Envelope()) -> tuple[State, np.ndarray]:
@@ -117,22 +132,23 @@ def step(state: State, accel: np.ndarray, dt: float, env: Envelope = Envelope())
     accel = np.asarray(accel, dtype=float)
     if accel.shape != (len(state), 3):
         raise ValueError(f"accel: expected shape {(len(state), 3)}, got {accel.shape}")
-    if not np.all(np.isfinite(accel)):
+    if not np.isfinite(accel).all():
         raise ValueError("accel: non-finite value (refused before it reaches the state)")
-    p, v, phi, mu = state.position, state.speed, state.phi, state.mu
-    k1 = _derivatives(p, v, phi, mu, accel, env)
-    h = dt / 2
-    k2 = _derivatives(p + h * k1[0], v + h * k1[1], phi + h * k1[2], mu + h * k1[3], accel, env)
-    k3 = _derivatives(p + h * k2[0], v + h * k2[1], phi + h * k2[2], mu + h * k2[3], accel, env)
-    k4 = _derivatives(p + dt * k3[0], v + dt * k3[1], phi + dt * k3[2], mu + dt * k3[3], accel, env)
-    w = dt / 6
-    new = State(
-        p + w * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]),
-        np.clip(v + w * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]), env.speed_min_mps, env.speed_max_mps),
-        np.mod(phi + w * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2]) + np.pi, 2 * np.pi) - np.pi,
-        np.clip(mu + w * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3]), -env.mu_max_rad, env.mu_max_rad),
-    )
-    return new, k1[4] | k2[4] | k3[4] | k4[4]
+    x = np.empty((len(state), 6))
+    x[:, :3] = state.position
+    x[:, 3] = state.speed
+    x[:, 4] = state.phi
+    x[:, 5] = state.mu
+    w = accel + _GRAVITY
+    k1, t1 = _derivatives(x, w, env)
+    k2, t2 = _derivatives(x + (dt / 2) * k1, w, env)
+    k3, t3 = _derivatives(x + (dt / 2) * k2, w, env)
+    k4, t4 = _derivatives(x + dt * k3, w, env)
+    x = x + (dt / 6) * (k1 + 2 * (k2 + k3) + k4)
+    new = State(x[:, :3], np.minimum(np.maximum(x[:, 3], env.speed_min_mps), env.speed_max_mps),
+                np.mod(x[:, 4] + np.pi, 2 * np.pi) - np.pi,
+                np.minimum(np.maximum(x[:, 5], -env.mu_max_rad), env.mu_max_rad))
+    return new, t1 | t2 | t3 | t4
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -233,8 +249,11 @@ class Wind:
         self.phases[i] = rng.uniform(0.0, 2 * np.pi, 6)
         self.noise[i] = rng.standard_normal(3) * self.noise_std
 
-    def value(self, t: float) -> np.ndarray:
-        """d(t), shape (n, 3), ‖d_i‖ ≤ d̄_i."""
+    def value(self, t) -> np.ndarray:
+        """d(t), shape (n, 3), ‖d_i‖ ≤ d̄_i; ``t`` a scalar or one time per vehicle (n,) (flight times)."""
+        t = np.asarray(t, dtype=float)
+        if t.ndim == 1:
+            t = t[:, None]
         slow = self.sine_amplitude * np.sin(self.sine_omega * t + self.phases[:, :3])
         fast = self.fast_amplitude * np.sin(self.fast_omega * t + self.phases[:, 3:])
         d = slow + fast + self.noise
@@ -242,9 +261,18 @@ class Wind:
         scale = np.where(norm > self.d_bar, self.d_bar / np.maximum(norm, 1e-12), 1.0)
         return d * scale[:, None]
 
-    def advance(self, dt: float) -> None:
-        """Advance the filtered noise by one step (exact discretisation of the first-order filter)."""
+    def advance(self, dt: float, mask: np.ndarray | None = None) -> None:
+        """Advance the filtered noise by one step (exact discretisation of the first-order filter).
+
+        ``mask`` (n,) bool: advance only those vehicles (the others draw nothing and keep their noise).
+        """
         a = np.exp(-dt / self.noise_tau)
         b = self.noise_std * np.sqrt(1.0 - a * a)
+        if mask is not None:
+            idx = np.flatnonzero(mask)
+            if idx.size:
+                draws = np.stack([self.rngs[i].standard_normal(3) for i in idx])
+                self.noise[idx] = a * self.noise[idx] + b * draws
+            return
         draws = np.stack([rng.standard_normal(3) for rng in self.rngs]) if self.rngs else np.zeros((0, 3))
         self.noise = a * self.noise + b * draws

@@ -1,0 +1,224 @@
+"""MAVLink 2 codec wrapper: bytes in, message objects out, and back; pure (no sockets, no clock).
+
+Both ends of the wire use it: the SITL vehicles (``sitl/vehicle.py``) and the formation supervisor. It wraps
+``pymavlink.dialects.v20.common.MAVLink`` used as a codec only (``file=None``), in the manner of Skybrush's
+``ext/mavlink/channel.py``:
+
+* :class:`MavCodec` — one per (local system, component) and per peer stream. :meth:`MavCodec.encode` packs a
+  message with this codec's sysid/compid and sequence number; :meth:`MavCodec.decode` parses a datagram into
+  messages and never raises: malformed or CRC-failing bytes are dropped and counted in
+  :attr:`MavCodec.bad_packets`.
+* PX4's ``custom_mode`` encoding (``main_mode << 16 | sub_mode << 24``): :class:`Px4MainMode`,
+  :class:`Px4AutoSubMode`, :func:`px4_custom_mode`, :func:`px4_split_custom_mode`.
+* The acceleration setpoint of DESIGN §4 (SET_POSITION_TARGET_LOCAL_NED, frame ``MAV_FRAME_LOCAL_NED`` = 1,
+  ``type_mask`` = :data:`ACCEL_ONLY_TYPE_MASK` = 3135, ``afx, afy, afz`` in NED m/s²):
+  :func:`accel_setpoint` builds one, :func:`parse_accel_setpoint` validates one and returns an
+  :class:`AccelSetpoint` or a :class:`SetpointRefused` (never a half-applied value).
+
+Example (a supervisor)::
+
+    codec = MavCodec(system_id=255, component_id=190)
+    for msg in codec.decode(datagram):
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            reply = codec.encode(accel_setpoint(msg.get_srcSystem(), msg.time_boot_ms, (0.0, 0.0, 0.0)))
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import Iterable
+
+from pymavlink.dialects.v20 import common as mavlink
+
+__all__ = [
+    "mavlink", "MavCodec", "Px4MainMode", "Px4AutoSubMode", "px4_custom_mode", "px4_split_custom_mode",
+    "ACCEL_ONLY_TYPE_MASK", "FRAME_LOCAL_NED", "AccelSetpoint", "SetpointRefused", "RefusalReason",
+    "accel_setpoint", "parse_accel_setpoint", "position_target", "statustext",
+]
+
+#: ``type_mask`` of an acceleration-only setpoint: position (1|2|4), velocity (8|16|32), yaw (1024) and yaw rate
+#: (2048) ignored; acceleration used, and bit 512 clear (acceleration, not force).
+ACCEL_ONLY_TYPE_MASK = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
+assert ACCEL_ONLY_TYPE_MASK == 3135
+FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED  # = 1
+
+
+# ----------------------------------------------------------------------------------------------------------
+# PX4 custom modes (px4_custom_mode.h): custom_mode = main_mode << 16 | sub_mode << 24
+
+class Px4MainMode(enum.IntEnum):
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+    RATTITUDE = 8
+
+
+class Px4AutoSubMode(enum.IntEnum):
+    NONE = 0
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """``custom_mode`` of HEARTBEAT / SET_MODE for a PX4 (main, sub) mode."""
+    return (int(main) << 16) | (int(sub) << 24)
+
+
+def px4_split_custom_mode(custom_mode: int) -> tuple[int, int]:
+    """(main_mode, sub_mode) of a PX4 ``custom_mode``."""
+    return (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the codec
+
+class MavCodec:
+    """A pymavlink MAVLink 2 codec with no file behind it.
+
+    Parameters
+    ----------
+    system_id, component_id:
+        Our own identity, stamped into every encoded message header.
+
+    Attributes
+    ----------
+    bad_packets:
+        Number of datagrams (or parts of datagrams) that failed to parse (bad CRC, garbage, truncated).
+    received, sent:
+        Number of good messages decoded / messages encoded.
+
+    One instance keeps one parser state; datagrams of separate peers may share it, because UDP datagrams carry
+    whole packets (a packet split over two datagrams would be dropped, which is what UDP peers expect).
+    """
+
+    def __init__(self, system_id: int, component_id: int = 1):
+        if not (1 <= int(system_id) <= 255 and 0 <= int(component_id) <= 255):
+            raise ValueError(f"MavCodec: expected 1 <= system_id <= 255 and 0 <= component_id <= 255, "
+                             f"got {system_id}, {component_id}")
+        self.system_id = int(system_id)
+        self.component_id = int(component_id)
+        self._mav = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=self.component_id)
+        self._mav.robust_parsing = True
+        self.bad_packets = 0
+        self.received = 0
+        self.sent = 0
+
+    def encode(self, msg: mavlink.MAVLink_message) -> bytes:
+        """Pack ``msg`` (a pymavlink message object, reusable) into MAVLink 2 bytes; advances the sequence."""
+        data = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) & 0xFF
+        self.sent += 1
+        return data
+
+    def encode_many(self, msgs: Iterable[mavlink.MAVLink_message]) -> bytes:
+        """Pack several messages back to back into one datagram payload."""
+        return b"".join(self.encode(m) for m in msgs)
+
+    def decode(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """Every good message in ``data``; bad bytes are counted in :attr:`bad_packets`, never raised."""
+        try:
+            msgs = self._mav.parse_buffer(data)
+        except Exception:  # noqa: BLE001 - pymavlink raises assorted errors on hostile input; count, never raise
+            self.bad_packets += 1
+            self._reset_parser()
+            return []
+        if not msgs:
+            if self._mav.buf_len():
+                # an incomplete packet: a datagram carries whole packets, so this one is broken
+                self.bad_packets += 1
+                self._reset_parser()
+            return []
+        good = []
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.bad_packets += 1
+            else:
+                good.append(msg)
+        self.received += len(good)
+        if self._mav.buf_len():
+            self.bad_packets += 1
+            self._reset_parser()
+        return good
+
+    def _reset_parser(self) -> None:
+        self._mav.buf = bytearray()
+        self._mav.buf_index = 0
+        self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the acceleration setpoint
+
+class RefusalReason(enum.Enum):
+    """Why a SET_POSITION_TARGET_LOCAL_NED was refused (each has its own counter on the vehicle)."""
+
+    TYPE_MASK = "type_mask"
+    FRAME = "frame"
+    NON_FINITE = "non_finite"
+
+
+@dataclass(frozen=True)
+class AccelSetpoint:
+    """A valid acceleration setpoint: NED m/s², and the ``time_boot_ms`` it answers (lockstep)."""
+
+    target_system: int
+    time_boot_ms: int
+    accel_ned: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class SetpointRefused:
+    target_system: int
+    reason: RefusalReason
+    detail: str
+
+
+def accel_setpoint(target_system: int, time_boot_ms: int, accel_ned, target_component: int = 1
+                   ) -> mavlink.MAVLink_set_position_target_local_ned_message:
+    """SET_POSITION_TARGET_LOCAL_NED carrying an acceleration (NED, m/s²) that answers sample ``time_boot_ms``."""
+    ax, ay, az = (float(a) for a in accel_ned)
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        int(time_boot_ms) & 0xFFFFFFFF, int(target_system), int(target_component), FRAME_LOCAL_NED,
+        ACCEL_ONLY_TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ax, ay, az, 0.0, 0.0)
+
+
+def parse_accel_setpoint(msg) -> AccelSetpoint | SetpointRefused:
+    """Validate a SET_POSITION_TARGET_LOCAL_NED: frame 1, type_mask 3135, finite afx/afy/afz; else refused."""
+    if msg.coordinate_frame != FRAME_LOCAL_NED:
+        return SetpointRefused(msg.target_system, RefusalReason.FRAME,
+                               f"frame {msg.coordinate_frame} (only MAV_FRAME_LOCAL_NED=1)")
+    if msg.type_mask != ACCEL_ONLY_TYPE_MASK:
+        return SetpointRefused(msg.target_system, RefusalReason.TYPE_MASK,
+                               f"type_mask {msg.type_mask} (only {ACCEL_ONLY_TYPE_MASK}, accel only)")
+    accel = (msg.afx, msg.afy, msg.afz)
+    if not all(math.isfinite(a) for a in accel):
+        return SetpointRefused(msg.target_system, RefusalReason.NON_FINITE, "non-finite acceleration")
+    return AccelSetpoint(msg.target_system, int(msg.time_boot_ms), accel)
+
+
+def position_target(time_boot_ms: int, accel_ned) -> mavlink.MAVLink_position_target_local_ned_message:
+    """POSITION_TARGET_LOCAL_NED echoing an acceleration setpoint in force (NED, m/s²)."""
+    ax, ay, az = (float(a) for a in accel_ned)
+    return mavlink.MAVLink_position_target_local_ned_message(
+        int(time_boot_ms), FRAME_LOCAL_NED, ACCEL_ONLY_TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ax, ay, az,
+        0.0, 0.0)
+
+
+def statustext(severity: int, text: str) -> mavlink.MAVLink_statustext_message:
+    """STATUSTEXT (text cut to the 50 characters of the field)."""
+    return mavlink.MAVLink_statustext_message(int(severity), text.encode("ascii", "replace")[:50])

@@ -1,0 +1,121 @@
+"""``mavform-sitl``: the SITL fleet alone, on the DESIGN §4 port plan, until Ctrl-C (or ``--duration``)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+
+from mavform.errors import MavformError
+from mavform.scenario import load_scenario
+
+EXIT_USAGE = 2
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def _port(text: str) -> int:
+    if not text.isdigit() or not 0 <= int(text) <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port 0..65535, got {text!r}")
+    return int(text)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="mavform-sitl",
+        description="A fleet of simulated fixed-wing MAVLink 2 vehicles (leader sysid 1, followers 2..N+1). "
+                    "Every vehicle starts DISARMED, frozen on its scenario initial state, and streams telemetry; "
+                    "arm it (and set a mode) from a ground station or the supervisor. See docs/sitl.md.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--scenario", metavar="FILE", default=None,
+                   help="scenario TOML file (default: the built-in paper scenario)")
+    p.add_argument("--followers", metavar="N", type=int, default=None,
+                   help="number of followers (default: the scenario's); extra followers extend the graph")
+    p.add_argument("--speedup", metavar="K", type=float, default=1.0,
+                   help="run simulation time K times faster than the wall clock")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance a physics step only when every follower in OFFBOARD or streaming setpoints has "
+                        "answered the latest LOCAL_POSITION_NED (setpoint time_boot_ms = sample time_boot_ms); "
+                        "paces at --speedup when nobody streams")
+    p.add_argument("--lockstep-timeout", metavar="S", type=float, default=1.0,
+                   help="wall-clock seconds to wait for lockstep answers before using the last setpoint")
+    p.add_argument("--lockstep-wait-all", action="store_true",
+                   help="in lockstep, wait for every follower from t=0 (start the supervisor first; makes the "
+                        "whole run, start-up included, deterministic)")
+    p.add_argument("--bind", metavar="ADDR", default="127.0.0.1", help="address the vehicles' sockets bind to")
+    p.add_argument("--gcs", metavar="HOST:PORT", type=_host_port, default=("127.0.0.1", 14550),
+                   help="where every vehicle sends its GCS-link telemetry (QGroundControl / MAVProxy)")
+    p.add_argument("--gcs-base-port", metavar="PORT", type=_port, default=18570,
+                   help="vehicle k binds its GCS link to PORT+k (0: ephemeral ports)")
+    p.add_argument("--sup-base-port", metavar="PORT", type=_port, default=14580,
+                   help="vehicle k binds its supervisor link to PORT+k (0: ephemeral ports)")
+    p.add_argument("--sup-target", metavar="HOST:PORT", type=_host_port, default=("127.0.0.1", 14540),
+                   help="supervisor address base: vehicle k sends to HOST:PORT+k; above 10 vehicles (or with "
+                        "--sup-single-port) all send to HOST:PORT and the supervisor demultiplexes by sysid")
+    p.add_argument("--sup-single-port", action="store_true",
+                   help="every vehicle sends supervisor-link telemetry to the single --sup-target port")
+    p.add_argument("--rate-hz", metavar="HZ", type=float, default=50.0,
+                   help="LOCAL_POSITION_NED (and POSITION_TARGET_LOCAL_NED) rate on the supervisor link")
+    p.add_argument("--duration", metavar="S", type=float, default=None,
+                   help="stop after S seconds of simulation time (default: run until Ctrl-C)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="override the scenario's seed (initial errors, wind phases and noise)")
+    return p
+
+
+async def _run(scn, options, duration) -> None:
+    from sitl.fleet import Fleet
+
+    async with Fleet(scn, options) as fleet:
+        n = len(fleet.model)
+        print(f"mavform-sitl: {n} vehicles (sysid 1..{n}); GCS link -> {options.gcs_addr[0]}:{options.gcs_addr[1]} "
+              f"from ports {fleet.gcs_ports[0]}..{fleet.gcs_ports[-1]}; supervisor link -> "
+              f"{fleet.sup_targets[0][0]}:{fleet.sup_targets[0][1]}"
+              f"{'' if fleet.single_sup_port else '+k'} from ports {fleet.sup_ports[0]}..{fleet.sup_ports[-1]}"
+              f"; speedup {options.speedup:g}{', lockstep' if options.lockstep else ''}", flush=True)
+        await fleet.run_until(duration)
+        s = fleet.stats
+        print(f"mavform-sitl: stopped at t={fleet.t_s:.2f} s ({s.steps} steps, {s.lockstep_timeouts} lockstep "
+              f"timeouts, {s.handler_errors} handler errors)", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from dataclasses import replace
+
+    from sitl.fleet import FleetOptions
+
+    try:
+        scn = load_scenario(args.scenario)
+        if args.seed is not None:
+            if args.seed < 0:
+                raise MavformError(f"--seed: expected a non-negative integer, got {args.seed}")
+            scn = replace(scn, seed=args.seed)
+        if args.duration is not None and not args.duration > 0:
+            raise MavformError(f"--duration: expected a number of seconds > 0, got {args.duration}")
+        options = FleetOptions(
+            bind_host=args.bind, gcs_addr=args.gcs, gcs_base_port=args.gcs_base_port,
+            sup_base_port=args.sup_base_port, sup_target_host=args.sup_target[0],
+            sup_target_base_port=args.sup_target[1], sup_single_port=args.sup_single_port,
+            speedup=args.speedup, lockstep=args.lockstep, lockstep_timeout_s=args.lockstep_timeout,
+            lockstep_wait_all=args.lockstep_wait_all, followers=args.followers, rate_hz=args.rate_hz)
+        options.check()
+        if args.followers is not None:
+            scn.with_followers(args.followers)
+        asyncio.run(_run(scn, options, args.duration))
+    except MavformError as exc:
+        print(f"mavform-sitl: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("mavform-sitl: interrupted, sockets closed", file=sys.stderr)
+        return 0
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
