@@ -182,15 +182,17 @@ class Faults:
         self.delta[i] = delta
         self.onset[i] = onset
 
-    def additive(self, t: float) -> np.ndarray:
-        """u_a(t), shape (n, 3)."""
+    def additive(self, t) -> np.ndarray:
+        """u_a(t), shape (n, 3); ``t`` a scalar or one time per vehicle (n,)."""
+        started = t >= self.onset
+        if not started.any():
+            return np.zeros(self.amplitude.shape)
         tau = np.maximum(t - self.onset, 0.0)[:, None]
         wt = self.omega * tau
-        shape_value = np.select(
-            [self.shape == 0, self.shape == 1, self.shape == 2, self.shape == 3],
-            [np.ones_like(wt), np.sin(wt), np.broadcast_to(tau, wt.shape), 1.0 - np.cos(wt)])
-        active = (t >= self.onset)[:, None]
-        return np.where(active, self.amplitude * shape_value, 0.0)
+        shape = self.shape
+        value = np.where(shape == 0, 1.0, np.where(shape == 1, np.sin(wt),
+                                                   np.where(shape == 2, tau, 1.0 - np.cos(wt))))
+        return np.where(started[:, None], self.amplitude * value, 0.0)
 
     def loss(self, t: float) -> np.ndarray:
         """δ(t), shape (n,)."""
@@ -231,6 +233,10 @@ class Wind:
     phases: np.ndarray             # (n, 6)
     noise: np.ndarray              # (n, 3)
     rngs: list = field(default_factory=list)
+    #: white-noise draws are taken from each vehicle's generator in blocks (one call per block, not per step)
+    block: int = 256
+    _draws: np.ndarray | None = None   # (n, block, 3)
+    _next: np.ndarray | None = None    # (n,) index of the next unused draw
 
     @classmethod
     def seeded(cls, spec, seeds: list[int]) -> "Wind":
@@ -248,6 +254,20 @@ class Wind:
         self.rngs[i] = rng
         self.phases[i] = rng.uniform(0.0, 2 * np.pi, 6)
         self.noise[i] = rng.standard_normal(3) * self.noise_std
+        if self._draws is None or self._draws.shape[0] != len(self.rngs):
+            self._draws = np.zeros((len(self.rngs), self.block, 3))
+            self._next = np.full(len(self.rngs), self.block)
+        self._next[i] = self.block          # refilled from the new generator at the next advance
+
+    def _take(self, idx: np.ndarray) -> np.ndarray:
+        """The next standard-normal 3-vector of each vehicle in ``idx`` (its own stream, in order)."""
+        empty = idx[self._next[idx] >= self.block]
+        for i in empty:
+            self._draws[i] = self.rngs[i].standard_normal((self.block, 3))
+            self._next[i] = 0
+        draws = self._draws[idx, self._next[idx]]
+        self._next[idx] += 1
+        return draws
 
     def value(self, t) -> np.ndarray:
         """d(t), shape (n, 3), ‖d_i‖ ≤ d̄_i; ``t`` a scalar or one time per vehicle (n,) (flight times)."""
@@ -268,11 +288,6 @@ class Wind:
         """
         a = np.exp(-dt / self.noise_tau)
         b = self.noise_std * np.sqrt(1.0 - a * a)
-        if mask is not None:
-            idx = np.flatnonzero(mask)
-            if idx.size:
-                draws = np.stack([self.rngs[i].standard_normal(3) for i in idx])
-                self.noise[idx] = a * self.noise[idx] + b * draws
-            return
-        draws = np.stack([rng.standard_normal(3) for rng in self.rngs]) if self.rngs else np.zeros((0, 3))
-        self.noise = a * self.noise + b * draws
+        idx = np.arange(len(self.rngs)) if mask is None else np.flatnonzero(mask)
+        if idx.size:
+            self.noise[idx] = a * self.noise[idx] + b * self._take(idx)

@@ -20,7 +20,7 @@ Trigger rules, evaluated at the samples (time regularised by ℓ0, so events are
   of quiet periods, so it fires less often than the static rule for the same bound on average;
 * ``periodic`` — every sample (the reference for the comparison).
 
-Integration: RK4 over each sample period with u held, vectorised over followers.
+Integration: RK4 over each sample period with u held, vectorised over followers (see the class).
 """
 
 from __future__ import annotations
@@ -39,7 +39,13 @@ class TriggerFired:
 
 
 class EventTriggeredObserver:
-    """N fault observers (21) with a shared trigger configuration; pure."""
+    """N fault observers (21) with a shared trigger configuration; pure.
+
+    The per-follower state is packed as x = [Ξ̂ (6), ξ̂ (3), Ξ* (6)] (N, 15): between samples (21) and the hold
+    are the linear system ẋ = A(t) x + B u, A(t) = A₀ + p(t) A₁ with p(t) = a sin(ωt) the gain perturbation.
+    One step is RK4 with A frozen at mid-step, i.e. the 4th-order Taylor polynomial of the exact transition,
+    computed once per tick for all followers (three 15 × 15 products).
+    """
 
     def __init__(self, n: int, *, L: np.ndarray, G: np.ndarray, dt: float, eta: float, pi_gain: float,
                  min_interval_s: float, rule: str = "dynamic", hold: str = "model",
@@ -54,84 +60,107 @@ class EventTriggeredObserver:
         self.rule, self.hold = rule, hold
         self.pert_amp, self.pert_omega = perturbation_amplitude, perturbation_omega
         self.dyn_lambda, self.dyn_theta = dyn_lambda, dyn_theta
-        self.xi_hat: np.ndarray | None = None      # Ξ̂ (N, 6)
-        self.zeta_hat = np.zeros((n, 3))            # ξ̂ (N, 3)
-        self.xi_star = np.zeros((n, 6))             # Ξ* (N, 6)
+        self.A0, self.A1, self.B = self._system()
+        self.x: np.ndarray | None = None
         self.last_event = np.full(n, -np.inf)
         self.eta_d = np.zeros(n)
-        self.events = 0
-        self.samples = 0
         self.event_count = np.zeros(n, dtype=int)
         self.sample_count = np.zeros(n, dtype=int)
         self.min_gap = np.full(n, np.inf)
 
+    def _system(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A₀, A₁ (15 × 15) and B (15 × 3) of the packed observer (21) + hold."""
+        G, L, P, Lam = self.G, self.L, PFRAK, LAMBDA
+        A0 = np.zeros((15, 15))
+        # Ξ̂' = ΛΞ̂ + 𝔓u + 𝔓(ξ̂ + GΞ̂) + L̄(Ξ* − Ξ̂)
+        A0[:6, :6] = Lam + P @ G - L
+        A0[:6, 6:9] = P
+        A0[:6, 9:] = L
+        # ξ̂' = −G(ΛΞ̂ + 𝔓u) − G𝔓(ξ̂ + GΞ̂)
+        A0[6:9, :6] = -G @ Lam - G @ P @ G
+        A0[6:9, 6:9] = -G @ P
+        B = np.zeros((15, 3))
+        B[:6] = P
+        B[6:9] = -G @ P
+        if self.hold == "model":
+            # Ξ*' = ΛΞ* + 𝔓(u + ξ̂ + GΞ̂)
+            A0[9:, 9:] = Lam
+            A0[9:, 6:9] = P
+            A0[9:, :6] = P @ G
+            B[9:] = P
+        A1 = np.zeros((15, 15))
+        A1[:6, :6] = -np.eye(6)
+        A1[:6, 9:] = np.eye(6)
+        return A0, A1, B
+
+    @property
+    def xi_hat(self) -> np.ndarray | None:
+        return None if self.x is None else self.x[:, :6]
+
+    @property
+    def xi_star(self) -> np.ndarray | None:
+        return None if self.x is None else self.x[:, 9:]
+
     @property
     def f_hat(self) -> np.ndarray:
         """f̂ = ξ̂ + GΞ̂ (ERRATA 9), shape (N, 3)."""
-        if self.xi_hat is None:
+        if self.x is None:
             return np.zeros((self.n, 3))
-        return self.zeta_hat + self.xi_hat @ self.G.T
+        return self.x[:, 6:9] + self.x[:, :6] @ self.G.T
 
     def reset(self, xi: np.ndarray, rows: np.ndarray | None = None) -> None:
         """Initialise (or re-admit) followers at the sample Ξ: Ξ̂ = Ξ* = Ξ, f̂ = 0."""
         xi = np.asarray(xi, dtype=float)
-        if self.xi_hat is None:
-            self.xi_hat = xi.copy()
-            self.xi_star = xi.copy()
-            self.zeta_hat = -xi @ self.G.T
+        fresh = np.hstack([xi, -xi @ self.G.T, xi])
+        if self.x is None:
+            self.x = fresh
             return
         rows = np.ones(self.n, dtype=bool) if rows is None else np.asarray(rows, dtype=bool)
-        self.xi_hat[rows] = xi[rows]
-        self.xi_star[rows] = xi[rows]
-        self.zeta_hat[rows] = -(xi[rows] @ self.G.T)
+        self.x[rows] = fresh[rows]
         self.eta_d[rows] = 0.0
 
     def sample(self, t: float, xi: np.ndarray, fresh: np.ndarray | None = None) -> list[TriggerFired]:
         """Evaluate the trigger at the sample Ξ (N, 6) taken at time t; returns the events (Ξ* ← Ξ)."""
-        if self.xi_hat is None:
+        if self.x is None:
             self.reset(xi)
         fresh = np.ones(self.n, dtype=bool) if fresh is None else np.asarray(fresh, dtype=bool)
-        e_star = self.xi_star - xi
-        e_obs = xi - self.xi_hat
+        e_star = self.x[:, 9:] - xi
+        e_obs = xi - self.x[:, :6]
         q_star = self.pi * np.einsum("ij,ij->i", e_star, e_star)
         q_obs = self.eta * self.pi * np.einsum("ij,ij->i", e_obs, e_obs)
-        allowed = fresh & (t - self.last_event >= self.l0 - 1e-9)
         if self.rule == "periodic":
-            fire = fresh.copy()
-        elif self.rule == "static":
-            fire = allowed & (q_star > q_obs)
+            fire = fresh
         else:
-            fire = allowed & (self.eta_d + self.dyn_theta * (q_obs - q_star) < 0)
-            self.eta_d = np.maximum(self.eta_d + self.dt * (-self.dyn_lambda * self.eta_d + q_obs - q_star), 0.0)
-        gap = t - self.last_event
-        self.min_gap = np.where(fire & np.isfinite(gap), np.minimum(self.min_gap, gap), self.min_gap)
-        self.xi_star = np.where(fire[:, None], xi, self.xi_star)
-        self.last_event = np.where(fire, t, self.last_event)
-        self.eta_d = np.where(fire, 0.0, self.eta_d)
-        self.event_count += fire
+            allowed = fresh & (t - self.last_event >= self.l0 - 1e-9)
+            if self.rule == "static":
+                fire = allowed & (q_star > q_obs)
+            else:
+                slack = q_obs - q_star
+                fire = allowed & (self.eta_d + self.dyn_theta * slack < 0)
+                self.eta_d = np.where(fire, 0.0, np.maximum(
+                    self.eta_d + self.dt * (slack - self.dyn_lambda * self.eta_d), 0.0))
+        if fire.any():
+            gap = t - self.last_event
+            self.min_gap = np.where(fire & np.isfinite(gap), np.minimum(self.min_gap, gap), self.min_gap)
+            self.x[fire, 9:] = xi[fire]
+            self.last_event = np.where(fire, t, self.last_event)
+            self.event_count += fire
         self.sample_count += fresh
         return [TriggerFired(t, int(i) + 1) for i in np.flatnonzero(fire)]
 
-    def _rhs(self, t, xh, zh, xs, u):
-        L = self.L + (self.pert_amp * np.sin(self.pert_omega * t)) * np.eye(6)
-        f_hat = zh + xh @ self.G.T
-        drift = xh @ LAMBDA.T + (u + f_hat) @ PFRAK.T
-        dxh = drift + (xs - xh) @ L.T
-        dzh = -(xh @ LAMBDA.T + u @ PFRAK.T) @ self.G.T - f_hat @ (self.G @ PFRAK).T
-        dxs = xs @ LAMBDA.T + (u + f_hat) @ PFRAK.T if self.hold == "model" else np.zeros_like(xs)
-        return dxh, dzh, dxs
+    def transition(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Φ, Γ) of one step from t: x⁺ = Φx + Γu, RK4 (Taylor-4) with A at mid-step."""
+        h = self.dt
+        p = self.pert_amp * np.sin(self.pert_omega * (t + h / 2))
+        M = h * (self.A0 + p * self.A1)
+        eye = np.eye(15)
+        psi = eye + M / 2 @ (eye + M / 3 @ (eye + M / 4))
+        return eye + M @ psi, h * psi @ self.B
 
     def propagate(self, t: float, u: np.ndarray) -> None:
-        """Integrate (21) from t to t + dt with the command u (N, 3) held (RK4)."""
-        h = self.dt
-        x0, z0, s0 = self.xi_hat, self.zeta_hat, self.xi_star
-        k1 = self._rhs(t, x0, z0, s0, u)
-        k2 = self._rhs(t + h / 2, x0 + h / 2 * k1[0], z0 + h / 2 * k1[1], s0 + h / 2 * k1[2], u)
-        k3 = self._rhs(t + h / 2, x0 + h / 2 * k2[0], z0 + h / 2 * k2[1], s0 + h / 2 * k2[2], u)
-        k4 = self._rhs(t + h, x0 + h * k3[0], z0 + h * k3[1], s0 + h * k3[2], u)
-        self.xi_hat = x0 + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        self.zeta_hat = z0 + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        self.xi_star = s0 + h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+        """Integrate (21) from t to t + dt with the command u (N, 3) held."""
+        phi, gam = self.transition(t)
+        self.x = self.x @ phi.T + u @ gam.T
 
     @property
     def trigger_fraction(self) -> np.ndarray:
