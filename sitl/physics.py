@@ -86,29 +86,38 @@ class State:
         return self.speed.shape[0]
 
 
-def _derivatives(x: np.ndarray, w: np.ndarray, env: Envelope) -> tuple[np.ndarray, np.ndarray]:
+def _derivatives(x: np.ndarray, w: np.ndarray, env: Envelope, clamp_inputs: bool, clamp_band: bool
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
     """RHS of (1)-(2) for the packed state x = [ϖ (3), v, φ, μ] (n, 6) with the inner loop ς = Dᵀ w.
 
     ``w = u + g e_z`` is the produced inertial acceleration plus gravity (n, 3). The columns of D (3) are the
     velocity axis e_v = (cμcφ, cμsφ, sμ), the lateral axis (−sφ, cφ, 0) and the normal axis (−sμcφ, −sμsφ, cμ),
-    so ς is three dot products; the envelope then clamps ς. Returns (ẋ, touched-the-envelope mask).
+    so ς is three dot products; the envelope then clamps ς (only evaluated when a vehicle can reach it:
+    ``clamp_inputs`` / ``clamp_band``, decided once per step by :func:`step`). Returns (ẋ, touched mask or None).
     """
     v, phi, mu = x[:, 3], x[:, 4], x[:, 5]
     cp, sp, cm, sm = np.cos(phi), np.sin(phi), np.cos(mu), np.sin(mu)
     wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
     horizontal = wx * cp + wy * sp
-    ax0 = cm * horizontal + sm * wz
-    ay0 = wy * cp - wx * sp
-    az0 = cm * wz - sm * horizontal
-    ax = np.minimum(np.maximum(ax0, env.ax_min_mps2), env.ax_max_mps2)
-    ay = np.minimum(np.maximum(ay0, -env.ay_max_mps2), env.ay_max_mps2)
-    az = np.minimum(np.maximum(az0, env.az_min_mps2), env.az_max_mps2)
+    ax = cm * horizontal + sm * wz
+    ay = wy * cp - wx * sp
+    az = cm * wz - sm * horizontal
     g_sm, g_cm = G_MPS2 * sm, G_MPS2 * cm
-    # speed band: no further deceleration at v_min, no further acceleration at v_max
-    ax = np.where(((v <= env.speed_min_mps) & (ax < g_sm)) | ((v >= env.speed_max_mps) & (ax > g_sm)), g_sm, ax)
-    # flight-path bound: μ cannot pass ±μ_max
-    az = np.where(((mu >= env.mu_max_rad) & (az > g_cm)) | ((mu <= -env.mu_max_rad) & (az < g_cm)), g_cm, az)
-    touched = (ax != ax0) | (ay != ay0) | (az != az0)
+    touched = None
+    if clamp_inputs or clamp_band:
+        ax0, ay0, az0 = ax, ay, az
+        if clamp_inputs:
+            ax = np.minimum(np.maximum(ax, env.ax_min_mps2), env.ax_max_mps2)
+            ay = np.minimum(np.maximum(ay, -env.ay_max_mps2), env.ay_max_mps2)
+            az = np.minimum(np.maximum(az, env.az_min_mps2), env.az_max_mps2)
+        if clamp_band:
+            # speed band: no further deceleration at v_min, no further acceleration at v_max
+            ax = np.where(((v <= env.speed_min_mps) & (ax < g_sm)) | ((v >= env.speed_max_mps) & (ax > g_sm)),
+                          g_sm, ax)
+            # flight-path bound: μ cannot pass ±μ_max
+            az = np.where(((mu >= env.mu_max_rad) & (az > g_cm)) | ((mu <= -env.mu_max_rad) & (az < g_cm)),
+                          g_cm, az)
+        touched = (ax != ax0) | (ay != ay0) | (az != az0)
     dx = np.empty_like(x)
     vc = v * cm
     dx[:, 0] = vc * cp
@@ -121,6 +130,9 @@ def _derivatives(x: np.ndarray, w: np.ndarray, env: Envelope) -> tuple[np.ndarra
 
 
 _GRAVITY = np.array([0.0, 0.0, G_MPS2])
+#: over one step (≤ 0.1 s) v changes by less than this much, and μ by less than ``_MU_MARGIN_RAD``
+_SPEED_MARGIN_MPS = 5.0
+_MU_MARGIN_RAD = 0.5
 
 
 def step(state: State, accel: np.ndarray, dt: float, env: Envelope = Envelope()) -> tuple[State, np.ndarray]:
@@ -130,25 +142,34 @@ def step(state: State, accel: np.ndarray, dt: float, env: Envelope = Envelope())
     boolean array telling which vehicles touched the envelope during the step.
     """
     accel = np.asarray(accel, dtype=float)
-    if accel.shape != (len(state), 3):
-        raise ValueError(f"accel: expected shape {(len(state), 3)}, got {accel.shape}")
+    n = len(state)
+    if accel.shape != (n, 3):
+        raise ValueError(f"accel: expected shape {(n, 3)}, got {accel.shape}")
     if not np.isfinite(accel).all():
         raise ValueError("accel: non-finite value (refused before it reaches the state)")
-    x = np.empty((len(state), 6))
+    x = np.empty((n, 6))
     x[:, :3] = state.position
     x[:, 3] = state.speed
     x[:, 4] = state.phi
     x[:, 5] = state.mu
     w = accel + _GRAVITY
-    k1, t1 = _derivatives(x, w, env)
-    k2, t2 = _derivatives(x + (dt / 2) * k1, w, env)
-    k3, t3 = _derivatives(x + (dt / 2) * k2, w, env)
-    k4, t4 = _derivatives(x + dt * k3, w, env)
+    # ‖ς‖ = ‖w‖ (D is a rotation): below the smallest input limit no clamp can act during this step
+    smallest = min(-env.ax_min_mps2, env.ax_max_mps2, env.ay_max_mps2, -env.az_min_mps2, env.az_max_mps2)
+    clamp_inputs = bool(np.einsum("ij,ij->i", w, w).max() >= smallest * smallest) if n else False
+    clamp_band = bool(n) and bool(
+        state.speed.min() <= env.speed_min_mps + _SPEED_MARGIN_MPS
+        or state.speed.max() >= env.speed_max_mps - _SPEED_MARGIN_MPS
+        or np.abs(state.mu).max() >= env.mu_max_rad - _MU_MARGIN_RAD)
+    k1, t1 = _derivatives(x, w, env, clamp_inputs, clamp_band)
+    k2, t2 = _derivatives(x + (dt / 2) * k1, w, env, clamp_inputs, clamp_band)
+    k3, t3 = _derivatives(x + (dt / 2) * k2, w, env, clamp_inputs, clamp_band)
+    k4, t4 = _derivatives(x + dt * k3, w, env, clamp_inputs, clamp_band)
     x = x + (dt / 6) * (k1 + 2 * (k2 + k3) + k4)
     new = State(x[:, :3], np.minimum(np.maximum(x[:, 3], env.speed_min_mps), env.speed_max_mps),
                 np.mod(x[:, 4] + np.pi, 2 * np.pi) - np.pi,
                 np.minimum(np.maximum(x[:, 5], -env.mu_max_rad), env.mu_max_rad))
-    return new, t1 | t2 | t3 | t4
+    touched = t1 | t2 | t3 | t4 if t1 is not None else np.zeros(n, dtype=bool)
+    return new, touched
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -37,9 +37,11 @@ def network_feedback(K1: np.ndarray, K2: np.ndarray, pinning: np.ndarray, adjace
 
 def limit_norm(u: np.ndarray, u_max: float) -> tuple[np.ndarray, np.ndarray]:
     """Scale each row to ‖u_i‖ ≤ u_max; returns (u, saturated mask)."""
-    norm = np.linalg.norm(u, axis=1)
-    sat = norm > u_max
-    scale = np.where(sat, u_max / np.maximum(norm, 1e-12), 1.0)
+    norm2 = np.einsum("ij,ij->i", u, u)
+    sat = norm2 > u_max * u_max
+    if not sat.any():
+        return u, sat
+    scale = np.where(sat, u_max / np.sqrt(np.maximum(norm2, 1e-24)), 1.0)
     return u * scale[:, None], sat
 
 

@@ -63,13 +63,14 @@ class FaultDetector:
         self.a_z = sl.expm((LAMBDA - gamma_gain * np.eye(6)) * dt)
         self.x_hat: np.ndarray | None = None
         self.z = np.zeros((n, 6))
+        self._residual = np.zeros(n)
         self.detected = np.zeros(n, dtype=bool)
         self.detect_time = np.full(n, np.nan)
 
     @property
     def residual(self) -> np.ndarray:
-        """‖z_i‖, shape (N,)."""
-        return np.linalg.norm(self.z, axis=1)
+        """‖z_i‖ at the last sample, shape (N,)."""
+        return self._residual
 
     def measure(self, t: float, xi: np.ndarray, fresh: np.ndarray | None = None) -> list[FaultDetected]:
         """Take the sample Ξ_k (N, 6) at time t; returns the new detections.
@@ -78,12 +79,18 @@ class FaultDetector:
         """
         if self.x_hat is None:
             self.x_hat = np.array(xi, dtype=float)
-        fresh = np.ones(self.n, dtype=bool) if fresh is None else np.asarray(fresh, dtype=bool)
-        z_meas = xi - self.x_hat
-        z_prop = self.z @ self.a_z.T
-        self.z = np.where(fresh[:, None], z_meas, z_prop)
-        res = self.residual
-        new = fresh & ~self.detected & (res > self.gamma)
+        z = xi - self.x_hat
+        if fresh is not None and not np.all(fresh):
+            fresh = np.asarray(fresh, dtype=bool)
+            z = np.where(fresh[:, None], z, self.z @ self.a_z.T)
+        else:
+            fresh = True
+        self.z = z
+        res = np.sqrt(np.einsum("ij,ij->i", z, z))
+        self._residual = res
+        new = (res > self.gamma) & ~self.detected & fresh
+        if not new.any():
+            return []
         events = [FaultDetected(t, int(i) + 1, float(res[i]), self.gamma) for i in np.flatnonzero(new)]
         self.detected |= new
         self.detect_time = np.where(new, t, self.detect_time)

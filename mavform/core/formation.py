@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mavform.core.control import LeaderAccel, limit_norm, network_feedback, perturbed
+from mavform.core.control import LeaderAccel, limit_norm, network_feedback
 from mavform.core.detection import FaultDetected, FaultDetector
 from mavform.core.gains import GainSet
 from mavform.core.graph import Topology
@@ -70,6 +70,7 @@ class FormationCore:
         else:
             self.K1, self.K2 = gains.K1, gains.K2
             self.Mp = scn.M / self.normaliser
+        self.WM = self.W @ self.Mp
         self.omega = scn.perturbation_omega_radps
         self.u_max = scn.command_limit_mps2
         self.detector = FaultDetector(n, gamma_gain=scn.gamma_gain, d_bar=scn.disturbance.d_bar_mps2, dt=self.dt)
@@ -101,15 +102,15 @@ class FormationCore:
              fresh: np.ndarray | None = None) -> TickResult:
         """Compute the commands for the samples Ξ (N, 6) and Ξ0 (6,) taken at time t (s since start)."""
         xi = np.asarray(xi, dtype=float)
-        fresh = np.ones(self.n, dtype=bool) if fresh is None else np.asarray(fresh, dtype=bool) & self.active
+        fresh = self.active if fresh is None else np.asarray(fresh, dtype=bool) & self.active
         h = xi - xi0 - self.offsets
         a0 = self.leader_accel.update(t, xi0[3:], leader_accel)
         detections = self.detector.measure(t, xi, fresh)
         triggers = self.observer.sample(t, xi, fresh)
         f_hat = self.observer.f_hat
         g = self._graph
-        K1 = perturbed(self.K1, self.W, self.Mp, t, self.omega)
-        K2 = perturbed(self.K2, self.W, self.Mp, t, self.omega)
+        dK = np.sin(self.omega * t) * self.WM          # ΔK = W F(t) M, F(t) = sin(ωt) I
+        K1, K2 = self.K1 + dK, self.K2 + dK
         capped = None
         if self.variant == "proposed":
             ppc = self.funnels.transform(t, h, self.active)
@@ -120,13 +121,15 @@ class FormationCore:
                 scale = self.normaliser * ppc.S
                 y_neigh = scale[:, None, :] * ppc.epsilon[None, :, :]
             u = a0 - network_feedback(K1, K2, g.pinning, g.adjacency, y, y_neigh)
-            comp = {"always": np.ones(self.n, bool), "never": np.zeros(self.n, bool),
-                    "after_detection": self.detector.detected}[self.compensate]
-            u = u - comp[:, None] * f_hat
+            if self.compensate == "always":
+                u = u - f_hat
+            elif self.compensate == "after_detection":
+                u = u - self.detector.detected[:, None] * f_hat
         else:
             bound = self.funnels.rho(t)[0] * self.funnels.spec.M
             u = a0 - network_feedback(K1, K2, g.pinning, g.adjacency, h)
-        u = np.where(self.active[:, None], u, 0.0)
+        if not self.active.all():
+            u = np.where(self.active[:, None], u, 0.0)
         u, sat = limit_norm(u, self.u_max)
         if self.variant == "proposed":
             self.funnels.freeze(self.dt, sat)

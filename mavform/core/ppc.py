@@ -102,6 +102,8 @@ class Funnels:
         self.rho0 = np.tile(spec.rho0, (n, 1))
         self.t0 = np.zeros((n, 6))
         self.r_cap = np.asarray(r_cap, dtype=float) * np.ones(6)
+        self.r_cap_m = self.r_cap * spec.M
+        self._normaliser = spec.normaliser
         self.floor = float(floor)
         self.r_restart = r_restart
         self.violations: list[tuple[float, int, int, float]] = []   # (t, follower, component, |r|)
@@ -133,29 +135,34 @@ class Funnels:
             self.start(h)
         rho, rho_dot = self.rho(t)
         r = h / rho
-        outside = np.abs(r) >= M
+        abs_r = np.abs(r)
+        outside = abs_r >= M
         if active is not None:
             outside &= np.asarray(active, dtype=bool)[:, None]
-        if np.any(outside):
+        if outside.any():
             for i, c in zip(*np.nonzero(outside)):
-                self.violations.append((t, int(i), int(c), float(abs(r[i, c]) / M[c])))
+                self.violations.append((t, int(i), int(c), float(abs_r[i, c]) / M[c]))
             # re-initialise the component's funnel around the present error (the guarantee was lost)
             self.rho0 = np.where(outside, np.abs(h) / (M * self.r_restart), self.rho0)
             self.t0 = np.where(outside, t, self.t0)
             rho, rho_dot = self.rho(t)
             r = h / rho
-        lim = self.r_cap * M
-        capped = np.abs(r) > lim
-        rising = capped & ~self._capped
-        if np.any(rising):
+            abs_r = np.abs(r)
+        lim = self.r_cap_m
+        capped = abs_r > lim
+        if capped.any():
+            rising = capped & ~self._capped
             self.guard_events.extend((t, int(i), int(c)) for i, c in zip(*np.nonzero(rising)))
+            rg = np.clip(r, -lim, lim)
+        else:
+            rg = r
         self._capped = capped
-        rg = np.clip(r, -lim, lim)
         epsilon = np.arctanh(rg / M)                      # ½ ln((M + r)/(M − r)), (11)
         S = M / ((M * M - rg * rg) * rho)                 # (12)
-        y = spec.normaliser * S * epsilon
+        y = self._normaliser * S * epsilon
         if self.floor > 0:
-            y = np.sign(h) * np.maximum(np.abs(y), self.floor * np.abs(h))
+            lin = self.floor * h
+            y = np.where(np.abs(y) < np.abs(lin), lin, y)
         return PPCOutput(r, epsilon, S, -rho_dot / rho, y, capped, M * rho)
 
     def freeze(self, dt: float, mask: np.ndarray) -> None:
