@@ -147,6 +147,7 @@ class Fleet:
         self._stop = None
         self._tg = None
         self._clock_task = None
+        self._stop_at = math.inf
 
     # -- lifetime ----------------------------------------------------------------------------------------
     async def __aenter__(self) -> "Fleet":
@@ -214,17 +215,16 @@ class Fleet:
         await fut
 
     async def run_until(self, t_s: float | None = None) -> None:
-        """Run until simulation time ``t_s`` (None: until :meth:`stop` or cancellation)."""
-        stop = asyncio.ensure_future(self._stop.wait())
-        try:
-            if t_s is None or not math.isfinite(t_s):
-                await stop
-            else:
-                timer = asyncio.ensure_future(self.wait_time(t_s))
-                done, _ = await asyncio.wait({stop, timer}, return_when=asyncio.FIRST_COMPLETED)
-                timer.cancel()
-        finally:
-            stop.cancel()
+        """Run until simulation time ``t_s`` (its sample is the last one sent), then stop the clock.
+
+        ``None`` runs until :meth:`stop` or cancellation. The clock cannot be restarted; to keep the fleet
+        running while waiting for a time, use :meth:`wait_time`.
+        """
+        if t_s is not None and math.isfinite(t_s):
+            self._stop_at = float(t_s)
+            if self.model.t_s >= self._stop_at - 1e-9:
+                self.stop()
+        await self._stop.wait()
 
     def _wake_waiters(self) -> None:
         now = self.model.t_s + 1e-9
@@ -279,6 +279,9 @@ class Fleet:
         while True:
             self._send(model.begin_sample())
             self._wake_waiters()
+            if model.t_s >= self._stop_at - 1e-9:
+                self._stop.set()
+                return
             waited = False
             if opts.lockstep:
                 waiting = model.lockstep_waiting(opts.lockstep_wait_all)

@@ -1,0 +1,254 @@
+"""Shared fixtures: free UDP ports on 127.0.0.1, a raw pymavlink client, and a running in-process SITL fleet.
+
+* :func:`free_udp_port` / :func:`free_udp_ports` — ports that are free on 127.0.0.1 right now (never the
+  14540-14560 / 18570+ defaults: the kernel picks ephemeral ports).
+* :class:`MavClient` — an asyncio UDP client that parses with **raw pymavlink** (not our codec), records every
+  message with its source sysid and the sample time of its datagram, can answer messages (``responder``) and
+  waits for conditions. Open it with ``await MavClient.open(n_ports)``.
+* ``scenario`` — the built-in paper scenario.
+* ``fleet_env`` — a factory: ``async with fleet_env(**fleet_options) as env:`` starts a GCS client, a supervisor
+  client (single supervisor port, demultiplexed by sysid) and a :class:`sitl.fleet.Fleet` aimed at them;
+  ``env.fleet``, ``env.gcs``, ``env.sup``. Everything is closed on exit.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import socket
+from dataclasses import dataclass, field
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavform.scenario import load_scenario
+
+LOCALHOST = "127.0.0.1"
+
+
+def free_udp_port() -> int:
+    """A UDP port free on 127.0.0.1 (bound to 0 and released; tiny race, fine for tests)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((LOCALHOST, 0))
+        return s.getsockname()[1]
+
+
+def free_udp_ports(n: int, *, consecutive: bool = False) -> list[int]:
+    """``n`` free UDP ports; ``consecutive`` gives a block base..base+n-1 (for the per-vehicle port plan)."""
+    if not consecutive:
+        socks = []
+        try:
+            for _ in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind((LOCALHOST, 0))
+            return [s.getsockname()[1] for s in socks]
+        finally:
+            for s in socks:
+                s.close()
+    for _ in range(200):
+        base = free_udp_port()
+        if base + n > 65000 or 14500 <= base <= 18700:
+            continue
+        socks = []
+        try:
+            for p in range(base, base + n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind((LOCALHOST, p))
+            return list(range(base, base + n))
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError(f"no block of {n} consecutive free UDP ports")
+
+
+@dataclass
+class Received:
+    """One message as a client saw it: source sysid, the message, the sample time of its datagram (ms, the
+    first ``time_boot_ms`` in the datagram, else the last one seen from that sysid), the local socket index and
+    the sender's address."""
+
+    sysid: int
+    msg: object
+    t_ms: int
+    sock: int
+    addr: tuple
+
+    @property
+    def type(self) -> str:
+        return self.msg.get_type()
+
+
+class _ClientProtocol(asyncio.DatagramProtocol):
+    def __init__(self, client: "MavClient", sock: int):
+        self.client, self.sock = client, sock
+
+    def datagram_received(self, data, addr):
+        self.client._on_datagram(self.sock, data, addr)
+
+
+@dataclass
+class MavClient:
+    """A raw pymavlink UDP client (GCS or supervisor stand-in) on one or more local ports.
+
+    ``responder(received) -> list[message] | None`` is called for every message; what it returns is sent back to
+    the address the message came from (an *instant responder* answers LOCAL_POSITION_NED with a setpoint).
+    """
+
+    system_id: int = 250
+    component_id: int = 190
+    transports: list = field(default_factory=list)
+    ports: list = field(default_factory=list)
+    messages: list = field(default_factory=list)
+    responder: object = None
+    bad: int = 0
+    _last_t: dict = field(default_factory=dict)
+    _event: asyncio.Event | None = None
+
+    @classmethod
+    async def open(cls, n_ports: int = 1, ports: list[int] | None = None, **kw) -> "MavClient":
+        client = cls(**kw)
+        client._mav = mavlink.MAVLink(None, srcSystem=client.system_id, srcComponent=client.component_id)
+        client._mav.robust_parsing = True
+        client._parser = mavlink.MAVLink(None)
+        client._parser.robust_parsing = True
+        client._event = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for i, port in enumerate(ports if ports is not None else [0] * n_ports):
+            transport, _ = await loop.create_datagram_endpoint(lambda i=i: _ClientProtocol(client, i),
+                                                               local_addr=(LOCALHOST, port))
+            client.transports.append(transport)
+            client.ports.append(transport.get_extra_info("sockname")[1])
+        return client
+
+    def close(self) -> None:
+        for t in self.transports:
+            t.close()
+
+    def _on_datagram(self, sock, data, addr):
+        try:
+            msgs = self._parser.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - count, a test asserts on it
+            self.bad += 1
+            return
+        t_first = next((m.time_boot_ms for m in msgs if hasattr(m, "time_boot_ms")), None)
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self.bad += 1
+                continue
+            sysid = m.get_srcSystem()
+            if t_first is not None:
+                self._last_t[sysid] = t_first
+            rec = Received(sysid, m, self._last_t.get(sysid, -1), sock, addr)
+            self.messages.append(rec)
+            if self.responder is not None:
+                for reply in self.responder(rec) or ():
+                    self.send(reply, addr, sock)
+        self._event.set()
+
+    def send(self, msg, addr, sock: int = 0) -> None:
+        data = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) & 0xFF
+        self.transports[sock].sendto(data, addr)
+
+    def of(self, type_: str, sysid: int | None = None) -> list[Received]:
+        return [r for r in self.messages if r.type == type_ and (sysid is None or r.sysid == sysid)]
+
+    def sysids(self) -> set[int]:
+        return {r.sysid for r in self.messages}
+
+    def address_of(self, sysid: int, sock: int = 0) -> tuple:
+        """The address vehicle ``sysid`` sends from (to this client), for replies."""
+        for r in reversed(self.messages):
+            if r.sysid == sysid and r.sock == sock:
+                return r.addr
+        raise LookupError(f"no message from sysid {sysid} yet")
+
+    async def wait_for(self, predicate, timeout: float = 5.0, start: int = 0):
+        """Wait until ``predicate(received)`` is true for a message at index >= ``start``; returns it."""
+        async with asyncio.timeout(timeout):
+            i = start
+            while True:
+                while i < len(self.messages):
+                    if predicate(self.messages[i]):
+                        return self.messages[i]
+                    i += 1
+                self._event.clear()
+                await self._event.wait()
+
+    async def command(self, addr, target: int, command: int, *params, timeout: float = 5.0):
+        """COMMAND_LONG to ``target`` at ``addr``; returns its COMMAND_ACK."""
+        p = list(params) + [0.0] * (7 - len(params))
+        start = len(self.messages)
+        self.send(mavlink.MAVLink_command_long_message(target, 1, command, 0, *p), addr)
+        rec = await self.wait_for(lambda r: r.type == "COMMAND_ACK" and r.sysid == target
+                                  and r.msg.command == command, timeout, start)
+        return rec.msg
+
+
+def accel_responder(accel_ned=(0.0, 0.0, 0.0), sysids=None):
+    """An instant responder: answers each LOCAL_POSITION_NED with an acceleration setpoint for its sample."""
+    from mavform.link.codec import accel_setpoint
+
+    def respond(rec: Received):
+        if rec.type == "LOCAL_POSITION_NED" and rec.sysid > 1 and (sysids is None or rec.sysid in sysids):
+            a = accel_ned(rec) if callable(accel_ned) else accel_ned
+            if a is not None:
+                return [accel_setpoint(rec.sysid, rec.msg.time_boot_ms, a)]
+        return None
+    return respond
+
+
+@pytest.fixture(name="accel_responder")
+def accel_responder_fixture():
+    """:func:`accel_responder` (the instant-responder factory) as a fixture."""
+    return accel_responder
+
+
+@pytest.fixture
+def scenario():
+    return load_scenario()
+
+
+@dataclass
+class FleetEnv:
+    fleet: object
+    gcs: MavClient
+    sup: MavClient
+
+    def sup_addr(self, sysid: int) -> tuple:
+        """The supervisor-link address of vehicle ``sysid`` (where to send its setpoints and commands)."""
+        return (LOCALHOST, self.fleet.sup_ports[sysid - 1])
+
+    def gcs_addr(self, sysid: int) -> tuple:
+        return (LOCALHOST, self.fleet.gcs_ports[sysid - 1])
+
+
+@pytest.fixture
+def fleet_env(scenario):
+    """Factory of a running fleet with a GCS client and a supervisor client (see the module docstring)."""
+    from sitl.fleet import Fleet, FleetOptions
+
+    @contextlib.asynccontextmanager
+    async def start(scn=None, responder=None, **options):
+        gcs = await MavClient.open(1)
+        sup = await MavClient.open(1, system_id=251, component_id=191, responder=responder)
+        try:
+            opts = FleetOptions(gcs_addr=(LOCALHOST, gcs.ports[0]), gcs_base_port=0, sup_base_port=0,
+                                sup_target_host=LOCALHOST, sup_target_base_port=sup.ports[0],
+                                sup_single_port=True, **options)
+            async with Fleet(scn if scn is not None else scenario, opts) as fleet:
+                yield FleetEnv(fleet, gcs, sup)
+        finally:
+            gcs.close()
+            sup.close()
+    return start
+
+
+def isclose32(a: float, b: float) -> bool:
+    """Equal up to the float32 rounding of the wire."""
+    return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-6)
