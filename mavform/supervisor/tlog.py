@@ -1,0 +1,247 @@
+"""Telemetry logs (``.tlog``): the standard format of MAVProxy / QGroundControl / pymavlink's ``mavlogdump.py``.
+
+Each record is an 8-byte big-endian timestamp (µs since the Unix epoch, wall clock) followed by ONE raw MAVLink
+packet. The supervisor writes everything it receives (split into packets) and everything it sends, and flushes
+as it goes, so a run killed by Ctrl-C still leaves a readable log.
+
+:func:`read_runlog` rebuilds a :class:`~mavform.runlog.RunLog` from a supervisor tlog, for the metrics
+(DESIGN §7) and the figures, from what is on the wire only:
+
+* the formation clock: NAMED_VALUE_INT ``mf_t0`` (value = the telemetry ``time_boot_ms`` T_r that is t = 0;
+  ``mf_armed`` = 1 if this supervisor armed the fleet itself, so the vehicles' flight time τ equals t);
+* one tick per DEBUG_FLOAT_ARRAY ``mf_state`` (time_usec = t in µs; per follower [f̂ ENU x, y, z, ‖z‖, trigger
+  fired, detected], :data:`STATE_FIELDS` floats each, chunked by ``array_id``);
+* Ξ from the LOCAL_POSITION_NED received (a sample missing at a tick is the latest one propagated with the
+  acceleration in force, :func:`propagate_samples`, exactly as the supervisor did), the leader's acceleration from
+  its POSITION_TARGET_LOCAL_NED, u from the SET_POSITION_TARGET_LOCAL_NED sent;
+* the true fault f and wind d (only known to the simulator) replayed from the scenario, step by step from τ = 0
+  as ``mavform.reproduce`` does (``f = faults.total(u_all, t)``, ``d = wind.value(t)``, ``wind.advance(dt)``),
+  with the commands that were sent. Faults injected live by PARAM_SET (``SIM_FLT_*``) are NOT in that
+  reconstruction, nor is anything when the supervisor took over a fleet already flying (``mf_armed`` = 0):
+  ``f_true``/``d_true`` are then None.
+* guard counters from the last NAMED_VALUE_INT ``mf_guard`` / ``mf_reinit``.
+
+Only the first formation segment (from the first ``mf_t0`` to the next) is read.
+"""
+
+from __future__ import annotations
+
+import struct
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mavform.frames import ned_to_enu
+from mavform.link.codec import mavlink
+from mavform.runlog import RunLog
+
+STATE_NAME = "mf_state"
+STATE_FIELDS = 6                       # f̂ (3), residual, trigger, detected
+CHUNK_FLOATS = 58                      # DEBUG_FLOAT_ARRAY.data holds 58 floats
+FOLLOWERS_PER_CHUNK = CHUNK_FLOATS // STATE_FIELDS   # 9
+_TS = struct.Struct(">Q")
+
+
+class TlogWriter:
+    """Append-only tlog writer; ``write`` stamps a packet with the wall clock (µs) unless told otherwise."""
+
+    def __init__(self, path, *, clock_us=None):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "wb")
+        self._clock_us = clock_us or (lambda: time.time_ns() // 1000)
+        self.records = 0
+
+    def write(self, packet: bytes, t_us: int | None = None) -> None:
+        if self._f is None:
+            return
+        self._f.write(_TS.pack(self._clock_us() if t_us is None else t_us))
+        self._f.write(packet)
+        self.records += 1
+
+    def write_many(self, packets, t_us: int | None = None) -> None:
+        if self._f is None:
+            return
+        stamp = _TS.pack(self._clock_us() if t_us is None else t_us)
+        f = self._f
+        for p in packets:
+            f.write(stamp)
+            f.write(p)
+            self.records += 1
+
+    def flush(self) -> None:
+        if self._f is not None:
+            self._f.flush()
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.flush()
+            self._f.close()
+            self._f = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def iter_tlog(path):
+    """Yield (timestamp_us, message) for every packet of a tlog; undecodable records are skipped."""
+    data = Path(path).read_bytes()
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    i, n = 0, len(data)
+    while i + 8 < n:
+        (ts,) = _TS.unpack_from(data, i)
+        j = i + 8
+        magic = data[j]
+        if magic == mavlink.PROTOCOL_MARKER_V2 and j + 10 <= n:
+            length = 12 + data[j + 1] + (13 if data[j + 2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+        elif magic == mavlink.PROTOCOL_MARKER_V1 and j + 6 <= n:
+            length = 8 + data[j + 1]
+        else:
+            return          # not a tlog record boundary: stop rather than guess
+        packet = data[j:j + length]
+        i = j + length
+        try:
+            msg = mav.decode(bytearray(packet))
+        except Exception:  # noqa: BLE001 - a corrupt record is skipped
+            continue
+        yield ts, msg
+
+
+def propagate_samples(xi_enu: np.ndarray, age_s: np.ndarray, accel_enu: np.ndarray) -> np.ndarray:
+    """Samples Ξ (n, 6) aged ``age_s`` (n,) carried forward with the acceleration in force (n, 3).
+
+    A missing telemetry sample "uses the latest": its position is moved on by v τ + ½ a τ² so that the
+    formation error does not jump by v T (≈ 0.4 m at 20 m/s) each time a datagram is lost.
+    """
+    tau = age_s[:, None]
+    out = xi_enu.copy()
+    out[:, :3] += xi_enu[:, 3:] * tau + 0.5 * accel_enu * tau * tau
+    out[:, 3:] += accel_enu * tau
+    return out
+
+
+def _name(msg) -> str:
+    name = msg.name
+    if isinstance(name, bytes):
+        name = name.decode("ascii", "replace")
+    return name.rstrip("\x00")
+
+
+def read_runlog(path, scn, *, supervisor_sysid: int = 245) -> RunLog:
+    """Rebuild the run of the first formation segment of a supervisor tlog (see the module docstring)."""
+    from sitl.world import fleet_faults, fleet_wind   # simulator truth, only for the estimate figures
+
+    n = scn.n_followers
+    t0_ms = None
+    armed = False
+    ticks: dict[int, np.ndarray] = {}          # t_us -> (n, 6)
+    samples: list[dict[int, np.ndarray]] = [dict() for _ in range(n + 1)]   # per vehicle: tb -> NED (6,)
+    leader_acc: dict[int, np.ndarray] = {}
+    setpoints: list[dict[int, np.ndarray]] = [dict() for _ in range(n)]
+    guard = reinit = 0
+    for _, msg in iter_tlog(path):
+        mtype = msg.get_type()
+        src = msg.get_srcSystem()
+        if src == supervisor_sysid:
+            if mtype == "NAMED_VALUE_INT":
+                name = _name(msg)
+                if name == "mf_t0":
+                    if t0_ms is not None:
+                        break
+                    t0_ms = int(msg.value)
+                elif name == "mf_armed":
+                    armed = bool(msg.value)
+                elif name == "mf_guard":
+                    guard = int(msg.value)
+                elif name == "mf_reinit":
+                    reinit = int(msg.value)
+            elif mtype == "DEBUG_FLOAT_ARRAY" and t0_ms is not None and _name(msg) == STATE_NAME:
+                row = ticks.setdefault(int(msg.time_usec), np.zeros((n, STATE_FIELDS)))
+                lo = msg.array_id * FOLLOWERS_PER_CHUNK
+                k = min(FOLLOWERS_PER_CHUNK, n - lo)
+                if k > 0:
+                    row[lo:lo + k] = np.asarray(msg.data[:k * STATE_FIELDS]).reshape(k, STATE_FIELDS)
+            elif mtype == "SET_POSITION_TARGET_LOCAL_NED" and 2 <= msg.target_system <= n + 1:
+                setpoints[msg.target_system - 2].setdefault(int(msg.time_boot_ms),
+                                                            np.array([msg.afx, msg.afy, msg.afz]))
+        elif 1 <= src <= n + 1:
+            if mtype == "LOCAL_POSITION_NED":
+                samples[src - 1].setdefault(int(msg.time_boot_ms),
+                                            np.array([msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz]))
+            elif mtype == "POSITION_TARGET_LOCAL_NED" and src == 1:
+                leader_acc.setdefault(int(msg.time_boot_ms), np.array([msg.afx, msg.afy, msg.afz]))
+    if t0_ms is None or not ticks:
+        raise ValueError(f"{path}: no formation ticks (no mf_t0 / mf_state records from sysid {supervisor_sysid})")
+
+    t_us = np.array(sorted(ticks))
+    K = len(t_us)
+    t = t_us / 1e6
+    tb = t0_ms + np.round(t_us / 1000).astype(np.int64)
+    state = np.stack([ticks[k] for k in t_us])               # (K, n, 6)
+
+    def series(table: dict[int, np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
+        """Value in force at each tick (latest key <= tb) and its age in s; NaN before the first."""
+        keys = np.array(sorted(table), dtype=np.int64)
+        out = np.full((K, width), np.nan)
+        age = np.zeros(K)
+        if keys.size:
+            vals = np.stack([table[k] for k in keys])
+            idx = np.searchsorted(keys, tb, side="right") - 1
+            ok = idx >= 0
+            out[ok] = vals[idx[ok]]
+            age[ok] = (tb[ok] - keys[idx[ok]]) / 1000.0
+        return out, age
+
+    acc0, _ = series(leader_acc, 3)
+    acc0 = np.nan_to_num(ned_to_enu(acc0))
+    u = np.zeros((K, n, 3))
+    for i in range(n):
+        sp, _ = series(setpoints[i], 3)
+        u[:, i] = np.nan_to_num(ned_to_enu(sp))
+    xi_all = np.zeros((K, n + 1, 6))
+    for v in range(n + 1):
+        s, age = series(samples[v], 6)
+        s = np.concatenate([ned_to_enu(s[:, :3]), ned_to_enu(s[:, 3:])], axis=1)
+        # the acceleration in force since the sample: the leader's published target, a follower's last command
+        acc = acc0 if v == 0 else np.vstack([np.zeros((1, 3)), u[:-1, v - 1]])
+        xi_all[:, v] = propagate_samples(np.nan_to_num(s), age, acc)
+    leader, xi = xi_all[:, 0], xi_all[:, 1:]
+    offsets = np.hstack([scn.offsets_m, np.zeros((n, 3))])
+    h = xi - leader[:, None, :] - offsets
+    f_hat = state[:, :, 0:3]
+    residual = state[:, :, 3]
+    triggers = state[:, :, 4] > 0.5
+    detected = state[:, :, 5] > 0.5
+    detect_time = np.full(n, np.nan)
+    for i in range(n):
+        hit = np.flatnonzero(detected[:, i])
+        if hit.size:
+            detect_time[i] = t[hit[0]]
+
+    f_true = d_true = None
+    if armed:
+        faults, wind = fleet_faults(scn), fleet_wind(scn)
+        f_true, d_true = np.zeros((K, n, 3)), np.zeros((K, n, 3))
+        dt = scn.dt_s
+        steps = np.round(t / dt).astype(int)
+        k_sim = 0
+        for k in range(K):
+            while k_sim < steps[k]:       # ticks the supervisor never saw: keep the wind in step
+                wind.advance(dt)
+                k_sim += 1
+            tk = steps[k] * dt
+            u_all = np.vstack([acc0[k], u[k]])
+            f_true[k] = faults.total(u_all, tk)[1:]
+            d_true[k] = wind.value(tk)[1:]
+            wind.advance(dt)
+            k_sim += 1
+    from mavform.core.detection import threshold
+    gamma = threshold(scn.gamma_gain, scn.disturbance.d_bar_mps2)
+    return RunLog(t, leader, xi, u, h, f_hat, residual, triggers, f_true, d_true, detect_time, gamma,
+                  guard, reinit, 0, meta={"variant": "proposed", "source": str(path), "t0_ms": t0_ms,
+                                          "armed_by_supervisor": armed})
