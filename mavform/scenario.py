@@ -347,12 +347,23 @@ def parse_scenario(doc: dict, source: str = "<dict>") -> Scenario:
     if not 0 <= control.gain_floor <= 1:
         raise ScenarioError(f"control.gain_floor: expected 0 <= floor <= 1, got {control.gain_floor}")
 
-    return Scenario(name=str(name), seed=seed, duration_s=duration, dt_s=dt, pinning=pinning,
+    scn = Scenario(name=str(name), seed=seed, duration_s=duration, dt_s=dt, pinning=pinning,
                     adjacency=adjacency, leader=leader, offsets_m=offsets, safe_distance_m=ds,
                     position_error_m=pe, velocity_error_mps=ve, funnel=funnel, gamma_gain=gamma_gain,
                     eta=eta, pi_gain=pi_gain, min_interval_s=l0, W=W, M=Mp, observer_perturbation=obs_amp,
                     perturbation_omega_radps=pert_w, disturbance=dist, command_limit_mps2=u_max,
                     faults=faults, control=control, source=source)
+    preflight(scn)
+    return scn
+
+
+def preflight(scn: Scenario) -> None:
+    """Checks before flight: Assumption 1 on the graph and the separation condition (10) (ERRATA 14)."""
+    from mavform.core.graph import Topology
+    from mavform.core.ppc import FunnelSpec, check_separation
+
+    Topology(scn.adjacency, scn.pinning).check()
+    check_separation(scn.offsets_m, FunnelSpec.from_scenario(scn.funnel), scn.safe_distance_m)
 
 
 def _check_choice(value: str, choices: tuple[str, ...], where: str) -> None:

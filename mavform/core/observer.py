@@ -137,8 +137,7 @@ class EventTriggeredObserver:
             else:
                 slack = q_obs - q_star
                 fire = allowed & (self.eta_d + self.dyn_theta * slack < 0)
-                self.eta_d = np.where(fire, 0.0, np.maximum(
-                    self.eta_d + self.dt * (slack - self.dyn_lambda * self.eta_d), 0.0))
+                self.eta_d = np.maximum(self.eta_d + self.dt * (slack - self.dyn_lambda * self.eta_d), 0.0)
         if fire.any():
             gap = t - self.last_event
             self.min_gap = np.where(fire & np.isfinite(gap), np.minimum(self.min_gap, gap), self.min_gap)

@@ -1,0 +1,79 @@
+"""Laws (26)/(50), the command limit, the leader's acceleration, one FormationCore tick by hand."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mavform.core.control import LeaderAccel, limit_norm, network_feedback
+from mavform.core.formation import FormationCore
+from mavform.core.gains import hand_gains
+from mavform.scenario import load_scenario
+
+
+def test_network_feedback_by_hand():
+    K = np.hstack([2 * np.eye(3), np.eye(3)])
+    adjacency = np.array([[0, 1.0], [0, 0]])
+    pinning = np.array([0.0, 1.0])
+    y = np.array([[1.0, 0, 0, 0, 0, 0], [0, 0, 0, 1.0, 0, 0]])
+    out = network_feedback(K, K, pinning, adjacency, y)
+    # follower 1: K (y1 − y2) = [2, 0, 0] − [1, 0, 0]; follower 2: c_20 K y2 = [1, 0, 0]
+    np.testing.assert_allclose(out, [[1.0, 0, 0], [1.0, 0, 0]])
+
+
+def test_limit_norm_keeps_direction():
+    u, sat = limit_norm(np.array([[30.0, 40.0, 0.0], [1.0, 0, 0]]), 30.0)
+    np.testing.assert_allclose(u[0], [18.0, 24.0, 0.0])
+    np.testing.assert_allclose(u[1], [1.0, 0, 0])
+    assert sat.tolist() == [True, False]
+
+
+def test_leader_accel_published_and_derivative():
+    la = LeaderAccel("published")
+    assert la.update(0.0, np.zeros(3), np.array([1.0, 2, 3])).tolist() == [1.0, 2, 3]
+    ld = LeaderAccel("derivative", tau_s=0.1)
+    a = np.array([0.0, 4.0, 0.0])
+    for k in range(200):
+        est = ld.update(k * 0.02, a * k * 0.02)
+    np.testing.assert_allclose(est, a, atol=1e-6)
+    assert LeaderAccel("none").update(0.0, np.ones(3), np.ones(3)).tolist() == [0, 0, 0]
+
+
+def test_derivative_estimate_lags_a_turning_leader_by_about_tau():
+    """The filtered derivative on the spiral (|a0| = 4 m/s², ω = 0.2 rad/s): error ≈ |a0| ω (τ + T/2)."""
+    ld = LeaderAccel("derivative", tau_s=0.1)
+    w, R = 0.2, 100.0
+    errs = []
+    for k in range(2000):
+        t = k * 0.02
+        v = R * w * np.array([-np.sin(w * t), np.cos(w * t), 0.0])
+        a = -R * w * w * np.array([np.cos(w * t), np.sin(w * t), 0.0])
+        errs.append(np.linalg.norm(ld.update(t, v) - a))
+    assert np.max(errs[200:]) == pytest.approx(4.0 * w * (0.1 + 0.01), rel=0.1)
+
+
+def test_tick_at_zero_error_commands_the_leader_acceleration():
+    scn = load_scenario()
+    core = FormationCore(scn, hand_gains())
+    xi0 = np.array([100.0, 0, 100, 0, 20, 1.5])
+    xi = xi0 + np.hstack([scn.offsets_m, np.zeros((4, 3))])
+    a0 = np.array([-4.0, 0, 0])
+    res = core.tick(0.0, xi, xi0, leader_accel=a0)              # sin(0) = 0: no gain perturbation
+    np.testing.assert_allclose(res.u, np.tile(a0, (4, 1)), atol=1e-12)
+    np.testing.assert_allclose(res.h, 0.0)
+
+
+def test_baseline_paper_gains_are_the_same_matrices_in_paper_coordinates():
+    scn = load_scenario()
+    g = hand_gains()
+    core = FormationCore(scn, g, "baseline_hinf")
+    np.testing.assert_allclose(core.K1, g.K1 * np.repeat([0.25, 4.0], 3))
+    with pytest.raises(ValueError, match="variant"):
+        FormationCore(scn, g, "nope")
+
+
+def test_lost_follower_is_dropped_and_unreachable_reported():
+    scn = load_scenario()
+    core = FormationCore(scn, hand_gains())
+    assert core.set_active(np.array([True, False, True, True])) == []
+    assert core.set_active(np.array([False, False, True, False])) == [2]
