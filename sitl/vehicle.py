@@ -885,6 +885,9 @@ class FleetModel:
             self.saturated_steps += saturated & released
             self.wind.advance(self.dt, mask=released)
             self.released_steps += released
+            tau = self.flight_times()
+            for i, v in enumerate(self.vehicles):
+                v.flight_time_s = float(tau[i])
         self.step_index += 1
         self._sampled = False
 

@@ -1,0 +1,215 @@
+"""sitl.vehicle: peer-pair tests, a pure codec peer wired to the fleet model with no socket."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mavform.link.codec import MavCodec, RefusalReason, accel_setpoint, mavlink as M
+from sitl import physics
+from sitl.autopilot import CUSTOM_MODE, Mode
+from sitl.trajectory import Reference, tracking_accel
+from sitl.vehicle import FleetModel, Link
+from sitl.world import fleet_faults, fleet_state, fleet_wind
+
+
+class Peer:
+    """A ground station / supervisor made of a codec only; moves bytes to and from the model."""
+
+    def __init__(self, model: FleetModel):
+        self.model = model
+        self.codec = MavCodec(250, 190)
+        self.inbox: list = []
+
+    def send(self, sysid: int, msg, link: Link = Link.SUPERVISOR):
+        out = self.model.receive(sysid - 1, link, self.codec.encode(msg), ("peer", 1))
+        # replies go to the requester; event STATUSTEXTs (addr None) to every link's configured target
+        assert all(o.addr in (("peer", 1), None) for _, o in out)
+        msgs = [m for _, o in out for m in self.codec.decode(o.data)]
+        self.inbox.extend(msgs)
+        return msgs
+
+    def command(self, sysid, command, *params, link=Link.SUPERVISOR):
+        p = list(params) + [0.0] * (7 - len(params))
+        replies = self.send(sysid, M.MAVLink_command_long_message(sysid, 1, command, 0, *p), link)
+        return next(m for m in replies if m.get_type() == "COMMAND_ACK")
+
+    def step(self, n=1, respond=None):
+        """n samples + steps; ``respond(sysid, t_ms)`` may return a setpoint accel (NED) to send."""
+        telemetry = []
+        for _ in range(n):
+            for i, o in self.model.begin_sample():
+                telemetry.extend(self.codec.decode(o.data))
+            if respond is not None:
+                for v in self.model.vehicles:
+                    a = respond(v.sysid, self.model.time_boot_ms)
+                    if a is not None:
+                        self.send(v.sysid, accel_setpoint(v.sysid, self.model.time_boot_ms, a))
+            self.model.advance()
+        return telemetry
+
+
+@pytest.fixture
+def model(scenario):
+    return FleetModel(scenario)
+
+
+def test_start_disarmed_frozen_but_streaming(model, scenario):
+    peer = Peer(model)
+    initial = fleet_state(scenario)
+    tele = peer.step(10)
+    np.testing.assert_array_equal(model.state.position, initial.position)
+    stamps = sorted({m.time_boot_ms for m in tele if m.get_type() == "LOCAL_POSITION_NED"})
+    assert stamps == list(range(0, 200, 20))
+    hb = [m for m in tele if m.get_type() == "HEARTBEAT"]
+    assert {m.get_srcSystem() for m in hb} == {1, 2, 3, 4, 5}
+    assert all(m.system_status == M.MAV_STATE_STANDBY for m in hb)
+
+
+def test_leader_armed_late_reproduces_the_offline_loop_bit_for_bit(model, scenario):
+    peer = Peer(model)
+    peer.step(7)                                              # 7 frozen steps on the rail
+    assert peer.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+    tele = peer.step(50)
+    # the offline loop for the leader alone, from tau = 0
+    ref = Reference.from_leader(scenario.leader)
+    st = fleet_state(scenario)
+    state = physics.State(st.position[:1].copy(), st.speed[:1].copy(), st.phi[:1].copy(), st.mu[:1].copy())
+    echoes = []
+    for k in range(50):
+        u = tracking_accel(ref, k * scenario.dt_s, state.position[0], state.velocity[0])
+        echoes.append(u)
+        state, _ = physics.step(state, u[None, :], scenario.dt_s)
+    np.testing.assert_array_equal(model.state.position[0], state.position[0])
+    np.testing.assert_array_equal(model.state.speed[0], state.speed[0])
+    # the echoed target of the leader is the command applied over the step starting at that sample
+    pt = {m.time_boot_ms: m for m in tele if m.get_type() == "POSITION_TARGET_LOCAL_NED" and m.get_srcSystem() == 1}
+    assert sorted(pt) == [20 * k for k in range(7, 57)]
+    u_ned = np.array([[pt[t].afx, pt[t].afy, pt[t].afz] for t in sorted(pt)])
+    np.testing.assert_allclose(u_ned, np.array(echoes)[:, [1, 0, 2]] * [1, 1, -1], rtol=1e-6, atol=1e-6)
+
+
+def test_offboard_entry_after_one_second_of_stream_and_loss_at_com_of_loss_t(model):
+    peer = Peer(model)
+    stream = {"on": True}
+    respond = lambda s, t: (0.0, 0.0, 0.0) if s == 2 and stream["on"] else None
+    peer.step(5, respond)
+    ack = peer.command(2, M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
+    peer.step(45, respond)                                    # stream started at t=0: now t = 1.0 s
+    assert peer.command(2, M.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == M.MAV_RESULT_ACCEPTED
+    assert peer.command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+    peer.step(10, respond)
+    stream["on"] = False
+    t_last = model.vehicles[1].setpoint_time_boot_ms
+    tele = peer.step(80)
+    failsafe = []
+    for m in tele:
+        if m.get_srcSystem() == 2 and m.get_type() == "LOCAL_POSITION_NED":
+            t = m.time_boot_ms
+        if m.get_srcSystem() == 2 and m.get_type() == "HEARTBEAT" and m.custom_mode == CUSTOM_MODE[Mode.LOITER]:
+            failsafe.append(m)
+    v = model.vehicles[1]
+    assert v.mode is Mode.LOITER and v.autopilot.failsafe
+    change = next(e for e in v.events if getattr(e, "mode", None) is Mode.LOITER)
+    assert change.t_s * 1000 - t_last == pytest.approx(1020)
+    assert failsafe and failsafe[0].system_status == M.MAV_STATE_CRITICAL
+
+
+def test_setpoint_clamped_and_refusals_counted(model):
+    peer = Peer(model)
+    v = model.vehicles[1]
+    peer.send(2, accel_setpoint(2, 0, (100.0, 0.0, 0.0)))
+    assert v.counters.setpoints_clamped == 1
+    assert np.linalg.norm(v.setpoint_enu) == pytest.approx(v.params["SIM_ACC_MAX"])
+    before = v.setpoint_enu.copy()
+    bad = accel_setpoint(2, 0, (1.0, 0.0, 0.0)); bad.type_mask = 3576
+    replies = peer.send(2, bad)
+    assert v.counters.refused[RefusalReason.TYPE_MASK] == 1
+    assert any(m.get_type() == "STATUSTEXT" for m in replies)
+    np.testing.assert_array_equal(v.setpoint_enu, before)
+    peer.send(3, accel_setpoint(2, 0, (1.0, 0.0, 0.0)))       # addressed to another vehicle
+    assert model.vehicles[2].counters.setpoints_wrong_target == 1
+
+
+def test_param_protocol_consistent(model):
+    peer = Peer(model)
+    replies = peer.send(2, M.MAVLink_param_request_list_message(2, 1), Link.GCS)
+    count = replies[0].param_count
+    assert len(replies) == count == model.vehicles[1].param_count()
+    assert [m.param_index for m in replies] == list(range(count))
+    (pv,) = peer.send(2, M.MAVLink_param_set_message(2, 1, b"SIM_FLT_SHAPE", 4.0, M.MAV_PARAM_TYPE_INT32))[-1:]
+    assert pv.param_value == 0.0                               # refused: value in force
+    (pv,) = peer.send(2, M.MAVLink_param_set_message(2, 1, b"MAV_SYS_ID", 9.0, M.MAV_PARAM_TYPE_INT32))[-1:]
+    assert pv.param_value == 2.0
+
+
+def test_sim_fault_param_takes_effect_at_once(model):
+    peer = Peer(model)
+    peer.command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    peer.step(10)
+    peer.send(2, M.MAVLink_param_set_message(2, 1, b"SIM_FLT_AX", 2.0, M.MAV_PARAM_TYPE_REAL32))
+    f = model.faults
+    np.testing.assert_allclose(f.amplitude[1], [0.0, 2.0, 0.0])      # north -> ENU y
+    assert f.onset[1] == pytest.approx(10 * model.dt)                 # SIM_FLT_START = -1: at once
+    peer.send(2, M.MAVLink_param_set_message(2, 1, b"SIM_FLT_START", 5.0, M.MAV_PARAM_TYPE_REAL32))
+    assert f.onset[1] == 5.0
+    peer.send(2, M.MAVLink_param_set_message(2, 1, b"SIM_DIST_MAX", 0.0, M.MAV_PARAM_TYPE_REAL32))
+    assert model.wind.d_bar[1] == 0.0
+
+
+def test_scheduled_fault_activates_by_flight_time_and_is_reflected(model, scenario):
+    peer = Peer(model)
+    peer.step(25)                                              # 0.5 s on the rail: flight time does not run
+    peer.command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    spec = next(f for f in scenario.faults if f.uav == 1)
+    n = int(round(spec.onset_s / model.dt))
+    peer.step(n)
+    v = model.vehicles[1]
+    assert v.params["SIM_FLT_AX"] == 0.0                       # not yet (tau = onset - dt at the last sample)
+    tele = peer.step(1)
+    assert v.params["SIM_FLT_AX"] == pytest.approx(spec.amplitude_mps2[1])    # north = ENU y
+    assert v.params["SIM_FLT_AZ"] == pytest.approx(-spec.amplitude_mps2[2])
+    assert v.params["SIM_FLT_START"] == spec.onset_s
+    assert any(m.get_type() == "STATUSTEXT" and "fault" in m.text for m in tele)
+
+
+def test_unsupported_command_and_mission_count(model):
+    peer = Peer(model)
+    assert peer.command(3, M.MAV_CMD_NAV_TAKEOFF).result == M.MAV_RESULT_UNSUPPORTED
+    replies = peer.send(3, M.MAVLink_mission_request_list_message(3, 1, 0))
+    assert replies[0].get_type() == "MISSION_COUNT" and replies[0].count == 0
+    assert peer.command(3, M.MAV_CMD_DO_SET_MODE, 1, 4, 4).result == M.MAV_RESULT_DENIED   # no mission
+
+
+def test_hold_flies_straight_and_level(model):
+    """sysid 5 has no scheduled fault."""
+    peer = Peer(model)
+    peer.send(5, M.MAVLink_param_set_message(5, 1, b"SIM_DIST_MAX", 0.0, M.MAV_PARAM_TYPE_REAL32))
+    peer.command(5, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    peer.step(1500)
+    vel = model.state.velocity[4]
+    assert abs(vel[2]) < 0.2                                    # level
+    assert np.all(np.isfinite(model.state.position))
+
+
+def test_loiter_circles(model):
+    peer = Peer(model)
+    peer.send(5, M.MAVLink_param_set_message(5, 1, b"SIM_DIST_MAX", 0.0, M.MAV_PARAM_TYPE_REAL32))
+    peer.command(5, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert peer.command(5, M.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == M.MAV_RESULT_ACCEPTED
+    peer.step(1)
+    centre = np.array(model.vehicles[4]._loiter_centre)
+    radii = []
+    for _ in range(40):
+        peer.step(25)
+        radii.append(np.linalg.norm(model.state.position[4, :2] - centre))
+    assert np.all(np.abs(np.array(radii[10:]) - 80.0) < 8.0), radii
+
+
+def test_bad_bytes_never_raise(model):
+    v = model.vehicles[1]
+    assert model.receive(1, Link.GCS, b"\xfd\x09garbage") == []
+    assert v.bad_packets >= 1
