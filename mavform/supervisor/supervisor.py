@@ -79,7 +79,8 @@ class FState(enum.IntEnum):
 
 MODE_NAMES = {(Px4MainMode.OFFBOARD, 0): "OFFBOARD", (Px4MainMode.AUTO, Px4AutoSubMode.MISSION): "MISSION",
               (Px4MainMode.AUTO, Px4AutoSubMode.LOITER): "LOITER", (Px4MainMode.POSCTL, 0): "POSCTL"}
-CMD_RETRIES = 3
+CMD_RETRIES = 5
+CMD_RETRY_AFTER_REFUSAL_MS = 300
 CMD_ACK_TIMEOUT_MS = 1000
 
 
@@ -388,7 +389,7 @@ class Supervisor:
     def _retry_commands(self, sysid: int, T: int) -> None:
         for key in [k for k in self._cmds if k[0] == sysid]:
             pc = self._cmds[key]
-            if pc.sent_T >= 0 and T - pc.sent_T < CMD_ACK_TIMEOUT_MS:
+            if T - pc.sent_T < CMD_ACK_TIMEOUT_MS:
                 continue
             if pc.attempts >= CMD_RETRIES:
                 del self._cmds[key]
@@ -459,7 +460,8 @@ class Supervisor:
             result = mavlink.enums["MAV_RESULT"].get(msg.result)
             self._event(mavlink.MAV_SEVERITY_WARNING, f"sysid {sysid}: {pc.what} refused "
                         f"({result.name.replace('MAV_RESULT_', '') if result else msg.result}), retrying")
-            pc.sent_T = -1          # retried on the next tick
+            # retried soon (an OFFBOARD refusal usually means the vehicle has not seen 1 s of setpoints yet)
+            pc.sent_T = self._done_T - CMD_ACK_TIMEOUT_MS + CMD_RETRY_AFTER_REFUSAL_MS
 
     def _on_sample(self, k: int, msg) -> None:
         tb = int(msg.time_boot_ms)
@@ -533,7 +535,7 @@ class Supervisor:
                 self._warm_start = T
                 kind = "take-over of a fleet in flight" if self.takeover else "fleet on the ground (disarmed)"
                 self._event(mavlink.MAV_SEVERITY_INFO, f"{self.v} vehicles found: {kind}")
-                self._warm(T)
+            self._warm(T)        # the OFFBOARD stream starts with the first samples heard
             return
         if phase is Phase.WARMUP:
             if T - self._warm_start >= self.options.warmup_s * 1000 and self._complete(T):

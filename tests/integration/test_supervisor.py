@@ -1,0 +1,219 @@
+"""The formation supervisor against the SITL fleet over real UDP on 127.0.0.1 (issue 5).
+
+Every test runs the fleet in lockstep in-process, on ephemeral ports (never the 14540+/14550 plan), bounded by
+``asyncio.timeout``. Short scenarios (12-20 s) where the claim allows.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import random
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as M
+
+from conftest import LOCALHOST, MavClient, free_udp_port
+from mavform.core.gains import hand_gains
+from mavform.metrics import controller_metrics
+from mavform.reproduce import simulate
+from mavform.scenario import load_scenario
+from mavform.supervisor import Supervisor, SupervisorOptions, read_runlog
+from sitl.autopilot import Mode
+from sitl.fleet import Fleet, FleetOptions
+
+GAINS = hand_gains()
+
+
+def short(scn, duration_s: float, *, faults=None):
+    scn = dataclasses.replace(scn, duration_s=duration_s)
+    return scn if faults is None else dataclasses.replace(scn, faults=tuple(faults))
+
+
+@contextlib.asynccontextmanager
+async def flying(scn, tmp_path, *, duration_s=None, sup_port=0, target_port=None, gcs=None, name="sup",
+                 fleet=None, **sup_kw):
+    """A supervisor (shared ephemeral port) and, unless given, a lockstep fleet aimed at it (or at target_port)."""
+    gcs_addr = (LOCALHOST, gcs.ports[0]) if gcs is not None else (LOCALHOST, 9)
+    opts = SupervisorOptions(base_port=sup_port, shared_port=True, gcs_addr=gcs_addr, **sup_kw)
+    duration_s = scn.duration_s if duration_s is None else duration_s
+    async with Supervisor(scn, GAINS, opts, tlog_path=tmp_path / f"{name}.tlog", duration_s=duration_s) as sup:
+        if fleet is not None:
+            yield sup, fleet
+            return
+        fopts = FleetOptions(gcs_addr=gcs_addr, gcs_base_port=0, sup_base_port=0,
+                             sup_target_base_port=target_port or sup.ports[0], sup_single_port=True,
+                             speedup=50.0, lockstep=True, lockstep_timeout_s=0.05)
+        async with Fleet(scn, fopts) as f:
+            yield sup, f
+
+
+async def test_formation_converges_and_agrees_with_reproduce(tmp_path):
+    scn = short(load_scenario(), 14.0)
+    async with asyncio.timeout(60):
+        async with flying(scn, tmp_path) as (sup, fleet):
+            await sup.run()
+    assert sup.counters.errors == 0 and sup.counters.samples_missing == 0
+    demo = controller_metrics(read_runlog(tmp_path / "sup.tlog", scn), scn)
+    ref = controller_metrics(simulate(scn, GAINS), scn)
+    for a, b in zip(demo["per_uav"], ref["per_uav"], strict=True):
+        assert abs(a["max_abs_err_m"] - b["max_abs_err_m"]) <= 0.2
+        assert a["max_abs_err_after_5s_m"] < 0.5          # converged
+    assert demo["settle_time_s"] is not None and abs(demo["settle_time_s"] - ref["settle_time_s"]) <= 0.5
+    assert demo["funnel_violations"] == 0
+    # the scheduled fault of UAV 1 at 10 s is detected as offline
+    ev_d, ev_r = demo["fault"]["events"][0], ref["fault"]["events"][0]
+    assert ev_d["detect_delay_s"] is not None and abs(ev_d["detect_delay_s"] - ev_r["detect_delay_s"]) < 0.05
+    assert demo["fault"]["false_alarms"] == 0
+
+
+async def test_tlog_parses_with_pymavlink_and_holds_every_setpoint(tmp_path):
+    scn = short(load_scenario(), 4.0)
+    async with asyncio.timeout(60):
+        async with flying(scn, tmp_path) as (sup, fleet):
+            await sup.run()
+    conn = mavutil.mavlink_connection(str(tmp_path / "sup.tlog"), dialect="common")
+    counts: dict[str, int] = {}
+    while (msg := conn.recv_match()) is not None:
+        counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+    conn.close()
+    assert counts.get("BAD_DATA", 0) == 0
+    assert counts["SET_POSITION_TARGET_LOCAL_NED"] == sup.counters.setpoints_sent > 0
+    assert counts["LOCAL_POSITION_NED"] == sup.counters.samples
+    assert counts["DEBUG_FLOAT_ARRAY"] >= 200 and counts["HEARTBEAT"] > 0
+
+
+async def test_param_set_fault_is_detected_and_announced(tmp_path):
+    scn = short(load_scenario(), 9.0, faults=())
+    gcs = await MavClient.open(1)
+    injector = await MavClient.open(1, system_id=252)
+    try:
+        async with asyncio.timeout(60):
+            async with flying(scn, tmp_path, gcs=gcs) as (sup, fleet):
+                while sup.t_s is None or sup.t_s < 4.0:
+                    await asyncio.sleep(0.005)
+                # a third MAVLink client (a GCS) injects an additive fault on UAV 1 (sysid 2): 2 m/s² north
+                injector.send(M.MAVLink_param_set_message(2, 1, b"SIM_FLT_AX", 2.0, M.MAV_PARAM_TYPE_REAL32),
+                              (LOCALHOST, fleet.gcs_ports[1]))
+                await injector.wait_for(lambda r: r.type == "PARAM_VALUE" and r.sysid == 2, timeout=10)
+                onset = float(fleet.model.faults.onset[1])           # flight time τ = formation time t
+                rec = await gcs.wait_for(lambda r: r.type == "STATUSTEXT" and r.sysid == 245
+                                         and "fault detected" in r.msg.text, timeout=20)
+                await sup.run()
+        detect = float(sup.core.detector.detect_time[0])
+        assert np.isfinite(onset) and 0.0 <= detect - onset <= 0.5
+        assert rec.msg.text.startswith("UAV 1:") and "gamma" in rec.msg.text
+        assert not sup.core.detector.detected[1:].any()              # nobody else
+        names = {r.msg.name for r in gcs.of("NAMED_VALUE_FLOAT", 245)}
+        assert {"err1", "fhat1", "trig1", "err4"} <= names
+    finally:
+        gcs.close()
+        injector.close()
+
+
+async def test_stopped_supervisor_followers_loiter_then_restart_recovers(tmp_path):
+    scn = short(load_scenario(), 40.0, faults=())
+    port = free_udp_port()
+    async with asyncio.timeout(90):
+        fopts = FleetOptions(gcs_addr=(LOCALHOST, 9), gcs_base_port=0, sup_base_port=0, sup_target_base_port=port,
+                             sup_single_port=True, speedup=20.0, lockstep=True, lockstep_timeout_s=0.02)
+        async with Fleet(scn, fopts) as fleet:
+            # 1. fly 5 s, then the supervisor dies without a word (no hold-on-exit): the fleet's failsafe acts
+            async with flying(scn, tmp_path, duration_s=5.0, sup_port=port, fleet=fleet, name="first",
+                              hold_on_exit=False) as (sup, _):
+                await sup.run()
+            t_stop = fleet.t_s
+            followers = fleet.model.vehicles[1:]
+            while not all(v.mode is Mode.LOITER for v in followers):
+                assert fleet.t_s - t_stop <= 1.2 + 1e-6, [v.mode for v in followers]
+                await asyncio.sleep(0.002)
+            assert fleet.t_s - t_stop <= 1.2 + 1e-6
+            # 2. a new supervisor takes over the flying fleet: no arming, OFFBOARD again, back into the funnel
+            async with flying(scn, tmp_path, duration_s=12.0, sup_port=port, fleet=fleet, name="second") as (sup2, _):
+                await sup2.run()
+                assert all(v.mode is Mode.OFFBOARD for v in followers)     # before its hold-on-exit
+            assert sup2.takeover and not sup2.armed_by_us
+    log = read_runlog(tmp_path / "second.tlog", scn)
+    assert log.f_true is None                       # no truth replay for a take-over (documented)
+    m = controller_metrics(log, scn)
+    assert m["funnel_violations"] == 0
+    assert max(p["max_abs_err_m"] for p in m["per_uav"]) > 2.0     # it really had drifted away
+    late = log.t >= 10.0
+    assert log.position_error[late].max() < 1.0
+
+
+class LossyRelay:
+    """UDP relay fleet -> supervisor that drops a fraction of the telemetry datagrams; replies pass through.
+
+    The fleet sends every vehicle to ``port``; each vehicle gets its own outgoing socket toward the supervisor,
+    so the supervisor's replies (to the address it learned) come back to that socket and go to that vehicle.
+    """
+
+    def __init__(self, drop: float, seed: int = 7):
+        self.drop, self.rng = drop, random.Random(seed)
+        self.dropped = self.forwarded = 0
+        self.inbound = None
+        self.out: dict[tuple, asyncio.DatagramTransport] = {}
+        self.sup_addr = None
+
+    async def open(self):
+        loop = asyncio.get_running_loop()
+        relay = self
+
+        class In(asyncio.DatagramProtocol):
+            def datagram_received(self, data, addr):
+                out = relay.out.get(addr)
+                if out is None or relay.sup_addr is None:
+                    return
+                if relay.rng.random() < relay.drop:
+                    relay.dropped += 1
+                    return
+                relay.forwarded += 1
+                out.sendto(data, relay.sup_addr)
+
+        self.inbound, _ = await loop.create_datagram_endpoint(In, local_addr=(LOCALHOST, 0))
+        return self.inbound.get_extra_info("sockname")[1]
+
+    async def connect(self, vehicle_ports, sup_addr):
+        loop = asyncio.get_running_loop()
+        relay = self
+        for p in vehicle_ports:
+            vehicle = (LOCALHOST, p)
+
+            class Out(asyncio.DatagramProtocol):
+                def datagram_received(self, data, addr, vehicle=vehicle):
+                    relay.inbound.sendto(data, vehicle)
+
+            t, _ = await loop.create_datagram_endpoint(Out, local_addr=(LOCALHOST, 0))
+            self.out[vehicle] = t
+        self.sup_addr = sup_addr
+
+    def close(self):
+        for t in [self.inbound, *self.out.values()]:
+            if t is not None:
+                t.close()
+
+
+async def test_ten_percent_telemetry_loss_keeps_the_funnel(tmp_path):
+    scn = short(load_scenario(), 16.0)
+    relay = LossyRelay(0.10)
+    relay_port = await relay.open()
+    try:
+        async with asyncio.timeout(90):
+            async with flying(scn, tmp_path, target_port=relay_port, set_timeout_s=0.004) as (sup, fleet):
+                await relay.connect(fleet.sup_ports, (LOCALHOST, sup.ports[0]))
+                await sup.run()
+    finally:
+        relay.close()
+    assert relay.dropped > 200
+    c = sup.counters
+    assert c.samples_missing > 100 and c.errors == 0 and c.lost_events == 0
+    assert len(sup.core.funnels.violations) == 0
+    m = controller_metrics(read_runlog(tmp_path / "sup.tlog", scn), scn)
+    assert m["funnel_violations"] == 0
+    assert max(p["max_abs_err_after_5s_m"] for p in m["per_uav"]) < 0.5
+    ev = m["fault"]["events"][0]
+    assert ev["detect_delay_s"] is not None and ev["detect_delay_s"] < 0.5
