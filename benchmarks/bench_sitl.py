@@ -124,11 +124,16 @@ class InstantResponder(asyncio.DatagramProtocol):
         self.transport = transport
 
     def datagram_received(self, data, addr):
-        for msg in self.codec.decode(data):
-            if msg.get_msgId() == LPN_ID and msg.get_srcSystem() > 1:
-                self.transport.sendto(self.codec.encode(
-                    accel_setpoint(msg.get_srcSystem(), msg.time_boot_ms, (0.0, 0.0, 0.0))), addr)
-                self.answered += 1
+        # peek at the MAVLink 2 headers and decode only LOCAL_POSITION_NED (the rest of the bundle is skipped)
+        i = 0
+        while i + 12 <= len(data) and data[i] == 0xFD:
+            end = i + 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            if data[i + 5] > 1 and int.from_bytes(data[i + 7:i + 10], "little") == LPN_ID:
+                for msg in self.codec.decode(data[i:end]):
+                    self.transport.sendto(self.codec.encode(
+                        accel_setpoint(msg.get_srcSystem(), msg.time_boot_ms, (0.0, 0.0, 0.0))), addr)
+                    self.answered += 1
+            i = end
 
 
 async def bench_lockstep(sim_seconds: float):

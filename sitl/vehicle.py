@@ -234,6 +234,18 @@ class _Stream:
         self.explicit = False
 
 
+class _Row:
+    """A vehicle's sample row: the basic part at once, the full row on demand (call)."""
+
+    __slots__ = ("basic", "full")
+
+    def __init__(self, basic, full):
+        self.basic, self.full = basic, full
+
+    def __call__(self):
+        return self.full()
+
+
 def _interval_ms(rate_hz):
     return None if not rate_hz or rate_hz <= 0 else 1000.0 / rate_hz
 
@@ -701,16 +713,16 @@ class Vehicle:
         hb.custom_mode = ap.custom_mode
         hb.system_status = ap.system_status
 
-    def telemetry(self, t_ms: int, row: list, accel_ned) -> list[Outgoing]:
+    def telemetry(self, t_ms: int, row, accel_ned) -> list[Outgoing]:
         """The telemetry due at sample ``t_ms``: one datagram per link with every message due (bundled).
 
-        ``row`` is this vehicle's sample (see :meth:`FleetModel.begin_sample`), ``accel_ned`` the command in
-        force over the step that starts at this sample (echoed in POSITION_TARGET_LOCAL_NED).
+        ``row`` is this vehicle's sample: a callable returning the row of :meth:`FleetModel._telemetry_rows`
+        (evaluated only when a message needs it), ``accel_ned`` the command in force over the step that starts at
+        this sample (echoed in POSITION_TARGET_LOCAL_NED).
         """
-        out = []
         hb_now = self._heartbeat_now
         self._heartbeat_now = False
-        filled = False
+        dues = []
         for link in Link:
             due = []
             for mid, stream in self.streams[link].items():
@@ -721,23 +733,29 @@ class Vehicle:
                         stream.next_ms = t_ms + stream.interval_ms
             if hb_now and MSG.MAVLINK_MSG_ID_HEARTBEAT not in due:
                 due.insert(0, MSG.MAVLINK_MSG_ID_HEARTBEAT)
-            if not due:
-                continue
-            if not filled:
-                self._fill(t_ms, row, accel_ned)
-                filled = True
-            enc = self._enc[link]
-            out.append(Outgoing(link, b"".join([enc.encode(self._stream_msgs[mid]) for mid in due])))
+            dues.append((link, due))
+        if not any(due for _, due in dues):
+            return []
+        needs_row = any(mid not in _CHEAP for _, due in dues for mid in due)
+        self._fill(t_ms, row() if needs_row else row.basic, accel_ned, needs_row)
+        out = []
+        for link, due in dues:
+            if due:
+                enc = self._enc[link]
+                out.append(Outgoing(link, b"".join([enc.encode(self._stream_msgs[mid]) for mid in due])))
         return out
 
-    def _fill(self, t_ms: int, row: list, accel_ned) -> None:
-        north, east, down, vn, ve, vd, lat, lon, alt_mm, rel_mm, hdg_cdeg, roll, pitch, yaw, yawspeed, speed = row
+    def _fill(self, t_ms: int, row: list, accel_ned, full: bool) -> None:
+        north, east, down, vn, ve, vd = row[:6]
         self._fill_heartbeat()
         lp = self.msg_local
         lp.time_boot_ms, lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz = t_ms, north, east, down, vn, ve, vd
         pt = self.msg_target
         pt.time_boot_ms = t_ms
         pt.afx, pt.afy, pt.afz = accel_ned
+        if not full:
+            return
+        lat, lon, alt_mm, rel_mm, hdg_cdeg, roll, pitch, yaw, yawspeed, speed = row[6:]
         gp = self.msg_global
         vn_cm, ve_cm, vd_cm = int(vn * 100), int(ve * 100), int(vd * 100)
         (gp.time_boot_ms, gp.lat, gp.lon, gp.alt, gp.relative_alt, gp.vx, gp.vy, gp.vz, gp.hdg) = (
@@ -752,6 +770,10 @@ class Vehicle:
         vfr.heading = hdg_cdeg // 100
         vfr.alt = alt_mm / 1000.0
         vfr.climb = -vd
+
+
+_CHEAP = {MSG.MAVLINK_MSG_ID_HEARTBEAT, MSG.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+          MSG.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, MSG.MAVLINK_MSG_ID_SYS_STATUS}
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -829,14 +851,29 @@ class FleetModel:
             for o in v.check_timers(now):
                 out.append((i, o))
         self._commands(only_dirty=False)
-        rows, accel_ned = self._telemetry_rows()
+        basic, accel_ned = self._basic_rows()
+        cache = {}
+
+        def row_of(i):
+            def row():
+                if "full" not in cache:
+                    cache["full"] = self._telemetry_rows()
+                return cache["full"][i]
+            return row
         for i, v in enumerate(self.vehicles):
-            for o in v.telemetry(t_ms, rows[i], accel_ned[i]):
+            for o in v.telemetry(t_ms, _Row(basic[i], row_of(i)), accel_ned[i]):
                 out.append((i, o))
         self._sampled = True
         return out
 
+    def _basic_rows(self):
+        """NED position and velocity of every vehicle (lists), and the commands in force in NED."""
+        pos, vel = self.state.position, self.state.velocity
+        basic = np.column_stack([pos[:, 1], pos[:, 0], -pos[:, 2], vel[:, 1], vel[:, 0], -vel[:, 2]]).tolist()
+        return basic, enu_to_ned(self.u).tolist()
+
     def _telemetry_rows(self):
+        """Full telemetry rows: NED pos/vel, lat, lon, alt_mm, rel_mm, hdg_cdeg, roll, pitch, yaw, yawspeed, speed."""
         s = self.state
         pos, vel = s.position, s.velocity
         north, east, up = pos[:, 1], pos[:, 0], pos[:, 2]
@@ -853,9 +890,7 @@ class FleetModel:
         cols = [north, east, -up, vel[:, 1], vel[:, 0], -vel[:, 2]]
         table = np.column_stack(cols + [roll, s.mu, yaw, yawspeed, s.speed]).tolist()
         ints = np.column_stack([lat, lon, alt_mm, rel_mm, hdg_cdeg]).tolist()
-        rows = [t[:6] + g + t[6:] for t, g in zip(table, ints)]
-        accel_ned = enu_to_ned(self.u).tolist()
-        return rows, accel_ned
+        return [t[:6] + g + t[6:] for t, g in zip(table, ints)]
 
     def lockstep_waiting(self, wait_all: bool = False) -> list[int]:
         """Followers that must answer the current sample in lockstep (OFFBOARD or streaming; all if asked)."""
