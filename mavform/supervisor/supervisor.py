@@ -247,7 +247,9 @@ class Supervisor:
         self._tg: asyncio.TaskGroup | None = None
         self._tasks: list[asyncio.Task] = []
         self._last_rx_wall = time.monotonic()
-        self.latencies_us: list[float] = []           # telemetry-to-setpoint, per tick (wall)
+        self.latencies_us: list[float] = []           # first datagram of a set -> its last setpoint sent (wall)
+        self.processing_us: list[float] = []          # datagram completing a set -> its last setpoint sent
+        self._last_rx_perf = 0.0
         self._set_first_rx: float | None = None
         self.record_latency = False
 
@@ -387,6 +389,8 @@ class Supervisor:
                       mode_name((main << 16) | (sub << 24)))
 
     def _retry_commands(self, sysid: int, T: int) -> None:
+        if not self._cmds:
+            return
         for key in [k for k in self._cmds if k[0] == sysid]:
             pc = self._cmds[key]
             if T - pc.sent_T < CMD_ACK_TIMEOUT_MS:
@@ -412,6 +416,8 @@ class Supervisor:
         pass    # nothing is expected from the GCS; the datagram is counted by the endpoint
 
     def _on_datagram(self, data: bytes, addr: Address, ep: DatagramEndpoint) -> None:
+        if self.record_latency:
+            self._last_rx_perf = time.perf_counter()
         msgs = self._decoders[id(ep)].decode(data)
         self._last_rx_wall = time.monotonic()
         if self.tlog is not None:
@@ -503,6 +509,7 @@ class Supervisor:
     def _tick_pending(self) -> None:
         T = self._pending_T
         self._pending_T = None
+        t_last_rx = self._last_rx_perf
         if self._timer is not None:
             self._timer.cancel()
             self._timer = None
@@ -519,7 +526,9 @@ class Supervisor:
             if self.counters.errors in (1, 10, 100):
                 self._event(mavlink.MAV_SEVERITY_ERROR, f"supervisor error #{self.counters.errors} (see log)")
         if self.record_latency and self._set_first_rx is not None:
-            self.latencies_us.append((time.perf_counter() - self._set_first_rx) * 1e6)
+            now = time.perf_counter()
+            self.latencies_us.append((now - self._set_first_rx) * 1e6)
+            self.processing_us.append((now - t_last_rx) * 1e6)
         if self.tlog is not None and self.counters.ticks % 10 == 0:
             self.tlog.flush()
 
