@@ -70,6 +70,8 @@ class GraphSpectrum:
 
     def box(self) -> tuple[float, float, float, float]:
         """(r_lo, r_hi, cos θ_max, sin θ_max) with r = √|λ|, θ = arg λ."""
+        if not np.all(np.abs(np.angle(self.eigenvalues)) < np.pi / 2 - 1e-6):
+            raise GraphAssumptionError("spec(H + C) has an eigenvalue with |arg λ| ≥ 90°")
         mod = np.abs(self.eigenvalues)
         theta = np.abs(np.angle(self.eigenvalues))
         th = float(theta.max()) if not self.real else 0.0
@@ -233,9 +235,11 @@ def perturbation_in_y(scn) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _c_vertices(tp: TrackingProblem) -> list[complex]:
+    """Vertices of a triangle containing the arc {e^{jφ}: |φ| ≤ θ_max} of c = λ/|λ|: (cos θ, ±sin θ) and the
+    meeting point of the tangents at ±θ, 1/cos θ (one vertex for a real spectrum)."""
     if tp.sin_th == 0.0:
         return [1.0 + 0j]
-    return [complex(a, b) for a in (tp.cos_th, 1.0) for b in (-tp.sin_th, tp.sin_th)]
+    return [complex(tp.cos_th, -tp.sin_th), complex(tp.cos_th, tp.sin_th), complex(1.0 / tp.cos_th, 0.0)]
 
 
 def _realify(X):
@@ -459,6 +463,12 @@ def hinf_dense(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> float:
     return _refine(fun, w, fun(w))
 
 
+def _extreme_modes(lams: np.ndarray) -> list[complex]:
+    """The modes with the smallest/largest |λ| and the largest |arg λ| (sampled H∞ checks for large N)."""
+    idx = {int(np.argmin(np.abs(lams))), int(np.argmax(np.abs(lams))), int(np.argmax(np.abs(np.angle(lams))))}
+    return [complex(lams[i]) for i in sorted(idx)]
+
+
 def _random_F(rng, q, p, n):
     out = []
     for _ in range(n):
@@ -509,7 +519,8 @@ def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, 
         for sv in (lo, hi):
             cases.append((sp, sv, 0.0))
     if diag is not None:
-        for m in np.unique(np.round(diag, 12)):
+        ms = np.unique(np.round(diag, 12)) if dense else [float(np.min(diag))]   # large N: the worst-DC vertex
+        for m in ms:
             cases += [(lo, lo, m), (lo, hi, m)]
     if is_diag_K:
         for sp, sv, m in cases:
@@ -524,7 +535,7 @@ def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, 
                     A = np.kron(np.eye(n), LAMBDA) - np.kron(Lg, PFRAK @ Kb @ S2)
                     hinf_random = max(hinf_random, hinf_dense(A, np.kron(np.eye(n), PFRAK), np.eye(6 * n)))
                 else:
-                    for lam in gs.eigenvalues:
+                    for lam in _extreme_modes(gs.eigenvalues):
                         A = mode_matrix(lam, K, sp, sv, W @ F @ Mp)
                         hinf_random = max(hinf_random, hinf_dense(A, PFRAK.astype(complex), np.eye(6)))
     return {"max_re_continuous": max_re, "max_radius_discrete": max_rad, "hinf_network": hinf,
@@ -544,7 +555,7 @@ def composite_index(gs: GraphSpectrum, K, L, G, s_range) -> float:
     Bobs = np.block([[np.zeros((6, 3)), PFRAK], [I3, -G @ PFRAK]])   # inputs [ḟ, d]
     Cf = np.hstack([G, I3])                                            # f̃ = ξ̃ + GΞ̃
     worst = 0.0
-    lams = [None] if n <= 12 else list(gs.eigenvalues)
+    lams = [None] if n <= 12 else _extreme_modes(gs.eigenvalues)
     for sp in s_range:
         for sv in s_range:
             S2 = np.diag([sp**2] * 3 + [sv**2] * 3)

@@ -1,0 +1,106 @@
+"""Gain synthesis: the printed Theorem 3 is infeasible; the sound synthesis is feasible and verified."""
+
+import json
+
+import numpy as np
+import pytest
+
+from mavform.core import synthesis as sy
+from mavform.core.gains import LAMBDA, PFRAK, observer_error_matrix
+from mavform.errors import MavformError, SynthesisInfeasible
+from mavform.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def scn():
+    return load_scenario()
+
+
+@pytest.fixture(scope="module")
+def gains(scn):
+    return sy.synthesize_for_scenario(scn, printed=False)
+
+
+def test_printed_theorem3_is_infeasible(scn):
+    out = sy.printed_theorem3(scn)
+    assert out["status"] == "infeasible"
+    assert "N66" in out["reason"] and out["blocks"]["N66 = [[-rho^2 I, I], [I, -I]]"] > 0
+
+
+def test_synthesis_feasible_on_section5(gains):
+    assert gains.status == "optimal" and gains.solver == "CLARABEL"
+    assert gains.s_range[0] == 1.0 and gains.s_range[1] >= 1.5
+    np.testing.assert_array_equal(gains.K1, gains.K2)
+    assert np.allclose(gains.G[:, :3], 0)
+
+
+def test_verified_hinf_below_reported_level(gains):
+    assert 0 < gains.verified_hinf <= gains.rho
+
+
+def test_composite_index_not_below_one(gains):
+    assert gains.rho_composite >= 1.0
+
+
+def _grid_check(scn, gains):
+    gs = sy.graph_spectrum(scn.adjacency, scn.pinning)
+    W, Mp = sy.perturbation_in_y(scn)
+    Lg = gs.H + gs.C
+    n = Lg.shape[0]
+    Phi, Gam = sy.zoh(LAMBDA, PFRAK, scn.dt_s)
+    rng = np.random.default_rng(3)
+    Fs = [np.eye(3), -np.eye(3)] + [F / np.linalg.norm(F, 2) for F in rng.standard_normal((3, 3, 3))]
+    grid = np.linspace(*gains.s_range, 4)
+    worst_re, worst_rad = -np.inf, 0.0
+    for F in Fs:
+        Kb = gains.K1 + W @ F @ Mp
+        for sp in grid:
+            for sv in grid:
+                S2 = np.diag([sp**2] * 3 + [sv**2] * 3)
+                Ac = np.kron(np.eye(n), LAMBDA) - np.kron(Lg, PFRAK @ Kb @ S2)
+                Ad = np.kron(np.eye(n), Phi) - np.kron(Lg, Gam @ Kb @ S2)
+                worst_re = max(worst_re, np.linalg.eigvals(Ac).real.max())
+                worst_rad = max(worst_rad, np.abs(np.linalg.eigvals(Ad)).max())
+    return worst_re, worst_rad
+
+
+def test_tracking_loop_hurwitz_over_s_range_and_vertices(scn, gains):
+    worst_re, worst_rad = _grid_check(scn, gains)
+    assert worst_re < 0
+    assert worst_rad < 1
+
+
+def test_observer_hurwitz_and_fast(scn, gains):
+    for f in (-1.0, 0.0, 1.0):
+        A = observer_error_matrix(gains.L + f * scn.observer_perturbation * np.eye(6), gains.G)
+        slowest = -1.0 / np.linalg.eigvals(A).real.max()
+        assert 0 < slowest < 1.0
+
+
+def test_defective_graph_gets_clear_error():
+    # a follower not reached from the leader: Re λ = 0
+    with pytest.raises(sy.GraphAssumptionError, match="Assumption 1"):
+        sy.graph_spectrum(np.array([[0.0, 0.0], [0.0, 0.0]]), np.array([1.0, 0.0]))
+    # a chain with equal pinning: H + C = [[1, 0], [-1, 1]] is a Jordan block
+    with pytest.raises(sy.GraphAssumptionError, match="defective"):
+        sy.graph_spectrum(np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([1.0, 0.0]))
+    assert issubclass(sy.GraphAssumptionError, MavformError) and issubclass(sy.GraphAssumptionError, ValueError)
+
+
+def test_infeasible_is_typed(scn):
+    gs = sy.graph_spectrum(scn.adjacency, scn.pinning)
+    W, Mp = sy.perturbation_in_y(scn)
+    with pytest.raises(SynthesisInfeasible) as exc:
+        sy.design_tracking(gs, W, 50 * Mp, scn.dt_s)     # a gain perturbation far larger than any gain
+    assert exc.value.status
+
+
+def test_gains_json_roundtrip(gains, tmp_path):
+    path = tmp_path / "gains.json"
+    sy.write_gains_json(gains, path)
+    d = json.loads(path.read_text())
+    for key in ("solver", "status", "solve_time_s", "rho", "verified_hinf", "rho_composite", "K1", "K2", "L", "G",
+                "s_range", "H", "C", "W", "M", "printed_theorem3"):
+        assert key in d
+    assert "status" in d["printed_theorem3"] and "reason" in d["printed_theorem3"]
+    assert "rho" in sy.format_report(gains)
