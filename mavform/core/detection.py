@@ -101,6 +101,11 @@ class FaultDetector:
         xi_est = self.x_hat + self.z           # = Ξ_k for fresh followers, the open-loop estimate otherwise
         self.x_hat = xi_est @ self.phi.T + u @ self.gam_u.T - self.z @ self.a_z.T
 
+    def correct_input(self, du: np.ndarray) -> None:
+        """The command applied over the last step differed from the one predicted with by ``du`` (N, 3)."""
+        if self.x_hat is not None:
+            self.x_hat = self.x_hat + du @ self.gam_u.T
+
     def clear(self, uav: int) -> None:
         """Re-arm follower ``uav`` (1-based) after an operator reset."""
         self.detected[uav - 1] = False

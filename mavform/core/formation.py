@@ -80,6 +80,7 @@ class FormationCore:
             perturbation_amplitude=scn.observer_perturbation, perturbation_omega=self.omega)
         self.leader_accel = LeaderAccel(ctl.leader_accel if variant != "baseline_hinf" else "none")
         self.compensate = ctl.compensate if variant == "proposed" else "never"
+        self._last_u: np.ndarray | None = None
 
     # -- graph changes (lost / re-admitted followers) ----------------------------------------------------
     def set_active(self, active: np.ndarray) -> list[int]:
@@ -99,9 +100,21 @@ class FormationCore:
 
     # -- the tick ----------------------------------------------------------------------------------------
     def tick(self, t: float, xi: np.ndarray, xi0: np.ndarray, *, leader_accel: np.ndarray | None = None,
-             fresh: np.ndarray | None = None) -> TickResult:
-        """Compute the commands for the samples Ξ (N, 6) and Ξ0 (6,) taken at time t (s since start)."""
+             fresh: np.ndarray | None = None, applied: np.ndarray | None = None) -> TickResult:
+        """Compute the commands for the samples Ξ (N, 6) and Ξ0 (6,) taken at time t (s since start).
+
+        ``applied`` (N, 3), optional: the command each follower reports it actually applied over the step that
+        ended at this sample (its POSITION_TARGET_LOCAL_NED echo). Over a real link a setpoint can arrive after
+        the step it was meant for; the detector and the observer then propagated the wrong input, and the
+        difference would look like a fault. They are corrected by the difference first (in lockstep it is 0).
+        """
         xi = np.asarray(xi, dtype=float)
+        if applied is not None and self._last_u is not None:
+            du = np.asarray(applied, dtype=float) - self._last_u
+            if np.isfinite(du).all() and np.abs(du).max() > 1e-4:
+                du = np.where(np.abs(du) > 1e-4, du, 0.0)
+                self.detector.correct_input(du)
+                self.observer.correct_input(du)
         fresh = self.active if fresh is None else np.asarray(fresh, dtype=bool) & self.active
         h = xi - xi0 - self.offsets
         a0 = self.leader_accel.update(t, xi0[3:], leader_accel)
@@ -135,4 +148,5 @@ class FormationCore:
             self.funnels.freeze(self.dt, sat)
         self.detector.predict(xi, u)
         self.observer.propagate(t, u)
+        self._last_u = u
         return TickResult(u, h, bound, f_hat, self.detector.residual.copy(), sat, detections, triggers, capped)

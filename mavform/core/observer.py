@@ -160,6 +160,11 @@ class EventTriggeredObserver:
         """Integrate (21) from t to t + dt with the command u (N, 3) held."""
         phi, gam = self.transition(t)
         self.x = self.x @ phi.T + u @ gam.T
+        self.last_gam = gam
+
+    def correct_input(self, du: np.ndarray) -> None:
+        """The command actually applied over the last step differed from the one propagated by ``du`` (N, 3)."""
+        self.x = self.x + du @ self.last_gam.T
 
     @property
     def trigger_fraction(self) -> np.ndarray:

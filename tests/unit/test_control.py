@@ -77,3 +77,28 @@ def test_lost_follower_is_dropped_and_unreachable_reported():
     core = FormationCore(scn, hand_gains())
     assert core.set_active(np.array([True, False, True, True])) == []
     assert core.set_active(np.array([False, False, True, False])) == [2]
+
+
+def test_applied_command_correction_removes_a_late_setpoint_false_alarm():
+    """A setpoint applied one step late looks like a fault unless the echo of the applied command is used."""
+    import numpy as np
+    from mavform.core.detection import discretise_double_integrator
+
+    scn = load_scenario()
+    phi, gam = discretise_double_integrator(scn.dt_s)
+    results = {}
+    for use_echo in (False, True):
+        core = FormationCore(scn, hand_gains())
+        xi0 = np.array([100.0, 0, 100, 0, 20, 0])
+        xi = xi0 + np.hstack([scn.offsets_m, np.zeros((4, 3))]) + np.array([3.0, -2, 1, 1, 0, -1])
+        applied = np.zeros((4, 3))
+        for k in range(100):
+            t = k * scn.dt_s
+            late = k % 3 == 0                            # every third setpoint misses its step
+            res = core.tick(t, xi, xi0, leader_accel=np.zeros(3), applied=applied if use_echo else None)
+            applied = applied if late else res.u         # what the vehicle will apply over this step
+            xi = xi @ phi.T + applied @ gam.T
+            xi0 = xi0 @ phi.T
+        results[use_echo] = core.detector.detected.copy()
+    assert results[False].any()                          # without the echo: false alarms
+    assert not results[True].any()                       # with it: none
