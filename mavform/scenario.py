@@ -88,7 +88,7 @@ class Control:
     """Implementation choices beyond the paper (docs/control.md); defaults are the sound variants."""
 
     gains: str = "synthesized"          # "synthesized" | "hand"
-    observer_G: str = "designed"        # "designed" | "printed" (the paper's G_i, tau ~ 87 s)
+    observer_G: str = "designed"        # "designed" | "lmi" (LMI design, slower) | "printed" (the paper's G_i)
     trigger: str = "dynamic"            # "static" (23) | "dynamic" (ERRATA 11) | "periodic"
     trigger_hold: str = "model"         # "model" (held sample propagated by the model) | "zoh" (paper)
     gain_floor: float = 0.25            # ERRATA 16: linear floor, as a fraction of the steady-state gain; 0 = off
@@ -335,7 +335,7 @@ def parse_scenario(doc: dict, source: str = "<dict>") -> Scenario:
 
     control = _dataclass_from(Control, _table(doc, "control"), "control")
     _check_choice(control.gains, ("synthesized", "hand"), "control.gains")
-    _check_choice(control.observer_G, ("designed", "printed"), "control.observer_G")
+    _check_choice(control.observer_G, ("designed", "lmi", "printed"), "control.observer_G")
     _check_choice(control.trigger, ("static", "dynamic", "periodic"), "control.trigger")
     _check_choice(control.trigger_hold, ("model", "zoh"), "control.trigger_hold")
     _check_choice(control.leader_accel, ("published", "derivative", "none"), "control.leader_accel")

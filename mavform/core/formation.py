@@ -18,7 +18,7 @@ import numpy as np
 
 from mavform.core.control import LeaderAccel, limit_norm, network_feedback
 from mavform.core.detection import FaultDetected, FaultDetector
-from mavform.core.gains import GainSet
+from mavform.core.gains import G_PRINTED, GainSet
 from mavform.core.graph import Topology
 from mavform.core.observer import EventTriggeredObserver, TriggerFired
 from mavform.core.ppc import Funnels, FunnelSpec, cap_for_factor
@@ -37,6 +37,20 @@ class TickResult:
     detections: list[FaultDetected] = field(default_factory=list)
     triggers: list[TriggerFired] = field(default_factory=list)
     capped: np.ndarray | None = None   # (N, 6) guard active
+
+
+def observer_gains(scn, gains: GainSet) -> tuple[np.ndarray, np.ndarray]:
+    """(L, G) for the observer per ``control.observer_G``: the gain set's ("designed"), the LMI design ("lmi",
+    certified with the trigger error, slower) or the paper's printed G_i with the gain set's L ("printed")."""
+    choice = scn.control.observer_G
+    if choice == "printed":
+        return gains.L, G_PRINTED
+    if choice == "lmi":
+        from mavform.core.synthesis import design_observer_lmi
+
+        lmi = design_observer_lmi(scn)
+        return lmi["L"], lmi["G"]
+    return gains.L, gains.G
 
 
 class FormationCore:
@@ -74,8 +88,9 @@ class FormationCore:
         self.omega = scn.perturbation_omega_radps
         self.u_max = scn.command_limit_mps2
         self.detector = FaultDetector(n, gamma_gain=scn.gamma_gain, d_bar=scn.disturbance.d_bar_mps2, dt=self.dt)
+        L_obs, G_obs = observer_gains(scn, gains)
         self.observer = EventTriggeredObserver(
-            n, L=gains.L, G=gains.G, dt=self.dt, eta=scn.eta, pi_gain=scn.pi_gain,
+            n, L=L_obs, G=G_obs, dt=self.dt, eta=scn.eta, pi_gain=scn.pi_gain,
             min_interval_s=scn.min_interval_s, rule=ctl.trigger, hold=ctl.trigger_hold,
             perturbation_amplitude=scn.observer_perturbation, perturbation_omega=self.omega)
         self.leader_accel = LeaderAccel(ctl.leader_accel if variant != "baseline_hinf" else "none")

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,6 +48,13 @@ def _solve(problem: cp.Problem) -> str:
         except cp.error.SolverError:
             return "solver_error"
     return problem.status
+
+
+def _solve_time(problem: cp.Problem) -> float:
+    """The solver's own solve time (s), as Clarabel reports it (the core reads no clock)."""
+    stats = getattr(problem, "solver_stats", None)
+    value = getattr(stats, "solve_time", None) if stats is not None else None
+    return float(value) if value is not None else 0.0
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -184,9 +190,8 @@ def printed_theorem3(scn, rho: float = 0.4) -> dict:
     for b in blocks.values():
         cons.append((b + b.T) / 2 << -_EPS * np.eye(b.shape[0]))
     prob = cp.Problem(cp.Minimize(0), cons)
-    t0 = time.perf_counter()
     status = _solve(prob)
-    dt = time.perf_counter() - t0
+    dt = _solve_time(prob)
 
     # block-wise certificates that need no solver (ERRATA 17)
     const = {
@@ -296,9 +301,9 @@ def tracking_lmi(kp: float, kv: float, s_hi: float, tp: TrackingProblem) -> tupl
     prob = cp.Problem(cp.Minimize(g2), cons)
     status = _solve(prob)
     if status not in ("optimal", "optimal_inaccurate") or g2.value is None:
-        return status, None, {}
+        return status, None, {"solve_time_s": _solve_time(prob)}
     gamma = float(np.sqrt(max(g2.value, 0.0))) / tp.r_lo
-    return status, gamma, {"P0": P0.value, "P1": P1.value, "tau": float(tau.value)}
+    return status, gamma, {"P0": P0.value, "P1": P1.value, "tau": float(tau.value), "solve_time_s": _solve_time(prob)}
 
 
 def _ad_bd(T: float):
@@ -373,17 +378,19 @@ def _sampled_radius(A_unused, lam, Kb, sp, sv, T) -> float:
 # ----------------------------------------------------------------------------------------------------------
 # observer
 
-def observer_lmi(g: float, alpha: float, eta: float, pi_gain: float, amp: float):
+def observer_lmi(g: float, alpha: float, eta: float, pi_gain: float, amp: float, L_fixed: np.ndarray | None = None):
     """Observer (21)-(22) with G = [0 | g I3]: L robust to ΔL = amp·F (FᵀF ≤ I), trigger error Ξ̃* with (23).
 
     V = Ξ̃ᵀP1Ξ̃ + ξ̃ᵀP2ξ̃, Y = P1 L; V̇ + 2αV + σ(ηΞ̃ᵀΠΞ̃ − Ξ̃*ᵀΠΞ̃*) + τ(|p|² − |q|²) < 0 with
-    p = Ξ̃ + Ξ̃*, q = F p (docs/synthesis.md §3). Returns (status, L, G).
+    p = Ξ̃ + Ξ̃*, q = F p (docs/synthesis.md §3). Returns (status, L, G, solve_time_s).
+
+    With ``L_fixed`` the same inequality is a *certificate* for a given L (Y = P1 L is then linear in P1).
     """
     G = np.hstack([np.zeros((3, 3)), g * I3])
     AG = LAMBDA + PFRAK @ G
     P1 = cp.Variable((6, 6), symmetric=True)
     P2 = cp.Variable((3, 3), symmetric=True)
-    Y = cp.Variable((6, 6))
+    Y = cp.Variable((6, 6)) if L_fixed is None else P1 @ L_fixed
     sig = cp.Variable(nonneg=True)
     tau = cp.Variable(nonneg=True)
     t = cp.Variable()
@@ -398,12 +405,44 @@ def observer_lmi(g: float, alpha: float, eta: float, pi_gain: float, amp: float)
                   [A12.T, He22, Z((3, 6)), Z((3, 6))],
                   [-Y.T + tau * np.eye(6), Z((6, 3)), tau * np.eye(6) - sig * Pi, Z((6, 6))],
                   [-amp * P1, Z((6, 3)), Z((6, 6)), -tau * np.eye(6)]])
-    cons = [P1 >> np.eye(6), P2 >> 1e-6 * np.eye(3), (Mx + Mx.T) / 2 << -1e-6 * np.eye(21), cp.norm(Y, 2) <= t]
-    prob = cp.Problem(cp.Minimize(t), cons)
+    cons = [P1 >> np.eye(6), P2 >> 1e-6 * np.eye(3), (Mx + Mx.T) / 2 << -1e-6 * np.eye(21)]
+    if L_fixed is None:
+        cons.append(cp.norm(Y, 2) <= t)
+        prob = cp.Problem(cp.Minimize(t), cons)
+    else:
+        prob = cp.Problem(cp.Minimize(0), cons)
     status = _solve(prob)
-    if status not in ("optimal", "optimal_inaccurate") or Y.value is None:
-        return status, None, G
-    return status, np.linalg.solve(P1.value, Y.value), G
+    if status not in ("optimal", "optimal_inaccurate") or P1.value is None:
+        return status, None, G, _solve_time(prob)
+    L = L_fixed if L_fixed is not None else np.linalg.solve(P1.value, Y.value)
+    return status, L, G, _solve_time(prob)
+
+
+def certify_observer(L: np.ndarray, G: np.ndarray, alpha: float, eta: float, pi_gain: float, amp: float
+                     ) -> tuple[str, float]:
+    """Certificate for a *given* observer gain: a full 9 × 9 Lyapunov matrix for the error system (22).
+
+    x = [Ξ̃; ξ̃], e = Ξ̃* the trigger error, p = Cx + e (C = [I₆ 0]) and q = F p with ‖F‖ ≤ 1 the gain perturbation
+    ΔL = amp·F: ẋ = A_L x − E L e − amp E q (E = [I₆; 0], A_L of :func:`~mavform.core.gains.observer_error_matrix`).
+    Find P ≻ I, σ, τ ≥ 0 with V̇ + 2αV + σ(η xᵀCᵀΠCx − eᵀΠe) + τ(‖p‖² − ‖q‖²) < 0 for all (x, e, q):
+    the decay rate α holds for every admissible perturbation and every trigger error allowed by (23).
+    Linear in (P, σ, τ) for fixed L and α. Returns (status, solve_time_s).
+    """
+    A = observer_error_matrix(L, G)
+    E = np.vstack([np.eye(6), np.zeros((3, 6))])
+    C = np.hstack([np.eye(6), np.zeros((6, 3))])
+    Pi = pi_gain * np.eye(6)
+    P = cp.Variable((9, 9), symmetric=True)
+    sig = cp.Variable(nonneg=True)
+    tau = cp.Variable(nonneg=True)
+    m11 = P @ A + A.T @ P + 2 * alpha * P + sig * eta * (C.T @ Pi @ C) + tau * (C.T @ C)
+    m12 = -P @ E @ L + tau * C.T
+    m13 = -amp * (P @ E)
+    Mx = cp.bmat([[m11, m12, m13],
+                  [m12.T, tau * np.eye(6) - sig * Pi, np.zeros((6, 6))],
+                  [m13.T, np.zeros((6, 6)), -tau * np.eye(6)]])
+    prob = cp.Problem(cp.Minimize(0), [P >> np.eye(9), (Mx + Mx.T) / 2 << -1e-7 * np.eye(21)])
+    return _solve(prob), _solve_time(prob)
 
 
 def observer_slowest_tau(L, G, amp, n_random=20, seed=0) -> float:
@@ -625,9 +664,8 @@ def design_tracking(gs: GraphSpectrum, W, Mp, T: float, rho_target: float = 0.4,
             continue
         ok.sort(key=lambda x: (-x[1], -x[0]))              # strongest damping first
         kp, kv, rad = ok[0]
-        t0 = time.perf_counter()
         status, gamma, cert = tracking_lmi(kp, kv, s_hi, tp)
-        t_solve += time.perf_counter() - t0
+        t_solve += cert["solve_time_s"]
         n_solves += 1
         tried.append((s_hi, kp, kv, status, gamma))
         if gamma is None:
@@ -635,9 +673,8 @@ def design_tracking(gs: GraphSpectrum, W, Mp, T: float, rho_target: float = 0.4,
         results = [(kp, kv, rad, gamma)]
         gentle = [x for x in ok[1:] if x[1] == kv][:2]      # same damping, softer position gain
         for kp2, kv2, rad2 in gentle:
-            t0 = time.perf_counter()
-            st2, g2, _ = tracking_lmi(kp2, kv2, s_hi, tp)
-            t_solve += time.perf_counter() - t0
+            st2, g2, cert2 = tracking_lmi(kp2, kv2, s_hi, tp)
+            t_solve += cert2["solve_time_s"]
             n_solves += 1
             tried.append((s_hi, kp2, kv2, st2, g2))
             if g2 is not None:
@@ -652,15 +689,54 @@ def design_tracking(gs: GraphSpectrum, W, Mp, T: float, rho_target: float = 0.4,
                               f"at T = {T} s and the robust LMI for any s_hi >= {s_lo}; tried {tried[-4:]}")
 
 
+#: per-axis error poles of the structured observer (rad/s): fast enough to follow Section 5's faults to 10 %
+OBSERVER_POLE = 15.0
+
+
 def design_observer(scn, alpha: float = 1.5) -> dict:
-    """L and G = [0 | g I3] with decay rate alpha (τ < 1/alpha), robust to ΔL and the trigger error."""
+    """The observer gains: a structured pole placement (used), an LMI design (certified, kept for comparison).
+
+    Two requirements pull apart (docs/synthesis.md §3):
+
+    * the estimate has to follow faults varying at 0.5-0.8 rad/s to 10 %: the error of a triple pole at −p to a
+      signal at ω is ≈ 3ω/p, so p ≈ 15 rad/s;
+    * the relative trigger (23) fires whenever ‖Ξ* − Ξ‖² > η‖Ξ − Ξ̂‖²: the tighter the observer holds Ξ̂ to Ξ,
+      the more often it fires (with the model-propagated hold, about once per T·l_vv/√η samples).
+
+    The LMI (block-diagonal Lyapunov matrix, Y = P1 L, decay α, robust to ΔL, the trigger error as S-procedure
+    input) certifies only designs that either converge slowly (α = 1.5: τ = 0.18 s, the estimate error on the
+    time-varying fault of Section 5 is 16 %) or, when fast, have a large direct velocity gain and fire at every
+    allowed instant (50 % of the samples). The structured gain of :func:`~mavform.core.gains.hand_observer`
+    (poles at −15, G = [0 | 15 I₃]) meets both acceptance figures (estimate ≤ 7 %, ≈ 20 % of samples) and is
+    verified independently (Hurwitz at ΔL = ±I and for random ‖F‖ ≤ 1, slowest τ); it is used. The full 9 × 9
+    Lyapunov certificate with the trigger error (:func:`certify_observer`) is attempted and its status reported:
+    at η = 0.5 it fails for this gain — the honest limit of the S-procedure bound on (23).
+    """
+    from mavform.core.gains import hand_observer
+
+    t_solve = 0.0
+    L, G = hand_observer(OBSERVER_POLE, OBSERVER_POLE)
+    tau_s = observer_slowest_tau(L, G, scn.observer_perturbation)
+    if not tau_s < 1.0:
+        raise SynthesisInfeasible("verification_failed", f"structured observer: slowest τ = {tau_s:.3g} s")
+    cert_status, dt = certify_observer(L, G, 1.0, scn.eta, scn.pi_gain, scn.observer_perturbation)
+    t_solve += dt
+    lmi = design_observer_lmi(scn, alpha)
+    t_solve += lmi["lmi_solve_time_s"]
+    return {"L": L, "G": G, "alpha": None, "g": OBSERVER_POLE, "slowest_tau_s": tau_s, "design": "pole placement",
+            "pole": OBSERVER_POLE, "lmi_certificate_with_trigger": cert_status, "lmi_solve_time_s": t_solve,
+            "lmi_design": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in lmi.items()}}
+
+
+def design_observer_lmi(scn, alpha: float = 1.5) -> dict:
+    """L and G = [0 | g I3] from the observer LMI with decay rate alpha (τ < 1/alpha), robust to ΔL and the
+    trigger error (selectable as ``control.observer_G = "lmi"``)."""
     tried = []
     t_solve = 0.0
     for a in (alpha, 1.25, 1.0):
         for g in (4.0, 2.0, 6.0, 3.0):
-            t0 = time.perf_counter()
-            status, L, G = observer_lmi(g, a, scn.eta, scn.pi_gain, scn.observer_perturbation)
-            t_solve += time.perf_counter() - t0
+            status, L, G, dt = observer_lmi(g, a, scn.eta, scn.pi_gain, scn.observer_perturbation)
+            t_solve += dt
             tried.append((a, g, status))
             if L is None:
                 continue
@@ -677,7 +753,6 @@ def synthesize_for_scenario(scn, *, rho_target: float = 0.4, printed: bool | Non
     Raises :class:`GraphAssumptionError` for graphs outside the assumptions and :class:`SynthesisInfeasible`
     (with the solver status) when no certified design exists or a verification fails.
     """
-    t_start = time.perf_counter()
     gs = graph_spectrum(scn.adjacency, scn.pinning)
     W, Mp = perturbation_in_y(scn)
     T = scn.dt_s
@@ -717,9 +792,11 @@ def synthesize_for_scenario(scn, *, rho_target: float = 0.4, printed: bool | Non
                      "gain_margin_checked": GAIN_MARGIN, "sampled_radius_with_margin": trk["sampled_radius_margin"],
                      "spectrum_box": trk["box"]},
         "observer": {"alpha": obs["alpha"], "g": obs["g"], "slowest_tau_s": obs["slowest_tau_s"],
+                     "design": obs["design"], "pole": obs["pole"],
+                     "lmi_certificate_with_trigger": obs["lmi_certificate_with_trigger"],
+                     "lmi_design": obs["lmi_design"],
                      "eta": scn.eta, "amplitude": scn.observer_perturbation},
         "verification": ver, "sample_period_s": T,
-        "total_time_s": time.perf_counter() - t_start,
     }
     return GainSet(K, K.copy(), obs["L"], obs["G"], s_range, "synthesized", rho=rho, verified_hinf=verified,
                    rho_composite=rho_comp, solver=SOLVER, status="optimal", solve_time_s=solve_time, extra=extra)
@@ -758,5 +835,11 @@ def format_report(gains: GainSet) -> str:
                      f"ZOH spectral radius = {v.get('max_radius_discrete', float('nan')):.5f} at T = "
                      f"{e.get('sample_period_s')} s; observer slowest tau = "
                      f"{e.get('observer', {}).get('slowest_tau_s', float('nan')):.3f} s")
+        obs = e.get("observer", {})
+        lmi = obs.get("lmi_design", {})
+        lines.append(f"observer: {obs.get('design')} (poles at -{obs.get('pole')}); LMI certificate with the "
+                     f"trigger error: {obs.get('lmi_certificate_with_trigger')}; LMI design for comparison: "
+                     f"alpha = {lmi.get('alpha')}, g = {lmi.get('g')}, slowest tau = "
+                     f"{lmi.get('slowest_tau_s', float('nan')):.3f} s (control.observer_G = \"lmi\")")
         lines.append(f"printed Theorem 3: {e.get('printed_theorem3', {}).get('status')}")
     return "\n".join(lines)
