@@ -132,23 +132,31 @@ class Scenario:
         return int(self.pinning.shape[0])
 
     def with_followers(self, n: int) -> "Scenario":
-        """A scenario with ``n`` followers: the paper's graph extended by a chain pinned at follower 1."""
+        """A scenario with ``n`` followers (for large-fleet runs and benchmarks).
+
+        The first followers keep the scenario's graph and offsets; every extra follower is pinned to the leader
+        and linked both ways to the previous extra one, so H + C stays diagonalisable with a real spectrum
+        (the extra block is symmetric), as the decomposed synthesis assumes. Extra offsets continue the
+        V pattern 30 m further back per pair. Faults on followers beyond ``n`` are dropped.
+        """
         if n == self.n_followers:
             return self
         if n < 1:
             raise ScenarioError(f"followers: expected at least 1, got {n}")
-        adjacency = np.zeros((n, n))
-        pinning = np.zeros(n)
         k = min(n, self.n_followers)
+        adjacency = np.zeros((n, n))
+        pinning = np.ones(n)
         adjacency[:k, :k] = self.adjacency[:k, :k]
         pinning[:k] = self.pinning[:k]
-        if pinning[:k].sum() == 0:
+        if k < self.n_followers and pinning[:k].sum() == 0:
             pinning[0] = 1.0
-        for i in range(k, n):
-            adjacency[i, i - 1] = 1.0
-        offsets = np.array([[-30.0 * (1 + i // 2), 30.0 * (1 + i // 2) * (1 if i % 2 == 0 else -1), 0.0]
-                            for i in range(n)])
+        for i in range(k + 1, n):
+            adjacency[i, i - 1] = adjacency[i - 1, i] = 1.0
+        offsets = np.zeros((n, 3))
         offsets[:k] = self.offsets_m[:k]
+        for i in range(k, n):
+            rank = 1 + i // 2
+            offsets[i] = [-30.0 * rank, 30.0 * rank * (1 if i % 2 == 0 else -1), 0.0]
         faults = tuple(f for f in self.faults if f.uav <= n)
         return replace(self, pinning=pinning, adjacency=adjacency, offsets_m=offsets, faults=faults)
 
