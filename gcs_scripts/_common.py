@@ -31,6 +31,8 @@ if _ROOT not in sys.path:
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from mavform.link.codec import Px4AutoSubMode, Px4MainMode, px4_split_custom_mode  # noqa: E402
+from mavform.supervisor.tlog import FOLLOWERS_PER_CHUNK as STATE_PER_CHUNK  # noqa: E402
+from mavform.supervisor.tlog import STATE_FIELDS  # noqa: E402  (f̂ x, y, z, ‖z‖, trigger, detected)
 
 SUPERVISOR_SYSID = 245          # mavform supervise --sysid default
 EXIT_USAGE = 2
@@ -153,8 +155,10 @@ class FleetView:
 
     Vehicles are the sysids that sent an autopilot HEARTBEAT (not a GCS nor an onboard controller). The
     supervisor (sysid ``supervisor_sysid``) adds, per follower UAV i = sysid − 1: NAMED_VALUE_FLOAT ``err<i>``
-    (position error, m), ``fhat<i>`` (‖f̂‖, m/s²) and the fault state from its STATUSTEXTs ("UAV i: fault
-    detected", "lost", "re-admitted", "cut off", "back").
+    (position error, m), ``fhat<i>`` (‖f̂‖, m/s²), the detector's flag from DEBUG_FLOAT_ARRAY ``mf_state``
+    (per follower [f̂ x, y, z, ‖z‖, trigger, detected], 9 followers per ``array_id``; a state, so a monitor started
+    late still sees it) and the link state from its STATUSTEXTs ("UAV i: fault detected", "lost", "re-admitted",
+    "cut off", "back").
     """
 
     def __init__(self, supervisor_sysid: int = SUPERVISOR_SYSID):
@@ -162,7 +166,8 @@ class FleetView:
         self.seen: dict[int, _Seen] = {}
         self.err: dict[int, float] = {}
         self.fhat: dict[int, float] = {}
-        self.fault: dict[int, str] = {}
+        self.fault: dict[int, str] = {}             # from STATUSTEXT: DETECTED / LOST / HELD / REWARM / ACTIVE
+        self.detected: dict[int, bool] = {}         # from mf_state
         self.texts: deque = deque(maxlen=5)          # (sysid, text), newest last
         self.messages = 0
 
@@ -188,11 +193,19 @@ class FleetView:
             for prefix, table in (("err", self.err), ("fhat", self.fhat)):
                 if name.startswith(prefix) and name[len(prefix):].isdigit():
                     table[int(name[len(prefix):]) + 1] = float(msg.value)
+        elif mtype == "DEBUG_FLOAT_ARRAY" and src == self.supervisor_sysid and _text(msg.name) == "mf_state":
+            data = msg.data
+            for j in range(STATE_PER_CHUNK):
+                if (j + 1) * STATE_FIELDS <= len(data):
+                    uav = msg.array_id * STATE_PER_CHUNK + j + 1
+                    if uav in self.err or any(data[j * STATE_FIELDS:(j + 1) * STATE_FIELDS]):
+                        self.detected[uav + 1] = data[j * STATE_FIELDS + 5] > 0.5
 
     def _supervisor_text(self, text: str) -> None:
         if not text.startswith("UAV "):
             if text.startswith("formation start"):
                 self.fault.clear()
+                self.detected.clear()
             return
         head, _, rest = text[4:].partition(":")
         rest = rest.strip()
@@ -229,7 +242,12 @@ class FleetView:
             s = self.seen[sysid]
             hb = s.heartbeat
             status = mavlink.enums["MAV_STATE"].get(hb.system_status)
-            fault = self.fault.get(sysid, "healthy" if sysid in self.err else "-")
+            fault = self.fault.get(sysid, "-")
+            if fault not in ("LOST", "HELD", "REWARM"):
+                if self.detected.get(sysid) or (fault == "DETECTED" and sysid not in self.detected):
+                    fault = "DETECTED"
+                elif sysid in self.err or sysid in self.detected:
+                    fault = "healthy"
             out.append(VehicleRow(
                 sysid, mode_name(hb.base_mode, hb.custom_mode), bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
                 status.name.replace("MAV_STATE_", "") if status else str(hb.system_status),

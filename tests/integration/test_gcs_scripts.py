@@ -1,0 +1,250 @@
+"""The ground-station scripts of ``gcs_scripts/`` as real processes against a running fleet and supervisor.
+
+* MAVProxy started by ``gcs_scripts/mavproxy_fleet`` detects every vehicle; a fault injected by
+  ``gcs_scripts/inject_fault`` (parameter protocol, confirmed by read-back) makes the supervisor send a STATUSTEXT,
+  which MAVProxy receives (forwarded to its ``--monitor-port`` output and written to its tlog);
+  ``gcs_scripts/monitor --once`` on that output lists every sysid; ``plot_tlog`` draws the MAVProxy tlog.
+* ``plot_tlog`` turns the tlog of ``mavform demo`` into non-trivial PNGs.
+* Bad input: one line, exit 2, no traceback.
+
+Every process runs under a wall-clock bound and is killed in ``finally``; ports are free ephemeral ports.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import select
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from conftest import free_udp_port, free_udp_ports
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPTS = ROOT / "gcs_scripts"
+MAVPROXY = shutil.which("mavproxy.py")
+SUPERVISOR_SYSID = 245
+OFFBOARD = 6 << 16
+FIGURES = ("fig3_trajectories_3d.png", "fig4_proposed.png", "fig7_funnel.png", "fig8_faults.png",
+           "fig_triggers.png", "fig6_error_bars.png")
+
+
+def script(name: str, *args: str) -> list[str]:
+    return [sys.executable, str(SCRIPTS / name), *args]
+
+
+def run_script(name: str, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run(script(name, *args), capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+class Listener:
+    """A raw pymavlink UDP listener on 127.0.0.1 (the test's own eyes, independent of the scripts)."""
+
+    def __init__(self, port: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.messages: list = []
+
+    def pump(self, timeout: float) -> None:
+        ready, _, _ = select.select([self.sock], [], [], timeout)
+        while ready:
+            data, _ = self.sock.recvfrom(65535)
+            for m in self.parser.parse_buffer(data) or []:
+                if m.get_type() != "BAD_DATA":
+                    self.messages.append((time.time(), m))
+            ready, _, _ = select.select([self.sock], [], [], 0)
+
+    def wait(self, predicate, timeout: float, what: str, procs=()):
+        deadline = time.monotonic() + timeout
+        i = 0
+        while time.monotonic() < deadline:
+            self.pump(0.1)
+            while i < len(self.messages):
+                if predicate(self.messages[i][1]):
+                    return self.messages[i]
+                i += 1
+            for p in procs:
+                if p.poll() is not None:
+                    pytest.fail(f"{what}: {p.args[:3]} exited early with {p.returncode}")
+        pytest.fail(f"timed out after {timeout} s waiting for {what}")
+
+    def close(self):
+        self.sock.close()
+
+
+def _stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 10) -> None:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+def _text(value) -> str:
+    return (value.decode("ascii", "replace") if isinstance(value, (bytes, bytearray)) else value).rstrip("\x00")
+
+
+def assert_good_png(path: Path) -> None:
+    """The file exists, is a sizeable PNG and is not blank (enough non-background pixels, some contrast)."""
+    import matplotlib.image as mpimg
+    import numpy as np
+
+    assert path.is_file(), f"{path} missing"
+    assert path.stat().st_size > 15_000, f"{path}: only {path.stat().st_size} bytes"
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = mpimg.imread(path)
+    assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 200
+    rgb = img[..., :3]
+    ink = np.mean(np.any(rgb < 0.9, axis=-1))
+    assert ink > 0.01 and rgb.std() > 0.05, f"{path}: looks blank (ink {ink:.3f}, std {rgb.std():.3f})"
+
+
+# ----------------------------------------------------------------------------------------------------------
+@pytest.mark.timeout(120)
+@pytest.mark.skipif(MAVPROXY is None, reason="mavproxy.py is not installed (pip install mavproxy)")
+def test_mavproxy_fleet_sees_every_vehicle_and_the_supervisor_fault_text(tmp_path):
+    gcs_port, mon_port = free_udp_ports(2)
+    gcs_base = free_udp_ports(5, consecutive=True)[0]
+    sup_port = free_udp_port()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    procs: list[subprocess.Popen] = []
+    mp_lines: list[str] = []
+    listener = Listener(mon_port)
+    try:
+        # MAVProxy first (it owns the GCS port), forwarding everything to the test's listener (--monitor-port)
+        mp = subprocess.Popen(["timeout", "-s", "INT", "100", *script(
+            "mavproxy_fleet", "--master", f"udpin:127.0.0.1:{gcs_port}", "--log-dir", str(tmp_path / "mavproxy"),
+            "--monitor-port", str(mon_port), "--headless")],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=env)
+        procs.append(mp)
+        threading.Thread(target=lambda: mp_lines.extend(iter(mp.stdout.readline, "")), daemon=True).start()
+        sup = subprocess.Popen(["timeout", "-s", "INT", "100", "mavform", "supervise", "--base-port", str(sup_port),
+                                "--single-port", "--gcs", f"127.0.0.1:{gcs_port}", "--out", str(tmp_path / "sup"),
+                                "--duration", "25", "--no-figures", "--discover-timeout", "30"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+        procs.append(sup)
+        fleet = subprocess.Popen(["timeout", "-s", "INT", "100", "mavform-sitl", "--gcs", f"127.0.0.1:{gcs_port}",
+                                  "--gcs-base-port", str(gcs_base), "--sup-base-port", "0", "--sup-target",
+                                  f"127.0.0.1:{sup_port}", "--sup-single-port", "--duration", "60"],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+        procs.append(fleet)
+
+        # the formation runs: UAV 4 (sysid 5, no scheduled fault in the paper scenario) is in OFFBOARD and the
+        # supervisor publishes its error
+        listener.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 5
+                      and m.custom_mode == OFFBOARD, 40, "sysid 5 in OFFBOARD", procs)
+        listener.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and m.get_srcSystem() == SUPERVISOR_SYSID
+                      and _text(m.name) == "err4", 10, "the supervisor's err4", procs)
+        assert not any(m.get_type() == "STATUSTEXT" and "UAV 4: fault" in _text(m.text)
+                       for _, m in listener.messages)
+
+        t_inject = time.time()
+        res = run_script("inject_fault", "--sysid", "5", "--gcs-base-port", str(gcs_base), "--accel", "3", "0", "0",
+                         timeout=30)
+        assert res.returncode == 0, res.stdout + res.stderr
+        assert "confirmed" in res.stdout and re.search(r"SIM_FLT_AX\s+=\s+3\s+ok", res.stdout), res.stdout
+
+        t_seen, text = listener.wait(lambda m: m.get_type() == "STATUSTEXT" and m.get_srcSystem() == SUPERVISOR_SYSID
+                                     and "UAV 4: fault detected" in _text(m.text), 15,
+                                     "the supervisor's STATUSTEXT through MAVProxy", procs)
+        assert t_seen >= t_inject
+
+        listener.close()                  # monitor takes over MAVProxy's output port
+        mon = run_script("monitor", "--listen", f"127.0.0.1:{mon_port}", "--once", "--expect", "5",
+                         "--duration", "10", timeout=30)
+        assert mon.returncode == 0, mon.stdout + mon.stderr
+        rows = {int(line.split()[0]): line for line in mon.stdout.splitlines() if re.match(r"\s*\d+\s", line)}
+        assert set(rows) == {1, 2, 3, 4, 5}, mon.stdout
+        assert "OFFBOARD" in rows[5] and "DETECTED" in rows[5], mon.stdout
+        assert "MISSION" in rows[1], mon.stdout
+
+        _stop(mp)
+        detected = {int(s) for s, c in re.findall(r"Detected vehicle (\d+):(\d+)", "".join(mp_lines)) if c == "1"}
+        assert {1, 2, 3, 4, 5} <= detected, "".join(mp_lines[-30:])
+        assert "mavproxy.py" in mp_lines[0] and "--source-system=250" in mp_lines[0]   # the printed command
+
+        # MAVProxy's own tlog holds the supervisor's STATUSTEXT, and plot_tlog draws it
+        from mavform.supervisor.tlog import iter_tlog
+
+        tlog = tmp_path / "mavproxy" / "fleet.tlog"
+        texts = [_text(m.text) for _, m in iter_tlog(tlog)
+                 if m.get_type() == "STATUSTEXT" and m.get_srcSystem() == SUPERVISOR_SYSID]
+        assert any("UAV 4: fault detected" in t for t in texts), texts
+        plot = run_script("plot_tlog", str(tlog), "--out", str(tmp_path / "mp-figs"), timeout=60)
+        assert plot.returncode == 0, plot.stdout + plot.stderr
+        assert "missing: the setpoints" in plot.stdout
+        for name in ("fig4_proposed.png", "fig7_funnel.png", "fig8_faults.png"):
+            assert_good_png(tmp_path / "mp-figs" / name)
+    finally:
+        listener.close()
+        for p in reversed(procs):
+            _stop(p)
+
+
+@pytest.mark.timeout(90)
+def test_plot_tlog_draws_the_figures_of_a_demo_run(tmp_path):
+    run_dir = tmp_path / "demo"
+    demo = subprocess.run(["mavform", "demo", "--duration", "6", "--lockstep", "--no-figures", "--out", str(run_dir),
+                           "--gcs", f"127.0.0.1:{free_udp_port()}"], capture_output=True, text=True, timeout=60)
+    assert demo.returncode == 0, demo.stdout[-2000:] + demo.stderr
+    assert not list(run_dir.glob("*.png"))
+    res = run_script("plot_tlog", str(run_dir / "supervisor.tlog"), "--out", str(tmp_path / "figs"))
+    assert res.returncode == 0, res.stdout + res.stderr
+    for name in FIGURES:
+        assert_good_png(tmp_path / "figs" / name)
+    assert "missing" not in res.stdout
+
+
+@pytest.mark.parametrize("name, args, word", [
+    ("monitor", ["--listen", "nowhere"], "HOST:PORT"),
+    ("monitor", ["--duration", "-1"], "--duration"),
+    ("inject_fault", ["--sysid", "2", "--accel", "99", "0", "0"], "SIM_FLT_AX"),
+    ("inject_fault", ["--sysid", "2", "--shape", "zigzag"], "--shape"),
+    ("inject_fault", ["--sysid", "2", "--clear", "--delta", "0.2"], "--clear"),
+    ("inject_fault", ["--sysid", "2"], "nothing to do"),
+    ("inject_fault", ["--accel", "1", "0", "0"], "--sysid"),
+    ("mavproxy_fleet", ["--source-system", "245", "--dry-run"], "--source-system"),
+    ("mavproxy_fleet", ["--master", "udpin:h:99999", "--dry-run"], "HOST:PORT"),
+    ("plot_tlog", ["/nonexistent.tlog"], "no such file"),
+])
+def test_bad_input_is_one_line_and_exit_2(name, args, word):
+    res = run_script(name, *args, timeout=30)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and word in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr
+
+
+def test_inject_fault_without_a_vehicle_says_so_and_does_not_hang():
+    t0 = time.monotonic()
+    res = run_script("inject_fault", "--sysid", "2", "--port", str(free_udp_port()), "--delta", "0.3",
+                     "--timeout", "0.2", "--retries", "2", timeout=30)
+    assert res.returncode == 1 and "no PARAM_VALUE" in res.stderr and "Traceback" not in res.stderr, res.stderr
+    assert time.monotonic() - t0 < 15
+
+
+def test_plot_tlog_rejects_a_file_that_is_not_a_tlog(tmp_path):
+    bad = tmp_path / "x.tlog"
+    bad.write_bytes(b"this is not a telemetry log at all" * 4)
+    res = run_script("plot_tlog", str(bad))
+    assert res.returncode == 2 and "no MAVLink record" in res.stderr and "Traceback" not in res.stderr, res.stderr
+
+
+def test_every_script_has_help_and_a_shebang():
+    for name in ("mavproxy_fleet", "monitor", "inject_fault", "plot_tlog"):
+        path = SCRIPTS / name
+        assert path.read_text().startswith("#!/usr/bin/env python3\n") and os.access(path, os.X_OK)
+        res = subprocess.run([str(path), "--help"], capture_output=True, text=True, timeout=30)
+        assert res.returncode == 0 and "usage:" in res.stdout and len(res.stdout) > 400, res.stderr
