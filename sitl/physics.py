@@ -47,14 +47,27 @@ class Envelope:
     az_max_mps2: float = 4.5 * G_MPS2
 
 
-@dataclass
 class State:
-    """Vectorised vehicle state; arrays of shape (n, 3) and (n,)."""
+    """Vectorised vehicle state, packed as ``x = [ϖ (3), v, φ, μ]`` of shape (n, 6).
 
-    position: np.ndarray
-    speed: np.ndarray
-    phi: np.ndarray
-    mu: np.ndarray
+    ``position`` (n, 3), ``speed``, ``phi``, ``mu`` (n,) are views into ``x`` (writes go through).
+    """
+
+    __slots__ = ("x",)
+
+    def __init__(self, position: np.ndarray, speed: np.ndarray, phi: np.ndarray, mu: np.ndarray):
+        position = np.asarray(position, dtype=float)
+        self.x = np.empty((position.shape[0], 6))
+        self.x[:, :3] = position
+        self.x[:, 3] = speed
+        self.x[:, 4] = phi
+        self.x[:, 5] = mu
+
+    @classmethod
+    def from_packed(cls, x: np.ndarray) -> "State":
+        state = cls.__new__(cls)
+        state.x = x
+        return state
 
     @classmethod
     def from_position_velocity(cls, position: np.ndarray, velocity: np.ndarray) -> "State":
@@ -69,21 +82,45 @@ class State:
         return cls(position, speed, phi, mu)
 
     @property
+    def position(self) -> np.ndarray:
+        return self.x[:, :3]
+
+    @property
+    def speed(self) -> np.ndarray:
+        return self.x[:, 3]
+
+    @property
+    def phi(self) -> np.ndarray:
+        return self.x[:, 4]
+
+    @property
+    def mu(self) -> np.ndarray:
+        return self.x[:, 5]
+
+    @property
     def velocity(self) -> np.ndarray:
         """q = ϖ̇, eq. (1), shape (n, 3)."""
-        cm = np.cos(self.mu)
-        return self.speed[:, None] * np.stack([cm * np.cos(self.phi), cm * np.sin(self.phi), np.sin(self.mu)], 1)
+        x = self.x
+        vc = x[:, 3] * np.cos(x[:, 5])
+        out = np.empty((x.shape[0], 3))
+        out[:, 0] = vc * np.cos(x[:, 4])
+        out[:, 1] = vc * np.sin(x[:, 4])
+        out[:, 2] = x[:, 3] * np.sin(x[:, 5])
+        return out
 
     @property
     def xi(self) -> np.ndarray:
         """Ξ = [ϖ; q], shape (n, 6)."""
-        return np.hstack([self.position, self.velocity])
+        out = np.empty((self.x.shape[0], 6))
+        out[:, :3] = self.x[:, :3]
+        out[:, 3:] = self.velocity
+        return out
 
     def copy(self) -> "State":
-        return State(self.position.copy(), self.speed.copy(), self.phi.copy(), self.mu.copy())
+        return State.from_packed(self.x.copy())
 
     def __len__(self) -> int:
-        return self.speed.shape[0]
+        return self.x.shape[0]
 
 
 def _derivatives(x: np.ndarray, w: np.ndarray, env: Envelope, clamp_inputs: bool, clamp_band: bool
@@ -147,11 +184,7 @@ def step(state: State, accel: np.ndarray, dt: float, env: Envelope = Envelope())
         raise ValueError(f"accel: expected shape {(n, 3)}, got {accel.shape}")
     if not np.isfinite(accel).all():
         raise ValueError("accel: non-finite value (refused before it reaches the state)")
-    x = np.empty((n, 6))
-    x[:, :3] = state.position
-    x[:, 3] = state.speed
-    x[:, 4] = state.phi
-    x[:, 5] = state.mu
+    x = state.x
     w = accel + _GRAVITY
     # ‖ς‖ = ‖w‖ (D is a rotation): below the smallest input limit no clamp can act during this step
     smallest = min(-env.ax_min_mps2, env.ax_max_mps2, env.ay_max_mps2, -env.az_min_mps2, env.az_max_mps2)
@@ -165,9 +198,10 @@ def step(state: State, accel: np.ndarray, dt: float, env: Envelope = Envelope())
     k3, t3 = _derivatives(x + (dt / 2) * k2, w, env, clamp_inputs, clamp_band)
     k4, t4 = _derivatives(x + dt * k3, w, env, clamp_inputs, clamp_band)
     x = x + (dt / 6) * (k1 + 2 * (k2 + k3) + k4)
-    new = State(x[:, :3], np.minimum(np.maximum(x[:, 3], env.speed_min_mps), env.speed_max_mps),
-                np.mod(x[:, 4] + np.pi, 2 * np.pi) - np.pi,
-                np.minimum(np.maximum(x[:, 5], -env.mu_max_rad), env.mu_max_rad))
+    np.clip(x[:, 3], env.speed_min_mps, env.speed_max_mps, out=x[:, 3])
+    x[:, 4] = np.mod(x[:, 4] + np.pi, 2 * np.pi) - np.pi
+    np.clip(x[:, 5], -env.mu_max_rad, env.mu_max_rad, out=x[:, 5])
+    new = State.from_packed(x)
     touched = t1 | t2 | t3 | t4 if t1 is not None else np.zeros(n, dtype=bool)
     return new, touched
 
