@@ -383,15 +383,42 @@ def default_scenario_path() -> Path:
     return Path(__file__).resolve().parent / "scenarios" / "paper.toml"
 
 
-def load_scenario(path: str | Path | None = None) -> Scenario:
-    """Load and validate a scenario TOML file; ``None`` gives the built-in paper scenario."""
-    path = default_scenario_path() if path is None else Path(path)
+def _read_toml(path: Path) -> dict:
     try:
         text = path.read_text()
     except OSError as exc:
         raise ScenarioError(f"scenario file {str(path)!r}: cannot read ({exc.strerror})") from None
     try:
-        doc = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario file {str(path)!r}: invalid TOML ({exc})") from None
-    return parse_scenario(doc, source=str(path))
+
+
+def layered(doc: dict, base: dict) -> dict:
+    """``doc`` over ``base``: each table's keys replace the base's; arrays (``[[faults]]``) replace whole."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
+    for key, value in doc.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key].update(value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """Load and validate a scenario TOML file; ``None`` gives the built-in paper scenario.
+
+    A file is layered over the built-in scenario (:func:`layered`): it needs to say only what it changes, e.g.
+    ``[funnel] decay_per_s = 1.0``. Its name defaults to the file's stem.
+    """
+    builtin = default_scenario_path()
+    base = _read_toml(builtin)
+    if path is None:
+        return parse_scenario(base, source=str(builtin))
+    path = Path(path)
+    doc = _read_toml(path)
+    merged = layered(doc, base)
+    merged["scenario"].setdefault("name", path.stem)
+    if "name" not in doc.get("scenario", {}):
+        merged["scenario"]["name"] = path.stem
+    return parse_scenario(merged, source=str(path))

@@ -79,3 +79,14 @@ def test_with_followers_extends_the_graph_reachably():
     assert s.n_followers == 10
     from mavform.core.graph import Topology
     Topology(s.adjacency, s.pinning).check()
+
+
+def test_a_file_says_only_what_it_changes(tmp_path):
+    path = tmp_path / "faster_funnel.toml"
+    path.write_text("[funnel]\ndecay_per_s = 1.0\n[control]\ntrigger = \"static\"\n")
+    s = load_scenario(path)
+    assert s.name == "faster_funnel" and s.funnel.decay_per_s == 1.0 and s.control.trigger == "static"
+    assert s.funnel.position_rho0_m == 9.0 and s.n_followers == 4 and len(s.faults) == 3
+    no_faults = tmp_path / "calm.toml"
+    no_faults.write_text("faults = []\n")
+    assert load_scenario(no_faults).faults == ()
