@@ -104,3 +104,25 @@ def test_gains_json_roundtrip(gains, tmp_path):
         assert key in d
     assert "status" in d["printed_theorem3"] and "reason" in d["printed_theorem3"]
     assert "rho" in sy.format_report(gains)
+
+
+def test_split_tracking_lmi_matches_the_full_one_and_is_dpp(scn):
+    # the per-axis split is lossless (sign-flip symmetry): same gamma as the full 6-state LMI
+    gs = sy.graph_spectrum(scn.adjacency, scn.pinning)
+    W, Mp = sy.perturbation_in_y(scn)
+    tp = sy.TrackingProblem(*gs.box(), W, Mp, 1.0)
+    lmi = sy.TrackingLMI(False, W, Mp)
+    assert lmi.problem.is_dpp() and len(lmi.blocks) == 1 and lmi.blocks[0][0] == "axis"
+    for kp, kv, s_hi in ((10.0, 5.0, 1.5), (10.042, 5.021, 1.75)):
+        st, g, _ = lmi.solve(kp, kv, s_hi, tp)            # re-solve of the compiled problem
+        st_f, g_f, _ = sy.tracking_lmi_full(kp, kv, s_hi, tp)
+        assert st == st_f == "optimal"
+        assert g == pytest.approx(g_f, rel=1e-4)
+
+
+def test_axis_split_only_for_per_axis_perturbations():
+    assert sy._axis_blocks(np.eye(3), np.hstack([np.diag([3.2, 2.4, 1.6]), np.zeros((3, 3))])) == [(1.0, 3.2, 0.0)]
+    coupled = np.zeros((3, 6))
+    coupled[0, 1] = 1.0
+    assert sy._axis_blocks(np.eye(3), coupled) is None
+    assert sy._axis_blocks(np.ones((3, 3)), np.zeros((3, 6))) is None
