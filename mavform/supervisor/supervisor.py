@@ -7,8 +7,15 @@ Samples. Every vehicle's LOCAL_POSITION_NED carries ``time_boot_ms`` = simulatio
 the *sample set* of one ``time_boot_ms`` T (the leader, every follower not lost, and the leader's
 POSITION_TARGET_LOCAL_NED) and ticks as soon as it is complete, or when a sample of a later T arrives, or after
 ``set_timeout_s`` of wall time (a datagram was lost). A missing sample uses the vehicle's latest one, carried
-forward with the acceleration in force (:func:`~mavform.supervisor.tlog.propagate_samples`) and is counted;
-the core gets ``fresh=False`` for that follower. A sample older than or equal to the latest of its vehicle is a
+forward step by step with the acceleration in force (dead reckoning, :meth:`Supervisor._carry`) and is counted;
+the core gets ``fresh=False`` for that follower.
+
+Applied-command echo. With every LOCAL_POSITION_NED sample T a vehicle sends a POSITION_TARGET_LOCAL_NED of the
+same ``time_boot_ms``: for a follower, the setpoint it actually applied over the step that ended at T. Over a
+real-time link a setpoint can miss its step (the vehicle then flew the previous one); the core is told
+(``FormationCore.tick(applied=...)``) so that the detector and the observer do not see the difference as a fault.
+A follower without an echo at T gets the command the core computed (no correction). In lockstep the echo equals
+the command sent, to float32 rounding, and nothing changes. A sample older than or equal to the latest of its vehicle is a
 duplicate or out of order: dropped and counted. Time in the core is ``t = (T − T_r)/1000`` where T_r is the
 sample the formation started on: telemetry time, never the wall clock, so a run is the same at any speedup.
 
@@ -50,10 +57,11 @@ import numpy as np
 from mavform.core.formation import FormationCore
 from mavform.errors import MavformError
 from mavform.frames import enu_to_ned, ned_to_enu
-from mavform.link.codec import (
-    MavCodec, Px4AutoSubMode, Px4MainMode, accel_setpoint, mavlink, px4_split_custom_mode, statustext,
+from mavform.link.codec import MavCodec, Px4AutoSubMode, Px4MainMode, mavlink, px4_split_custom_mode, statustext
+from mavform.supervisor import wire
+from mavform.supervisor.tlog import (
+    CHUNK_FLOATS, FOLLOWERS_PER_CHUNK, STATE_FIELDS, STATE_NAME, TlogWriter, propagate_samples,
 )
-from mavform.supervisor.tlog import FOLLOWERS_PER_CHUNK, STATE_FIELDS, STATE_NAME, TlogWriter, propagate_samples
 from mavform.supervisor.transport import Address, DatagramEndpoint, PortPlan, Routes, open_endpoint
 
 log = logging.getLogger(__name__)
@@ -82,6 +90,7 @@ MODE_NAMES = {(Px4MainMode.OFFBOARD, 0): "OFFBOARD", (Px4MainMode.AUTO, Px4AutoS
 CMD_RETRIES = 5
 CMD_RETRY_AFTER_REFUSAL_MS = 300
 CMD_ACK_TIMEOUT_MS = 1000
+GCS_DATAGRAM_BYTES = 1400          # per-tick GCS packets are bundled into datagrams of at most this size
 
 
 @dataclass(frozen=True)
@@ -131,6 +140,9 @@ class SupervisorCounters:
     back_events: int = 0
     detections: int = 0
     statustexts: int = 0
+    bad_packets: int = 0              # CRC errors, unknown messages, garbage (fast path + pymavlink)
+    echoes_used: int = 0              # follower-ticks corrected by the applied-command echo
+    echoes_missing: int = 0           # active follower-ticks with a fresh sample but no echo (last sent used)
 
 
 @dataclass
@@ -199,16 +211,18 @@ class Supervisor:
         self.tlog: TlogWriter | None = None
         self.counters = SupervisorCounters()
         self.routes = Routes()
-        self.codec = MavCodec(options.sysid, options.compid)
         self.endpoints: list[DatagramEndpoint] = []
         self.gcs: DatagramEndpoint | None = None
         self.events: list[tuple[float, str]] = []       # (t formation s or nan, text)
         # vehicle tables (index k = sysid - 1)
         self.last_tb = np.full(v, -1, dtype=np.int64)
-        self.xi_enu = np.zeros((v, 6))
+        self.xi_ned = np.zeros((v, 6))                  # latest sample as on the wire (NED), written per datagram
+        self.xi_enu = np.zeros((v, 6))                  # the same in ENU, converted once per tick
+        self.echo_ned = np.zeros((v, 3))                # latest POSITION_TARGET_LOCAL_NED acceleration (NED)
+        self.echo_tb = np.full(v, -1, dtype=np.int64)
         self.accel_enu = np.zeros((v, 3))               # in force: leader's target, followers' last command
-        self.leader_target_tb = -1
-        self.leader_target_enu = np.zeros(3)
+        self._dr = np.zeros((v, 6))                     # Ξ used at the last tick (ENU; dead-reckoned if missing)
+        self._dr_tb = np.full(v, -1, dtype=np.int64)
         self.hb_seen = np.zeros(v, dtype=bool)
         self.armed = np.zeros(v, dtype=bool)
         self.custom_mode: list[int | None] = [None] * v
@@ -226,7 +240,7 @@ class Supervisor:
         self._done_T = -1
         self._pending_T: int | None = None
         self._timer: asyncio.TimerHandle | None = None
-        self._cmds: dict[tuple[int, int], _PendingCommand] = {}
+        self._cmds: dict[int, dict[int, _PendingCommand]] = {}     # sysid -> command -> pending
         self._pre_commands: dict[int, list] = {}
         self._u_ned = np.zeros((n, 3))
         self._last_res = None
@@ -238,10 +252,20 @@ class Supervisor:
         self._gcs_every = max(1, int(round(1.0 / (options.gcs_rate_hz * scn.dt_s))))
         self._state_msgs = [mavlink.MAVLink_debug_float_array_message(0, STATE_NAME.encode(), c, [0.0] * 58)
                             for c in range((n + FOLLOWERS_PER_CHUNK - 1) // FOLLOWERS_PER_CHUNK)]
-        self._sp_msgs = [accel_setpoint(i + 2, 0, (0.0, 0.0, 0.0)) for i in range(n)]
+        self.wire = wire.Framer(options.sysid, options.compid)
+        self._prev_u: np.ndarray | None = None         # the core's last command (ENU), for rows without an echo
+        # the open sample set: which vehicles it waits for and how many are still missing
+        self._need = [False] * (v + 1)                  # index k = vehicle; index v = the leader's target
+        self._set_missing = 0
+        self._gcs_out: list[bytes] = []
+        self._vehicle_out: dict[int, list[bytes]] | None = None
+        self._nv_names = [(f"err{i + 1}".encode(), f"fhat{i + 1}".encode(), f"trig{i + 1}".encode())
+                          for i in range(n)]
+        self._sent_any = False
+        self._last_sent_perf = 0.0
         self._hb = mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)
-        self._decoders: dict[int, MavCodec] = {}
+        self._decoders: dict[int, MavCodec] = {}        # pymavlink, for the packets off the fast path
         self._done: asyncio.Event | None = None
         self._discovered: asyncio.Event | None = None
         self._tg: asyncio.TaskGroup | None = None
@@ -252,6 +276,9 @@ class Supervisor:
         self._last_rx_perf = 0.0
         self._set_first_rx: float | None = None
         self.record_latency = False
+        self.vehicle_latency_us: list[np.ndarray] = []  # per tick, per follower: its sample received -> its setpoint
+        self._rx_perf = np.zeros(v)
+        self._sent_perf = np.zeros(n)
 
     # -- lifetime ----------------------------------------------------------------------------------------
     async def __aenter__(self) -> "Supervisor":
@@ -352,23 +379,50 @@ class Supervisor:
 
     # -- sending -----------------------------------------------------------------------------------------
     def _pack(self, msg) -> bytes:
-        data = self.codec.encode(msg)
+        data = self.wire.pack_msg(msg)
         if self.tlog is not None:
             self.tlog.write(data)
         return data
 
     def _send_vehicle(self, sysid: int, msg) -> None:
-        self.routes.send(sysid, self._pack(msg))
+        """Send a (pymavlink) message to a vehicle. While a tick's setpoints are being sent it is queued and goes
+        in the same datagram as, and before, that vehicle's setpoint (one ``sendto`` per vehicle)."""
+        data = self._pack(msg)
+        out = self._vehicle_out
+        if out is not None:
+            out.setdefault(sysid, []).append(data)
+        else:
+            self.routes.send(sysid, data)
 
     def _send_gcs(self, msg) -> None:
         data = self._pack(msg)
         if self.gcs is not None:
             self.gcs.sendto(data, self.options.gcs_addr)
 
+    def _queue_gcs(self, data: bytes) -> None:
+        """A per-tick GCS packet (mf_state, NAMED_VALUE_FLOAT): logged now, sent bundled after the setpoints."""
+        if self.tlog is not None:
+            self.tlog.write(data)
+        self._gcs_out.append(data)
+
+    def _flush_gcs(self) -> None:
+        out, self._gcs_out = self._gcs_out, []
+        if not out or self.gcs is None:
+            return
+        chunk, size = [], 0
+        for data in out:            # several packets per datagram, as PX4 does; below a typical MTU
+            if size + len(data) > GCS_DATAGRAM_BYTES and chunk:
+                self.gcs.sendto(b"".join(chunk), self.options.gcs_addr)
+                chunk, size = [], 0
+            chunk.append(data)
+            size += len(data)
+        self.gcs.sendto(b"".join(chunk), self.options.gcs_addr)
+
     def _event(self, severity: int, text: str) -> None:
         """An event: STATUSTEXT to the GCS, the log and :attr:`events`."""
         self.counters.statustexts += 1
-        self.events.append((self.t_s if self.t_s is not None else float("nan"), text))
+        t = self.t_s if self.t_s is not None else float("nan")
+        self.events.append((t, text))
         log.log(logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO, "%s", text)
         self._send_gcs(statustext(severity, text))
 
@@ -376,7 +430,7 @@ class Supervisor:
         p = list(params) + [0.0] * (7 - len(params))
         msg = mavlink.MAVLink_command_long_message(sysid, 1, command, 0, *p)
         T = self._done_T
-        self._cmds[(sysid, command)] = _PendingCommand(sysid, command, msg, what, T)
+        self._cmds.setdefault(sysid, {})[command] = _PendingCommand(sysid, command, msg, what, T)
         self.counters.commands_sent += 1
         self._send_vehicle(sysid, msg)
 
@@ -389,14 +443,14 @@ class Supervisor:
                       mode_name((main << 16) | (sub << 24)))
 
     def _retry_commands(self, sysid: int, T: int) -> None:
-        if not self._cmds:
+        pending = self._cmds.get(sysid)
+        if not pending:
             return
-        for key in [k for k in self._cmds if k[0] == sysid]:
-            pc = self._cmds[key]
+        for command, pc in list(pending.items()):
             if T - pc.sent_T < CMD_ACK_TIMEOUT_MS:
                 continue
             if pc.attempts >= CMD_RETRIES:
-                del self._cmds[key]
+                del pending[command]
                 self._event(mavlink.MAV_SEVERITY_ERROR,
                             f"sysid {sysid}: {pc.what} failed after {pc.attempts} attempts")
                 continue
@@ -404,6 +458,8 @@ class Supervisor:
             pc.sent_T = T
             self.counters.commands_sent += 1
             self._send_vehicle(sysid, pc.msg)
+        if not pending:
+            self._cmds.pop(sysid, None)
 
     def _hold_followers(self, why: str, which=None) -> None:
         self._event(mavlink.MAV_SEVERITY_CRITICAL, why)
@@ -416,11 +472,47 @@ class Supervisor:
         pass    # nothing is expected from the GCS; the datagram is counted by the endpoint
 
     def _on_datagram(self, data: bytes, addr: Address, ep: DatagramEndpoint) -> None:
-        if self.record_latency:
-            self._last_rx_perf = time.perf_counter()
-        msgs = self._decoders[id(ep)].decode(data)
+        """One datagram: the two 50 Hz messages are unpacked here with ``struct`` (:mod:`.wire`), the rest by
+        pymavlink. The open sample set is ticked as soon as its last sample is in."""
+        rec = self.record_latency
+        if rec:
+            rx = self._last_rx_perf = time.perf_counter()
         self._last_rx_wall = time.monotonic()
-        if self.tlog is not None:
+        packets, bad = wire.split(data)
+        if bad:
+            self.counters.bad_packets += bad
+        tlog = self.tlog
+        if tlog is not None:
+            tlog.write_many([p[3] for p in packets if p[0] >= 0])
+        v = self.v
+        slow = None
+        learned = 0
+        for msgid, src, payload, raw in packets:
+            if msgid < 0 or not (msgid == wire.ID_LOCAL_POSITION_NED or msgid == wire.ID_POSITION_TARGET_LOCAL_NED):
+                if slow is None:
+                    slow = []
+                slow.append(raw)
+                continue
+            if not 1 <= src <= v:
+                self.counters.unknown_sysid += 1
+                continue
+            if src != learned:
+                self.routes.learn(src, ep, addr)
+                learned = src
+            if msgid == wire.ID_LOCAL_POSITION_NED:
+                self._on_sample(src - 1, wire.unpack(wire.LOCAL_POSITION, payload))
+                if rec:
+                    self._rx_perf[src - 1] = rx
+            else:
+                self._on_target(src - 1, wire.unpack(wire.POSITION_TARGET, payload))
+        if slow is not None:
+            self._on_slow(b"".join(slow), ep, addr, raw_logged=tlog is None or all(p[0] >= 0 for p in packets))
+        if self._pending_T is not None and self._set_missing <= 0:
+            self._tick_pending()
+
+    def _on_slow(self, data: bytes, ep: DatagramEndpoint, addr: Address, *, raw_logged: bool) -> None:
+        msgs = self._decoders[id(ep)].decode(data)
+        if not raw_logged:
             self.tlog.write_many([m.get_msgbuf() for m in msgs])
         v = self.v
         for msg in msgs:
@@ -431,20 +523,17 @@ class Supervisor:
             self.routes.learn(src, ep, addr)
             mtype = msg.get_type()
             k = src - 1
-            if mtype == "LOCAL_POSITION_NED":
-                self._on_sample(k, msg)
-            elif mtype == "POSITION_TARGET_LOCAL_NED":
-                if k == 0 and msg.time_boot_ms > self.leader_target_tb:
-                    self.leader_target_tb = int(msg.time_boot_ms)
-                    self.leader_target_enu = ned_to_enu(np.array([msg.afx, msg.afy, msg.afz]))
-            elif mtype == "HEARTBEAT":
+            if mtype == "HEARTBEAT":
                 self._on_heartbeat(k, msg)
             elif mtype == "COMMAND_ACK":
                 self._on_ack(src, msg)
             elif mtype == "STATUSTEXT":
                 log.info("sysid %d: %s", src, msg.text)
-        if self._pending_T is not None and self._complete(self._pending_T):
-            self._tick_pending()
+            elif mtype == "LOCAL_POSITION_NED":          # MAVLink 1 from some other autopilot
+                self._on_sample(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+            elif mtype == "POSITION_TARGET_LOCAL_NED":
+                self._on_target(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx,
+                                    msg.afy, msg.afz, msg.yaw, msg.yaw_rate, msg.type_mask, msg.coordinate_frame))
 
     def _on_heartbeat(self, k: int, msg) -> None:
         if msg.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
@@ -454,11 +543,14 @@ class Supervisor:
         self.custom_mode[k] = int(msg.custom_mode)
 
     def _on_ack(self, sysid: int, msg) -> None:
-        pc = self._cmds.get((sysid, msg.command))
+        pending = self._cmds.get(sysid)
+        pc = pending.get(msg.command) if pending else None
         if pc is None:
             return
         if msg.result == mavlink.MAV_RESULT_ACCEPTED:
-            del self._cmds[(sysid, msg.command)]
+            del pending[msg.command]
+            if not pending:
+                del self._cmds[sysid]
         elif msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
             return
         else:
@@ -469,39 +561,65 @@ class Supervisor:
             # retried soon (an OFFBOARD refusal usually means the vehicle has not seen 1 s of setpoints yet)
             pc.sent_T = self._done_T - CMD_ACK_TIMEOUT_MS + CMD_RETRY_AFTER_REFUSAL_MS
 
-    def _on_sample(self, k: int, msg) -> None:
-        tb = int(msg.time_boot_ms)
+    def _on_sample(self, k: int, vals: tuple) -> None:
+        """LOCAL_POSITION_NED ``vals`` = (time_boot_ms, x, y, z, vx, vy, vz) NED of vehicle k."""
+        tb = vals[0]
         if tb <= self.last_tb[k]:
             self.counters.samples_dropped += 1
             return
         if tb > self._done_T:
-            if self._pending_T is None:
+            pending = self._pending_T
+            if pending is None:
                 self._open_set(tb)
-            elif tb > self._pending_T:
+            elif tb > pending:
                 self._tick_pending()            # the set of the earlier T is incomplete: tick it now
                 self._open_set(tb)
         self.counters.samples += 1
         self.last_tb[k] = tb
-        self.xi_enu[k, :3] = ned_to_enu(np.array([msg.x, msg.y, msg.z]))
-        self.xi_enu[k, 3:] = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
+        self.xi_ned[k] = vals[1:]
+        if tb == self._pending_T and self._need[k]:
+            self._need[k] = False
+            self._set_missing -= 1
+
+    def _on_target(self, k: int, vals: tuple) -> None:
+        """POSITION_TARGET_LOCAL_NED of vehicle k: the leader's guidance acceleration for the step starting at
+        its time_boot_ms (feed-forward), a follower's applied command over the step that ended there (echo)."""
+        tb = vals[0]
+        if tb <= self.echo_tb[k] or vals[12] & wire.ACCEL_IGNORED:
+            return
+        self.echo_tb[k] = tb
+        self.echo_ned[k] = vals[7:10]
+        if k == 0 and tb == self._pending_T and self._need[self.v]:
+            self._need[self.v] = False
+            self._set_missing -= 1
+
+    @property
+    def leader_target_tb(self) -> int:
+        return int(self.echo_tb[0])
 
     def _open_set(self, T: int) -> None:
+        """Sample set T opens: note which samples it waits for (the leader unless HOLD, every follower not lost,
+        the leader's target once it has been seen in RUN)."""
         self._pending_T = T
+        lt = self.last_tb
+        wait = (self.fstate != FState.LOST) & (lt[1:] < T)
+        need = [self.phase is not Phase.HOLD and bool(lt[0] < T)] + wait.tolist()
+        need.append(self.phase is Phase.RUN and 0 <= self.echo_tb[0] < T)
+        self._need = need
+        self._set_missing = sum(need)
         if self.record_latency:
             self._set_first_rx = time.perf_counter()
-        loop = asyncio.get_running_loop()
-        self._timer = loop.call_later(self.options.set_timeout_s, self._on_set_timeout, T)
+        self._timer = asyncio.get_running_loop().call_later(self.options.set_timeout_s, self._on_set_timeout, T)
 
     def _on_set_timeout(self, T: int) -> None:
         if self._pending_T == T:
-            self.counters.incomplete_sets += 1
             self._tick_pending()
 
     def _complete(self, T: int) -> bool:
         lt = self.last_tb
         if self.phase is not Phase.HOLD and lt[0] < T:
             return False
-        if self.phase is Phase.RUN and self.leader_target_tb >= 0 and self.leader_target_tb < T:
+        if self.phase is Phase.RUN and 0 <= self.echo_tb[0] < T:
             return False
         waiting = self.fstate != FState.LOST
         return bool(np.all(lt[1:][waiting] >= T))
@@ -515,8 +633,8 @@ class Supervisor:
             self._timer = None
         if T is None or T <= self._done_T:
             return
-        if not self._complete(T) and self.phase is Phase.RUN:
-            self.counters.incomplete_sets += 0     # counted on the deadline; a later sample also lands here
+        if self._set_missing > 0:
+            self.counters.incomplete_sets += 1          # ticked on the deadline or on a later sample
         self._done_T = T
         try:
             self._tick(T)
@@ -525,16 +643,20 @@ class Supervisor:
             log.exception("supervisor tick at time_boot_ms %d failed (error %d)", T, self.counters.errors)
             if self.counters.errors in (1, 10, 100):
                 self._event(mavlink.MAV_SEVERITY_ERROR, f"supervisor error #{self.counters.errors} (see log)")
-        if self.record_latency and self._set_first_rx is not None:
-            now = time.perf_counter()
+        if self.record_latency and self._set_first_rx is not None and self._sent_any:
+            now = self._last_sent_perf
             self.latencies_us.append((now - self._set_first_rx) * 1e6)
             self.processing_us.append((now - t_last_rx) * 1e6)
+            sent = self._sent_perf
+            self.vehicle_latency_us.append((sent - self._rx_perf[1:]) * 1e6)
+        self._flush_gcs()
         if self.tlog is not None and self.counters.ticks % 10 == 0:
             self.tlog.flush()
 
     # -- the tick ----------------------------------------------------------------------------------------
     def _tick(self, T: int) -> None:
         self.counters.ticks += 1
+        self._sent_any = False
         phase = self.phase
         if phase is Phase.DISCOVER:
             if self.hb_seen.all():
@@ -570,17 +692,18 @@ class Supervisor:
                 self._send_setpoint(i, T, (0.0, 0.0, 0.0))
 
     def _send_setpoint(self, i: int, T: int, accel_ned) -> None:
-        msg = self._sp_msgs[i]
-        msg.time_boot_ms = T
-        msg.afx, msg.afy, msg.afz = accel_ned
+        data = self.wire.setpoint(i + 2, T, *accel_ned)
+        if self.tlog is not None:
+            self.tlog.write(data)
         self.counters.setpoints_sent += 1
-        self._send_vehicle(i + 2, msg)
+        self.routes.send(i + 2, data)
 
     def _start(self, T: int) -> None:
         """Sample set T is the formation's t = 0: arm / switch modes and send the first commands."""
         self.core = FormationCore(self.scn, self.gains, self.variant)
         self.T_r = T
         self._last_tick_T = None
+        self._prev_u = None
         self.formations += 1
         self.phase = Phase.RUN
         self.fstate[:] = FState.ACTIVE
@@ -618,7 +741,6 @@ class Supervisor:
                 self._set_mode(i + 2, Px4MainMode.OFFBOARD)
 
     def _formation_tick(self, T: int, *, send: bool) -> None:
-        core = self.core
         dt_ms = self.dt_ms
         if self._last_tick_T is not None and T - self._last_tick_T > 1.5 * dt_ms:
             missed = int(round((T - self._last_tick_T) / dt_ms)) - 1
@@ -635,54 +757,129 @@ class Supervisor:
         u_ned = enu_to_ned(res.u)
         self._u_ned = u_ned
         self.accel_enu[1:] = np.where(active[:, None], res.u, 0.0)
-        # 1. the leader's pending commands first (lockstep: before any follower's setpoint)
-        self._retry_commands(1, T)
-        # 2. per follower: its commands, then its setpoint
-        for i in range(self.n):
-            st = self.fstate[i]
-            if st == FState.ACTIVE or st == FState.REWARM:
-                self._follower_commands(i)
-                self._retry_commands(i + 2, T)
-                self._send_setpoint(i, T, u_ned[i] if st == FState.ACTIVE else (0.0, 0.0, 0.0))
+        if send:
+            self._send_setpoints(T, u_ned)
         self._after_tick(T, res)
+
+    def _send_setpoints(self, T: int, u_ned: np.ndarray) -> None:
+        """The leader's pending commands first (lockstep: before any follower's setpoint), then per follower one
+        datagram: its commands, then its setpoint (ACTIVE: the command; REWARM: zero, the OFFBOARD stream)."""
+        fs = self.fstate
+        sending = (fs == FState.ACTIVE) | (fs == FState.REWARM)
+        rewarm = fs == FState.REWARM
+        u = (np.where(rewarm[:, None], 0.0, u_ned) if rewarm.any() else u_ned).tolist()
+        rec = self.record_latency
+        sent_perf = self._sent_perf
+        framer, table, perf = self.wire, self.routes.table, time.perf_counter
+        out = self._vehicle_out = {}
+        packets = []
+        try:
+            self._retry_commands(1, T)
+            pre = out.pop(1, None)
+            if pre:
+                self.routes.send(1, b"".join(pre))
+            with_cmds = bool(self._cmds) or bool(self._pre_commands)
+            for i in np.flatnonzero(sending).tolist():
+                sysid = i + 2
+                pre = None
+                if with_cmds:
+                    self._follower_commands(i)
+                    self._retry_commands(sysid, T)
+                    pre = out.pop(sysid, None)
+                ax, ay, az = u[i]
+                sp = framer.setpoint(sysid, T, ax, ay, az)
+                packets.append(sp)
+                route = table.get(sysid)
+                if route is not None:
+                    route[0].sendto(b"".join(pre) + sp if pre else sp, route[1])
+                if rec:
+                    sent_perf[i] = perf()
+        finally:
+            self._vehicle_out = None
+            for sysid, chunks in out.items():
+                self.routes.send(sysid, b"".join(chunks))
+        self.counters.setpoints_sent += len(packets)
+        if packets:
+            self._sent_any = True
+            self._last_sent_perf = perf()
+        if self.tlog is not None:
+            self.tlog.write_many(packets)
 
     def _core_tick(self, T: int, *, blind: bool):
         core = self.core
         t = (T - self.T_r) / 1000.0
-        age = (T - self.last_tb) / 1000.0
-        xi = propagate_samples(self.xi_enu, np.maximum(age, 0.0), self.accel_enu)
+        xi = self._carry(T)
+        applied = None
         if blind:
             fresh = np.zeros(self.n, dtype=bool)
             la = None
         else:
-            fresh = (self.last_tb[1:] == T) & (self.fstate == FState.ACTIVE)
-            miss = int(np.count_nonzero((self.fstate == FState.ACTIVE) & ~fresh))
-            self.counters.samples_missing += miss
+            active = self.fstate == FState.ACTIVE
+            fresh = (self.last_tb[1:] == T) & active
+            self.counters.samples_missing += int(np.count_nonzero(active & ~fresh))
             if self.last_tb[0] != T:
                 self.counters.leader_missing += 1
-            la = self.leader_target_enu if self.leader_target_tb == T else None
+            la = ned_to_enu(self.echo_ned[0]) if self.echo_tb[0] == T else None
+            # the command each follower applied over the step that ended at T (its echo); the last command
+            # computed where there is none (then the core sees no difference)
+            if self._prev_u is not None:
+                echo = (self.echo_tb[1:] == T) & active
+                n_echo = int(np.count_nonzero(echo))
+                self.counters.echoes_missing += int(np.count_nonzero(fresh & ~echo))
+                if n_echo:
+                    applied = self._prev_u.copy()
+                    applied[echo] = ned_to_enu(self.echo_ned[1:][echo])
+                    self.counters.echoes_used += n_echo
         if la is not None:
             self.accel_enu[0] = la
-        res = core.tick(t, xi[1:], xi[0], leader_accel=la, fresh=fresh)
+        res = core.tick(t, xi[1:], xi[0], leader_accel=la, fresh=fresh, applied=applied)
+        self._prev_u = res.u
         self._last_tick_T = T
         self._last_res = res
         self._publish_state(t, res)
         return res
 
+    def _carry(self, T: int) -> np.ndarray:
+        """Ξ (v, 6) ENU of every vehicle at T: its sample of T, or its latest one carried forward.
+
+        Dead reckoning, one step at a time with the acceleration in force over that step (a follower's last
+        command, the leader's last target): a state carried over several ticks is moved on by each step's own
+        command. (Re-propagating the old sample over the whole age with only the newest command would feed the
+        command back into the state it is computed from, with a gain growing as age²; a follower silent for half
+        a second then drives itself and its neighbours out of their funnels.) A sample newer than the carried
+        state, fresh or late, replaces it.
+        """
+        xn = self.xi_ned
+        self.xi_enu = np.hstack([ned_to_enu(xn[:, :3]), ned_to_enu(xn[:, 3:])])
+        lt = self.last_tb
+        newer = lt > self._dr_tb
+        from_sample = propagate_samples(self.xi_enu, np.maximum(T - lt, 0) / 1000.0, self.accel_enu)
+        if newer.all():
+            dr = from_sample
+        else:
+            step = propagate_samples(self._dr, np.maximum(T - self._dr_tb, 0) / 1000.0, self.accel_enu)
+            dr = np.where(newer[:, None], from_sample, step)
+        self._dr = dr
+        self._dr_tb[:] = T
+        return dr
+
     def _publish_state(self, t: float, res) -> None:
+        """DEBUG_FLOAT_ARRAY ``mf_state`` chunks of this tick (queued; sent after the setpoints)."""
         n = self.n
         trig = np.zeros(n)
         for ev in res.triggers:
             trig[ev.uav - 1] = 1.0
         block = np.column_stack([res.f_hat, res.residual, trig, self.core.detector.detected.astype(float)])
-        flat = block.ravel()
-        t_us = int(round(t * 1e6))
+        chunks = len(self._state_msgs)
         per = FOLLOWERS_PER_CHUNK * STATE_FIELDS
-        for c, msg in enumerate(self._state_msgs):
-            chunk = flat[c * per:(c + 1) * per]
-            msg.time_usec = t_us
-            msg.data = chunk.tolist() + [0.0] * (58 - chunk.size)
-            self._send_gcs(msg)
+        flat = np.zeros(chunks * per)
+        flat[:block.size] = block.ravel()
+        data = np.zeros((chunks, CHUNK_FLOATS))
+        data[:, :per] = flat.reshape(chunks, per)
+        t_us = int(round(t * 1e6))
+        name = STATE_NAME.encode()
+        for c, row in enumerate(data.tolist()):
+            self._queue_gcs(self.wire.debug_float_array(t_us, c, name, row))
         self._trig_window += trig
 
     def _after_tick(self, T: int, res) -> None:
@@ -698,15 +895,20 @@ class Supervisor:
                 self._event(mavlink.MAV_SEVERITY_WARNING,
                             f"UAV {ev.uav}: fault detected |z|={float(res.residual[i]):.2f} > "
                             f"gamma={core.detector.gamma:.2f}")
-        if self.counters.ticks % self._gcs_every == 0:
-            window = self._gcs_every * self.scn.dt_s
-            self._trig_rate = self._trig_window / self._gcs_every
+        every = self._gcs_every
+        phase = self.counters.ticks % every
+        if phase == 0:
+            self._trig_rate = self._trig_window / every      # fraction of samples with an event
             self._trig_window[:] = 0.0
-            t_ms = T & 0xFFFFFFFF
-            for i in range(self.n):
-                for name, value in ((f"err{i + 1}", self._err[i]), (f"fhat{i + 1}", self._fhat_norm[i]),
-                                    (f"trig{i + 1}", self._trig_rate[i] / window * self.scn.dt_s)):
-                    self._send_gcs(mavlink.MAVLink_named_value_float_message(t_ms, name.encode(), float(value)))
+        # NAMED_VALUE_FLOAT: each follower every `every` ticks (gcs_rate_hz), spread over the ticks
+        t_ms = T & 0xFFFFFFFF
+        framer, names = self.wire, self._nv_names
+        err, fhat, trig = self._err, self._fhat_norm, self._trig_rate
+        for i in range(phase, self.n, every):
+            e, f, r = names[i]
+            self._queue_gcs(framer.named_value_float(t_ms, e, float(err[i])))
+            self._queue_gcs(framer.named_value_float(t_ms, f, float(fhat[i])))
+            self._queue_gcs(framer.named_value_float(t_ms, r, float(trig[i])))
         self._check_links(T)
         if self.duration_s is not None and t >= self.duration_s - 1e-9:
             self._done.set()
@@ -724,22 +926,29 @@ class Supervisor:
             self.phase = Phase.HOLD
             self._hold_followers("leader lost: followers hold (LOITER)")
             return
+        st = self.fstate
+        silent = T - self.last_tb[1:]
+        live = (st == FState.ACTIVE) | (st == FState.REWARM)
+        lost_now = live & (silent >= lost_ms)
+        back_now = (st == FState.LOST) & (silent < 2 * self.dt_ms)
+        warm_done = (st == FState.REWARM) & (T - self.rewarm_since >= self.options.warmup_s * 1000)
+        flagged = lost_now | back_now | warm_done
+        if not flagged.any():
+            return
         changed = False
-        for i in range(self.n):
-            st = self.fstate[i]
-            silent = T - self.last_tb[i + 1]
-            if st in (FState.ACTIVE, FState.REWARM) and silent >= lost_ms:
+        for i in np.flatnonzero(flagged).tolist():
+            if lost_now[i]:
                 self.fstate[i] = FState.LOST
                 self.counters.lost_events += 1
                 self._event(mavlink.MAV_SEVERITY_CRITICAL, f"UAV {i + 1}: lost (no telemetry for "
-                            f"{silent / 1000:.1f} s)")
+                            f"{silent[i] / 1000:.1f} s)")
                 changed = True
-            elif st == FState.LOST and silent < 2 * self.dt_ms:
+            elif back_now[i]:
                 self.counters.back_events += 1
                 self._event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {i + 1}: back, re-admitting")
                 self.fstate[i] = FState.REWARM
                 self.rewarm_since[i] = T
-            elif st == FState.REWARM and T - self.rewarm_since[i] >= self.options.warmup_s * 1000:
+            elif warm_done[i]:
                 if self._readmit(i, T):
                     changed = True
         if changed:
@@ -751,10 +960,11 @@ class Supervisor:
         active = trial == FState.ACTIVE
         if i in self.core.topology.restricted(active).unreachable(active):
             return False                     # still cut off: keep streaming, try again next tick
-        age = (T - self.last_tb) / 1000.0
-        xi_all = propagate_samples(self.xi_enu, np.maximum(age, 0.0), self.accel_enu)
+        xi_all = self._dr                        # Ξ at T, as the tick used it
         core = self.core
-        core.readmit(i + 1, xi_all[1:])
+        # The tick at T has already propagated the observers to T + dt: start the row there too, with the command
+        # the core assumed for it (0, it was inactive); the echo at T + dt corrects that by what it really flew.
+        core.readmit(i + 1, propagate_samples(xi_all, np.full(self.v, self.scn.dt_s), self.accel_enu)[1:])
         # reopen its funnel around the present error (as at a start: Definition 2 needs h(0) inside)
         h = xi_all[i + 1] - xi_all[0] - core.offsets[i]
         f = core.funnels

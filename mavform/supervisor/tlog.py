@@ -11,8 +11,9 @@ as it goes, so a run killed by Ctrl-C still leaves a readable log.
   ``mf_armed`` = 1 if this supervisor armed the fleet itself, so the vehicles' flight time τ equals t);
 * one tick per DEBUG_FLOAT_ARRAY ``mf_state`` (time_usec = t in µs; per follower [f̂ ENU x, y, z, ‖z‖, trigger
   fired, detected], :data:`STATE_FIELDS` floats each, chunked by ``array_id``);
-* Ξ from the LOCAL_POSITION_NED received (a sample missing at a tick is the latest one propagated with the
-  acceleration in force, :func:`propagate_samples`, exactly as the supervisor did), the leader's acceleration from
+* Ξ from the LOCAL_POSITION_NED received (a sample missing at a tick is the carried state moved on one step with
+  the acceleration in force over that step, :func:`propagate_samples`, exactly as the supervisor did), the
+  leader's acceleration from
   its POSITION_TARGET_LOCAL_NED, u from the SET_POSITION_TARGET_LOCAL_NED sent;
 * the true fault f and wind d (only known to the simulator) replayed from the scenario, step by step from τ = 0
   as ``mavform.reproduce`` does (``f = faults.total(u_all, t)``, ``d = wind.value(t)``, ``wind.advance(dt)``),
@@ -184,32 +185,52 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 245) -> RunLog:
     tb = t0_ms + np.round(t_us / 1000).astype(np.int64)
     state = np.stack([ticks[k] for k in t_us])               # (K, n, 6)
 
-    def series(table: dict[int, np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
-        """Value in force at each tick (latest key <= tb) and its age in s; NaN before the first."""
+    def series(table: dict[int, np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Value in force at each tick (latest key <= tb), its age in s and its key (-1 before the first; the
+        value is NaN there)."""
         keys = np.array(sorted(table), dtype=np.int64)
         out = np.full((K, width), np.nan)
         age = np.zeros(K)
+        key = np.full(K, -1, dtype=np.int64)
         if keys.size:
             vals = np.stack([table[k] for k in keys])
             idx = np.searchsorted(keys, tb, side="right") - 1
             ok = idx >= 0
             out[ok] = vals[idx[ok]]
             age[ok] = (tb[ok] - keys[idx[ok]]) / 1000.0
-        return out, age
+            key[ok] = keys[idx[ok]]
+        return out, age, key
 
-    acc0, _ = series(leader_acc, 3)
+    acc0, _, _ = series(leader_acc, 3)
     acc0 = np.nan_to_num(ned_to_enu(acc0))
     u = np.zeros((K, n, 3))
     for i in range(n):
-        sp, _ = series(setpoints[i], 3)
+        sp, _, _ = series(setpoints[i], 3)
         u[:, i] = np.nan_to_num(ned_to_enu(sp))
-    xi_all = np.zeros((K, n + 1, 6))
+    # Ξ as the supervisor used it (Supervisor._carry): the sample of the tick, or the carried state moved on one
+    # step with the acceleration in force over that step (the leader's published target, a follower's last
+    # command); a sample newer than the carried state replaces it.
+    smp = np.zeros((K, n + 1, 6))
+    ages = np.zeros((K, n + 1))
+    keys = np.zeros((K, n + 1), dtype=np.int64)
+    acc = np.zeros((K, n + 1, 3))
     for v in range(n + 1):
-        s, age = series(samples[v], 6)
-        s = np.concatenate([ned_to_enu(s[:, :3]), ned_to_enu(s[:, 3:])], axis=1)
-        # the acceleration in force since the sample: the leader's published target, a follower's last command
-        acc = acc0 if v == 0 else np.vstack([np.zeros((1, 3)), u[:-1, v - 1]])
-        xi_all[:, v] = propagate_samples(np.nan_to_num(s), age, acc)
+        s, ages[:, v], keys[:, v] = series(samples[v], 6)
+        smp[:, v] = np.nan_to_num(np.concatenate([ned_to_enu(s[:, :3]), ned_to_enu(s[:, 3:])], axis=1))
+        acc[:, v] = acc0 if v == 0 else np.vstack([np.zeros((1, 3)), u[:-1, v - 1]])
+    xi_all = np.zeros((K, n + 1, 6))
+    dr = np.zeros((n + 1, 6))
+    prev_tb = -1
+    for k in range(K):
+        newer = keys[k] > prev_tb
+        from_sample = propagate_samples(smp[k], ages[k], acc[k])
+        if newer.all():
+            dr = from_sample
+        else:
+            step = propagate_samples(dr, np.full(n + 1, max(tb[k] - prev_tb, 0) / 1000.0), acc[k])
+            dr = np.where(newer[:, None], from_sample, step)
+        xi_all[k] = dr
+        prev_tb = tb[k]
     leader, xi = xi_all[:, 0], xi_all[:, 1:]
     offsets = np.hstack([scn.offsets_m, np.zeros((n, 3))])
     h = xi - leader[:, None, :] - offsets

@@ -1,7 +1,8 @@
 """UDP endpoints of the supervisor (the edge: sockets live here and in ``supervisor.py`` only).
 
-One :class:`DatagramEndpoint` (an ``asyncio.DatagramProtocol``) per supervisor port. The endpoints know nothing
-about MAVLink: they hand every datagram to a callback with its source address and count what they see. The
+One :class:`DatagramEndpoint` (a non-blocking socket read by an event-loop reader that drains it) per supervisor
+port. The endpoints know nothing about MAVLink: they hand every datagram to a callback with its source address and
+count what they see. The
 vehicle's address is *learned* from the packets it sends (:class:`Routes`), so the supervisor always replies to
 where a vehicle really is (NAT, another host, an ephemeral port), whatever the port plan says.
 
@@ -14,13 +15,18 @@ demultiplexes by the MAVLink sysid, never by the port a packet came in on.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import socket
 from dataclasses import dataclass, field
 
 log = logging.getLogger(__name__)
 
 #: Largest fleet (leader included) that gets one supervisor port per vehicle by default (14540..14549).
 MAX_PER_VEHICLE_PORTS = 10
+#: datagrams read per reader callback (then the loop gets a turn); a 100-follower sample set is 101
+MAX_DRAIN = 512
+RECV_SIZE = 65535
 
 Address = tuple[str, int]
 
@@ -64,51 +70,59 @@ class EndpointCounters:
     socket_errors: int = 0      # error_received / sendto failures
 
 
-class DatagramEndpoint(asyncio.DatagramProtocol):
-    """One bound UDP socket; ``on_datagram(data, addr, endpoint)`` is called for every datagram received."""
+class DatagramEndpoint:
+    """One bound, non-blocking UDP socket; ``on_datagram(data, addr, endpoint)`` is called for every datagram.
 
-    def __init__(self, name: str, on_datagram):
+    Not an ``asyncio.DatagramProtocol``: asyncio's datagram transport reads ONE datagram per event-loop
+    iteration, so a burst of 101 telemetry datagrams (100 followers) costs 101 selector round trips. Here the
+    reader callback drains the socket (up to :data:`MAX_DRAIN` datagrams), which also means a sample set that
+    arrived in one burst is handled in one go and ticked as soon as its last datagram is read. ``sendto`` goes
+    straight to the socket (UDP never queues in user space here: a full socket buffer is a counted drop).
+    """
+
+    def __init__(self, name: str, on_datagram, sock: socket.socket):
         self.name = name
         self._on_datagram = on_datagram
-        self.transport: asyncio.DatagramTransport | None = None
+        self.sock = sock
         self.counters = EndpointCounters()
         self.closed = asyncio.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
 
-    # -- asyncio callbacks -------------------------------------------------------------------------------
-    def connection_made(self, transport) -> None:
-        self.transport = transport
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        loop.add_reader(self.sock.fileno(), self._read_ready)
 
-    def datagram_received(self, data: bytes, addr: Address) -> None:
-        c = self.counters
-        c.rx_datagrams += 1
-        c.rx_bytes += len(data)
-        try:
-            self._on_datagram(data, addr, self)
-        except Exception:  # noqa: BLE001 - a bad packet or a bug in a handler must never stop the loop
-            c.handler_errors += 1
-            if c.handler_errors <= 10 or c.handler_errors % 1000 == 0:
-                log.exception("%s: error handling a datagram from %s (count %d)", self.name, addr,
-                              c.handler_errors)
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable etc. (a peer not listening yet): counted, not fatal
-        self.counters.socket_errors += 1
-
-    def connection_lost(self, exc) -> None:
-        self.closed.set()
+    def _read_ready(self) -> None:
+        sock, c, handler = self.sock, self.counters, self._on_datagram
+        for _ in range(MAX_DRAIN):
+            try:
+                data, addr = sock.recvfrom(RECV_SIZE)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:          # ICMP port unreachable from an earlier sendto, etc.: counted, not fatal
+                c.socket_errors += 1
+                continue
+            c.rx_datagrams += 1
+            c.rx_bytes += len(data)
+            try:
+                handler(data, addr, self)
+            except Exception:  # noqa: BLE001 - a bad packet or a bug in a handler must never stop the loop
+                c.handler_errors += 1
+                if c.handler_errors <= 10 or c.handler_errors % 1000 == 0:
+                    log.exception("%s: error handling a datagram from %s (count %d)", self.name, addr,
+                                  c.handler_errors)
 
     # -- use ---------------------------------------------------------------------------------------------
     @property
     def local_address(self) -> Address:
-        return self.transport.get_extra_info("sockname")[:2] if self.transport else ("", 0)
+        if self.sock.fileno() < 0:
+            return ("", 0)
+        return self.sock.getsockname()[:2]
 
     def sendto(self, data: bytes, addr: Address) -> bool:
         """Send one datagram; False (and counted) if the socket refused it."""
-        if self.transport is None or self.transport.is_closing():
-            self.counters.socket_errors += 1
-            return False
         try:
-            self.transport.sendto(data, addr)
+            self.sock.sendto(data, addr)
         except OSError:
             self.counters.socket_errors += 1
             return False
@@ -117,19 +131,29 @@ class DatagramEndpoint(asyncio.DatagramProtocol):
         return True
 
     def close(self) -> None:
-        if self.transport is not None and not self.transport.is_closing():
-            self.transport.close()
+        if self.sock.fileno() >= 0:
+            if self._loop is not None and not self._loop.is_closed():
+                self._loop.remove_reader(self.sock.fileno())
+            self.sock.close()
+        self.closed.set()
 
 
 async def open_endpoint(name: str, host: str, port: int, on_datagram) -> DatagramEndpoint:
-    """Bind ``host:port`` (0 = any free port) and return the endpoint."""
+    """Bind ``host:port`` (0 = any free port) and return the endpoint, reading in the running loop."""
     loop = asyncio.get_running_loop()
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_DGRAM)
     try:
-        _, protocol = await loop.create_datagram_endpoint(lambda: DatagramEndpoint(name, on_datagram),
-                                                          local_addr=(host, port))
+        sock.setblocking(False)
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)   # a 100-vehicle burst is ~15 kB
+        sock.bind((host, port))
     except OSError as exc:
+        sock.close()
         raise OSError(exc.errno, f"{name}: cannot bind udp {host}:{port}: {exc.strerror}") from None
-    return protocol
+    ep = DatagramEndpoint(name, on_datagram, sock)
+    ep.start(loop)
+    return ep
 
 
 @dataclass

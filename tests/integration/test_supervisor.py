@@ -22,6 +22,7 @@ from mavform.metrics import controller_metrics
 from mavform.reproduce import simulate
 from mavform.scenario import load_scenario
 from mavform.supervisor import Supervisor, SupervisorOptions, read_runlog
+from mavform.supervisor.supervisor import FState, Phase
 from sitl.autopilot import Mode
 from sitl.fleet import Fleet, FleetOptions
 
@@ -35,9 +36,14 @@ def short(scn, duration_s: float, *, faults=None):
 
 @contextlib.asynccontextmanager
 async def flying(scn, tmp_path, *, duration_s=None, sup_port=0, target_port=None, gcs=None, name="sup",
-                 fleet=None, **sup_kw):
-    """A supervisor (shared ephemeral port) and, unless given, a lockstep fleet aimed at it (or at target_port)."""
+                 fleet=None, lockstep_timeout_s=0.25, **sup_kw):
+    """A supervisor (shared ephemeral port) and, unless given, a lockstep fleet aimed at it (or at target_port).
+
+    In lockstep the fleet waits for the supervisor, so a sample set always completes unless a datagram is lost:
+    the supervisor's wall-clock set deadline is long (0.1 s) so that a loaded machine does not split sets.
+    """
     gcs_addr = (LOCALHOST, gcs.ports[0]) if gcs is not None else (LOCALHOST, 9)
+    sup_kw.setdefault("set_timeout_s", 0.1)
     opts = SupervisorOptions(base_port=sup_port, shared_port=True, gcs_addr=gcs_addr, **sup_kw)
     duration_s = scn.duration_s if duration_s is None else duration_s
     async with Supervisor(scn, GAINS, opts, tlog_path=tmp_path / f"{name}.tlog", duration_s=duration_s) as sup:
@@ -46,7 +52,7 @@ async def flying(scn, tmp_path, *, duration_s=None, sup_port=0, target_port=None
             return
         fopts = FleetOptions(gcs_addr=gcs_addr, gcs_base_port=0, sup_base_port=0,
                              sup_target_base_port=target_port or sup.ports[0], sup_single_port=True,
-                             speedup=50.0, lockstep=True, lockstep_timeout_s=0.05)
+                             speedup=50.0, lockstep=True, lockstep_timeout_s=lockstep_timeout_s)
         async with Fleet(scn, fopts) as f:
             yield sup, f
 
@@ -154,10 +160,18 @@ class LossyRelay:
 
     def __init__(self, drop: float, seed: int = 7):
         self.drop, self.rng = drop, random.Random(seed)
-        self.dropped = self.forwarded = 0
+        self.dropped = self.forwarded = self.blocked_count = 0
         self.inbound = None
         self.out: dict[tuple, asyncio.DatagramTransport] = {}
         self.sup_addr = None
+        self.sysid_of: dict[tuple, int] = {}
+        self.blocked: set[int] = set()          # sysids whose telemetry is cut (the vehicle goes silent)
+
+    def block(self, sysid: int) -> None:
+        self.blocked.add(sysid)
+
+    def unblock(self, sysid: int) -> None:
+        self.blocked.discard(sysid)
 
     async def open(self):
         loop = asyncio.get_running_loop()
@@ -168,7 +182,10 @@ class LossyRelay:
                 out = relay.out.get(addr)
                 if out is None or relay.sup_addr is None:
                     return
-                if relay.rng.random() < relay.drop:
+                if relay.sysid_of.get(addr) in relay.blocked:
+                    relay.blocked_count += 1
+                    return
+                if relay.drop and relay.rng.random() < relay.drop:
                     relay.dropped += 1
                     return
                 relay.forwarded += 1
@@ -180,8 +197,9 @@ class LossyRelay:
     async def connect(self, vehicle_ports, sup_addr):
         loop = asyncio.get_running_loop()
         relay = self
-        for p in vehicle_ports:
+        for k, p in enumerate(vehicle_ports):
             vehicle = (LOCALHOST, p)
+            self.sysid_of[vehicle] = k + 1
 
             class Out(asyncio.DatagramProtocol):
                 def datagram_received(self, data, addr, vehicle=vehicle):
@@ -217,3 +235,103 @@ async def test_ten_percent_telemetry_loss_keeps_the_funnel(tmp_path):
     assert max(p["max_abs_err_after_5s_m"] for p in m["per_uav"]) < 0.5
     ev = m["fault"]["events"][0]
     assert ev["detect_delay_s"] is not None and ev["detect_delay_s"] < 0.5
+
+
+async def until(predicate, step: float = 0.002) -> None:
+    """Poll ``predicate`` (bounded by the caller's ``asyncio.timeout``)."""
+    while not predicate():
+        await asyncio.sleep(step)
+
+
+def statustext(text: str):
+    return lambda r: r.type == "STATUSTEXT" and r.sysid == 245 and text in r.msg.text
+
+
+async def test_silent_follower_is_lost_then_readmitted(tmp_path):
+    """UAV 2 (sysid 3) goes silent for 2 s (its telemetry cut in a relay): lost after 1 s of telemetry time, the
+    others stop using it, nobody is cut off (Assumption 1 re-checked), the GCS is told; when it is heard again it
+    is re-admitted: "back", 1.2 s of setpoints, OFFBOARD, and it flies back inside its (reopened) funnel."""
+    scn = short(load_scenario(), 16.0, faults=())
+    gcs = await MavClient.open(1)
+    relay = LossyRelay(0.0)
+    relay_port = await relay.open()
+    uav, sysid = 2, 3
+    try:
+        async with asyncio.timeout(60):
+            async with flying(scn, tmp_path, gcs=gcs, target_port=relay_port, set_timeout_s=0.01,
+                              lockstep_timeout_s=0.05) as (sup, fleet):
+                await relay.connect(fleet.sup_ports, (LOCALHOST, sup.ports[0]))
+                vehicle = fleet.model.vehicles[sysid - 1]
+                await until(lambda: sup.t_s is not None and sup.t_s >= 3.0)
+                relay.block(sysid)
+                t_block = sup.t_s
+                await gcs.wait_for(statustext(f"UAV {uav}: lost"), timeout=20)
+                t_lost = sup.t_s
+                assert 0.95 <= t_lost - t_block <= 1.1
+                assert sup.fstate[uav - 1] == FState.LOST and not sup.core.active[uav - 1]
+                assert not sup.core._graph.adjacency[:, uav - 1].any()        # nobody uses its state any more
+                others = [i for i in range(scn.n_followers) if i != uav - 1]
+                assert all(sup.fstate[i] == FState.ACTIVE for i in others)   # Assumption 1 still holds
+                assert sup.phase is Phase.RUN
+                # no setpoints for it any more: its own failsafe puts it in LOITER (while still silent to us)
+                await until(lambda: vehicle.mode is Mode.LOITER)
+                await until(lambda: sup.t_s >= t_block + 2.0)
+                relay.unblock(sysid)
+                t_unblock = sup.t_s
+                await gcs.wait_for(statustext(f"UAV {uav}: back"), timeout=20)
+                await gcs.wait_for(statustext(f"UAV {uav}: re-admitted"), timeout=20)
+                t_readmit = sup.t_s
+                assert 1.2 <= t_readmit - t_unblock <= 1.4                     # the OFFBOARD stream first
+                await until(lambda: vehicle.mode is Mode.OFFBOARD)
+                assert all(v.mode is Mode.OFFBOARD for v in fleet.model.vehicles[1:])
+                await sup.run()
+    finally:
+        relay.close()
+        gcs.close()
+    c = sup.counters
+    assert relay.blocked_count > 50
+    assert c.lost_events == 1 and c.back_events == 1 and c.errors == 0
+    assert (sup.fstate == FState.ACTIVE).all() and sup.core.active.all()
+    assert sup.core._graph.adjacency[:, uav - 1].any()                    # used by its neighbours again
+    res = sup._last_res
+    assert (np.abs(res.h) <= res.bound).all()                               # everyone inside the funnel
+    assert len(sup.core.funnels.violations) == 0
+    assert not sup.core.detector.detected.any(), sup.core.detector.detect_time   # no false alarm, readmit incl.
+    assert float(np.linalg.norm(res.h[uav - 1, :3])) < 1.0                   # flown back into formation
+
+
+async def test_lost_leader_makes_followers_loiter_and_the_formation_resumes(tmp_path):
+    """The leader's telemetry is cut: after 1 s every follower is commanded AUTO.LOITER (HOLD) and the GCS is told;
+    when the leader is heard again the formation restarts as a take-over (new formation clock, OFFBOARD again)."""
+    scn = short(load_scenario(), 40.0, faults=())
+    gcs = await MavClient.open(1)
+    relay = LossyRelay(0.0)
+    relay_port = await relay.open()
+    try:
+        async with asyncio.timeout(60):
+            async with flying(scn, tmp_path, gcs=gcs, target_port=relay_port, set_timeout_s=0.01,
+                              lockstep_timeout_s=0.05) as (sup, fleet):
+                await relay.connect(fleet.sup_ports, (LOCALHOST, sup.ports[0]))
+                followers = fleet.model.vehicles[1:]
+                await until(lambda: sup.t_s is not None and sup.t_s >= 3.0)
+                relay.block(1)
+                t_block = fleet.t_s
+                await gcs.wait_for(statustext("leader lost"), timeout=20)
+                assert sup.phase is Phase.HOLD
+                assert 0.95 <= fleet.t_s - t_block <= 1.2
+                await until(lambda: all(v.mode is Mode.LOITER for v in followers))
+                assert fleet.t_s - t_block <= 1.3                     # held, not chasing stale data
+                assert fleet.model.vehicles[0].mode is Mode.MISSION   # the leader itself flies on
+                relay.unblock(1)
+                await gcs.wait_for(statustext("leader back"), timeout=20)
+                await until(lambda: sup.phase is Phase.RUN and sup.formations == 2)
+                assert sup.takeover and sup.t_s is not None and sup.t_s < 0.1      # a new formation clock
+                await until(lambda: all(v.mode is Mode.OFFBOARD for v in followers))
+                await until(lambda: sup.t_s >= 10.0)
+                res = sup._last_res
+    finally:
+        relay.close()
+        gcs.close()
+    assert sup.counters.errors == 0
+    assert (np.abs(res.h) <= res.bound).all() and len(sup.core.funnels.violations) == 0
+    assert float(np.linalg.norm(res.h[:, :3], axis=1).max()) < 2.0         # converging back into formation
