@@ -557,6 +557,70 @@ def certify_observer(L: np.ndarray, G: np.ndarray, alpha: float, eta: float, pi_
     return _solve(prob), _solve_time(prob)
 
 
+class ObserverPolytopeCertificate:
+    """Less conservative certificate for a *given* observer gain: ΔL = δ(t)·amp·I₆, |δ| ≤ 1 (repeated scalar).
+
+    The Section 5 perturbation is ΔL = sin(t)·I₆: a repeated real scalar, not a full block F. The error system
+    ẋ = A(δ)x − E(L + δ amp I)e is affine in δ, so a common P ≻ I at the two vertices δ = ±1 proves the decay
+    rate α for every δ(t) ∈ [−1, 1] varying arbitrarily fast (polytopic quadratic stability; it needs no
+    multiplier at all, and is never more conservative than a D-scaling with D ≻ 0 commuting with δI). The trigger
+    error e = Ξ̃* of (23) enters through σ(η‖Π^½Ξ̃‖² − ‖Π^½e‖²) ≥ 0 with one scalar σ: (23) bounds the norm of
+    the whole 6-vector, so e may put all its energy in one axis and a per-axis multiplier would not be valid.
+    η is a ``cp.Parameter`` (DPP), so :meth:`max_eta` bisects without recompiling.
+    """
+
+    def __init__(self, L: np.ndarray, G: np.ndarray, alpha: float, pi_gain: float, amp: float):
+        E = np.vstack([np.eye(6), np.zeros((3, 6))])
+        C = np.hstack([np.eye(6), np.zeros((6, 3))])
+        Pi = pi_gain * np.eye(6)
+        self.eta = cp.Parameter(nonneg=True)
+        P = cp.Variable((9, 9), symmetric=True)
+        sig = cp.Variable(nonneg=True)
+        cons = [P >> np.eye(9)]
+        for d in (-1.0, 1.0):
+            Ld = L + d * amp * np.eye(6)
+            A = observer_error_matrix(Ld, G)
+            m11 = P @ A + A.T @ P + 2 * alpha * P + (sig * self.eta) * (C.T @ Pi @ C)
+            m12 = -P @ E @ Ld
+            Mx = cp.bmat([[m11, m12], [m12.T, -sig * Pi]])
+            cons.append((Mx + Mx.T) / 2 << -1e-7 * np.eye(15))
+        self.problem = cp.Problem(cp.Minimize(0), cons)
+        self.solve_time_s = 0.0
+
+    def status(self, eta: float) -> str:
+        self.eta.value = eta
+        st = _solve(self.problem)
+        self.solve_time_s += _solve_time(self.problem)
+        return st
+
+    def max_eta(self, eta_hi: float, steps: int = 5) -> float:
+        """Largest η in [0, eta_hi) (bisection, ``steps`` solves) with a certificate, given one at η = 0 and none
+        at eta_hi (the caller has checked both)."""
+        lo, hi = 0.0, eta_hi
+        for _ in range(steps):
+            mid = (lo + hi) / 2
+            lo, hi = (mid, hi) if self.status(mid) == "optimal" else (lo, mid)
+        return lo
+
+
+def trigger_loop_gain(L: np.ndarray, G: np.ndarray) -> tuple[float, float]:
+    """‖e → Ξ̃‖∞ of the error system (22), e the trigger error (frequency sweep), and the peak frequency.
+
+    Necessary condition for *any* certificate that uses only the sector bound of (23), ‖e‖² ≤ η‖Ξ̃‖² (Π = πI):
+    η‖e → Ξ̃‖∞² < 1 (small-gain theorem; the bound admits an LTI e = ΔΞ̃ with ‖Δ‖ ≤ √η, and one of norm
+    1/‖e → Ξ̃‖∞ destabilises).
+    """
+    A = observer_error_matrix(L, G)
+    E = np.vstack([np.eye(6), np.zeros((3, 6))])
+    C = np.hstack([np.eye(6), np.zeros((6, 3))])
+    B = -E @ L
+    w = np.concatenate([[0.0], np.logspace(-3, 3, 600)])
+    X = np.linalg.solve(1j * w[:, None, None] * np.eye(9)[None] - A[None], np.broadcast_to(B, (len(w),) + B.shape))
+    s = np.linalg.svd(C[None] @ X, compute_uv=False)[:, 0]
+    i = int(np.argmax(s))
+    return float(s[i]), float(w[i])
+
+
 def observer_slowest_tau(L, G, amp, n_random=20, seed=0) -> float:
     """Slowest time constant −1/max Re eig of (22) over ΔL ∈ {±amp I, random ‖F‖ ≤ 1} (Ξ̃* = 0)."""
     rng = np.random.default_rng(seed)
@@ -585,20 +649,87 @@ def _refine(fun, w: np.ndarray, vals: np.ndarray) -> float:
     return float(max(vals.max(), np.max(fun(fine))))
 
 
-def hinf_axis_network(Lg: np.ndarray, a: float, b: float) -> float:
+def _resolvent_fro(T: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """‖(T − μI)⁻¹‖_F for upper-triangular T and a batch of shifts μ, by back substitution vectorised over μ.
+
+    Only elementwise numpy (einsum) is used, no LAPACK: the cost does not depend on BLAS threading, which on a
+    loaded machine makes a batch of 100 × 100 factorisations 10-50 times slower.
+    """
+    n = T.shape[0]
+    X = np.zeros((mu.size, n, n), dtype=complex)
+    piv = np.diagonal(T)[None, :] - mu[:, None]                  # (w, n)
+    for i in range(n - 1, -1, -1):
+        X[:, i, i] = 1.0 / piv[:, i]
+        if i + 1 < n:
+            acc = np.einsum("k,wkj->wj", T[i, i + 1:], X[:, i + 1:, i + 1:])
+            X[:, i, i + 1:] = -acc / piv[:, i:i + 1]
+    return np.sqrt(np.einsum("wij,wij->w", X.real, X.real) + np.einsum("wij,wij->w", X.imag, X.imag))
+
+
+def hinf_axis_network(Lg: np.ndarray, a: float, b: float, schur: np.ndarray | None = None) -> float:
     """‖w → (p, v)‖∞ of one axis of the whole network p̈ = −Lg(a p + b ṗ) + w, by a frequency sweep.
 
-    σ_max(G(jω)) = √(1 + ω²) / σ_min(Lg(a + jωb) − ω²I); no eigen-decomposition of Lg is used.
+    σ_max(G(jω)) = √(1 + ω²) / σ_min(M(ω)), M(ω) = Lg(a + jωb) − ω²I. The eigenvector matrix of Lg (which the
+    LMI's modal argument uses) is not used: with the complex Schur form Lg = U T Uᴴ (unitary, so singular values
+    are unchanged; pass it as ``schur`` = T to reuse it) M(ω) = (a + jωb) U (T − μI) Uᴴ, μ = ω²/(a + jωb).
+    On the grid (161 log-spaced points + ω = 0) the result is the exact maximum a plain sweep gives, but an SVD
+    is taken only where a rigorous upper bound could still beat the best value so far: ‖(T − μI)⁻¹‖_F ≥
+    ‖(T − μI)⁻¹‖₂ and, at high frequency, σ_min(M) ≥ ω² − ‖Lg‖₂|a + jωb|. The peak is then refined by a
+    golden-section search (20 SVDs) between the grid neighbours of the best point.
     """
     n = Lg.shape[0]
+    T = scipy.linalg.schur(Lg.astype(complex), output="complex")[0] if schur is None else schur
+    lg_norm = float(np.linalg.norm(Lg, 2)) if n <= 12 else float(np.sqrt(np.abs(Lg).sum(0).max()
+                                                                         * np.abs(Lg).sum(1).max()))
 
-    def fun(w):
+    def exact(w):
         Mx = Lg[None, :, :] * (a + 1j * w * b)[:, None, None] - (w**2)[:, None, None] * np.eye(n)[None]
         smin = np.linalg.svd(Mx, compute_uv=False)[:, -1]
         return np.sqrt(1 + w**2) / smin
 
+    def sweep(w, best):
+        w = np.asarray(w, float)
+        vals = np.full(w.shape, -np.inf)
+        ap = a + 1j * w * b
+        gap = w**2 - lg_norm * np.abs(ap)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ub = np.where(gap > 0, np.sqrt(1 + w**2) / gap, np.inf)
+        live = np.flatnonzero(ub > best)
+        if live.size:
+            fro = np.sqrt(1 + w[live]**2) / np.abs(ap[live]) * _resolvent_fro(T, w[live]**2 / ap[live])
+            ub[live] = np.minimum(ub[live], fro)
+        for i in np.argsort(-ub):
+            if not ub[i] > best:
+                break
+            vals[i] = exact(w[i:i + 1])[0]
+            best = max(best, vals[i])
+        return vals, best
+
     w = _freqs()
-    return _refine(fun, w, fun(w))
+    best = float(exact(np.array([0.0]))[0])
+    vals, best = sweep(w, best)
+    i = int(np.argmax(vals))
+    return max(best, _golden_max(lambda x: float(exact(np.array([x]))[0]), w[max(i - 1, 0)],
+                                 w[min(i + 1, len(w) - 1)]))
+
+
+def _golden_max(fun, lo: float, hi: float, n_eval: int = 20) -> float:
+    """Largest value of ``fun`` found by a golden-section search on [lo, hi] (the local refinement of a sweep)."""
+    g = (math.sqrt(5) - 1) / 2
+    x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+    f1, f2 = fun(x1), fun(x2)
+    best = max(f1, f2)
+    for _ in range(n_eval - 2):
+        if f1 >= f2:
+            hi, x2, f2 = x2, x1, f1
+            x1 = hi - g * (hi - lo)
+            f1 = fun(x1)
+        else:
+            lo, x1, f1 = x1, x2, f2
+            x2 = lo + g * (hi - lo)
+            f2 = fun(x2)
+        best = max(best, f1, f2)
+    return best
 
 
 def hinf_dense(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> float:
@@ -644,22 +775,18 @@ def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, 
     Lg = gs.H + gs.C
     dense = n <= 12
     Phi, Gam = zoh(LAMBDA, PFRAK, T)
-    max_re, max_rad = -np.inf, 0.0
-    for F in Fs:
-        Kb = K + W @ F @ Mp
-        for sp in grid:
-            for sv in grid:
-                S2 = np.diag([sp**2] * 3 + [sv**2] * 3)
-                if dense:
-                    Ac = np.kron(np.eye(n), LAMBDA) - np.kron(Lg, PFRAK @ Kb @ S2)
-                    Ad = np.kron(np.eye(n), Phi) - np.kron(Lg, Gam @ Kb @ S2)
-                    max_re = max(max_re, float(np.max(np.linalg.eigvals(Ac).real)))
-                    max_rad = max(max_rad, float(np.max(np.abs(np.linalg.eigvals(Ad)))))
-                else:
-                    Ac = LAMBDA[None] - gs.eigenvalues[:, None, None] * (PFRAK @ Kb @ S2)[None]
-                    Ad = Phi[None] - gs.eigenvalues[:, None, None] * (Gam @ Kb @ S2)[None]
-                    max_re = max(max_re, float(np.max(np.linalg.eigvals(Ac).real)))
-                    max_rad = max(max_rad, float(np.max(np.abs(np.linalg.eigvals(Ad)))))
+    # every (F, s_p, s_v) case in one batch of eigenvalue problems
+    KS = np.array([(K + W @ F @ Mp) @ np.diag([sp**2] * 3 + [sv**2] * 3) for F in Fs for sp in grid for sv in grid])
+    if dense:
+        In = np.eye(n)
+        Ac = np.kron(In, LAMBDA)[None] - np.array([np.kron(Lg, PFRAK @ X) for X in KS])
+        Ad = np.kron(In, Phi)[None] - np.array([np.kron(Lg, Gam @ X) for X in KS])
+    else:
+        lam = gs.eigenvalues[None, :, None, None]
+        Ac = (LAMBDA[None, None] - lam * np.einsum("ij,cjk->cik", PFRAK, KS)[:, None]).reshape(-1, 6, 6)
+        Ad = (Phi[None, None] - lam * np.einsum("ij,cjk->cik", Gam, KS)[:, None]).reshape(-1, 6, 6)
+    max_re = float(np.max(np.linalg.eigvals(Ac).real))
+    max_rad = float(np.max(np.abs(np.linalg.eigvals(Ad))))
     # H∞ of the network w → h: per axis (exact network) where K and ΔK are diagonal, else dense / per mode
     hinf = 0.0
     diag = _diag_perturbations(W, Mp)
@@ -674,8 +801,9 @@ def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, 
         for m in ms:
             cases += [(lo, lo, m), (lo, hi, m)]
     if is_diag_K:
+        schur = scipy.linalg.schur(Lg.astype(complex), output="complex")[0]
         for sp, sv, m in cases:
-            hinf = max(hinf, hinf_axis_network(Lg, (kp + m) * sp**2, kv * sv**2))
+            hinf = max(hinf, hinf_axis_network(Lg, (kp + m) * sp**2, kv * sv**2, schur=schur))
     hinf_random = 0.0
     for F in Fs[3:]:
         Kb = K + W @ F @ Mp
@@ -694,31 +822,49 @@ def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, 
             "full_network": dense}
 
 
+def _per_axis(X: np.ndarray) -> np.ndarray | None:
+    """The per-axis matrix x if every 3 × 3 block of X is x_ij·I₃ (X = x ⊗ I₃ in block layout), else None."""
+    X = np.asarray(X)
+    r, c = X.shape[0] // 3, X.shape[1] // 3
+    x = X[::3, ::3]
+    return x if np.allclose(X, np.kron(x, I3), atol=1e-9 * max(1.0, float(np.abs(X).max()))) else None
+
+
 def composite_index(gs: GraphSpectrum, K, L, G, s_range) -> float:
     """Verified level of the paper's index (32) with U = [h, y, Ξ̃, ξ̃] (Ξ̃* = 0) and ζ = [ḟ, d], F = 0.
 
     Full network for N ≤ 12, else the worst mode (the observer is identical per follower, so it commutes with the
-    modal transformation). It cannot be below 1: at ω → 0 the observer gives ξ̃ = −d (ERRATA 18).
+    modal transformation). It cannot be below 1: at ω → 0 the observer gives ξ̃ = −d (ERRATA 18). When K, L and G
+    act identically on the three axes (every 3 × 3 block a multiple of I₃, as for the synthesized gains) the closed
+    loop is three identical decoupled copies of one axis, and the norm is that of one axis (a third of the
+    states); otherwise the 3-axis system is used.
     """
     n = gs.H.shape[0]
     Lg = gs.H + gs.C
-    Aobs = observer_error_matrix(L, G)
-    Bobs = np.block([[np.zeros((6, 3)), PFRAK], [I3, -G @ PFRAK]])   # inputs [ḟ, d]
-    Cf = np.hstack([G, I3])                                            # f̃ = ξ̃ + GΞ̃
+    k, l, g = _per_axis(K), _per_axis(L), _per_axis(G)
+    if k is not None and l is not None and g is not None:
+        d, Lam, Pf, K, L, G = 1, LAMBDA[::3, ::3], PFRAK[::3, ::3], k, l, g
+    else:
+        d, Lam, Pf = 3, LAMBDA, PFRAK
+    Id = np.eye(d)
+    Ag = Lam + Pf @ G
+    Aobs = np.block([[Ag - L, Pf], [-G @ Ag, -G @ Pf]])                 # (22), per axis or for the 3 axes
+    Bobs = np.block([[np.zeros((2 * d, d)), Pf], [Id, -G @ Pf]])       # inputs [ḟ, d]
+    Cf = np.hstack([G, Id])                                            # f̃ = ξ̃ + GΞ̃
     worst = 0.0
     lams = [None] if n <= 12 else _extreme_modes(gs.eigenvalues)
     for sp in s_range:
         for sv in s_range:
-            S2 = np.diag([sp**2] * 3 + [sv**2] * 3)
+            S2 = np.diag([sp**2] * d + [sv**2] * d)
             for lam in lams:
                 if lam is None:
                     In = np.eye(n)
-                    At = np.kron(In, LAMBDA) - np.kron(Lg, PFRAK @ K @ S2)
+                    At = np.kron(In, Lam) - np.kron(Lg, Pf @ K @ S2)
                     Ao, Bo, Co = np.kron(In, Aobs), np.kron(In, Bobs), np.kron(In, Cf)
-                    Pb, S2b = np.kron(In, PFRAK), np.kron(In, S2)
+                    Pb, S2b = np.kron(In, Pf), np.kron(In, S2)
                 else:
-                    At = mode_matrix(lam, K, sp, sv)
-                    Ao, Bo, Co, Pb, S2b = Aobs, Bobs, Cf, PFRAK, S2
+                    At = Lam - lam * Pf @ K @ S2
+                    Ao, Bo, Co, Pb, S2b = Aobs, Bobs, Cf, Pf, S2
                 nt, no = At.shape[0], Ao.shape[0]
                 A = np.block([[At, Pb @ Co], [np.zeros((no, nt)), Ao]])
                 Bd_in = np.vstack([np.hstack([np.zeros((nt, Bo.shape[1] // 2)), Pb]), Bo])
@@ -746,7 +892,15 @@ def _sampled_radius_batch(lams, kp, kv, s_lo, s_hi, Mp_diag_pert, T, gain_margin
     Ad[:, 0, 1] = T - T * T / 2 * b
     Ad[:, 1, 0] = -T * a
     Ad[:, 1, 1] = 1 - T * b
-    return float(np.max(np.abs(np.linalg.eigvals(Ad))))
+    return _max_abs_eig2(Ad)
+
+
+def _max_abs_eig2(A: np.ndarray) -> float:
+    """max |eig| over a batch of 2 × 2 matrices, in closed form (λ = tr/2 ± √(tr²/4 − det))."""
+    tr = A[:, 0, 0] + A[:, 1, 1]
+    det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+    disc = np.sqrt(tr * tr / 4 - det + 0j)
+    return float(max(np.max(np.abs(tr / 2 + disc)), np.max(np.abs(tr / 2 - disc))))
 
 
 def design_tracking(gs: GraphSpectrum, W, Mp, T: float, rho_target: float = 0.4, s_lo: float = 1.0) -> dict:
@@ -804,6 +958,8 @@ def design_tracking(gs: GraphSpectrum, W, Mp, T: float, rho_target: float = 0.4,
 
 #: per-axis error poles of the structured observer (rad/s): fast enough to follow Section 5's faults to 10 %
 OBSERVER_POLE = 15.0
+#: decay rate the observer certificates prove (s⁻¹): τ ≤ 1 s, the acceptance bound
+CERT_ALPHA = 1.0
 
 
 def design_observer(scn, alpha: float = 1.5) -> dict:
@@ -834,10 +990,30 @@ def design_observer(scn, alpha: float = 1.5) -> dict:
         raise SynthesisInfeasible("verification_failed", f"structured observer: slowest τ = {tau_s:.3g} s")
     cert_status, dt = certify_observer(L, G, 1.0, scn.eta, scn.pi_gain, scn.observer_perturbation)
     t_solve += dt
+    # the less conservative certificate: ΔL = δ(t)·I₆ as a polytope, the trigger error with its sector bound
+    gain, w_peak = trigger_loop_gain(L, G)
+    eta_sg = 1.0 / gain**2                     # no sector-based certificate can exist beyond this η
+    poly = ObserverPolytopeCertificate(L, G, CERT_ALPHA, scn.pi_gain, scn.observer_perturbation)
+    poly_no_trigger = poly.status(0.0)
+    poly_eta = poly.status(scn.eta)
+    if poly_eta == "optimal":
+        eta_cert = scn.eta
+    elif poly_no_trigger == "optimal":
+        eta_cert = poly.max_eta(min(eta_sg, scn.eta))     # certified on [0, eta_cert]
+    else:
+        eta_cert = 0.0
+    t_solve += poly.solve_time_s
     lmi = design_observer_lmi(scn, alpha)
     t_solve += lmi["lmi_solve_time_s"]
+    certificate = {
+        "full_block_with_trigger": cert_status,
+        "repeated_scalar": {"alpha": CERT_ALPHA, "without_trigger": poly_no_trigger, "at_eta": poly_eta,
+                            "eta": scn.eta, "eta_certified": eta_cert},
+        "trigger_loop_gain": gain, "trigger_loop_gain_at_radps": w_peak, "eta_small_gain_limit": eta_sg,
+    }
     return {"L": L, "G": G, "alpha": None, "g": OBSERVER_POLE, "slowest_tau_s": tau_s, "design": "pole placement",
-            "pole": OBSERVER_POLE, "lmi_certificate_with_trigger": cert_status, "lmi_solve_time_s": t_solve,
+            "pole": OBSERVER_POLE, "lmi_certificate_with_trigger": cert_status, "certificate": certificate,
+            "lmi_solve_time_s": t_solve,
             "lmi_design": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in lmi.items()}}
 
 
@@ -907,6 +1083,7 @@ def synthesize_for_scenario(scn, *, rho_target: float = 0.4, printed: bool | Non
         "observer": {"alpha": obs["alpha"], "g": obs["g"], "slowest_tau_s": obs["slowest_tau_s"],
                      "design": obs["design"], "pole": obs["pole"],
                      "lmi_certificate_with_trigger": obs["lmi_certificate_with_trigger"],
+                     "certificate": obs["certificate"],
                      "lmi_design": obs["lmi_design"],
                      "eta": scn.eta, "amplitude": scn.observer_perturbation},
         "verification": ver, "sample_period_s": T,

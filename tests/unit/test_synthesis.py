@@ -126,3 +126,43 @@ def test_axis_split_only_for_per_axis_perturbations():
     coupled[0, 1] = 1.0
     assert sy._axis_blocks(np.eye(3), coupled) is None
     assert sy._axis_blocks(np.ones((3, 3)), np.zeros((3, 6))) is None
+
+
+def test_pruned_network_sweep_is_at_least_the_plain_grid_maximum(scn):
+    gs = sy.graph_spectrum(scn.adjacency, scn.pinning)
+    Lg = gs.H + gs.C
+    n = Lg.shape[0]
+    for a, b in ((10.0, 5.0), (6.8, 5.0), (30.6, 15.4)):
+        w = sy._freqs()
+        Mx = Lg[None] * (a + 1j * w * b)[:, None, None] - (w**2)[:, None, None] * np.eye(n)[None]
+        plain = np.max(np.sqrt(1 + w**2) / np.linalg.svd(Mx, compute_uv=False)[:, -1])
+        got = sy.hinf_axis_network(Lg, a, b)
+        assert plain <= got <= plain * 1.05
+
+
+def test_resolvent_frobenius_matches_dense_inverse():
+    rng = np.random.default_rng(0)
+    T = np.triu(rng.standard_normal((7, 7)) + 1j * rng.standard_normal((7, 7))) + 3 * np.eye(7)
+    mu = np.array([0.1 + 0.2j, -1.0, 2.0 - 1j])
+    ref = [np.linalg.norm(np.linalg.inv(T - m * np.eye(7))) for m in mu]
+    np.testing.assert_allclose(sy._resolvent_fro(T, mu), ref, rtol=1e-10)
+
+
+def test_composite_index_per_axis_equals_three_axis(scn, gains):
+    gs = sy.graph_spectrum(scn.adjacency, scn.pinning)
+    L3 = gains.L.copy()
+    L3[0, 1] = 1e-6                                  # breaks the I3 structure: the 3-axis path is used
+    assert sy._per_axis(gains.L) is not None and sy._per_axis(L3) is None
+    a = sy.composite_index(gs, gains.K1, gains.L, gains.G, gains.s_range)
+    b = sy.composite_index(gs, gains.K1, L3, gains.G, gains.s_range)
+    assert a == pytest.approx(b, rel=1e-4)
+
+
+def test_observer_certificates_and_their_limit(gains):
+    cert = gains.extra["observer"]["certificate"]
+    rs = cert["repeated_scalar"]
+    # ΔL = δ(t) I6 (polytope) is certified without the trigger error ...
+    assert rs["without_trigger"] == "optimal"
+    # ... but no certificate that uses only the sector bound of (23) exists at η = 0.5 (small gain)
+    assert cert["trigger_loop_gain"] > 1 / np.sqrt(rs["eta"])
+    assert rs["at_eta"] != "optimal" and 0 < rs["eta_certified"] < cert["eta_small_gain_limit"] < rs["eta"]
