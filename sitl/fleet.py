@@ -20,7 +20,12 @@ Clock. Simulation time t = k·dt starts at 0 when the fleet starts. Per step: th
 received; then the model advances one physics step for all vehicles.
 
 * Pacing: step k+1 is due at wall time ``t_start + (k+1)·dt / speedup`` (absolute schedule, no drift; if more
-  than 10 steps late, the schedule restarts from now and the overrun is counted).
+  than 10 steps late, the schedule restarts from now and the overrun is counted). When the period is at least
+  :data:`PRECISE_PERIOD_S` (real time up to ``--speedup 4``), the sample is computed ahead — datagrams drained,
+  physics stepped, telemetry packed — a *lead* before its tick (the recent compute time + :data:`LEAD_SLACK_S`,
+  at most half a period), and the whole fleet's telemetry goes out in one burst at the tick: a coarse asyncio
+  sleep, then a short spin on the clock (at most :data:`FINE_WAIT_S`) onto the tick. Datagrams that arrive within
+  the lead of a tick apply one step later. With shorter periods the sample is computed at its tick.
 * Lockstep: when some follower is in OFFBOARD or streaming setpoints (or every follower, with
   ``lockstep_wait_all``), the step waits until each of them has sent a valid setpoint whose ``time_boot_ms``
   equals sample k's, or until ``lockstep_timeout_s`` of wall time (then the last setpoint is used and the
@@ -32,6 +37,8 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import select
+import time
 from dataclasses import dataclass, field
 
 from mavform.errors import MavformError
@@ -40,6 +47,9 @@ from sitl.vehicle import FleetConfig, FleetModel, Link
 log = logging.getLogger(__name__)
 
 SHARED_SUP_PORT_ABOVE = 10     # vehicles: above this, all vehicles send to one supervisor port
+PRECISE_PERIOD_S = 0.005       # pacing periods at least this long: compute ahead, send in a burst at the tick
+LEAD_SLACK_S = 0.0025          # lead = recent compute time + this (asyncio's sleep wakes up to ~1 ms late)
+FINE_WAIT_S = 0.001            # the last part of the wait onto a tick is a spin on the clock (at most this)
 
 
 class FleetError(MavformError, ValueError):
@@ -142,7 +152,10 @@ class Fleet:
         self.stats = FleetStats()
         self._pending: set[int] = set()
         self._pending_ms = -1
-        self._answered = None
+        self._answered: asyncio.Future | None = None
+        self._poller = None              # epoll of every socket: is anything waiting to be read?
+        self._sent_t_s = 0.0             # sample time of the last telemetry sent (the fleet's clock)
+        self._compute_s = 0.0            # decaying maximum of the recent per-step compute time (pacing lead)
         self._waiters: list[tuple[float, asyncio.Future]] = []
         self._stop = None
         self._tg = None
@@ -153,7 +166,6 @@ class Fleet:
     async def __aenter__(self) -> "Fleet":
         loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
-        self._answered = asyncio.Event()
         try:
             for link, base, ports in ((Link.GCS, self.options.gcs_base_port, self.gcs_ports),
                                       (Link.SUPERVISOR, self.options.sup_base_port, self.sup_ports)):
@@ -168,6 +180,7 @@ class Fleet:
                                          f"({exc.strerror})") from None
                     self._transports[link].append(transport)
                     ports.append(transport.get_extra_info("sockname")[1])
+            self._open_poller()
             self._tg = asyncio.TaskGroup()
             await self._tg.__aenter__()
             self._clock_task = self._tg.create_task(self._clock(), name="sitl-clock")
@@ -193,6 +206,21 @@ class Fleet:
         for transports in self._transports.values():
             for t in transports:
                 t.close()
+        if self._poller is not None:
+            self._poller.close()
+            self._poller = None
+
+    def _open_poller(self) -> None:
+        if not hasattr(select, "epoll"):     # elsewhere: drain by yielding to the loop, as before
+            return
+        self._poller = select.epoll()
+        for transports in self._transports.values():
+            for t in transports:
+                self._poller.register(t.get_extra_info("socket").fileno(), select.EPOLLIN)
+
+    def _readable(self) -> bool:
+        """Something is waiting in a socket (or unknown: no poller)."""
+        return self._poller is None or bool(self._poller.poll(0))
 
     def stop(self) -> None:
         """Stop the clock (the fleet keeps its sockets until the ``async with`` block exits)."""
@@ -204,11 +232,12 @@ class Fleet:
     # -- time --------------------------------------------------------------------------------------------
     @property
     def t_s(self) -> float:
-        return self.model.t_s
+        """Sample time of the last telemetry sent (the model may already have computed the next sample)."""
+        return self._sent_t_s
 
     async def wait_time(self, t_s: float) -> None:
         """Return once the simulation has reached sample time ``t_s`` (its telemetry has been sent)."""
-        if self.model.t_s >= t_s - 1e-9:
+        if self._sent_t_s >= t_s - 1e-9:
             return
         fut = asyncio.get_running_loop().create_future()
         self._waiters.append((t_s, fut))
@@ -222,12 +251,14 @@ class Fleet:
         """
         if t_s is not None and math.isfinite(t_s):
             self._stop_at = float(t_s)
-            if self.model.t_s >= self._stop_at - 1e-9:
+            if self._sent_t_s >= self._stop_at - 1e-9:
                 self.stop()
         await self._stop.wait()
 
     def _wake_waiters(self) -> None:
-        now = self.model.t_s + 1e-9
+        if not self._waiters:
+            return
+        now = self._sent_t_s + 1e-9
         keep = []
         for t, fut in self._waiters:
             if t <= now:
@@ -258,27 +289,61 @@ class Fleet:
             return
         if index in self._pending and self.model.vehicles[index].answered(self._pending_ms):
             self._pending.discard(index)
-            if not self._pending:
-                self._answered.set()
+            if not self._pending and self._answered is not None and not self._answered.done():
+                self._answered.set_result(True)
 
     async def _drain(self) -> None:
-        """Let every datagram already in the socket buffers be processed (one per loop iteration per socket)."""
-        while True:
-            seen = self.stats.datagrams_in
+        """Let every datagram already in the socket buffers be processed (one per loop iteration per socket).
+
+        One non-blocking poll of the fleet's sockets first: when nothing is waiting (the usual case) the step
+        does not yield to the loop at all."""
+        stats = self.stats
+        while self._readable():
+            seen = stats.datagrams_in + stats.socket_errors
             await asyncio.sleep(0)
             await asyncio.sleep(0)
-            if self.stats.datagrams_in == seen:
+            if stats.datagrams_in + stats.socket_errors == seen:
                 return
 
     # -- the clock ---------------------------------------------------------------------------------------
+    def _publish(self, out) -> None:
+        """Send sample k's telemetry; from now on it is the fleet's time."""
+        self._send(out)
+        self._sent_t_s = self.model.t_s
+        self._wake_waiters()
+
+    async def _step(self):
+        """Drain, one physics step, the next sample's telemetry (returned, not sent)."""
+        await self._drain()
+        self.model.advance()
+        self.stats.steps += 1
+        return self.model.begin_sample()
+
+    def _lead(self, period: float) -> float:
+        if period < PRECISE_PERIOD_S:
+            return 0.0
+        return min(self._compute_s + LEAD_SLACK_S, 0.5 * period)
+
+    async def _until(self, loop, wall: float) -> None:
+        """Wait onto wall time ``wall``: an asyncio sleep to within FINE_WAIT_S, then a spin on the clock."""
+        remaining = wall - loop.time()
+        if remaining > FINE_WAIT_S:
+            await asyncio.sleep(remaining - FINE_WAIT_S)
+            remaining = wall - loop.time()
+        if remaining > 0:
+            # spin: a blocking sleep would need a second wake-up (late on a busy machine); at most FINE_WAIT_S
+            clock = loop.time
+            while clock() < wall:
+                pass
+
     async def _clock(self) -> None:
         loop = asyncio.get_running_loop()
-        opts, model = self.options, self.model
+        opts, model, stats = self.options, self.model, self.stats
         period = model.dt / opts.speedup
         next_wall = loop.time()
+        out = model.begin_sample()
         while True:
-            self._send(model.begin_sample())
-            self._wake_waiters()
+            self._publish(out)
             if model.t_s >= self._stop_at - 1e-9:
                 self._stop.set()
                 return
@@ -290,17 +355,23 @@ class Fleet:
                     await self._wait_answers(waiting)
             if waited:
                 next_wall = loop.time()
+                out = await self._step()
+                continue
+            next_wall += period
+            lead = self._lead(period)
+            now = loop.time()
+            if next_wall - lead > now:
+                await asyncio.sleep(next_wall - lead - now)
+            elif now - next_wall > 10 * period:
+                stats.pacing_overruns += 1
+                next_wall = now
+            if lead:
+                c0 = time.perf_counter()
+                out = await self._step()
+                self._compute_s = max(time.perf_counter() - c0, 0.98 * self._compute_s)
+                await self._until(loop, next_wall)
             else:
-                next_wall += period
-                delay = next_wall - loop.time()
-                if delay > 0:
-                    await asyncio.sleep(delay)
-                elif delay < -10 * period:
-                    self.stats.pacing_overruns += 1
-                    next_wall = loop.time()
-            await self._drain()
-            model.advance()
-            self.stats.steps += 1
+                out = await self._step()
 
     async def _wait_answers(self, waiting: list[int]) -> None:
         sample_ms = self.model.time_boot_ms
@@ -309,13 +380,22 @@ class Fleet:
         self._pending_ms = sample_ms
         self.stats.lockstep_waits += 1
         if self._pending:
-            self._answered.clear()
+            loop = asyncio.get_running_loop()
+            fut = self._answered = loop.create_future()
+            timer = loop.call_later(self.options.lockstep_timeout_s, _time_out, fut)
             try:
-                async with asyncio.timeout(self.options.lockstep_timeout_s):
-                    await self._answered.wait()
-            except TimeoutError:
+                answered = await fut
+            finally:
+                timer.cancel()
+                self._answered = None
+            if not answered:
                 self.stats.lockstep_timeouts += 1
                 for i in self._pending:
                     vehicles[i].counters.lockstep_timeouts += 1
         self._pending = set()
         self._pending_ms = -1
+
+
+def _time_out(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(False)

@@ -38,7 +38,7 @@ import numpy as np
 
 from mavform.frames import G_MPS2, enu_to_ned, ned_to_enu, rotation_D
 from mavform.link.codec import (
-    ACCEL_ONLY_TYPE_MASK, FRAME_LOCAL_NED, AccelSetpoint, MavCodec, RefusalReason, mavlink,
+    ACCEL_ONLY_TYPE_MASK, FRAME_LOCAL_NED, AccelSetpoint, MavCodec, PacketTemplate, RefusalReason, mavlink,
     parse_accel_setpoint, statustext,
 )
 from sitl import physics
@@ -52,6 +52,10 @@ class Link(enum.IntEnum):
 
     GCS = 0
     SUPERVISOR = 1
+
+
+_SETPOINT_PACKET_LEN = 65          # MAVLink 2 SET_POSITION_TARGET_LOCAL_NED, unsigned, full payload
+_CLAMP_MARGIN = 1.0 - 1e-9         # below this fraction of SIM_ACC_MAX² a setpoint is surely not clamped
 
 
 class Outgoing(NamedTuple):
@@ -346,6 +350,11 @@ class Vehicle:
     def receive(self, data: bytes, link: Link, addr, now: float) -> list[Outgoing]:
         """Process one datagram received on ``link`` from ``addr`` at sample time ``now``; the datagrams to send."""
         out: list[Outgoing] = []
+        if len(data) == _SETPOINT_PACKET_LEN:      # the hot path: one setpoint, decoded without pymavlink
+            fields = self._dec[link].decode_setpoint(data)
+            if fields is not None:
+                self._on_setpoint(fields, link, addr, now, out)
+                return out
         for msg in self._dec[link].decode(data):
             handler = self._HANDLERS.get(msg.get_type())
             if handler is not None:
@@ -383,15 +392,20 @@ class Vehicle:
                 self._refusal_text_at[sp.reason] = now
                 self._text(out, mavlink.MAV_SEVERITY_WARNING, f"setpoint refused: {sp.detail}", link, addr)
             return
-        u = ned_to_enu(np.array(sp.accel_ned))
-        norm = float(np.linalg.norm(u))
+        n, e, d = sp.accel_ned
         limit = self.params["SIM_ACC_MAX"]
-        if norm > limit:
-            u = u * (limit / norm)
-            self.counters.setpoints_clamped += 1
+        if n * n + e * e + d * d < _CLAMP_MARGIN * limit * limit:     # clearly inside: no numpy needed
+            self.setpoint_enu = np.array((e, n, -d))                     # = ned_to_enu, exactly
+            self.setpoint_ned = (n, e, d)
+        else:
+            u = ned_to_enu(np.array(sp.accel_ned))
+            norm = float(np.linalg.norm(u))
+            if norm > limit:
+                u = u * (limit / norm)
+                self.counters.setpoints_clamped += 1
+            self.setpoint_enu = u
+            self.setpoint_ned = tuple(enu_to_ned(u).tolist())
         self.counters.setpoints_accepted += 1
-        self.setpoint_enu = u
-        self.setpoint_ned = tuple(enu_to_ned(u).tolist())
         self.setpoint_time_boot_ms = sp.time_boot_ms
         if self._sp_last is None or now - self._sp_last > STREAM_MAX_GAP_S + 1e-9:
             self._sp_stream_start = now
@@ -504,6 +518,7 @@ class Vehicle:
             if not target.explicit:
                 target.interval_ms = stream.interval_ms
                 target.next_ms = stream.next_ms
+        self._update_link_next(link)
         return mavlink.MAV_RESULT_ACCEPTED
 
     # -- parameters --------------------------------------------------------------------------------------
@@ -666,27 +681,34 @@ class Vehicle:
 
     # -- telemetry ---------------------------------------------------------------------------------------
     def _build_messages(self) -> None:
+        """The streamed messages' field values (wire order) and their packers; the values are updated in place
+        of message objects at every sample (a sample packs bytes directly, :class:`PacketTemplate`)."""
         m = mavlink
-        self.msg_heartbeat = m.MAVLink_heartbeat_message(m.MAV_TYPE_FIXED_WING, m.MAV_AUTOPILOT_GENERIC, 0, 0, 0, 3)
-        self.msg_local = m.MAVLink_local_position_ned_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self.msg_target = m.MAVLink_position_target_local_ned_message(
-            0, FRAME_LOCAL_NED, ACCEL_ONLY_TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self.msg_global = m.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 0)
-        self.msg_attitude = m.MAVLink_attitude_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self.msg_sys_status = m.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 100, 12600, 500, 100,
-                                                           0, 0, 0, 0, 0, 0)
-        self.msg_gps = m.MAVLink_gps_raw_int_message(0, m.GPS_FIX_TYPE_3D_FIX, 0, 0, 0, 80, 120, 0, 0, 14)
-        self.msg_vfr = m.MAVLink_vfr_hud_message(0.0, 0.0, 0, 50, 0.0, 0.0)
-        self._stream_msgs = {
-            MSG.MAVLINK_MSG_ID_HEARTBEAT: self.msg_heartbeat,
-            MSG.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.msg_local,
-            MSG.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self.msg_target,
-            MSG.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.msg_global,
-            MSG.MAVLINK_MSG_ID_ATTITUDE: self.msg_attitude,
-            MSG.MAVLINK_MSG_ID_SYS_STATUS: self.msg_sys_status,
-            MSG.MAVLINK_MSG_ID_GPS_RAW_INT: self.msg_gps,
-            MSG.MAVLINK_MSG_ID_VFR_HUD: self.msg_vfr,
+        initial = {
+            MSG.MAVLINK_MSG_ID_HEARTBEAT: m.MAVLink_heartbeat_message(
+                m.MAV_TYPE_FIXED_WING, m.MAV_AUTOPILOT_GENERIC, 0, 0, 0, 3),
+            MSG.MAVLINK_MSG_ID_LOCAL_POSITION_NED: m.MAVLink_local_position_ned_message(0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                                                                        0.0),
+            MSG.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: m.MAVLink_position_target_local_ned_message(
+                0, FRAME_LOCAL_NED, ACCEL_ONLY_TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            MSG.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: m.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 0),
+            MSG.MAVLINK_MSG_ID_ATTITUDE: m.MAVLink_attitude_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            MSG.MAVLINK_MSG_ID_SYS_STATUS: m.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 100, 12600, 500,
+                                                                        100, 0, 0, 0, 0, 0, 0),
+            MSG.MAVLINK_MSG_ID_GPS_RAW_INT: m.MAVLink_gps_raw_int_message(0, m.GPS_FIX_TYPE_3D_FIX, 0, 0, 0, 80, 120,
+                                                                          0, 0, 14),
+            MSG.MAVLINK_MSG_ID_VFR_HUD: m.MAVLink_vfr_hud_message(0.0, 0.0, 0, 50, 0.0, 0.0),
         }
+        #: mid -> field values in wire order (the latest sample's; answered by MAV_CMD_REQUEST_MESSAGE too)
+        self.stream_values = {mid: _TEMPLATES[mid].values_of(msg) for mid, msg in initial.items()}
+        self._link_next = {link: 0.0 for link in Link}
+        self._stream_items = tuple((link, tuple(self.streams[link].items())) for link in Link)
+
+    def stream_message(self, mid: int):
+        """The streamed message ``mid`` with the latest sample's values (a new pymavlink message object)."""
+        if mid == MSG.MAVLINK_MSG_ID_HEARTBEAT:
+            self._fill_heartbeat()
+        return _TEMPLATES[mid].message(self.stream_values[mid])
 
     def _one_off(self, mid: int, now: float):
         """The message sent once for MAV_CMD_REQUEST_MESSAGE (None: not available)."""
@@ -700,18 +722,19 @@ class Vehicle:
                                                    int(now * 1e6))
         if mid == MSG.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             return m.MAVLink_gps_global_origin_message(lat, lon, alt, int(now * 1e6))
-        if mid in self._stream_msgs and mid != MSG.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
-            if mid == MSG.MAVLINK_MSG_ID_HEARTBEAT:
-                self._fill_heartbeat()
-            return self._stream_msgs[mid]    # the latest sample's values
+        if mid in self.stream_values and mid != MSG.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+            return self.stream_message(mid)    # the latest sample's values
         return None
 
     def _fill_heartbeat(self) -> None:
         ap = self.autopilot
-        hb = self.msg_heartbeat
-        hb.base_mode = ap.base_mode
-        hb.custom_mode = ap.custom_mode
-        hb.system_status = ap.system_status
+        self.stream_values[MSG.MAVLINK_MSG_ID_HEARTBEAT] = (
+            ap.custom_mode, mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC, ap.base_mode,
+            ap.system_status, 3)
+
+    def _update_link_next(self, link) -> None:
+        self._link_next[link] = min((st.next_ms for st in self.streams[link].values()
+                                     if st.interval_ms is not None), default=math.inf)
 
     def telemetry(self, t_ms: int, row, accel_ned) -> list[Outgoing]:
         """The telemetry due at sample ``t_ms``: one datagram per link with every message due (bundled).
@@ -723,55 +746,66 @@ class Vehicle:
         hb_now = self._heartbeat_now
         self._heartbeat_now = False
         dues = []
-        for link in Link:
+        needs_row = False
+        link_next = self._link_next
+        for link, items in self._stream_items:
             due = []
-            for mid, stream in self.streams[link].items():
-                if stream.interval_ms is not None and t_ms >= stream.next_ms - 1e-6:
-                    due.append(mid)
-                    stream.next_ms += stream.interval_ms
-                    if stream.next_ms <= t_ms:
-                        stream.next_ms = t_ms + stream.interval_ms
+            if t_ms >= link_next[link] - 1e-6:      # else no stream of this link is due (the earliest is later)
+                nxt = math.inf
+                for mid, stream in items:
+                    if stream.interval_ms is None:
+                        continue
+                    if t_ms >= stream.next_ms - 1e-6:
+                        due.append(mid)
+                        if mid not in _CHEAP:
+                            needs_row = True
+                        stream.next_ms += stream.interval_ms
+                        if stream.next_ms <= t_ms:
+                            stream.next_ms = t_ms + stream.interval_ms
+                    if stream.next_ms < nxt:
+                        nxt = stream.next_ms
+                link_next[link] = nxt
             if hb_now and MSG.MAVLINK_MSG_ID_HEARTBEAT not in due:
                 due.insert(0, MSG.MAVLINK_MSG_ID_HEARTBEAT)
-            dues.append((link, due))
-        if not any(due for _, due in dues):
+            if due:
+                dues.append((link, due))
+        if not dues:
             return []
-        needs_row = any(mid not in _CHEAP for _, due in dues for mid in due)
         self._fill(t_ms, row() if needs_row else row.basic, accel_ned, needs_row)
+        values = self.stream_values
         out = []
         for link, due in dues:
-            if due:
-                enc = self._enc[link]
-                out.append(Outgoing(link, b"".join([enc.encode(self._stream_msgs[mid]) for mid in due])))
+            enc = self._enc[link]
+            if len(due) == 1:
+                mid = due[0]
+                out.append(Outgoing(link, enc.encode_values(_TEMPLATES[mid], values[mid])))
+            else:
+                out.append(Outgoing(link, b"".join([enc.encode_values(_TEMPLATES[mid], values[mid])
+                                                    for mid in due])))
         return out
 
     def _fill(self, t_ms: int, row: list, accel_ned, full: bool) -> None:
         north, east, down, vn, ve, vd = row[:6]
         self._fill_heartbeat()
-        lp = self.msg_local
-        lp.time_boot_ms, lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz = t_ms, north, east, down, vn, ve, vd
-        pt = self.msg_target
-        pt.time_boot_ms = t_ms
-        pt.afx, pt.afy, pt.afz = accel_ned
+        values = self.stream_values
+        values[_LPN] = (t_ms, north, east, down, vn, ve, vd)
+        afx, afy, afz = accel_ned
+        values[_PT] = (t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, afx, afy, afz, 0.0, 0.0, ACCEL_ONLY_TYPE_MASK,
+                       FRAME_LOCAL_NED)
         if not full:
             return
         lat, lon, alt_mm, rel_mm, hdg_cdeg, roll, pitch, yaw, yawspeed, speed = row[6:]
-        gp = self.msg_global
-        vn_cm, ve_cm, vd_cm = int(vn * 100), int(ve * 100), int(vd * 100)
-        (gp.time_boot_ms, gp.lat, gp.lon, gp.alt, gp.relative_alt, gp.vx, gp.vy, gp.vz, gp.hdg) = (
-            t_ms, lat, lon, alt_mm, rel_mm, vn_cm, ve_cm, vd_cm, hdg_cdeg)
-        at = self.msg_attitude
-        at.time_boot_ms, at.roll, at.pitch, at.yaw, at.yawspeed = t_ms, roll, pitch, yaw, yawspeed
-        gps = self.msg_gps
-        gps.time_usec, gps.lat, gps.lon, gps.alt = t_ms * 1000, lat, lon, alt_mm
-        gps.vel, gps.cog = int(speed * 100), hdg_cdeg
-        vfr = self.msg_vfr
-        vfr.airspeed = vfr.groundspeed = speed
-        vfr.heading = hdg_cdeg // 100
-        vfr.alt = alt_mm / 1000.0
-        vfr.climb = -vd
+        values[_GPI] = (t_ms, lat, lon, alt_mm, rel_mm, int(vn * 100), int(ve * 100), int(vd * 100), hdg_cdeg)
+        values[_ATT] = (t_ms, roll, pitch, yaw, 0.0, 0.0, yawspeed)
+        values[_GPS] = (t_ms * 1000, lat, lon, alt_mm, 80, 120, int(speed * 100), hdg_cdeg,
+                        mavlink.GPS_FIX_TYPE_3D_FIX, 14, 0, 0, 0, 0, 0, 0)
+        values[_VFR] = (speed, speed, alt_mm / 1000.0, -vd, hdg_cdeg // 100, 50)
 
 
+_TEMPLATES = {mid: PacketTemplate(mavlink.mavlink_map[mid]) for mid in DEFAULT_RATES_HZ}
+_LPN, _PT = MSG.MAVLINK_MSG_ID_LOCAL_POSITION_NED, MSG.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+_GPI, _ATT = MSG.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, MSG.MAVLINK_MSG_ID_ATTITUDE
+_GPS, _VFR = MSG.MAVLINK_MSG_ID_GPS_RAW_INT, MSG.MAVLINK_MSG_ID_VFR_HUD
 _CHEAP = {MSG.MAVLINK_MSG_ID_HEARTBEAT, MSG.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
           MSG.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, MSG.MAVLINK_MSG_ID_SYS_STATUS}
 

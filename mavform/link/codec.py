@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import enum
 import math
+import struct
 from dataclasses import dataclass
-from typing import Iterable
+from typing import Iterable, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -36,7 +37,20 @@ __all__ = [
     "mavlink", "MavCodec", "Px4MainMode", "Px4AutoSubMode", "px4_custom_mode", "px4_split_custom_mode",
     "ACCEL_ONLY_TYPE_MASK", "FRAME_LOCAL_NED", "AccelSetpoint", "SetpointRefused", "RefusalReason",
     "accel_setpoint", "parse_accel_setpoint", "position_target", "statustext",
+    "PacketTemplate", "SetpointFields", "crc16_mcrf4xx",
 ]
+
+try:  # the C CRC (pymavlink uses it too when installed); same checksum as pymavlink's x25crc
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - fastcrc is optional
+    _mcrf4xx = None
+
+
+def crc16_mcrf4xx(data: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX (X.25) of ``data`` (fastcrc if installed, else pymavlink's)."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(data)
+    return mavlink.x25crc(data).crc
 
 #: ``type_mask`` of an acceleration-only setpoint: position (1|2|4), velocity (8|16|32), yaw (1024) and yaw rate
 #: (2048) ignored; acceleration used, and bit 512 clear (acceleration, not force).
@@ -155,10 +169,115 @@ class MavCodec:
             self._reset_parser()
         return good
 
+    def encode_values(self, template: "PacketTemplate", values) -> bytes:
+        """Fast :meth:`encode`: pack a ``template``'s message from its field ``values`` (wire order), with this
+        codec's sysid/compid and sequence number. The bytes are the ones :meth:`encode` would give for the
+        same message (unsigned MAVLink 2)."""
+        mav = self._mav
+        data = template.pack(mav.seq, self.system_id, self.component_id, values)
+        mav.seq = (mav.seq + 1) & 0xFF
+        self.sent += 1
+        return data
+
+    def decode_setpoint(self, data: bytes) -> "SetpointFields | None":
+        """Fast path of :meth:`decode` for the hot message: if ``data`` is exactly one unsigned, full-length
+        SET_POSITION_TARGET_LOCAL_NED with a good CRC, its fields (counted as received); else None (nothing
+        counted: use :meth:`decode`). Full length: MAVLink 2 strips trailing zero bytes, and a setpoint in frame
+        1 ends with the non-zero frame byte, so every frame-1 setpoint has the full 53-byte payload."""
+        if (len(data) != _SP_PACKET_LEN or data[0] != 0xFD or data[1] != _SP_PAYLOAD_LEN or data[2] != 0
+                or data[7:10] != _SP_MSGID_BYTES):
+            return None
+        if _crc16_with_extra(data, _SP_PACKET_LEN - 2, _SP_CRC_EXTRA) != (data[-2] | data[-1] << 8):
+            return None
+        self.received += 1
+        f = _SP_STRUCT.unpack_from(data, 10)
+        return SetpointFields(data[5], data[6], f[0], f[13], f[14], f[15], f[12], f[7], f[8], f[9])
+
     def _reset_parser(self) -> None:
         self._mav.buf = bytearray()
         self._mav.buf_index = 0
         self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+
+
+# ----------------------------------------------------------------------------------------------------------
+# fast packing / unpacking of fixed messages (the telemetry and setpoint hot paths)
+
+_HEADER = struct.Struct("<BBBBBBBHB")     # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bits)
+
+
+def _crc16_with_extra(data, end: int, crc_extra: int) -> int:
+    if _mcrf4xx is not None:
+        return _mcrf4xx(bytes((crc_extra,)), _mcrf4xx(memoryview(data)[1:end]))
+    crc = mavlink.x25crc(bytes(data[1:end]))
+    crc.accumulate(bytes((crc_extra,)))
+    return crc.crc
+
+
+class PacketTemplate:
+    """A MAVLink 2 packer for one message type: field values (wire order, ``msg_cls.ordered_fieldnames``) to
+    bytes, without a message object. Byte-identical to pymavlink's ``msg.pack`` (unsigned, trailing zero bytes
+    of the payload stripped as MAVLink 2 does, at least one byte kept)."""
+
+    __slots__ = ("msg_cls", "msg_id", "crc_extra", "fieldnames", "_struct", "_extra", "_id_lo", "_id_hi")
+
+    def __init__(self, msg_cls):
+        self.msg_cls = msg_cls
+        self.msg_id = int(msg_cls.id)
+        self.crc_extra = int(msg_cls.crc_extra)
+        self.fieldnames = tuple(msg_cls.ordered_fieldnames)
+        if getattr(msg_cls, "array_lengths", None) and any(msg_cls.array_lengths):
+            raise ValueError(f"PacketTemplate: {msg_cls.__name__} has array fields (not supported)")
+        self._struct = msg_cls.unpacker
+        self._extra = bytes((self.crc_extra,))
+        self._id_lo, self._id_hi = self.msg_id & 0xFFFF, self.msg_id >> 16
+
+    def pack(self, seq: int, system_id: int, component_id: int, values) -> bytes:
+        payload = self._struct.pack(*values).rstrip(b"\0") or b"\0"
+        body = _HEADER.pack(0xFD, len(payload), 0, 0, seq, system_id, component_id, self._id_lo,
+                            self._id_hi) + payload
+        if _mcrf4xx is not None:
+            crc = _mcrf4xx(self._extra, _mcrf4xx(body[1:]))
+        else:
+            acc = mavlink.x25crc(body[1:])
+            acc.accumulate(self._extra)
+            crc = acc.crc
+        return body + bytes((crc & 0xFF, crc >> 8))
+
+    def values_of(self, msg) -> tuple:
+        """The field values of a message object in wire order."""
+        return tuple(getattr(msg, name) for name in self.fieldnames)
+
+    def message(self, values):
+        """A pymavlink message object with these field values (wire order)."""
+        msg = self.msg_cls.__new__(self.msg_cls)
+        msg.__init__(*(values[self.fieldnames.index(n)] for n in self.msg_cls.fieldnames))
+        return msg
+
+
+class SetpointFields(NamedTuple):
+    """The fields of a SET_POSITION_TARGET_LOCAL_NED decoded by :meth:`MavCodec.decode_setpoint` (the names
+    :func:`parse_accel_setpoint` reads)."""
+
+    src_system: int
+    src_component: int
+    time_boot_ms: int
+    target_system: int
+    target_component: int
+    coordinate_frame: int
+    type_mask: int
+    afx: float
+    afy: float
+    afz: float
+
+
+_SP_CLS = mavlink.MAVLink_set_position_target_local_ned_message
+_SP_STRUCT = _SP_CLS.unpacker
+_SP_PAYLOAD_LEN = _SP_STRUCT.size                 # 53
+_SP_PACKET_LEN = 10 + _SP_PAYLOAD_LEN + 2
+_SP_CRC_EXTRA = int(_SP_CLS.crc_extra)
+_SP_MSGID_BYTES = int(_SP_CLS.id).to_bytes(3, "little")
+assert _SP_CLS.ordered_fieldnames[12:16] == ["type_mask", "target_system", "target_component",
+                                             "coordinate_frame"]
 
 
 # ----------------------------------------------------------------------------------------------------------

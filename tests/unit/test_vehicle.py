@@ -213,3 +213,63 @@ def test_bad_bytes_never_raise(model):
     v = model.vehicles[1]
     assert model.receive(1, Link.GCS, b"\xfd\x09garbage") == []
     assert v.bad_packets >= 1
+
+
+# -- fast paths (byte-identical to pymavlink) ------------------------------------------------------------
+
+def test_streamed_telemetry_bytes_equal_pymavlink_packing(model):
+    """Every streamed message packed from its field values equals pymavlink's pack of the same message."""
+    from sitl.vehicle import _TEMPLATES
+
+    peer = Peer(model)
+    peer.command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    raw = M.MAVLink(None)
+    raw.robust_parsing = True
+    seen = set()
+    for _ in range(60):
+        for i, o in model.begin_sample():
+            for msg in raw.parse_buffer(o.data) or []:
+                assert msg.get_type() != "BAD_DATA"
+                mid = msg.get_msgId()
+                if mid in _TEMPLATES:
+                    seen.add(mid)
+                    ref = M.MAVLink(None, srcSystem=msg.get_srcSystem(), srcComponent=1)
+                    ref.seq = msg.get_seq()
+                    rebuilt = _TEMPLATES[mid].message(_TEMPLATES[mid].values_of(msg))
+                    assert rebuilt.pack(ref) == bytes(msg.get_msgbuf())
+        model.advance()
+    assert seen == set(_TEMPLATES)
+    # a streamed message requested by MAV_CMD_REQUEST_MESSAGE carries the latest sample's values
+    v = model.vehicles[1]
+    lp = v.stream_message(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    assert lp.time_boot_ms == model.time_boot_ms - 20
+
+
+def test_setpoint_fast_decode_agrees_with_pymavlink_and_falls_back(model):
+    codec = MavCodec(250, 190)
+    dec = MavCodec(3, 1)
+    good = codec.encode(accel_setpoint(3, 1240, (0.5, -1.25, 2.0)))
+    fields = dec.decode_setpoint(good)
+    msg = MavCodec(3, 1).decode(good)[0]
+    assert fields is not None and dec.received == 1
+    for name in ("time_boot_ms", "target_system", "target_component", "coordinate_frame", "type_mask",
+                 "afx", "afy", "afz"):
+        assert getattr(fields, name) == getattr(msg, name), name
+    assert (fields.src_system, fields.src_component) == (250, 190)
+    # bad CRC, another message, frame 0 (trailing zero stripped: shorter), truncated: not the fast path
+    bad_crc = bytearray(good)
+    bad_crc[30] ^= 0x40
+    frame0 = accel_setpoint(3, 0, (1.0, 0.0, 0.0))
+    frame0.coordinate_frame = 0
+    for data in (bytes(bad_crc), codec.encode(frame0), good[:-1], codec.encode(
+            M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))):
+        assert dec.decode_setpoint(data) is None
+    # through the vehicle: the fast path and the pymavlink path give the same state
+    v = model.vehicles[2]
+    model.receive(2, Link.SUPERVISOR, good)
+    assert v.setpoint_time_boot_ms == 1240 and v.setpoint_ned == (0.5, -1.25, 2.0)
+    np.testing.assert_array_equal(v.setpoint_enu, [-1.25, 0.5, -2.0])
+    model.receive(2, Link.SUPERVISOR, codec.encode(frame0))        # refused on the slow path
+    assert v.counters.refused[RefusalReason.FRAME] == 1 and v.setpoint_time_boot_ms == 1240
+    model.receive(2, Link.SUPERVISOR, bytes(bad_crc))
+    assert v.bad_packets == 1 and v.setpoint_time_boot_ms == 1240
