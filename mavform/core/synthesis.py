@@ -1131,5 +1131,13 @@ def format_report(gains: GainSet) -> str:
                      f"trigger error: {obs.get('lmi_certificate_with_trigger')}; LMI design for comparison: "
                      f"alpha = {lmi.get('alpha')}, g = {lmi.get('g')}, slowest tau = "
                      f"{lmi.get('slowest_tau_s', float('nan')):.3f} s (control.observer_G = \"lmi\")")
+        cert = obs.get("certificate", {})
+        rs = cert.get("repeated_scalar", {})
+        if rs:
+            lines.append(f"observer certificate (dL = delta(t) I6, decay {rs.get('alpha')}/s): without trigger "
+                         f"{rs.get('without_trigger')}; with rule (23) at eta = {rs.get('eta')}: {rs.get('at_eta')} "
+                         f"(certified for eta <= {rs.get('eta_certified', 0.0):.4f}; small-gain limit "
+                         f"{cert.get('eta_small_gain_limit', float('nan')):.4f}, ||e -> Xi~||inf = "
+                         f"{cert.get('trigger_loop_gain', float('nan')):.3g})")
         lines.append(f"printed Theorem 3: {e.get('printed_theorem3', {}).get('status')}")
     return "\n".join(lines)
