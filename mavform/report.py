@@ -79,8 +79,11 @@ def figure_planes(log: RunLog, path: Path, title: str) -> Path:
 
 
 def figure_error_bars(metrics_by_ctl: dict[str, dict], path: Path) -> Path:
-    """Figure 6: mean and max absolute error per UAV (after 5 s), per controller."""
+    """Figure 6: mean and max absolute error per UAV (after 5 s; the whole run if it is shorter), per controller."""
     names = list(metrics_by_ctl)
+    short = any(p["mean_abs_err_after_5s_m"] is None for m in metrics_by_ctl.values() for p in m["per_uav"])
+    mean_key, max_key = ("mean_abs_err_m", "max_abs_err_m") if short else ("mean_abs_err_after_5s_m",
+                                                                          "max_abs_err_after_5s_m")
     n = len(metrics_by_ctl[names[0]]["per_uav"])
     fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 4), squeeze=False)
     width = 0.8 / len(names)
@@ -88,12 +91,12 @@ def figure_error_bars(metrics_by_ctl: dict[str, dict], path: Path) -> Path:
         ax = axes[0, i]
         for j, name in enumerate(names):
             p = metrics_by_ctl[name]["per_uav"][i]
-            ax.bar([0 + j * width, 1 + j * width], [p["mean_abs_err_after_5s_m"], p["max_abs_err_after_5s_m"]],
+            ax.bar([0 + j * width, 1 + j * width], [p[mean_key], p[max_key]],
                    width, color=_color(j), label=LABELS.get(name, name))
         ax.set_xticks([width * (len(names) - 1) / 2, 1 + width * (len(names) - 1) / 2], ["mean", "max"])
         ax.set_yscale("log")
         ax.set_title(f"UAV{i + 1}")
-        ax.set_ylabel("|error| after 5 s [m]")
+        ax.set_ylabel("|error| [m]" if short else "|error| after 5 s [m]")
         ax.grid(alpha=0.3, axis="y", which="both")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
