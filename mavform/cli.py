@@ -95,9 +95,12 @@ def cmd_reproduce(ns) -> int:
 
 
 def summary_table(metrics: dict) -> str:
-    lines = [f"{'controller':24s} {'settle[s]':>9s} {'viol':>5s} {'minsep[m]':>9s}   per-UAV mean/max error after 5 s [m]"]
+    short = any(p["mean_abs_err_after_5s_m"] is None for m in metrics.values() for p in m["per_uav"])
+    keys = ("mean_abs_err_m", "max_abs_err_m") if short else ("mean_abs_err_after_5s_m", "max_abs_err_after_5s_m")
+    window = "over the run" if short else "after 5 s"
+    lines = [f"{'controller':24s} {'settle[s]':>9s} {'viol':>5s} {'minsep[m]':>9s}   per-UAV mean/max error {window} [m]"]
     for name, m in metrics.items():
-        errs = "  ".join(f"{p['mean_abs_err_after_5s_m']:.3f}/{p['max_abs_err_after_5s_m']:.3f}" for p in m["per_uav"])
+        errs = "  ".join(f"{p[keys[0]]:.3f}/{p[keys[1]]:.3f}" for p in m["per_uav"])
         settle = "never" if m["settle_time_s"] is None else f"{m['settle_time_s']:.2f}"
         lines.append(f"{name:24s} {settle:>9s} {m['funnel_violations']:5d} {m['min_separation_m']:9.1f}   {errs}")
     prop = metrics.get("proposed")
@@ -111,8 +114,9 @@ def summary_table(metrics: dict) -> str:
             lines.append(f"  UAV {ev['uav']} {ev['kind']:5s} at {ev['onset_s']:5.1f} s: detected after {delay}; "
                          f"estimate RMS vs f+d {rel}")
         trig = prop["event_trigger"]
+        gap = "n/a" if trig["min_interval_s"] is None else f"{trig['min_interval_s']:.3f} s"
         lines.append("observer events: " + ", ".join(f"{f:.0%}" for f in trig["fraction_of_samples"])
-                     + f" of samples ({trig['rule']} rule), min interval {trig['min_interval_s']} s")
+                     + f" of samples ({trig['rule']} rule), min interval {gap}")
     return "\n".join(lines)
 
 

@@ -45,6 +45,7 @@ def test_missing_scenario_file(tmp_path, capsys):
 def test_reproduce_writes_the_metrics_schema(tmp_path):
     out = tmp_path / "run"
     assert main(["reproduce", "--gains", "hand", "--duration", "6", "--out", str(out)]) == 0
+    assert main(["reproduce", "--gains", "hand", "--duration", "2", "--out", str(tmp_path / "short")]) == 0
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["scenario"] == "paper" and doc["seed"] == 1 and doc["t_final_s"] == pytest.approx(6.0)
     assert doc["departures"] == {"duration_s": 6.0, "control.gains": "hand"}
