@@ -675,7 +675,7 @@ def hinf_axis_network(Lg: np.ndarray, a: float, b: float, schur: np.ndarray | No
     On the grid (161 log-spaced points + ω = 0) the result is the exact maximum a plain sweep gives, but an SVD
     is taken only where a rigorous upper bound could still beat the best value so far: ‖(T − μI)⁻¹‖_F ≥
     ‖(T − μI)⁻¹‖₂ and, at high frequency, σ_min(M) ≥ ω² − ‖Lg‖₂|a + jωb|. The peak is then refined by a
-    golden-section search (20 SVDs) between the grid neighbours of the best point.
+    golden-section search (12 SVDs: the bracket shrinks to 0.8 %) between the grid neighbours of the best point.
     """
     n = Lg.shape[0]
     T = scipy.linalg.schur(Lg.astype(complex), output="complex")[0] if schur is None else schur
@@ -713,7 +713,7 @@ def hinf_axis_network(Lg: np.ndarray, a: float, b: float, schur: np.ndarray | No
                                  w[min(i + 1, len(w) - 1)]))
 
 
-def _golden_max(fun, lo: float, hi: float, n_eval: int = 20) -> float:
+def _golden_max(fun, lo: float, hi: float, n_eval: int = 12) -> float:
     """Largest value of ``fun`` found by a golden-section search on [lo, hi] (the local refinement of a sweep)."""
     g = (math.sqrt(5) - 1) / 2
     x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
