@@ -196,7 +196,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _single_threaded_blas() -> None:
+    """Our matrices are small (≤ 100 × 100): BLAS threads only add contention on a loaded machine (a 100 × 100
+    SVD takes 2 ms single-threaded and 15-120 ms with OpenBLAS's default threads on 2 busy cores). A user's
+    own OPENBLAS_NUM_THREADS / OMP_NUM_THREADS wins. Must run before numpy is imported."""
+    import os
+
+    if "numpy" not in sys.modules:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
 def main(argv: list[str] | None = None) -> int:
+    _single_threaded_blas()
     parser = build_parser()
     ns = parser.parse_args(argv)
     if not getattr(ns, "func", None):
