@@ -90,6 +90,10 @@ MODE_NAMES = {(Px4MainMode.OFFBOARD, 0): "OFFBOARD", (Px4MainMode.AUTO, Px4AutoS
 CMD_RETRIES = 5
 CMD_RETRY_AFTER_REFUSAL_MS = 300
 CMD_ACK_TIMEOUT_MS = 1000
+ECHO_TOLERANCE_MPS2 = 1e-3         # echo vs command computed: beyond float32 rounding, the setpoint was late
+#: decoded by pymavlink: HEARTBEAT, COMMAND_ACK, STATUSTEXT, and -1 (not MAVLink 2: MAVLink 1, garbage)
+SLOW_MSGIDS = frozenset({-1, mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
+                         mavlink.MAVLINK_MSG_ID_STATUSTEXT})
 GCS_DATAGRAM_BYTES = 1400          # per-tick GCS packets are bundled into datagrams of at most this size
 
 
@@ -143,6 +147,8 @@ class SupervisorCounters:
     bad_packets: int = 0              # CRC errors, unknown messages, garbage (fast path + pymavlink)
     echoes_used: int = 0              # follower-ticks corrected by the applied-command echo
     echoes_missing: int = 0           # active follower-ticks with a fresh sample but no echo (last sent used)
+    late_releases: int = 0            # followers whose ARM took effect after the first formation step
+    echo_mismatch: int = 0            # echoes that differ from the command computed for that step (it was late)
 
 
 @dataclass
@@ -254,6 +260,7 @@ class Supervisor:
                             for c in range((n + FOLLOWERS_PER_CHUNK - 1) // FOLLOWERS_PER_CHUNK)]
         self.wire = wire.Framer(options.sysid, options.compid)
         self._prev_u: np.ndarray | None = None         # the core's last command (ENU), for rows without an echo
+        self._unreleased = np.zeros(n, dtype=bool)       # armed at T_r but not yet seen armed (frozen on the rail)
         # the open sample set: which vehicles it waits for and how many are still missing
         self._need = [False] * (v + 1)                  # index k = vehicle; index v = the leader's target
         self._set_missing = 0
@@ -488,10 +495,11 @@ class Supervisor:
         slow = None
         learned = 0
         for msgid, src, payload, raw in packets:
-            if msgid < 0 or not (msgid == wire.ID_LOCAL_POSITION_NED or msgid == wire.ID_POSITION_TARGET_LOCAL_NED):
-                if slow is None:
-                    slow = []
-                slow.append(raw)
+            if not (msgid == wire.ID_LOCAL_POSITION_NED or msgid == wire.ID_POSITION_TARGET_LOCAL_NED):
+                if msgid in SLOW_MSGIDS:                # the rest (GLOBAL_POSITION_INT, ATTITUDE ...) is only logged
+                    if slow is None:
+                        slow = []
+                    slow.append(raw)
                 continue
             if not 1 <= src <= v:
                 self.counters.unknown_sysid += 1
@@ -707,6 +715,7 @@ class Supervisor:
         self.formations += 1
         self.phase = Phase.RUN
         self.fstate[:] = FState.ACTIVE
+        self._unreleased = ~self.armed[1:]            # on the launch rail until a HEARTBEAT says armed
         lost = self.last_tb[1:] < T - self.options.lost_timeout_s * 1000
         self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_t0", T))
         self.armed_by_us = not self.takeover
@@ -808,6 +817,7 @@ class Supervisor:
     def _core_tick(self, T: int, *, blind: bool):
         core = self.core
         t = (T - self.T_r) / 1000.0
+        prev_dr = self._dr
         xi = self._carry(T)
         applied = None
         if blind:
@@ -830,6 +840,10 @@ class Supervisor:
                     applied = self._prev_u.copy()
                     applied[echo] = ned_to_enu(self.echo_ned[1:][echo])
                     self.counters.echoes_used += n_echo
+                    self.counters.echo_mismatch += int(np.count_nonzero(
+                        np.abs(applied - self._prev_u).max(axis=1) > ECHO_TOLERANCE_MPS2))
+            if self._unreleased.any() and T != self.T_r:
+                fresh = self._check_release(T, prev_dr, fresh)
         if la is not None:
             self.accel_enu[0] = la
         res = core.tick(t, xi[1:], xi[0], leader_accel=la, fresh=fresh, applied=applied)
@@ -838,6 +852,27 @@ class Supervisor:
         self._last_res = res
         self._publish_state(t, res)
         return res
+
+    def _check_release(self, T: int, prev_dr: np.ndarray, fresh: np.ndarray) -> np.ndarray:
+        """Followers armed at T_r that are still frozen on the launch rail.
+
+        In lockstep the ARM sent with the setpoint of T_r is processed before the fleet's step T_r -> T_r + dt. Over
+        a real-time link it can arrive after it: the vehicle then stays frozen for a step or more while the
+        observers predict it moving (|z| = v·dt ≈ 0.4 m > γ: a false alarm). A vehicle announces its arming by a
+        HEARTBEAT in the datagram of its next sample, so armed at the tick of T means it moved over [T − dt, T].
+        Until then its samples are not measured (``fresh=False``); released later than T_r + dt, its observer rows
+        restart at the prediction from its frozen sample of T − dt with the command sent then.
+        """
+        armed = self.armed[1:]
+        released = self._unreleased & armed
+        frozen = self._unreleased & ~armed
+        if released.any() and T - self.T_r > self.dt_ms:
+            pred = propagate_samples(prev_dr, np.full(self.v, self.dt_ms / 1000.0), self.accel_enu)
+            for i in np.flatnonzero(released).tolist():
+                self.core.readmit(i + 1, pred[1:])
+            self.counters.late_releases += int(np.count_nonzero(released))
+        self._unreleased = frozen
+        return fresh & ~frozen
 
     def _carry(self, T: int) -> np.ndarray:
         """Ξ (v, 6) ENU of every vehicle at T: its sample of T, or its latest one carried forward.
