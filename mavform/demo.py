@@ -6,12 +6,19 @@ the supervisor sends its STATUSTEXT / NAMED_VALUE_FLOAT there too. While it flie
 (mode, position error, fault state, trigger rate) is refreshed in place on a terminal, printed every few
 seconds otherwise. After ``duration_s`` of formation time the run folder gets ``supervisor.tlog``,
 ``metrics.json`` (DESIGN §7, computed from the tlog) and the figures of ``mavform.report``.
+
+On a terminal, log records (warnings from anywhere, the supervisor's events and the vehicles' STATUSTEXTs) would
+tear the refreshed block apart if they went to stderr as they happen; while the block is on screen they are
+buffered (:class:`LogBuffer`) and printed above it at the next refresh, where they scroll like a log. Plain
+output (a pipe, a file) is unchanged: records go to stderr as usual.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import logging
 import sys
 import time
 from pathlib import Path
@@ -32,22 +39,88 @@ def status_lines(sup: Supervisor, fleet) -> list[str]:
     return lines
 
 
-async def _status_loop(sup, fleet, stream, period_tty: float = 0.2, period_plain: float = 5.0) -> None:
-    tty = hasattr(stream, "isatty") and stream.isatty()
-    printed = 0
-    last_plain = -1e9
-    while True:
-        lines = status_lines(sup, fleet)
-        if tty:
-            if printed:
-                stream.write(f"\x1b[{printed}A")
-            stream.write("".join(f"\x1b[2K{line}\n" for line in lines))
-            printed = len(lines)
-        elif fleet.t_s - last_plain >= period_plain * 0.999:
-            last_plain = fleet.t_s
+class LogBuffer(logging.Handler):
+    """Holds log records while the in-place status block is on a terminal (printed above it by the refresh).
+
+    Takes WARNING and above from any logger and INFO from ``mavform.supervisor`` (events, vehicles' STATUSTEXT).
+    """
+
+    def __init__(self):
+        super().__init__(logging.INFO)
+        self.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
+        self.lines: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.levelno < logging.WARNING and not record.name.startswith("mavform.supervisor"):
+            return
+        try:
+            self.lines.extend(self.format(record).splitlines())
+        except Exception:  # noqa: BLE001 - logging must never raise
+            self.handleError(record)
+
+    def take(self) -> list[str]:
+        out, self.lines = self.lines, []
+        return out
+
+
+@contextlib.contextmanager
+def routed_logs(enabled: bool):
+    """While the block is refreshed in place: log records into a :class:`LogBuffer` instead of stderr."""
+    if not enabled:
+        yield None
+        return
+    buf = LogBuffer()
+    root, sup_log = logging.getLogger(), logging.getLogger("mavform.supervisor")
+    saved_handlers, saved_level = root.handlers[:], sup_log.level
+    for h in saved_handlers:            # a configured stderr handler would tear the block too
+        if isinstance(h, logging.StreamHandler) and getattr(h, "stream", None) in (sys.stderr, sys.stdout):
+            root.removeHandler(h)
+    root.addHandler(buf)
+    if sup_log.getEffectiveLevel() > logging.INFO:
+        sup_log.setLevel(logging.INFO)
+    try:
+        yield buf
+    finally:
+        root.removeHandler(buf)
+        for h in saved_handlers:
+            if h not in root.handlers:
+                root.addHandler(h)
+        sup_log.setLevel(saved_level)
+
+
+def is_tty(stream) -> bool:
+    return hasattr(stream, "isatty") and stream.isatty()
+
+
+class StatusDisplay:
+    """The per-vehicle status block: refreshed in place on a terminal (log lines printed above it), printed every
+    ``period_plain`` s of simulation time otherwise."""
+
+    def __init__(self, stream, logs: LogBuffer | None = None, period_plain: float = 5.0):
+        self.stream, self.logs, self.period_plain = stream, logs, period_plain
+        self.tty = is_tty(stream)
+        self.printed = 0
+        self._last_plain = -1e9
+
+    def refresh(self, lines: list[str], t_sim: float, *, final: bool = False) -> None:
+        stream = self.stream
+        if self.tty:
+            if self.printed:
+                stream.write(f"\x1b[{self.printed}A")
+            # new log lines overwrite the top of the old block and stay above the new one (they scroll)
+            above = self.logs.take() if self.logs is not None else []
+            stream.write("".join(f"\x1b[2K{line}\n" for line in above + lines) + "\x1b[J")
+            self.printed = len(lines)
+        elif final or t_sim - self._last_plain >= self.period_plain * 0.999:
+            self._last_plain = t_sim
             stream.write("\n".join(lines) + "\n")
         stream.flush()
-        await asyncio.sleep(period_tty if tty else 0.25)
+
+
+async def _status_loop(display: StatusDisplay, sup, fleet, period_tty: float = 0.2) -> None:
+    while True:
+        display.refresh(status_lines(sup, fleet), fleet.t_s)
+        await asyncio.sleep(period_tty if display.tty else 0.25)
 
 
 async def fly(scn, gains, out_dir: Path, *, speedup: float = 1.0, lockstep: bool = False,
@@ -64,15 +137,18 @@ async def fly(scn, gains, out_dir: Path, *, speedup: float = 1.0, lockstep: bool
         fopts = FleetOptions(gcs_addr=gcs_addr, gcs_base_port=0, sup_base_port=0,
                              sup_target_base_port=sup.ports[0], sup_single_port=True, speedup=speedup,
                              lockstep=lockstep, lockstep_timeout_s=0.25)
-        async with Fleet(scn, fopts) as fleet, asyncio.TaskGroup() as tg:
-            status = None if quiet else tg.create_task(_status_loop(sup, fleet, stream))
-            try:
-                await sup.run()
-            finally:
-                if status is not None:
-                    status.cancel()
-            if not quiet:
-                stream.write("\n".join(status_lines(sup, fleet)) + "\n")
+        tty = not quiet and is_tty(stream)
+        with routed_logs(tty) as logs:
+            display = StatusDisplay(stream, logs)
+            async with Fleet(scn, fopts) as fleet, asyncio.TaskGroup() as tg:
+                status = None if quiet else tg.create_task(_status_loop(display, sup, fleet))
+                try:
+                    await sup.run()
+                finally:
+                    if status is not None:
+                        status.cancel()
+                if not quiet:
+                    display.refresh(status_lines(sup, fleet), fleet.t_s, final=True)
     return sup
 
 
