@@ -49,7 +49,7 @@ def load() -> str:
 
 def spread(values, fmt="{:.2f}") -> str:
     v = np.asarray(values, dtype=float)
-    return f"best {fmt.format(v.min())}, spread {fmt.format(v.min())}..{fmt.format(v.max())} over {v.size}"
+    return f"{fmt.format(v.min())} (runs {fmt.format(v.min())}..{fmt.format(v.max())})"
 
 
 # -- 1. one tick ---------------------------------------------------------------------------------------------
