@@ -18,16 +18,7 @@ import time
 from pathlib import Path
 
 from mavform.errors import MavformError
-
-
-def _new_run_dir(kind: str) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    path = Path("runs") / f"{kind}-{stamp}"
-    k = 1
-    while path.exists():
-        path = Path("runs") / f"{kind}-{stamp}-{k}"
-        k += 1
-    return path
+from mavform.runlog import new_run_dir
 
 
 def _scenario(ns):
@@ -71,7 +62,7 @@ def cmd_reproduce(ns) -> int:
             raise MavformError(f"--duration: expected > 0 s, got {ns.duration}")
         scn = dataclasses.replace(scn, duration_s=ns.duration)
     gains = default_gains(scn, ns.gains if ns.gains not in (None, "hand", "synthesized") else None)
-    out = Path(ns.out) if ns.out else _new_run_dir("reproduce")
+    out = Path(ns.out) if ns.out else new_run_dir("reproduce")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     logs, metrics = {}, {}

@@ -20,7 +20,6 @@ import contextlib
 import json
 import logging
 import sys
-import time
 from pathlib import Path
 
 from mavform.supervisor.supervisor import Supervisor, SupervisorOptions
@@ -174,13 +173,3 @@ def write_run_folder(sup: Supervisor, scn, out_dir: Path, *, figures: bool = Tru
             doc["figures"] = [str(p) for p in write_figures({"proposed": log}, scn, out_dir,
                                                             {"proposed": metrics})]
     return doc
-
-
-def new_run_dir(kind: str = "demo") -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    path = Path("runs") / f"{kind}-{stamp}"
-    k = 1
-    while path.exists():
-        path = Path("runs") / f"{kind}-{stamp}-{k}"
-        k += 1
-    return path

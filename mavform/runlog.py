@@ -7,7 +7,9 @@ Frame ENU, SI units.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -43,3 +45,14 @@ class RunLog:
     def save(self, path) -> None:
         arrays = {k: v for k, v in self.__dict__.items() if isinstance(v, np.ndarray)}
         np.savez_compressed(path, **arrays)
+
+
+def new_run_dir(kind: str) -> Path:
+    """A new, not yet existing folder ``runs/<kind>-<local time>[-k]`` for a run's outputs."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    path = Path("runs") / f"{kind}-{stamp}"
+    k = 1
+    while path.exists():
+        path = Path("runs") / f"{kind}-{stamp}-{k}"
+        k += 1
+    return path

@@ -825,7 +825,6 @@ def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, 
 def _per_axis(X: np.ndarray) -> np.ndarray | None:
     """The per-axis matrix x if every 3 × 3 block of X is x_ij·I₃ (X = x ⊗ I₃ in block layout), else None."""
     X = np.asarray(X)
-    r, c = X.shape[0] // 3, X.shape[1] // 3
     x = X[::3, ::3]
     return x if np.allclose(X, np.kron(x, I3), atol=1e-9 * max(1.0, float(np.abs(X).max()))) else None
 

@@ -120,7 +120,8 @@ def _fail(cmd: str, exc: BaseException) -> int:
 
 
 def run_demo(ns) -> int:
-    from mavform.demo import fly, new_run_dir, write_run_folder
+    from mavform.demo import fly, write_run_folder
+    from mavform.runlog import new_run_dir
 
     try:
         scn, gains = _load(ns)
@@ -162,7 +163,8 @@ def _summary(doc: dict, out: Path, wall: float) -> None:
 
 
 def run_supervise(ns) -> int:
-    from mavform.demo import new_run_dir, write_run_folder
+    from mavform.demo import write_run_folder
+    from mavform.runlog import new_run_dir
     from mavform.supervisor.supervisor import Supervisor, SupervisorOptions
 
     try:

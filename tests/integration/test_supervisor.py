@@ -12,7 +12,6 @@ import dataclasses
 import random
 
 import numpy as np
-import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 

@@ -21,7 +21,6 @@ def run(*args, timeout=120):
 ])
 def test_bad_scenario_is_one_line_exit_2(tmp_path, content, field):
     path = tmp_path / "bad.toml"
-    base = (tmp_path.parent / "x").as_posix()  # noqa: F841 - keep tmp_path unique per case
     if content.startswith("[graph]"):
         # a complete scenario with the graph replaced: everything else from the built-in file
         from mavform.scenario import default_scenario_path

@@ -1,7 +1,5 @@
 """Laws (26)/(50), the command limit, the leader's acceleration, one FormationCore tick by hand."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 

@@ -5,7 +5,7 @@ import pytest
 import scipy.linalg as sl
 
 from mavform.core.detection import FaultDetector, discretise_double_integrator, threshold
-from mavform.core.gains import LAMBDA, PFRAK
+from mavform.core.gains import LAMBDA
 
 DT = 0.02
 

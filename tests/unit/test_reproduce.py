@@ -11,7 +11,7 @@ import pytest
 from mavform.gains_default import default_gains
 from mavform.metrics import controller_metrics
 from mavform.reproduce import simulate
-from mavform.scenario import Disturbance, load_scenario
+from mavform.scenario import load_scenario
 
 SCN = load_scenario()
 

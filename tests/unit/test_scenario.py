@@ -1,7 +1,5 @@
 """Scenario files: the built-in one is the pinned Section 5; bad input names the field."""
 
-import dataclasses
-import textwrap
 import tomllib
 
 import numpy as np
