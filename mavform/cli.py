@@ -187,6 +187,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _leaves(group: BaseExceptionGroup) -> list[BaseException]:
+    out = []
+    for exc in group.exceptions:
+        out.extend(_leaves(exc) if isinstance(exc, BaseExceptionGroup) else [exc])
+    return out
+
+
+def asyncio_cancelled() -> type:
+    import asyncio
+
+    return asyncio.CancelledError
+
+
 def _single_threaded_blas() -> None:
     """Our matrices are small (≤ 100 × 100): BLAS threads only add contention on a loaded machine (a 100 × 100
     SVD takes 2 ms single-threaded and 15-120 ms with OpenBLAS's default threads on 2 busy cores). A user's
@@ -209,6 +222,13 @@ def main(argv: list[str] | None = None) -> int:
         return int(ns.func(ns) or 0)
     except MavformError as exc:
         print(f"mavform {ns.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except BaseExceptionGroup as group:          # an error raised inside a TaskGroup (supervise, demo)
+        errors = _leaves(group)
+        user = [e for e in errors if isinstance(e, MavformError)]
+        if not user or len(user) != len([e for e in errors if not isinstance(e, asyncio_cancelled())]):
+            raise
+        print(f"mavform {ns.command}: error: {user[0]}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"mavform {ns.command}: interrupted", file=sys.stderr)

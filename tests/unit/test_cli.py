@@ -78,3 +78,18 @@ def test_help_explains_every_command():
     assert proc.returncode == 0
     for cmd in ("demo", "supervise", "reproduce", "synthesize"):
         assert cmd in proc.stdout
+
+
+def test_supervise_without_a_fleet_is_one_line_exit_2():
+    """The discovery timeout is raised inside the supervisor's TaskGroup; the CLI still prints one line."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = run("supervise", "--base-port", str(port), "--single-port", "--gcs", "127.0.0.1:9",
+               "--discover-timeout", "1", timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if "error" in line]
+    assert len(errors) == 1 and "no HEARTBEAT" in errors[0]
+    assert "Traceback" not in proc.stderr
