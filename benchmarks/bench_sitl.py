@@ -45,6 +45,15 @@ def _load() -> str:
     return "load %.2f %.2f %.2f" % os.getloadavg()
 
 
+def _pressure() -> str:
+    """CPU pressure (PSI): the share of time some runnable task waited for a CPU, over 10 s."""
+    try:
+        with open("/proc/pressure/cpu") as f:
+            return "cpu pressure " + f.readline().split()[1].split("=")[1] + " %"
+    except OSError:
+        return "cpu pressure n/a"
+
+
 def _sink() -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
@@ -130,7 +139,7 @@ def _period_stats(periods: dict) -> dict:
                 worst_vehicle_p99_dev_ms=per_vehicle_p99_dev[worst])
 
 
-async def bench_jitter(followers: int, seconds: float):
+async def bench_jitter(followers: int, seconds: float, rt_priority: int = 0):
     ctx = mp.get_context("spawn")
     port_q, result_q = ctx.Queue(), ctx.Queue()
     proc = ctx.Process(target=_receiver, args=(port_q, result_q, seconds), daemon=True)
@@ -138,14 +147,16 @@ async def bench_jitter(followers: int, seconds: float):
     port = port_q.get(timeout=30)
     gcs = _sink()
     opts = FleetOptions(gcs_addr=gcs.getsockname(), gcs_base_port=0, sup_base_port=0,
-                        sup_target_base_port=port, followers=followers)
+                        sup_target_base_port=port, followers=followers, rt_priority=rt_priority)
     try:
         async with Fleet(load_scenario(), opts) as fleet:
+            rt = fleet.stats.extra.get("rt_priority", 0)
             c0, w0 = time.process_time(), time.perf_counter()
             await asyncio.sleep(seconds + 1.0)
             cpu = 100.0 * (time.process_time() - c0) / (time.perf_counter() - w0)
             overruns = fleet.stats.pacing_overruns
             lead_ms = 1000.0 * fleet._lead(fleet.model.dt / fleet.options.speedup)
+            late = np.array(fleet.tick_lateness_s)[50:] * 1000.0
     finally:
         gcs.close()
     kernel_periods, user_periods, kernel = await asyncio.get_running_loop().run_in_executor(
@@ -153,7 +164,8 @@ async def bench_jitter(followers: int, seconds: float):
     proc.join(10)
     out = _period_stats(kernel_periods)
     out.update(cpu_percent=cpu, overruns=overruns, kernel_stamps=kernel, lead_ms=lead_ms,
-               user=_period_stats(user_periods))
+               user=_period_stats(user_periods), tick_late_p50_ms=float(np.percentile(late, 50)),
+               tick_late_p99_ms=float(np.percentile(late, 99)), rt=rt)
     return out
 
 
@@ -258,10 +270,24 @@ def _spread(values, fmt="{:.1f}"):
     return "[" + ", ".join(fmt.format(v) for v in values) + "]"
 
 
+def _print_jitter(j: dict, rt: int, load: str) -> None:
+    u = j["user"]
+    sched = f"SCHED_FIFO {j['rt']}" if rt else "normal scheduling"
+    print(f"[2] 1+100 vehicles, real time, {sched}, {'kernel' if j['kernel_stamps'] else 'user'} receive stamps: "
+          f"LOCAL_POSITION_NED period p1 {j['p1_ms']:.2f} ms, p50 {j['p50_ms']:.2f} ms, p99 {j['p99_ms']:.2f} ms; "
+          f"worst vehicle (sysid {j['worst_sysid']}) p99 |period-20 ms| {j['worst_vehicle_p99_dev_ms']:.2f} ms "
+          f"(target <= 2 ms) | user-space stamps p99 {u['p99_ms']:.2f} ms, worst {u['worst_vehicle_p99_dev_ms']:.2f} "
+          f"ms | {j['vehicles']} heard; fleet CPU {j['cpu_percent']:.0f} %; lead {j['lead_ms']:.1f} ms; burst start "
+          f"after the tick p50 {j['tick_late_p50_ms']:.2f} / p99 {j['tick_late_p99_ms']:.2f} ms; {j['overruns']} "
+          f"overruns; {load}; {_pressure()}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="shorter runs")
     ap.add_argument("--repeat", type=int, default=3, help="runs per figure (best and spread are printed)")
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="P",
+                    help="also run [2] with the fleet SCHED_FIFO at priority P (FleetOptions.rt_priority)")
     ap.add_argument("--only", choices=("cpu", "jitter", "lockstep"), action="append",
                     help="run only these benchmarks (repeatable)")
     args = ap.parse_args()
@@ -272,19 +298,12 @@ def main() -> None:
         cpus = [asyncio.run(bench_cpu(10 * k)) for _ in range(args.repeat)]
         loads.append(_load())
         print(f"[1] 1+4 vehicles, real time, 50 Hz: CPU best {min(cpus):.1f} % of one core, runs "
-              f"{_spread(cpus)} (target < 10 %); {loads[0]} -> {loads[1]}", flush=True)
+              f"{_spread(cpus)} (target < 10 %); {loads[0]} -> {loads[1]}; {_pressure()}", flush=True)
     if "jitter" in only:
-        for _ in range(args.repeat):
-            load = _load()
-            j = asyncio.run(bench_jitter(100, 15 * k))
-            u = j["user"]
-            print(f"[2] 1+100 vehicles, real time, {'kernel' if j['kernel_stamps'] else 'user'} receive stamps: "
-                  f"LOCAL_POSITION_NED period p1 {j['p1_ms']:.2f} ms, p50 {j['p50_ms']:.2f} ms, p99 "
-                  f"{j['p99_ms']:.2f} ms; worst vehicle (sysid {j['worst_sysid']}) p99 |period-20 ms| "
-                  f"{j['worst_vehicle_p99_dev_ms']:.2f} ms (target <= 2 ms) | user-space stamps p99 "
-                  f"{u['p99_ms']:.2f} ms, worst {u['worst_vehicle_p99_dev_ms']:.2f} ms | {j['vehicles']} heard; "
-                  f"fleet CPU {j['cpu_percent']:.0f} %; lead {j['lead_ms']:.1f} ms; {j['overruns']} overruns; "
-                  f"{load}", flush=True)
+        for rt in ((0, args.rt_priority) if args.rt_priority else (0,)):
+            for _ in range(args.repeat):
+                load = _load()
+                _print_jitter(asyncio.run(bench_jitter(100, 15 * k, rt)), rt, load)
     if "lockstep" in only:
         for separate in (True, False):
             load = _load()
@@ -293,7 +312,8 @@ def main() -> None:
             where = "responder in another process" if separate else "responder in the fleet's loop"
             print(f"[3] lockstep, {where}, 1+4 vehicles: best {best['speedup']:.1f}x real time, runs "
                   f"{_spread([r['speedup'] for r in runs])} (target >= 50x); fleet CPU {best['fleet_cpu']:.0f} %; "
-                  f"{sum(r['timeouts'] for r in runs)} timeouts, {best['answered']} answers; {load} -> {_load()}",
+                  f"{sum(r['timeouts'] for r in runs)} timeouts, {best['answered']} answers; {load} -> {_load()}; "
+                  f"{_pressure()}",
                   flush=True)
 
 

@@ -61,6 +61,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="every vehicle sends supervisor-link telemetry to the single --sup-target port")
     p.add_argument("--rate-hz", metavar="HZ", type=float, default=50.0,
                    help="LOCAL_POSITION_NED (and POSITION_TARGET_LOCAL_NED) rate on the supervisor link")
+    p.add_argument("--rt-priority", metavar="P", type=int, default=0,
+                   help="run the fleet SCHED_FIFO at priority P (1-99, Linux, needs the privilege) so that a loaded "
+                        "machine does not delay the telemetry tick; 0: normal scheduling. For real-time pacing: "
+                        "a busy --lockstep run would hold a whole core")
     p.add_argument("--duration", metavar="S", type=float, default=None,
                    help="stop after S seconds of simulation time (default: run until Ctrl-C)")
     p.add_argument("--seed", type=int, default=None,
@@ -103,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
             sup_base_port=args.sup_base_port, sup_target_host=args.sup_target[0],
             sup_target_base_port=args.sup_target[1], sup_single_port=args.sup_single_port,
             speedup=args.speedup, lockstep=args.lockstep, lockstep_timeout_s=args.lockstep_timeout,
-            lockstep_wait_all=args.lockstep_wait_all, followers=args.followers, rate_hz=args.rate_hz)
+            lockstep_wait_all=args.lockstep_wait_all, followers=args.followers, rate_hz=args.rate_hz,
+            rt_priority=args.rt_priority)
         options.check()
         if args.followers is not None:
             scn.with_followers(args.followers)

@@ -26,6 +26,8 @@ received; then the model advances one physics step for all vehicles.
   at most half a period), and the whole fleet's telemetry goes out in one burst at the tick: a coarse asyncio
   sleep, then a short spin on the clock (at most :data:`FINE_WAIT_S`) onto the tick. Datagrams that arrive within
   the lead of a tick apply one step later. With shorter periods the sample is computed at its tick.
+  On a loaded machine the wake-up onto a tick is what goes late; ``rt_priority`` (``--rt-priority``) runs the
+  event loop's thread SCHED_FIFO (Linux; for real-time pacing — a busy lockstep run would hold a core).
 * Lockstep: when some follower is in OFFBOARD or streaming setpoints (or every follower, with
   ``lockstep_wait_all``), the step waits until each of them has sent a valid setpoint whose ``time_boot_ms``
   equals sample k's, or until ``lockstep_timeout_s`` of wall time (then the last setpoint is used and the
@@ -35,8 +37,10 @@ received; then the model advances one physics step for all vehicles.
 from __future__ import annotations
 
 import asyncio
+import collections
 import logging
 import math
+import os
 import select
 import time
 from dataclasses import dataclass, field
@@ -74,6 +78,7 @@ class FleetOptions:
     followers: int | None = None
     rate_hz: float = 50.0                  # LOCAL_POSITION_NED on the supervisor link
     gcs_rate_hz: float = 10.0              # LOCAL_POSITION_NED on the GCS link
+    rt_priority: int = 0                   # > 0: run the fleet's thread SCHED_FIFO at this priority (Linux)
 
     def check(self) -> None:
         if not (self.speedup > 0 and math.isfinite(self.speedup)):
@@ -86,6 +91,8 @@ class FleetOptions:
             port = getattr(self, name)
             if not 0 <= port <= 65535:
                 raise FleetError(f"--{name.replace('_', '-')}: expected a port 0..65535, got {port}")
+        if not 0 <= self.rt_priority <= 99:
+            raise FleetError(f"--rt-priority: expected 0 (off) .. 99, got {self.rt_priority}")
         if self.followers is not None and self.followers < 1:
             raise FleetError(f"--followers: expected at least 1, got {self.followers}")
 
@@ -156,6 +163,9 @@ class Fleet:
         self._poller = None              # epoll of every socket: is anything waiting to be read?
         self._sent_t_s = 0.0             # sample time of the last telemetry sent (the fleet's clock)
         self._compute_s = 0.0            # decaying maximum of the recent per-step compute time (pacing lead)
+        self._saved_sched = None         # (policy, priority) to restore when rt_priority was applied
+        #: paced mode with a lead: how late each burst started after its tick, s (the last 3000 steps)
+        self.tick_lateness_s: collections.deque = collections.deque(maxlen=3000)
         self._waiters: list[tuple[float, asyncio.Future]] = []
         self._stop = None
         self._tg = None
@@ -181,6 +191,7 @@ class Fleet:
                     self._transports[link].append(transport)
                     ports.append(transport.get_extra_info("sockname")[1])
             self._open_poller()
+            self._set_rt_priority()
             self._tg = asyncio.TaskGroup()
             await self._tg.__aenter__()
             self._clock_task = self._tg.create_task(self._clock(), name="sitl-clock")
@@ -197,6 +208,7 @@ class Fleet:
                 await self._tg.__aexit__(exc_type, exc, tb)
         finally:
             self._close_sockets()
+            self._restore_sched()
             for _, fut in self._waiters:
                 if not fut.done():
                     fut.cancel()
@@ -209,6 +221,36 @@ class Fleet:
         if self._poller is not None:
             self._poller.close()
             self._poller = None
+
+    def _set_rt_priority(self) -> None:
+        """``rt_priority`` > 0: SCHED_FIFO for this thread (the event loop's), restored on exit. A shared or
+        loaded machine otherwise delays the wake-up onto a tick by milliseconds; the fleet's own CPU use is
+        unchanged. Refused by the OS (no privilege): a warning, and the fleet runs at normal priority."""
+        prio = self.options.rt_priority
+        if not prio:
+            return
+        if not hasattr(os, "sched_setscheduler"):
+            log.warning("--rt-priority: not supported on this platform; running at normal priority")
+            self.stats.extra["rt_priority"] = "unsupported"
+            return
+        try:
+            saved = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except OSError as exc:
+            log.warning("--rt-priority %d refused (%s); running at normal priority", prio, exc.strerror)
+            self.stats.extra["rt_priority"] = f"refused: {exc.strerror}"
+            return
+        self._saved_sched = saved
+        self.stats.extra["rt_priority"] = prio
+
+    def _restore_sched(self) -> None:
+        if self._saved_sched is not None:
+            policy, prio = self._saved_sched
+            self._saved_sched = None
+            try:
+                os.sched_setscheduler(0, policy, os.sched_param(prio))
+            except OSError:
+                log.warning("could not restore the scheduling policy after --rt-priority")
 
     def _open_poller(self) -> None:
         if not hasattr(select, "epoll"):     # elsewhere: drain by yielding to the loop, as before
@@ -307,7 +349,9 @@ class Fleet:
 
     # -- the clock ---------------------------------------------------------------------------------------
     def _publish(self, out) -> None:
-        """Send sample k's telemetry; from now on it is the fleet's time."""
+        """Send sample k's telemetry (supervisor link first: its period is the one that matters, and the GCS
+        link's 10 Hz datagrams would otherwise shift it every 5th step); from now on it is the fleet's time."""
+        out.sort(key=_gcs_last)
         self._send(out)
         self._sent_t_s = self.model.t_s
         self._wake_waiters()
@@ -370,6 +414,7 @@ class Fleet:
                 out = await self._step()
                 self._compute_s = max(time.perf_counter() - c0, 0.98 * self._compute_s)
                 await self._until(loop, next_wall)
+                self.tick_lateness_s.append(loop.time() - next_wall)
             else:
                 out = await self._step()
 
@@ -394,6 +439,10 @@ class Fleet:
                     vehicles[i].counters.lockstep_timeouts += 1
         self._pending = set()
         self._pending_ms = -1
+
+
+def _gcs_last(item) -> bool:
+    return item[1].link is Link.GCS
 
 
 def _time_out(fut: asyncio.Future) -> None:

@@ -772,6 +772,8 @@ class Vehicle:
         if not dues:
             return []
         self._fill(t_ms, row() if needs_row else row.basic, accel_ned, needs_row)
+        if hb_now or any(MSG.MAVLINK_MSG_ID_HEARTBEAT in due for _, due in dues):
+            self._fill_heartbeat()
         values = self.stream_values
         out = []
         for link, due in dues:
@@ -786,7 +788,6 @@ class Vehicle:
 
     def _fill(self, t_ms: int, row: list, accel_ned, full: bool) -> None:
         north, east, down, vn, ve, vd = row[:6]
-        self._fill_heartbeat()
         values = self.stream_values
         values[_LPN] = (t_ms, north, east, down, vn, ve, vd)
         afx, afy, afz = accel_ned

@@ -203,6 +203,7 @@ class MavCodec:
 # fast packing / unpacking of fixed messages (the telemetry and setpoint hot paths)
 
 _HEADER = struct.Struct("<BBBBBBBHB")     # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bits)
+_HEADER9 = struct.Struct("<BBBBBBHB")     # the same without the magic byte (the part the CRC covers)
 
 
 def _crc16_with_extra(data, end: int, crc_extra: int) -> int:
@@ -232,16 +233,18 @@ class PacketTemplate:
         self._id_lo, self._id_hi = self.msg_id & 0xFFFF, self.msg_id >> 16
 
     def pack(self, seq: int, system_id: int, component_id: int, values) -> bytes:
-        payload = self._struct.pack(*values).rstrip(b"\0") or b"\0"
+        payload = self._struct.pack(*values)
+        if not payload[-1]:
+            payload = payload.rstrip(b"\0") or b"\0"
+        if _mcrf4xx is not None:
+            head = _HEADER9.pack(len(payload), 0, 0, seq, system_id, component_id, self._id_lo, self._id_hi)
+            crc = _mcrf4xx(self._extra, _mcrf4xx(payload, _mcrf4xx(head)))
+            return b"\xfd" + head + payload + bytes((crc & 0xFF, crc >> 8))
         body = _HEADER.pack(0xFD, len(payload), 0, 0, seq, system_id, component_id, self._id_lo,
                             self._id_hi) + payload
-        if _mcrf4xx is not None:
-            crc = _mcrf4xx(self._extra, _mcrf4xx(body[1:]))
-        else:
-            acc = mavlink.x25crc(body[1:])
-            acc.accumulate(self._extra)
-            crc = acc.crc
-        return body + bytes((crc & 0xFF, crc >> 8))
+        acc = mavlink.x25crc(body[1:])
+        acc.accumulate(self._extra)
+        return body + bytes((acc.crc & 0xFF, acc.crc >> 8))
 
     def values_of(self, msg) -> tuple:
         """The field values of a message object in wire order."""

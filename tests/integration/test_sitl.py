@@ -315,3 +315,21 @@ async def test_lockstep_same_seed_same_telemetry_twice(fleet_env):
         assert len(per(first, sysid)) >= 2 * 150
     # the run actually moved (armed at 0.1 s) and entered OFFBOARD
     assert per(first, 2)[0] != per(first, 2)[-1]
+
+
+async def test_paced_fleet_time_is_the_last_sample_sent(fleet_env):
+    """Paced (real time .. speedup 4) the sample is computed ahead of its tick, but the fleet's time is the last
+    sample actually sent: its telemetry is already on the wire, and the model is at most one sample ahead."""
+    async with asyncio.timeout(20), fleet_env(speedup=2.0) as env:
+        await env.fleet.wait_time(0.3)
+        ahead = set()
+        for _ in range(25):
+            t_ms = round(env.fleet.t_s * 1000)
+            ahead.add(env.fleet.model.time_boot_ms - t_ms)
+            await env.sup.wait_for(lambda r: r.type == "LOCAL_POSITION_NED" and r.sysid == 1
+                                   and r.msg.time_boot_ms == t_ms, 1.0)
+            await asyncio.sleep(0.007)
+        assert ahead <= {0, 20}
+        assert len(env.fleet.tick_lateness_s) > 0          # the precise path ran
+        stamps = [r.msg.time_boot_ms for r in env.sup.of("LOCAL_POSITION_NED", 2)]
+        assert stamps == list(range(stamps[0], stamps[-1] + 20, 20))       # every sample, in order

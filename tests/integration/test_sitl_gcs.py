@@ -136,7 +136,8 @@ def test_cli_help_explains_every_option():
     res = _cli("--help")
     assert res.returncode == 0
     for opt in ("--scenario", "--followers", "--speedup", "--lockstep", "--lockstep-timeout", "--bind", "--gcs",
-                "--gcs-base-port", "--sup-base-port", "--sup-target", "--rate-hz", "--duration", "--seed"):
+                "--gcs-base-port", "--sup-base-port", "--sup-target", "--rate-hz", "--duration", "--seed",
+                "--rt-priority"):
         assert opt in res.stdout
 
 
@@ -145,6 +146,7 @@ def test_cli_help_explains_every_option():
     (["--scenario", "/nonexistent.toml"], "scenario"),
     (["--followers", "0"], "followers"),
     (["--rate-hz", "-5"], "--rate-hz"),
+    (["--rt-priority", "100"], "--rt-priority"),
 ])
 def test_cli_bad_input_one_line_exit_2(args, word):
     res = _cli(*args)
