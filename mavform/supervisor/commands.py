@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import dataclasses
 import json
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -162,6 +164,56 @@ def _summary(doc: dict, out: Path, wall: float) -> None:
           f"{', ' + str(len(doc.get('figures', []))) + ' figures' if doc.get('figures') else ''}")
 
 
+class _CtrlC:
+    """Ctrl-C for a supervisor run: the first one stops it cleanly (followers hold, the tlog is closed and the run
+    folder written); repeats within ``grace_s`` — a double tap, or a wrapper such as ``timeout`` that signals the
+    process group — are ignored with a note, so nothing is lost; a later one aborts."""
+
+    def __init__(self, cmd: str, grace_s: float = 3.0):
+        self.cmd, self.grace_s = cmd, grace_s
+        self.first: float | None = None
+        self._task: asyncio.Task | None = None
+        self._sup = None
+
+    def install(self, loop: asyncio.AbstractEventLoop, sup) -> None:
+        self._task, self._sup = asyncio.current_task(), sup
+        loop.add_signal_handler(signal.SIGINT, self._on_sigint)
+
+    def _repeat_within_grace(self) -> bool:
+        if time.monotonic() - self.first < self.grace_s:
+            print(f"mavform {self.cmd}: still stopping (writing the run folder); Ctrl-C again after "
+                  f"{self.grace_s:g} s aborts", file=sys.stderr, flush=True)
+            return True
+        return False
+
+    def _on_sigint(self) -> None:
+        if self.first is None:
+            self.first = time.monotonic()
+            if self._sup is not None and self._sup.T_r is not None:
+                print(f"mavform {self.cmd}: stopping: followers hold (LOITER), writing the run folder",
+                      file=sys.stderr, flush=True)
+                self._sup.stop()
+            elif self._task is not None:
+                self._task.cancel()
+        elif not self._repeat_within_grace() and self._task is not None:
+            self._task.cancel()
+
+    @contextlib.contextmanager
+    def grace(self):
+        """While the run folder is written: repeated Ctrl-C within the grace period is ignored."""
+        def handler(signum, frame):
+            if self.first is None:
+                self.first = time.monotonic()
+                raise KeyboardInterrupt
+            if not self._repeat_within_grace():
+                raise KeyboardInterrupt
+        previous = signal.signal(signal.SIGINT, handler)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+
 def run_supervise(ns) -> int:
     from mavform.demo import write_run_folder
     from mavform.runlog import new_run_dir
@@ -182,24 +234,28 @@ def run_supervise(ns) -> int:
     except (MavformError, OSError, ValueError) as exc:
         return _fail("supervise", exc)
 
+    ctrl_c = _CtrlC("supervise")
+
     async def main():
         async with sup:
+            ctrl_c.install(asyncio.get_running_loop(), sup)
             print(f"mavform supervise: listening on udp {ns.bind}:{','.join(map(str, sup.ports))} for "
                   f"{scn.n_followers + 1} vehicles; GCS {ns.gcs[0]}:{ns.gcs[1]}; Ctrl-C to stop", flush=True)
             await sup.run()
 
     t0 = time.perf_counter()
-    interrupted = False
     try:
         asyncio.run(main())
-    except KeyboardInterrupt:
-        interrupted = True
+    except (KeyboardInterrupt, asyncio.CancelledError):
+        ctrl_c.first = ctrl_c.first or time.monotonic()
     except (MavformError, OSError) as exc:
         return _fail("supervise", exc)
+    interrupted = ctrl_c.first is not None
     if sup.T_r is None:
         print("mavform supervise: stopped before the formation started; tlog in " + str(out), file=sys.stderr)
         return 130 if interrupted else 1
-    doc = write_run_folder(sup, scn, out, figures=not ns.no_figures,
-                           extra={"departures": _departures(scn, ns), "interrupted": interrupted})
+    with ctrl_c.grace():
+        doc = write_run_folder(sup, scn, out, figures=not ns.no_figures,
+                               extra={"departures": _departures(scn, ns), "interrupted": interrupted})
     _summary(doc, out, time.perf_counter() - t0)
     return 130 if interrupted else 0
