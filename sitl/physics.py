@@ -198,9 +198,10 @@ def step(state: State, accel: np.ndarray, dt: float, env: Envelope = Envelope())
     k3, t3 = _derivatives(x + (dt / 2) * k2, w, env, clamp_inputs, clamp_band)
     k4, t4 = _derivatives(x + dt * k3, w, env, clamp_inputs, clamp_band)
     x = x + (dt / 6) * (k1 + 2 * (k2 + k3) + k4)
-    np.clip(x[:, 3], env.speed_min_mps, env.speed_max_mps, out=x[:, 3])
-    x[:, 4] = np.mod(x[:, 4] + np.pi, 2 * np.pi) - np.pi
-    np.clip(x[:, 5], -env.mu_max_rad, env.mu_max_rad, out=x[:, 5])
+    v, phi, mu = x[:, 3], x[:, 4], x[:, 5]
+    np.minimum(np.maximum(v, env.speed_min_mps, out=v), env.speed_max_mps, out=v)
+    phi[:] = np.mod(phi + np.pi, 2 * np.pi) - np.pi
+    np.minimum(np.maximum(mu, -env.mu_max_rad, out=mu), env.mu_max_rad, out=mu)
     new = State.from_packed(x)
     touched = t1 | t2 | t3 | t4 if t1 is not None else np.zeros(n, dtype=bool)
     return new, touched

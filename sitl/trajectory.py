@@ -6,6 +6,7 @@ The leader's autopilot (AUTO mode) tracks it with the acceleration fed forward p
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +31,7 @@ class Reference:
             return p, np.array([self.speed_mps, 0.0, self.climb_mps]), np.zeros(3)
         climb = 0.0 if self.kind == "circle" else self.climb_mps
         R, w = self.radius_m, self.speed_mps / self.radius_m
-        c, s = np.cos(w * t), np.sin(w * t)
+        c, s = math.cos(w * t), math.sin(w * t)
         p = np.array([R * c, R * s, self.altitude_m + climb * t])
         v = np.array([-R * w * s, R * w * c, climb])
         a = np.array([-R * w * w * c, -R * w * w * s, 0.0])
