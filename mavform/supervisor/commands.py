@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from mavform.errors import MavformError
+from mavform.supervisor.supervisor import SUPERVISOR_SYSID
 
 
 def _host_port(text: str) -> tuple[str, int]:
@@ -64,7 +65,9 @@ def add_supervise_args(parser: argparse.ArgumentParser) -> None:
                         help="listen on PORT only and demultiplex by sysid (automatic above 10 vehicles)")
     parser.add_argument("--gcs", type=_host_port, default=("127.0.0.1", 14550), metavar="HOST:PORT",
                         help="where STATUSTEXT / NAMED_VALUE_FLOAT go (default 127.0.0.1:14550)")
-    parser.add_argument("--sysid", type=int, default=245, help="the supervisor's own MAVLink sysid (default 245)")
+    parser.add_argument("--sysid", type=int, default=SUPERVISOR_SYSID,
+                        help=f"the supervisor's own MAVLink sysid (default {SUPERVISOR_SYSID}: neither 255, the usual "
+                             "GCS id, nor 245, MAVSDK's ground-station default)")
     parser.add_argument("--discover-timeout", type=_positive, default=30.0, metavar="S",
                         help="wall time to wait for the leader and every follower (default 30 s)")
     parser.add_argument("--no-hold-on-exit", action="store_true",

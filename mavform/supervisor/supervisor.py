@@ -64,6 +64,10 @@ from mavform.supervisor.tlog import (
 )
 from mavform.supervisor.transport import Address, DatagramEndpoint, PortPlan, Routes, open_endpoint
 
+#: the supervisor's own MAVLink system id: not QGroundControl's/MAVProxy's 255 nor MAVSDK's ground-station
+#: default 245 (MavsdkImpl::DEFAULT_SYSTEM_ID_GCS), so a GCS of any kind can share the network with it
+SUPERVISOR_SYSID = 200
+
 log = logging.getLogger(__name__)
 
 
@@ -105,7 +109,7 @@ class SupervisorOptions:
     base_port: int = 14540
     shared_port: bool | None = None            # None: automatic (more than 10 vehicles)
     gcs_addr: Address = ("127.0.0.1", 14550)
-    sysid: int = 245
+    sysid: int = SUPERVISOR_SYSID
     compid: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER   # 191
     warmup_s: float = 1.2                       # setpoints streamed before OFFBOARD (PX4 needs >= 1 s)
     lost_timeout_s: float = 1.0                 # telemetry time without a sample -> lost

@@ -133,7 +133,7 @@ def _name(msg) -> str:
     return name.rstrip("\x00")
 
 
-def read_runlog(path, scn, *, supervisor_sysid: int = 245) -> RunLog:
+def read_runlog(path, scn, *, supervisor_sysid: int = 200) -> RunLog:
     """Rebuild the run of the first formation segment of a supervisor tlog (see the module docstring)."""
     from sitl.world import fleet_faults, fleet_wind   # simulator truth, only for the estimate figures
 

@@ -32,7 +32,7 @@ from conftest import free_udp_port, free_udp_ports
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = ROOT / "gcs_scripts"
 MAVPROXY = shutil.which("mavproxy.py")
-SUPERVISOR_SYSID = 245
+from mavform.supervisor.supervisor import SUPERVISOR_SYSID  # noqa: E402
 OFFBOARD = 6 << 16
 FIGURES = ("fig3_trajectories_3d.png", "fig4_proposed.png", "fig7_funnel.png", "fig8_faults.png",
            "fig_triggers.png", "fig6_error_bars.png")
@@ -225,7 +225,7 @@ def test_plot_tlog_draws_the_figures_of_a_demo_run(tmp_path):
     ("inject_fault", ["--sysid", "2", "--clear", "--delta", "0.2"], "--clear"),
     ("inject_fault", ["--sysid", "2"], "nothing to do"),
     ("inject_fault", ["--accel", "1", "0", "0"], "--sysid"),
-    ("mavproxy_fleet", ["--source-system", "245", "--dry-run"], "--source-system"),
+    ("mavproxy_fleet", ["--source-system", "200", "--dry-run"], "--source-system"),
     ("mavproxy_fleet", ["--master", "udpin:h:99999", "--dry-run"], "HOST:PORT"),
     ("plot_tlog", ["/nonexistent.tlog"], "no such file"),
 ])

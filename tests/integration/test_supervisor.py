@@ -21,7 +21,7 @@ from mavform.metrics import controller_metrics
 from mavform.reproduce import simulate
 from mavform.scenario import load_scenario
 from mavform.supervisor import Supervisor, SupervisorOptions, read_runlog
-from mavform.supervisor.supervisor import FState, Phase
+from mavform.supervisor.supervisor import SUPERVISOR_SYSID, FState, Phase
 from sitl.autopilot import Mode
 from sitl.fleet import Fleet, FleetOptions
 
@@ -105,14 +105,14 @@ async def test_param_set_fault_is_detected_and_announced(tmp_path):
                               (LOCALHOST, fleet.gcs_ports[1]))
                 await injector.wait_for(lambda r: r.type == "PARAM_VALUE" and r.sysid == 2, timeout=10)
                 onset = float(fleet.model.faults.onset[1])           # flight time τ = formation time t
-                rec = await gcs.wait_for(lambda r: r.type == "STATUSTEXT" and r.sysid == 245
+                rec = await gcs.wait_for(lambda r: r.type == "STATUSTEXT" and r.sysid == SUPERVISOR_SYSID
                                          and "fault detected" in r.msg.text, timeout=20)
                 await sup.run()
         detect = float(sup.core.detector.detect_time[0])
         assert np.isfinite(onset) and 0.0 <= detect - onset <= 0.5
         assert rec.msg.text.startswith("UAV 1:") and "gamma" in rec.msg.text
         assert not sup.core.detector.detected[1:].any()              # nobody else
-        names = {r.msg.name for r in gcs.of("NAMED_VALUE_FLOAT", 245)}
+        names = {r.msg.name for r in gcs.of("NAMED_VALUE_FLOAT", SUPERVISOR_SYSID)}
         assert {"err1", "fhat1", "trig1", "err4"} <= names
     finally:
         gcs.close()
@@ -243,7 +243,7 @@ async def until(predicate, step: float = 0.002) -> None:
 
 
 def statustext(text: str):
-    return lambda r: r.type == "STATUSTEXT" and r.sysid == 245 and text in r.msg.text
+    return lambda r: r.type == "STATUSTEXT" and r.sysid == SUPERVISOR_SYSID and text in r.msg.text
 
 
 async def test_silent_follower_is_lost_then_readmitted(tmp_path):
