@@ -63,6 +63,7 @@ def controller_metrics(log: RunLog, scn) -> dict:
         "event_trigger": trigger_metrics(log, scn),
         "guard": {"activations": int(log.guard_events), "funnel_reinitialisations": int(log.funnel_reinits)},
         "envelope_saturations": int(log.envelope_saturations),
+        "within_certified_range": log.meta.get("within_certified_range"),
     }
 
 

@@ -62,4 +62,5 @@ def simulate(scn, gains: GainSet, variant: str = "proposed", *, duration_s: floa
     return RunLog(t_log, leader, xi_log, u_log, h_log, fhat_log, res_log, trig_log, f_log, d_log,
                   core.detector.detect_time.copy(), core.detector.gamma, len(core.funnels.guard_events),
                   len(core.funnels.violations), envelope,
-                  meta={"variant": variant, "gains": gains.source})
+                  meta={"variant": variant, "gains": gains.source,
+                        "within_certified_range": core.within_certified_range})

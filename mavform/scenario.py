@@ -91,7 +91,7 @@ class Control:
     observer_G: str = "designed"        # "designed" | "lmi" (LMI design, slower) | "printed" (the paper's G_i)
     trigger: str = "dynamic"            # "static" (23) | "dynamic" (ERRATA 11) | "periodic"
     trigger_hold: str = "model"         # "model" (held sample propagated by the model) | "zoh" (paper)
-    gain_floor: float = 0.25            # ERRATA 16: linear floor, as a fraction of the steady-state gain; 0 = off
+    gain_floor: float = 1.0             # ERRATA 16: linear floor on y (s >= sqrt(floor)); 1 = the certified s_lo; 0 = off
     r_cap_position: float = 0.95        # ERRATA 15: barrier cap, |r|/M, position components
     r_cap_velocity: float = 0.85        # ... velocity components
     leader_accel: str = "published"     # "published" (leader's target) | "derivative" | "none"

@@ -73,6 +73,8 @@ class FormationCore:
         cap = min(cap_for_factor(s_hi), 0.999)
         r_cap = np.repeat([min(ctl.r_cap_position, cap), min(ctl.r_cap_velocity, cap)], 3)
         self.funnels = Funnels(spec, n, r_cap=r_cap, floor=ctl.gain_floor)
+        #: the gain floor keeps s ≥ √floor: the design is certified only for s ≥ s_range[0] (docs/synthesis.md)
+        self.within_certified_range = variant != "proposed" or ctl.gain_floor >= gains.s_range[0] ** 2 - 1e-12
         self.normaliser = spec.normaliser
         # The paper's perturbation acts on S ε; on the normalised signal y it is M' = M D∞⁻¹.
         self.W = scn.W
