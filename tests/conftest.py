@@ -252,3 +252,17 @@ def fleet_env(scenario):
 def isclose32(a: float, b: float) -> bool:
     """Equal up to the float32 rounding of the wire."""
     return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-6)
+
+
+def stop_process(proc, sig=None, timeout: float = 10) -> None:
+    """Stop a subprocess: ``sig`` (default SIGINT, so it can write its files), then SIGKILL after ``timeout``."""
+    import signal
+    import subprocess
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT if sig is None else sig)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)

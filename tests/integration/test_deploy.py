@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import free_udp_port, free_udp_ports
+from conftest import free_udp_port, free_udp_ports, stop_process
 
 ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = ROOT / "docker-compose.yml"
@@ -41,13 +41,7 @@ def compose_commands(env: dict[str, str]) -> dict[str, list[str]]:
 
 
 def _stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 30) -> None:
-    if proc.poll() is None:
-        proc.send_signal(sig)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+    stop_process(proc, sig, timeout)
 
 
 def _check_run_folder(run_dir: Path, min_time_s: float) -> dict:

@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from conftest import free_udp_port, free_udp_ports
+from conftest import free_udp_port, free_udp_ports, stop_process
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = ROOT / "gcs_scripts"
@@ -89,13 +89,7 @@ class Listener:
 
 
 def _stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 10) -> None:
-    if proc.poll() is None:
-        proc.send_signal(sig)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+    stop_process(proc, sig, timeout)
 
 
 def _text(value) -> str:
