@@ -126,6 +126,9 @@ class FormationCore:
         difference would look like a fault. They are corrected by the difference first (in lockstep it is 0).
         """
         xi = np.asarray(xi, dtype=float)
+        if not (np.isfinite(xi).all() and np.isfinite(xi0).all()):
+            # the edges refuse non-finite samples; this is the last line: nothing non-finite enters a state
+            raise ValueError("FormationCore.tick: non-finite sample (refused before it reaches any state)")
         if applied is not None and self._last_u is not None:
             du = np.asarray(applied, dtype=float) - self._last_u
             if np.isfinite(du).all() and np.abs(du).max() > 1e-4:

@@ -137,6 +137,7 @@ class SupervisorCounters:
     samples_missing: int = 0          # follower-samples replaced by the latest (fresh=False)
     leader_missing: int = 0
     samples_dropped: int = 0          # duplicates / out of order
+    samples_invalid: int = 0          # non-finite position/velocity: refused, treated as missing
     incomplete_sets: int = 0          # ticked on deadline or on a later sample
     dropped_ticks: int = 0            # whole sample sets never seen (integrated blind)
     setpoints_sent: int = 0
@@ -579,6 +580,9 @@ class Supervisor:
         if tb <= self.last_tb[k]:
             self.counters.samples_dropped += 1
             return
+        if not all(map(math.isfinite, vals[1:])):
+            self.counters.samples_invalid += 1      # never into a state: the sample counts as missing
+            return
         if tb > self._done_T:
             pending = self._pending_T
             if pending is None:
@@ -597,7 +601,7 @@ class Supervisor:
         """POSITION_TARGET_LOCAL_NED of vehicle k: the leader's guidance acceleration for the step starting at
         its time_boot_ms (feed-forward), a follower's applied command over the step that ended there (echo)."""
         tb = vals[0]
-        if tb <= self.echo_tb[k] or vals[12] & wire.ACCEL_IGNORED:
+        if tb <= self.echo_tb[k] or vals[12] & wire.ACCEL_IGNORED or not all(map(math.isfinite, vals[7:10])):
             return
         self.echo_tb[k] = tb
         self.echo_ned[k] = vals[7:10]

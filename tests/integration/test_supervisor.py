@@ -157,8 +157,9 @@ class LossyRelay:
     so the supervisor's replies (to the address it learned) come back to that socket and go to that vehicle.
     """
 
-    def __init__(self, drop: float, seed: int = 7):
+    def __init__(self, drop: float, seed: int = 7, mangle=None):
         self.drop, self.rng = drop, random.Random(seed)
+        self.mangle = mangle                    # optional bytes -> bytes applied to forwarded telemetry
         self.dropped = self.forwarded = self.blocked_count = 0
         self.inbound = None
         self.out: dict[tuple, asyncio.DatagramTransport] = {}
@@ -188,7 +189,7 @@ class LossyRelay:
                     relay.dropped += 1
                     return
                 relay.forwarded += 1
-                out.sendto(data, relay.sup_addr)
+                out.sendto(relay.mangle(data) if relay.mangle else data, relay.sup_addr)
 
         self.inbound, _ = await loop.create_datagram_endpoint(In, local_addr=(LOCALHOST, 0))
         return self.inbound.get_extra_info("sockname")[1]
@@ -234,6 +235,50 @@ async def test_ten_percent_telemetry_loss_keeps_the_funnel(tmp_path):
     assert max(p["max_abs_err_after_5s_m"] for p in m["per_uav"]) < 0.5
     ev = m["fault"]["events"][0]
     assert ev["detect_delay_s"] is not None and ev["detect_delay_s"] < 0.5
+
+
+def nan_positions(fraction: float, seed: int = 3):
+    """A relay ``mangle``: rewrites ``fraction`` of the LOCAL_POSITION_NED packets with x = NaN (valid CRC)."""
+    rng = random.Random(seed)
+    parsers: dict[int, M.MAVLink] = {}
+    counts = {"mangled": 0}
+
+    def mangle(data: bytes) -> bytes:
+        reader = M.MAVLink(None)
+        reader.robust_parsing = True
+        out = b""
+        for msg in reader.parse_buffer(data) or []:
+            if msg.get_type() == "LOCAL_POSITION_NED" and rng.random() < fraction:
+                msg.x = float("nan")
+                counts["mangled"] += 1
+            src = msg.get_srcSystem()
+            mav = parsers.setdefault(src, M.MAVLink(None, srcSystem=src, srcComponent=msg.get_srcComponent()))
+            mav.seq = msg.get_seq()
+            out += msg.pack(mav)
+        return out
+
+    return mangle, counts
+
+
+async def test_non_finite_telemetry_is_refused_never_integrated(tmp_path):
+    """5 % of the samples carry x = NaN: refused and counted, treated as missing; no NaN reaches any state."""
+    scn = short(load_scenario(), 12.0)
+    mangle, counts = nan_positions(0.05)
+    relay = LossyRelay(0.0, mangle=mangle)
+    relay_port = await relay.open()
+    try:
+        async with asyncio.timeout(90):
+            async with flying(scn, tmp_path, target_port=relay_port, set_timeout_s=0.004) as (sup, fleet):
+                await relay.connect(fleet.sup_ports, (LOCALHOST, sup.ports[0]))
+                await sup.run()
+    finally:
+        relay.close()
+    c = sup.counters
+    assert counts["mangled"] > 50 and c.samples_invalid == counts["mangled"], (counts, c)
+    assert c.errors == 0 and c.lost_events == 0
+    assert np.isfinite(sup.core.observer.x).all() and np.isfinite(sup.core.detector.x_hat).all()
+    assert len(sup.core.funnels.violations) == 0
+    assert not sup.core.detector.detected[1:].any()          # only UAV 1's scheduled fault (10 s) may show
 
 
 async def until(predicate, step: float = 0.002) -> None:

@@ -100,3 +100,18 @@ def test_applied_command_correction_removes_a_late_setpoint_false_alarm():
         results[use_echo] = core.detector.detected.copy()
     assert results[False].any()                          # without the echo: false alarms
     assert not results[True].any()                       # with it: none
+
+
+def test_non_finite_sample_is_refused_and_no_state_changes():
+    scn = load_scenario()
+    core = FormationCore(scn, hand_gains())
+    xi0 = np.array([100.0, 0, 100, 0, 20, 1.5])
+    xi = xi0 + np.hstack([scn.offsets_m, np.zeros((4, 3))])
+    core.tick(0.0, xi, xi0, leader_accel=np.zeros(3))
+    before = core.observer.x.copy(), core.detector.x_hat.copy()
+    bad = xi.copy()
+    bad[2, 4] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        core.tick(0.02, bad, xi0)
+    np.testing.assert_array_equal(core.observer.x, before[0])
+    np.testing.assert_array_equal(core.detector.x_hat, before[1])
