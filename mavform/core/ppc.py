@@ -103,6 +103,7 @@ class Funnels:
         self.t0 = np.zeros((n, 6))
         self.r_cap = np.asarray(r_cap, dtype=float) * np.ones(6)
         self.r_cap_m = self.r_cap * spec.M
+        self._unit_M = bool(np.all(spec.M == 1.0))
         self._normaliser = spec.normaliser
         self.floor = float(floor)
         self.r_restart = r_restart
@@ -123,9 +124,8 @@ class Funnels:
     def rho(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(ρ, ρ̇), each (N, 6)."""
         spec = self.spec
-        e = np.exp(-spec.decay * (t - self.t0))
-        rho = (self.rho0 - spec.rho_inf) * e + spec.rho_inf
-        return rho, -spec.decay * (self.rho0 - spec.rho_inf) * e
+        excess = (self.rho0 - spec.rho_inf) * np.exp(-spec.decay * (t - self.t0))
+        return excess + spec.rho_inf, -spec.decay * excess
 
     def transform(self, t: float, h: np.ndarray, active: np.ndarray | None = None) -> PPCOutput:
         """r, ε (11), S (12), σ and the normalised, floored signal y for errors h (N, 6) at time t."""
@@ -137,7 +137,7 @@ class Funnels:
         r = h / rho
         abs_r = np.abs(r)
         outside = abs_r >= M
-        if active is not None:
+        if active is not None and not active.all():
             outside &= np.asarray(active, dtype=bool)[:, None]
         if outside.any():
             for i, c in zip(*np.nonzero(outside)):
@@ -157,8 +157,12 @@ class Funnels:
         else:
             rg = r
         self._capped = capped
-        epsilon = np.arctanh(rg / M)                      # ½ ln((M + r)/(M − r)), (11)
-        S = M / ((M * M - rg * rg) * rho)                 # (12)
+        if self._unit_M:                                  # M = 1 (the usual case): the same, three ops fewer
+            epsilon = np.arctanh(rg)
+            S = 1.0 / ((1.0 - rg * rg) * rho)
+        else:
+            epsilon = np.arctanh(rg / M)                  # ½ ln((M + r)/(M − r)), (11)
+            S = M / ((M * M - rg * rg) * rho)             # (12)
         y = self._normaliser * S * epsilon
         if self.floor > 0:
             lin = self.floor * h
