@@ -44,10 +44,24 @@ def rotation_D(phi: np.ndarray, mu: np.ndarray) -> np.ndarray:
     ], axis=-2)
 
 
+def airframe_components(wx, wy, wz, cos_phi, sin_phi, cos_mu, sin_mu):
+    """(a_x, a_y, a_z) = Dᵀ w, written out: the three dot products with the columns of D (3).
+
+    ``w = u + [0, 0, g]``; the columns of D are the velocity axis (cμcφ, cμsφ, sμ), the lateral axis
+    (−sφ, cφ, 0) and the normal axis (−sμcφ, −sμsφ, cμ). Arrays of any common shape; the physics hot path calls
+    this with its own trigonometric values.
+    """
+    horizontal = wx * cos_phi + wy * sin_phi
+    return (cos_mu * horizontal + sin_mu * wz,
+            wy * cos_phi - wx * sin_phi,
+            cos_mu * wz - sin_mu * horizontal)
+
+
 def accel_to_airframe(u: np.ndarray, phi: np.ndarray, mu: np.ndarray) -> np.ndarray:
     """ς = Dᵀ(u + [0, 0, g]): inertial acceleration (ENU, gravity excluded) -> airframe inputs (a_x, a_y, a_z)."""
-    D = rotation_D(phi, mu)
-    return np.einsum("...ji,...j->...i", D, np.asarray(u, dtype=float) + np.array([0.0, 0.0, G_MPS2]))
+    w = np.asarray(u, dtype=float) + np.array([0.0, 0.0, G_MPS2])
+    return np.stack(airframe_components(w[..., 0], w[..., 1], w[..., 2], np.cos(phi), np.sin(phi), np.cos(mu),
+                                        np.sin(mu)), axis=-1)
 
 
 def airframe_to_accel(varsigma: np.ndarray, phi: np.ndarray, mu: np.ndarray) -> np.ndarray:

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mavform.frames import G_MPS2
+from mavform.frames import G_MPS2, airframe_components
 
 FAULT_SHAPE_CODES = {"const": 0, "sin": 1, "ramp": 2, "one_minus_cos": 3}
 
@@ -134,11 +134,7 @@ def _derivatives(x: np.ndarray, w: np.ndarray, env: Envelope, clamp_inputs: bool
     """
     v, phi, mu = x[:, 3], x[:, 4], x[:, 5]
     cp, sp, cm, sm = np.cos(phi), np.sin(phi), np.cos(mu), np.sin(mu)
-    wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
-    horizontal = wx * cp + wy * sp
-    ax = cm * horizontal + sm * wz
-    ay = wy * cp - wx * sp
-    az = cm * wz - sm * horizontal
+    ax, ay, az = airframe_components(w[:, 0], w[:, 1], w[:, 2], cp, sp, cm, sm)
     g_sm, g_cm = G_MPS2 * sm, G_MPS2 * cm
     touched = None
     if clamp_inputs or clamp_band:

@@ -45,11 +45,6 @@ def limit_norm(u: np.ndarray, u_max: float) -> tuple[np.ndarray, np.ndarray]:
     return u * scale[:, None], sat
 
 
-def perturbed(K: np.ndarray, W: np.ndarray, M: np.ndarray, t: float, omega: float = 1.0) -> np.ndarray:
-    """K̄ = K + W F(t) M with F(t) = sin(ωt) I (Section 5, ERRATA 19)."""
-    return K + np.sin(omega * t) * (W @ M)
-
-
 class LeaderAccel:
     """The leader's acceleration a_0 for the feed-forward (ERRATA 2), from telemetry only.
 
