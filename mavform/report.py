@@ -141,7 +141,7 @@ def figure_faults(log: RunLog, path: Path) -> Path:
                 lumped = log.f_true[:, i, c] + (log.d_true[:, i, c] if log.d_true is not None else 0)
                 ax.plot(log.t[s], lumped[s], color="0.6", lw=1.5, label="f + d")
                 ax.plot(log.t[s], log.f_true[s, i, c], "k--", lw=1, label="f")
-            ax.plot(log.t[s], log.f_hat[s, i, c], color=_color(i), lw=1, label="f̂")
+            ax.plot(log.t[s], log.f_hat[s, i, c], color=_color(i), lw=1, label=r"$\hat{f}$")
             if log.detect_time is not None and np.isfinite(log.detect_time[i]):
                 ax.axvline(log.detect_time[i], color="r", lw=0.8, ls=":")
             ax.set_ylabel(f"UAV{i + 1} {AXES[c]} [m/s²]", fontsize=8)
