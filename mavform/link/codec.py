@@ -25,6 +25,7 @@ Example (a supervisor)::
 
 from __future__ import annotations
 
+import binascii
 import enum
 import math
 import struct
@@ -37,20 +38,55 @@ __all__ = [
     "mavlink", "MavCodec", "Px4MainMode", "Px4AutoSubMode", "px4_custom_mode", "px4_split_custom_mode",
     "ACCEL_ONLY_TYPE_MASK", "FRAME_LOCAL_NED", "AccelSetpoint", "SetpointRefused", "RefusalReason",
     "accel_setpoint", "parse_accel_setpoint", "position_target", "statustext",
-    "PacketTemplate", "SetpointFields", "crc16_mcrf4xx",
+    "PacketTemplate", "SetpointFields", "crc16_mcrf4xx", "mavlink2_crc", "frame_v2",
 ]
 
-try:  # the C CRC (pymavlink uses it too when installed); same checksum as pymavlink's x25crc
+# MAVLink's X.25 CRC (CRC-16/MCRF4XX: poly 0x1021 reflected, init 0xFFFF), in C either way: fastcrc's mcrf4xx
+# when installed (it comes with pymavlink), else the bit-reflection of the non-reflected CRC-CCITT that the
+# stdlib's ``binascii.crc_hqx`` computes, run over bit-reflected bytes (pymavlink's own ``x25crc`` is a Python loop).
+try:
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
 except ImportError:  # pragma: no cover - fastcrc is optional
     _mcrf4xx = None
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+#: msgid -> its crc_extra byte, bit-reflected (ready for crc_hqx)
+_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in mavlink.mavlink_map.items()}
+_EXTRA_REV = {mid: bytes((_REV8[cls.crc_extra],)) for mid, cls in mavlink.mavlink_map.items()}
+_HEADER = struct.Struct("<BBBBBBBHB")     # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bits)
 
 
-def crc16_mcrf4xx(data: bytes) -> int:
-    """MAVLink's CRC-16/MCRF4XX (X.25) of ``data`` (fastcrc if installed, else pymavlink's)."""
+def _reflect16(c: int) -> int:
+    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
+
+
+def crc16_mcrf4xx(data: bytes, crc: int = 0xFFFF) -> int:
+    """MAVLink's CRC-16/MCRF4XX (X.25) of ``data``, continuing from ``crc``."""
     if _mcrf4xx is not None:
-        return _mcrf4xx(data)
-    return mavlink.x25crc(data).crc
+        return _mcrf4xx(bytes(data), crc)
+    return _reflect16(binascii.crc_hqx(bytes(data).translate(_REV8), _reflect16(crc)))
+
+
+def mavlink2_crc(body, msg_id: int) -> int | None:
+    """The checksum of a MAVLink 2 packet: X.25 over ``body`` (the packet from the length byte to the end of
+    the payload), then the message's crc_extra byte. None for a msgid the dialect does not know."""
+    if _mcrf4xx is not None:
+        extra = _EXTRA.get(msg_id)
+        return None if extra is None else _mcrf4xx(extra, _mcrf4xx(body))
+    extra = _EXTRA_REV.get(msg_id)
+    if extra is None:
+        return None
+    return _reflect16(binascii.crc_hqx(extra, binascii.crc_hqx(bytes(body).translate(_REV8), 0xFFFF)))
+
+
+def frame_v2(seq: int, system_id: int, component_id: int, msg_id: int, payload: bytes) -> bytes:
+    """One unsigned MAVLink 2 packet around ``payload`` (trailing zero bytes stripped as the standard requires,
+    at least one kept); byte-identical to pymavlink's ``msg.pack``."""
+    if payload and not payload[-1]:
+        payload = payload.rstrip(b"\0") or b"\0"
+    header = _HEADER.pack(0xFD, len(payload), 0, 0, seq & 0xFF, system_id, component_id, msg_id & 0xFFFF,
+                          msg_id >> 16)
+    crc = mavlink2_crc(header[1:] + payload, msg_id)
+    return header + payload + bytes((crc & 0xFF, crc >> 8))
 
 #: ``type_mask`` of an acceleration-only setpoint: position (1|2|4), velocity (8|16|32), yaw (1024) and yaw rate
 #: (2048) ignored; acceleration used, and bit 512 clear (acceleration, not force).
@@ -187,7 +223,7 @@ class MavCodec:
         if (len(data) != _SP_PACKET_LEN or data[0] != 0xFD or data[1] != _SP_PAYLOAD_LEN or data[2] != 0
                 or data[7:10] != _SP_MSGID_BYTES):
             return None
-        if _crc16_with_extra(data, _SP_PACKET_LEN - 2, _SP_CRC_EXTRA) != (data[-2] | data[-1] << 8):
+        if mavlink2_crc(data[1:_SP_PACKET_LEN - 2], _SP_CLS.id) != (data[-2] | data[-1] << 8):
             return None
         self.received += 1
         f = _SP_STRUCT.unpack_from(data, 10)
@@ -202,24 +238,12 @@ class MavCodec:
 # ----------------------------------------------------------------------------------------------------------
 # fast packing / unpacking of fixed messages (the telemetry and setpoint hot paths)
 
-_HEADER = struct.Struct("<BBBBBBBHB")     # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bits)
-_HEADER9 = struct.Struct("<BBBBBBHB")     # the same without the magic byte (the part the CRC covers)
-
-
-def _crc16_with_extra(data, end: int, crc_extra: int) -> int:
-    if _mcrf4xx is not None:
-        return _mcrf4xx(bytes((crc_extra,)), _mcrf4xx(memoryview(data)[1:end]))
-    crc = mavlink.x25crc(bytes(data[1:end]))
-    crc.accumulate(bytes((crc_extra,)))
-    return crc.crc
-
-
 class PacketTemplate:
     """A MAVLink 2 packer for one message type: field values (wire order, ``msg_cls.ordered_fieldnames``) to
     bytes, without a message object. Byte-identical to pymavlink's ``msg.pack`` (unsigned, trailing zero bytes
     of the payload stripped as MAVLink 2 does, at least one byte kept)."""
 
-    __slots__ = ("msg_cls", "msg_id", "crc_extra", "fieldnames", "_struct", "_extra", "_id_lo", "_id_hi")
+    __slots__ = ("msg_cls", "msg_id", "crc_extra", "fieldnames", "_struct")
 
     def __init__(self, msg_cls):
         self.msg_cls = msg_cls
@@ -229,22 +253,9 @@ class PacketTemplate:
         if getattr(msg_cls, "array_lengths", None) and any(msg_cls.array_lengths):
             raise ValueError(f"PacketTemplate: {msg_cls.__name__} has array fields (not supported)")
         self._struct = msg_cls.unpacker
-        self._extra = bytes((self.crc_extra,))
-        self._id_lo, self._id_hi = self.msg_id & 0xFFFF, self.msg_id >> 16
 
     def pack(self, seq: int, system_id: int, component_id: int, values) -> bytes:
-        payload = self._struct.pack(*values)
-        if not payload[-1]:
-            payload = payload.rstrip(b"\0") or b"\0"
-        if _mcrf4xx is not None:
-            head = _HEADER9.pack(len(payload), 0, 0, seq, system_id, component_id, self._id_lo, self._id_hi)
-            crc = _mcrf4xx(self._extra, _mcrf4xx(payload, _mcrf4xx(head)))
-            return b"\xfd" + head + payload + bytes((crc & 0xFF, crc >> 8))
-        body = _HEADER.pack(0xFD, len(payload), 0, 0, seq, system_id, component_id, self._id_lo,
-                            self._id_hi) + payload
-        acc = mavlink.x25crc(body[1:])
-        acc.accumulate(self._extra)
-        return body + bytes((acc.crc & 0xFF, acc.crc >> 8))
+        return frame_v2(seq, system_id, component_id, self.msg_id, self._struct.pack(*values))
 
     def values_of(self, msg) -> tuple:
         """The field values of a message object in wire order."""
@@ -277,7 +288,6 @@ _SP_CLS = mavlink.MAVLink_set_position_target_local_ned_message
 _SP_STRUCT = _SP_CLS.unpacker
 _SP_PAYLOAD_LEN = _SP_STRUCT.size                 # 53
 _SP_PACKET_LEN = 10 + _SP_PAYLOAD_LEN + 2
-_SP_CRC_EXTRA = int(_SP_CLS.crc_extra)
 _SP_MSGID_BYTES = int(_SP_CLS.id).to_bytes(3, "little")
 assert _SP_CLS.ordered_fieldnames[12:16] == ["type_mask", "target_system", "target_component",
                                              "coordinate_frame"]

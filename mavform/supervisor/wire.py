@@ -4,9 +4,8 @@ DEBUG_FLOAT_ARRAY, NAMED_VALUE_FLOAT) without building pymavlink objects. Pure: 
 
 Why: at 100 followers and 50 Hz the supervisor handles ~5000 telemetry packets and ~5000 setpoints a second in
 one Python thread. pymavlink's ``parse_buffer`` / ``pack`` cost 10-30 µs a message (its X.25 CRC is a Python loop);
-here a packet costs ~2 µs. The CRC is X.25 (CRC-16/MCRF4XX: poly 0x1021 reflected, init 0xFFFF): it is the
-bit-reflection of the non-reflected CRC-CCITT that ``binascii.crc_hqx`` computes in C, run over bit-reflected
-bytes (``bytes.translate``), so no Python loop runs per byte. A unit check against pymavlink is in
+here a packet costs ~2 µs. The CRC and the framing are the codec's (:func:`mavform.link.codec.mavlink2_crc`,
+:func:`~mavform.link.codec.frame_v2`), shared with the fleet. A check against pymavlink is in
 ``tests/integration/test_supervisor_wire.py``.
 
 Everything else (HEARTBEAT, COMMAND_ACK, STATUSTEXT, MAVLink 1 ...) is handed back as raw packets for pymavlink
@@ -15,10 +14,9 @@ to decode; pymavlink is also the reference the fast paths are tested against.
 
 from __future__ import annotations
 
-import binascii
 import struct
 
-from mavform.link.codec import ACCEL_ONLY_TYPE_MASK, FRAME_LOCAL_NED, mavlink
+from mavform.link.codec import ACCEL_ONLY_TYPE_MASK, FRAME_LOCAL_NED, crc16_mcrf4xx, frame_v2, mavlink, mavlink2_crc
 
 MAGIC_V2 = 0xFD
 HEADER_V2 = 10                      # magic, len, incompat, compat, seq, sysid, compid, msgid (3)
@@ -31,18 +29,12 @@ ID_SET_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LO
 ID_DEBUG_FLOAT_ARRAY = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
 ID_NAMED_VALUE_FLOAT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
 
-_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
-#: msgid -> the crc_extra byte, bit-reflected (ready for crc_hqx)
-_EXTRA_REV = {mid: bytes((_REV8[cls.crc_extra],)) for mid, cls in mavlink.mavlink_map.items()}
-
 # payload layouts (wire order, as pymavlink's unpackers)
 LOCAL_POSITION = struct.Struct("<I6f")                         # time_boot_ms, x, y, z, vx, vy, vz
 POSITION_TARGET = struct.Struct("<I11fHB")                     # ..., afx, afy, afz, yaw, yaw_rate, type_mask, frame
 SETPOINT = struct.Struct("<I11fHBBB")                          # ..., type_mask, target_sys, target_comp, frame
 DEBUG_FLOAT_ARRAY = struct.Struct("<QH10s58f")                 # time_usec, array_id, name, data[58]
 NAMED_VALUE_FLOAT = struct.Struct("<If10s")                    # time_boot_ms, value, name
-_HEADER = struct.Struct("<BBBBBBBHB")
-_CRC = struct.Struct("<H")
 assert mavlink.MAVLink_local_position_ned_message.unpacker.format.lstrip("<") == "Iffffff"
 assert mavlink.MAVLink_position_target_local_ned_message.unpacker.format.lstrip("<") == "IfffffffffffHB"
 assert mavlink.MAVLink_set_position_target_local_ned_message.unpacker.format.lstrip("<") == "IfffffffffffHBBB"
@@ -54,14 +46,7 @@ ACCEL_IGNORED = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_T
                  | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
 
 
-def x25(data: bytes, crc: int = 0xFFFF) -> int:
-    """MAVLink's X.25 CRC of ``data`` (the reference; the splitter inlines it over a reflected datagram)."""
-    c = binascii.crc_hqx(data.translate(_REV8), _REV8_16(crc))
-    return _REV8_16(c)
-
-
-def _REV8_16(c: int) -> int:
-    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
+x25 = crc16_mcrf4xx        # MAVLink's X.25 CRC (kept under the name the wire tests use)
 
 
 def split(data: bytes) -> tuple[list[tuple[int, int, bytes, bytes]], int]:
@@ -75,9 +60,7 @@ def split(data: bytes) -> tuple[list[tuple[int, int, bytes, bytes]], int]:
     out = []
     bad = 0
     n = len(data)
-    rdata = None
     i = 0
-    crc_hqx = binascii.crc_hqx
     while i < n:
         if data[i] != MAGIC_V2 or i + HEADER_V2 + 2 > n:
             out.append((-1, 0, b"", data[i:]))
@@ -89,16 +72,8 @@ def split(data: bytes) -> tuple[list[tuple[int, int, bytes, bytes]], int]:
             out.append((-1, 0, b"", data[i:]))
             break
         msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        extra = _EXTRA_REV.get(msgid)
-        if extra is None:
-            bad += 1
-            i = end
-            continue
-        if rdata is None:
-            rdata = data.translate(_REV8)
-        c = crc_hqx(extra, crc_hqx(rdata[i + 1:end_crc], 0xFFFF))
-        if (_REV8[c & 0xFF] << 8 | _REV8[c >> 8]) != (data[end_crc] | (data[end_crc + 1] << 8)):
-            bad += 1
+        if mavlink2_crc(data[i + 1:end_crc], msgid) != (data[end_crc] | (data[end_crc + 1] << 8)):
+            bad += 1                        # a bad checksum, or a msgid the dialect does not know
             i = end
             continue
         out.append((msgid, data[i + 5], data[i + HEADER_V2:end_crc], data[i:end]))
@@ -136,18 +111,11 @@ class Framer:
         return data
 
     def frame(self, msgid: int, payload: bytes) -> bytes:
-        """One MAVLink 2 packet for ``payload`` (trailing zeros truncated, as the standard requires)."""
-        plen = len(payload)
-        while plen > 1 and payload[plen - 1] == 0:
-            plen -= 1
-        if plen != len(payload):
-            payload = payload[:plen]
-        header = _HEADER.pack(MAGIC_V2, plen, 0, 0, self.seq, self.system_id, self.component_id,
-                              msgid & 0xFFFF, msgid >> 16)
+        """One MAVLink 2 packet for ``payload`` with our ids and the next sequence number."""
+        data = frame_v2(self.seq, self.system_id, self.component_id, msgid, payload)
         self.seq = (self.seq + 1) & 0xFF
         self.sent += 1
-        c = binascii.crc_hqx(_EXTRA_REV[msgid], binascii.crc_hqx((header[1:] + payload).translate(_REV8), 0xFFFF))
-        return header + payload + _CRC.pack(_REV8_16(c))
+        return data
 
     def setpoint(self, target_system: int, time_boot_ms: int, afx: float, afy: float, afz: float) -> bytes:
         """SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED, type_mask 3135, acceleration NED m/s²."""
