@@ -215,9 +215,8 @@ class LossyRelay:
                 t.close()
 
 
-async def test_ten_percent_telemetry_loss_keeps_the_funnel(tmp_path):
-    scn = short(load_scenario(), 16.0)
-    relay = LossyRelay(0.10)
+async def fly_through(relay: "LossyRelay", scn, tmp_path):
+    """Fly ``scn`` with the fleet's telemetry passing through ``relay``; returns the supervisor after the run."""
     relay_port = await relay.open()
     try:
         async with asyncio.timeout(90):
@@ -226,6 +225,13 @@ async def test_ten_percent_telemetry_loss_keeps_the_funnel(tmp_path):
                 await sup.run()
     finally:
         relay.close()
+    return sup
+
+
+async def test_ten_percent_telemetry_loss_keeps_the_funnel(tmp_path):
+    scn = short(load_scenario(), 16.0)
+    relay = LossyRelay(0.10)
+    sup = await fly_through(relay, scn, tmp_path)
     assert relay.dropped > 200
     c = sup.counters
     assert c.samples_missing > 100 and c.errors == 0 and c.lost_events == 0
@@ -265,14 +271,7 @@ async def test_non_finite_telemetry_is_refused_never_integrated(tmp_path):
     scn = short(load_scenario(), 12.0)
     mangle, counts = nan_positions(0.05)
     relay = LossyRelay(0.0, mangle=mangle)
-    relay_port = await relay.open()
-    try:
-        async with asyncio.timeout(90):
-            async with flying(scn, tmp_path, target_port=relay_port, set_timeout_s=0.004) as (sup, fleet):
-                await relay.connect(fleet.sup_ports, (LOCALHOST, sup.ports[0]))
-                await sup.run()
-    finally:
-        relay.close()
+    sup = await fly_through(relay, scn, tmp_path)
     c = sup.counters
     assert counts["mangled"] > 50 and c.samples_invalid == counts["mangled"], (counts, c)
     assert c.errors == 0 and c.lost_events == 0
