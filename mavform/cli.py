@@ -233,6 +233,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"mavform {ns.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:                      # the reader went away (`mavform synthesize | head`): not an error
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # no second error at interpreter exit
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

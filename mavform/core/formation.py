@@ -76,17 +76,15 @@ class FormationCore:
         #: the gain floor keeps s ≥ √floor: the design is certified only for s ≥ s_range[0] (docs/synthesis.md)
         self.within_certified_range = variant != "proposed" or ctl.gain_floor >= gains.s_range[0] ** 2 - 1e-12
         self.normaliser = spec.normaliser
-        # The paper's perturbation acts on S ε; on the normalised signal y it is M' = M D∞⁻¹.
-        self.W = scn.W
         if variant == "baseline_hinf":
-            # (50) as the paper compares: the same K1, K2 (in the paper's coordinates, K D∞) on raw errors.
-            self.K1 = gains.K1 * self.normaliser
-            self.K2 = gains.K2 * self.normaliser
-            self.Mp = scn.M
+            # (50) as the paper compares: the same K1, K2 (in the paper's coordinates, K D∞) on raw errors,
+            # perturbed as printed
+            self.K1, self.K2 = gains.K1 * self.normaliser, gains.K2 * self.normaliser
+            self.WM = scn.W @ scn.M
         else:
+            # the paper's perturbation acts on S ε; on the normalised signal y it is M' = M D∞⁻¹
             self.K1, self.K2 = gains.K1, gains.K2
-            self.Mp = scn.M / self.normaliser
-        self.WM = self.W @ self.Mp
+            self.WM = scn.W @ (scn.M / self.normaliser)
         self.omega = scn.perturbation_omega_radps
         self.u_max = scn.command_limit_mps2
         self.detector = FaultDetector(n, gamma_gain=scn.gamma_gain, d_bar=scn.disturbance.d_bar_mps2, dt=self.dt)
@@ -164,7 +162,7 @@ class FormationCore:
         if not self.active.all():
             u = np.where(self.active[:, None], u, 0.0)
         u, sat = limit_norm(u, self.u_max)
-        if self.variant == "proposed":
+        if self.variant == "proposed" and sat.any():
             self.funnels.freeze(self.dt, sat)
         self.detector.predict(xi, u)
         self.observer.propagate(t, u)

@@ -88,10 +88,16 @@ class PPCOutput:
     r: np.ndarray          # h / ρ, (N, 6) (unguarded)
     epsilon: np.ndarray    # (11), guarded
     S: np.ndarray          # (12), guarded
-    sigma: np.ndarray      # (12), −ρ̇/ρ
     y: np.ndarray          # normalised signal D∞ S ε with the floor, (N, 6)
     capped: np.ndarray     # (N, 6) bool, guard active
     bound: np.ndarray      # M ρ, (N, 6)
+    rho: np.ndarray        # ρ, (N, 6)
+    rho_dot: np.ndarray    # ρ̇, (N, 6)
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """σ = −ρ̇/ρ of (12) (the law does not need it; derived on demand)."""
+        return -self.rho_dot / self.rho
 
 
 class Funnels:
@@ -101,8 +107,7 @@ class Funnels:
         self.spec = spec
         self.rho0 = np.tile(spec.rho0, (n, 1))
         self.t0 = np.zeros((n, 6))
-        self.r_cap = np.asarray(r_cap, dtype=float) * np.ones(6)
-        self.r_cap_m = self.r_cap * spec.M
+        self.r_cap_m = np.asarray(r_cap, dtype=float) * spec.M          # the guard's |r| limit, (6,)
         self._unit_M = bool(np.all(spec.M == 1.0))
         self._normaliser = spec.normaliser
         self.floor = float(floor)
@@ -167,7 +172,7 @@ class Funnels:
         if self.floor > 0:
             lin = self.floor * h
             y = np.where(np.abs(y) < np.abs(lin), lin, y)
-        return PPCOutput(r, epsilon, S, -rho_dot / rho, y, capped, M * rho)
+        return PPCOutput(r, epsilon, S, y, capped, M * rho, rho, rho_dot)
 
     def freeze(self, dt: float, mask: np.ndarray) -> None:
         """Hold the decay of the followers in ``mask`` for ``dt`` (their command saturated)."""

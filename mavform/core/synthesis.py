@@ -1111,9 +1111,10 @@ def write_gains_json(gains: GainSet, path) -> None:
 def format_report(gains: GainSet) -> str:
     """Human-readable summary for the CLI."""
     e = gains.extra
-    np.set_printoptions(precision=3, suppress=True)
+    with np.printoptions(precision=3, suppress=True):         # local: no global print state is changed
+        matrices = [f"K1 = K2 =\n{gains.K1}", f"L =\n{gains.L}", f"G =\n{gains.G}"]
     lines = [f"synthesis ({gains.solver}, {gains.status}) in {gains.solve_time_s:.3f} s of LMI solves",
-             f"K1 = K2 =\n{gains.K1}", f"L =\n{gains.L}", f"G =\n{gains.G}",
+             *matrices,
              f"s_range = [{gains.s_range[0]:.3g}, {gains.s_range[1]:.3g}] (PPC factor; barrier cap g(r_cap) = "
              f"{gains.s_range[1]**2:.3g})",
              f"rho (tracking, LMI) = {gains.rho:.4g}   verified H-inf = {gains.verified_hinf:.4g}   "
