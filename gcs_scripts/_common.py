@@ -30,7 +30,7 @@ if _ROOT not in sys.path:
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from mavform.link.codec import Px4AutoSubMode, Px4MainMode, px4_split_custom_mode  # noqa: E402
+from mavform.link.modes import Px4AutoSubMode, Px4MainMode, px4_split_custom_mode  # noqa: E402
 from mavform.supervisor.tlog import FOLLOWERS_PER_CHUNK as STATE_PER_CHUNK  # noqa: E402
 from mavform.supervisor.supervisor import SUPERVISOR_SYSID  # noqa: E402,F401  (the supervisor's default sysid)
 from mavform.supervisor.tlog import STATE_FIELDS  # noqa: E402  (f̂ x, y, z, ‖z‖, trigger, detected)

@@ -29,7 +29,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from mavform.link.codec import Px4AutoSubMode, Px4MainMode, px4_custom_mode, px4_split_custom_mode, mavlink
+from mavform.link.codec import mavlink
+from mavform.link.modes import Px4AutoSubMode, Px4MainMode, px4_custom_mode, px4_split_custom_mode
 
 
 class Mode(enum.Enum):

@@ -8,8 +8,7 @@ Both ends of the wire use it: the SITL vehicles (``sitl/vehicle.py``) and the fo
   message with this codec's sysid/compid and sequence number; :meth:`MavCodec.decode` parses a datagram into
   messages and never raises: malformed or CRC-failing bytes are dropped and counted in
   :attr:`MavCodec.bad_packets`.
-* PX4's ``custom_mode`` encoding (``main_mode << 16 | sub_mode << 24``): :class:`Px4MainMode`,
-  :class:`Px4AutoSubMode`, :func:`px4_custom_mode`, :func:`px4_split_custom_mode`.
+* PX4's ``custom_mode`` encoding and the mode names live in :mod:`mavform.link.modes`.
 * The acceleration setpoint of DESIGN §4 (SET_POSITION_TARGET_LOCAL_NED, frame ``MAV_FRAME_LOCAL_NED`` = 1,
   ``type_mask`` = :data:`ACCEL_ONLY_TYPE_MASK` = 3135, ``afx, afy, afz`` in NED m/s²):
   :func:`accel_setpoint` builds one, :func:`parse_accel_setpoint` validates one and returns an
@@ -98,40 +97,6 @@ ACCEL_ONLY_TYPE_MASK = (
 )
 assert ACCEL_ONLY_TYPE_MASK == 3135
 FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED  # = 1
-
-
-# ----------------------------------------------------------------------------------------------------------
-# PX4 custom modes (px4_custom_mode.h): custom_mode = main_mode << 16 | sub_mode << 24
-
-class Px4MainMode(enum.IntEnum):
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-    RATTITUDE = 8
-
-
-class Px4AutoSubMode(enum.IntEnum):
-    NONE = 0
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    """``custom_mode`` of HEARTBEAT / SET_MODE for a PX4 (main, sub) mode."""
-    return (int(main) << 16) | (int(sub) << 24)
-
-
-def px4_split_custom_mode(custom_mode: int) -> tuple[int, int]:
-    """(main_mode, sub_mode) of a PX4 ``custom_mode``."""
-    return (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -57,7 +57,8 @@ import numpy as np
 from mavform.core.formation import FormationCore
 from mavform.errors import MavformError
 from mavform.frames import enu_to_ned, ned_to_enu
-from mavform.link.codec import MavCodec, Px4AutoSubMode, Px4MainMode, mavlink, px4_split_custom_mode, statustext
+from mavform.link.codec import MavCodec, mavlink, statustext
+from mavform.link.modes import Px4AutoSubMode, Px4MainMode, px4_split_custom_mode
 from mavform.supervisor import wire
 from mavform.supervisor.tlog import (
     CHUNK_FLOATS, FOLLOWERS_PER_CHUNK, STATE_FIELDS, STATE_NAME, TlogWriter, propagate_samples,

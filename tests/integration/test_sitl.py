@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavform.link.codec import accel_setpoint, px4_custom_mode
+from mavform.link.codec import accel_setpoint
+from mavform.link.modes import px4_custom_mode
 from sitl.autopilot import CUSTOM_MODE, Mode
 
 M = mavlink

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from mavform.link.codec import mavlink, px4_custom_mode
+from mavform.link.codec import mavlink
+from mavform.link.modes import px4_custom_mode
 from sitl.autopilot import (
     CUSTOM_MODE, TABLE, Autopilot, Event, Guards, Mode, Result, mode_from_custom_mode, mode_from_px4,
 )

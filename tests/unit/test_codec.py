@@ -7,10 +7,10 @@ import math
 import pytest
 
 from mavform.link.codec import (
-    ACCEL_ONLY_TYPE_MASK, AccelSetpoint, MavCodec, Px4AutoSubMode, Px4MainMode, RefusalReason, SetpointRefused,
-    accel_setpoint, mavlink, parse_accel_setpoint, position_target, px4_custom_mode, px4_split_custom_mode,
-    statustext,
+    ACCEL_ONLY_TYPE_MASK, AccelSetpoint, MavCodec, RefusalReason, SetpointRefused, accel_setpoint, mavlink,
+    parse_accel_setpoint, position_target, statustext,
 )
+from mavform.link.modes import Px4AutoSubMode, Px4MainMode, px4_custom_mode, px4_split_custom_mode
 
 
 def test_round_trip_and_sequence():
