@@ -39,7 +39,7 @@ def main() -> int:
     from mavform.gains_default import default_gains
     from mavform.reproduce import simulate
     from mavform.scenario import load_scenario
-    from sitl.world import fleet_state
+    from mavform.plant.world import fleet_state
 
     print(f"load: {os.getloadavg()[0]:.2f} (1 min), cores: {os.cpu_count()}")
     scn = load_scenario()

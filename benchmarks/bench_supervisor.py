@@ -35,10 +35,10 @@ import numpy as np
 
 from mavform.core.formation import FormationCore
 from mavform.core.gains import hand_gains
+from mavform.plant.world import initial_states
 from mavform.scenario import load_scenario
 from mavform.supervisor import Supervisor, SupervisorOptions
 from sitl.fleet import Fleet, FleetOptions
-from sitl.world import initial_states
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -15,10 +15,10 @@ import numpy as np
 
 from mavform.core.formation import FormationCore
 from mavform.core.gains import GainSet
+from mavform.plant import physics
+from mavform.plant.trajectory import Reference, tracking_accel
+from mavform.plant.world import fleet_faults, fleet_state, fleet_wind
 from mavform.runlog import RunLog
-from sitl import physics
-from sitl.trajectory import Reference, tracking_accel
-from sitl.world import fleet_faults, fleet_state, fleet_wind
 
 
 def simulate(scn, gains: GainSet, variant: str = "proposed", *, duration_s: float | None = None) -> RunLog:

@@ -8,7 +8,7 @@ vehicle flies when released) and the HEARTBEAT reports both (base_mode armed fla
 * Every vehicle starts DISARMED, "on the launch rail": airborne at its scenario initial state with its physics
   frozen. ARM releases it; DISARM freezes it again.
 * The leader's default mode is MISSION (PX4 AUTO.MISSION): it flies the scenario's reference trajectory
-  (``sitl/trajectory.py``), so arming the leader is enough to start the formation's reference.
+  (``mavform/plant/trajectory.py``), so arming the leader is enough to start the formation's reference.
 * A follower's default mode is HOLD (PX4 POSCTL, fixed-wing "position" flight): straight and level along its
   heading at its speed, holding the altitude at which it entered the mode. Followers have no mission: MISSION is
   refused for them.

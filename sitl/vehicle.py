@@ -7,7 +7,7 @@ Two classes:
   wind, ``COM_OF_LOSS_T`` ...), the services (commands, parameters, mission, message requests), the offboard
   rules, the telemetry schedule, and the command ``u`` (ENU, m/s²) it wants for the next physics step. It does
   **not** integrate its physics.
-* :class:`FleetModel` — the whole fleet: the vectorised physics state of every vehicle (``sitl.physics``), their
+* :class:`FleetModel` — the whole fleet: the vectorised physics state of every vehicle (``mavform.plant.physics``), their
   faults and wind, and the simulation clock as an integer step counter (``t = k·dt``,
   ``time_boot_ms = round(k·dt·1000)``). One physics call per step for all vehicles (the hot path).
 
@@ -21,7 +21,7 @@ clock with :meth:`FleetModel.begin_sample` (telemetry of the current sample) and
         ... deliver datagrams: send(model.receive(i, link, data, addr)) ...
         model.advance()                     # physics k -> k+1 with the commands in force
 
-Start-up: every vehicle is DISARMED at its scenario initial state (``sitl.world.fleet_state``), its physics
+Start-up: every vehicle is DISARMED at its scenario initial state (``mavform.plant.world.fleet_state``), its physics
 frozen but its telemetry streaming. ARM releases it from the next step on; from then its flight time
 τ = (number of released steps)·dt drives the leader's reference, the fault schedule and the wind.
 """
@@ -41,10 +41,10 @@ from mavform.link.codec import (
     ACCEL_ONLY_TYPE_MASK, FRAME_LOCAL_NED, AccelSetpoint, MavCodec, PacketTemplate, RefusalReason, mavlink,
     parse_accel_setpoint, statustext,
 )
-from sitl import physics
+from mavform.plant import physics
 from sitl.autopilot import Autopilot, Event, Guards, Mode, Result, mode_from_custom_mode, mode_from_px4
-from sitl.trajectory import Reference, tracking_accel
-from sitl.world import fleet_faults, fleet_state, fleet_wind, wind_seed
+from mavform.plant.trajectory import Reference, tracking_accel
+from mavform.plant.world import fleet_faults, fleet_state, fleet_wind, wind_seed
 
 
 class Link(enum.IntEnum):
@@ -266,7 +266,7 @@ class Vehicle:
     scn:
         The :class:`~mavform.scenario.Scenario` (reference, parameter defaults).
     faults, wind:
-        The fleet's :class:`~sitl.physics.Faults` and :class:`~sitl.physics.Wind`; the vehicle owns row ``index``
+        The fleet's :class:`~mavform.plant.physics.Faults` and :class:`~mavform.plant.physics.Wind`; the vehicle owns row ``index``
         of both (its ``SIM_`` parameters write there).
     config:
         :class:`VehicleConfig`.
@@ -647,7 +647,7 @@ class Vehicle:
     # -- guidance ----------------------------------------------------------------------------------------
     def own_command(self, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         """The command u (ENU, m/s²) of the vehicle's own guidance in its mode (not OFFBOARD), from the state
-        of the current sample; MISSION: :func:`~sitl.trajectory.tracking_accel` at the flight time."""
+        of the current sample; MISSION: :func:`~mavform.plant.trajectory.tracking_accel` at the flight time."""
         self.command_dirty = False
         mode = self.autopilot.mode
         if mode is Mode.MISSION:
@@ -825,7 +825,7 @@ class FleetConfig:
 class FleetModel:
     """The fleet's vehicles, their vectorised physics and the simulation clock (pure).
 
-    Attributes: ``vehicles`` (leader first), ``state`` (:class:`sitl.physics.State` of every vehicle),
+    Attributes: ``vehicles`` (leader first), ``state`` (:class:`mavform.plant.physics.State` of every vehicle),
     ``faults``, ``wind``, ``step_index`` k, ``t_s`` = k·dt, ``time_boot_ms`` = round(k·dt·1000).
     """
 

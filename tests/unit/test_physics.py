@@ -1,4 +1,4 @@
-"""sitl.physics: hand-computed checks of the fixed-wing point mass, faults and wind."""
+"""mavform.plant.physics: hand-computed checks of the fixed-wing point mass, faults and wind."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from mavform.frames import G_MPS2
-from sitl import physics
-from sitl.physics import Envelope, Faults, State, Wind
+from mavform.plant import physics
+from mavform.plant.physics import Envelope, Faults, State, Wind
 from mavform.scenario import Disturbance
 
 

@@ -6,9 +6,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-PURE = sorted([*ROOT.glob("mavform/core/*.py"), *ROOT.glob("mavform/link/*.py"),
-               ROOT / "sitl/physics.py", ROOT / "sitl/autopilot.py", ROOT / "sitl/vehicle.py",
-               ROOT / "sitl/world.py", ROOT / "sitl/trajectory.py", ROOT / "mavform/frames.py",
+SITL_EDGES = {"__init__.py", "fleet.py", "cli.py"}      # the asyncio edge and the command line
+PURE = sorted([*ROOT.glob("mavform/core/*.py"), *ROOT.glob("mavform/link/*.py"), *ROOT.glob("mavform/plant/*.py"),
+               *(p for p in ROOT.glob("sitl/*.py") if p.name not in SITL_EDGES), ROOT / "mavform/frames.py",
                ROOT / "mavform/metrics.py", ROOT / "mavform/reproduce.py"])
 FORBIDDEN = {"asyncio", "socket", "time", "threading", "selectors", "subprocess", "datetime"}
 

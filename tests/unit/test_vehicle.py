@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from mavform.link.codec import MavCodec, RefusalReason, accel_setpoint, mavlink as M
-from sitl import physics
+from mavform.plant import physics
+from mavform.plant.trajectory import Reference, tracking_accel
+from mavform.plant.world import fleet_faults, fleet_state, fleet_wind
 from sitl.autopilot import CUSTOM_MODE, Mode
-from sitl.trajectory import Reference, tracking_accel
 from sitl.vehicle import FleetModel, Link
-from sitl.world import fleet_faults, fleet_state, fleet_wind
 
 
 class Peer:

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sitl.physics import Faults, State, Wind, faults_from_specs
-from sitl.trajectory import Reference
+from mavform.plant.physics import Faults, State, Wind, faults_from_specs
+from mavform.plant.trajectory import Reference
 
 
 def initial_states(scn) -> tuple[np.ndarray, np.ndarray]:
