@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sl
 
-from mavform.core.gains import LAMBDA, PFRAK
+from mavform.core.model import LAMBDA, PFRAK, zoh
 
 
 @dataclass(frozen=True)
@@ -44,12 +44,8 @@ def threshold(gamma_gain: float, d_bar: float) -> float:
 
 
 def discretise_double_integrator(dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(e^{ΛT}, ∫₀ᵀ e^{Λs} ds 𝔓): the exact ZOH discretisation of Ξ̇ = ΛΞ + 𝔓u."""
-    aug = np.zeros((9, 9))
-    aug[:6, :6] = LAMBDA
-    aug[:6, 6:] = PFRAK
-    ed = sl.expm(aug * dt)
-    return ed[:6, :6], ed[:6, 6:]
+    """(e^{ΛT}, ∫₀ᵀ e^{Λs} ds 𝔓): the exact ZOH discretisation of Ξ̇ = ΛΞ + 𝔓u (:func:`~mavform.core.model.zoh`)."""
+    return zoh(LAMBDA, PFRAK, dt)
 
 
 class FaultDetector:

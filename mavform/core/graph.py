@@ -15,6 +15,12 @@ import numpy as np
 from mavform.errors import TopologyError
 
 
+def laplacian(adjacency: np.ndarray) -> np.ndarray:
+    """H = D − C_a, D = diag of the row sums of C_a (N × N; derived: the printed H is inconsistent, ERRATA 1)."""
+    a = np.asarray(adjacency, dtype=float)
+    return np.diag(a.sum(axis=1)) - a
+
+
 @dataclass(frozen=True)
 class Topology:
     adjacency: np.ndarray   # (N, N), C_a
@@ -39,8 +45,8 @@ class Topology:
 
     @property
     def laplacian(self) -> np.ndarray:
-        """H = D − C_a with D = diag of the row sums of C_a (derived; the printed H is inconsistent)."""
-        return np.diag(self.adjacency.sum(axis=1)) - self.adjacency
+        """H = D − C_a with D = diag of the row sums of C_a (:func:`laplacian`)."""
+        return laplacian(self.adjacency)
 
     @property
     def pinning_matrix(self) -> np.ndarray:
