@@ -12,21 +12,14 @@ gain floor (ERRATA 16) keeps s_c ≥ s_floor; ``s_range`` is the range of s over
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import numpy as np
 
+from mavform.core.model import G_PRINTED, LAMBDA, PFRAK
 from mavform.errors import MavformError
 
-#: The paper's printed G_i (Section 5); eig(G𝔓) = 0.0115 ± 0.140j, 0.417 (ERRATA 8: τ ≈ 87 s).
-G_PRINTED = np.array([[0, 0, 0, 0.15, -0.15, -0.08],
-                      [0, 0, 0, 0.08, 0.28, -0.30],
-                      [0, 0, 0, 0.20, -0.15, 0.01]])
-
-LAMBDA = np.block([[np.zeros((3, 3)), np.eye(3)], [np.zeros((3, 3)), np.zeros((3, 3))]])
-PFRAK = np.vstack([np.zeros((3, 3)), np.eye(3)])   # 𝔓 of (4)
+__all__ = ["G_PRINTED", "LAMBDA", "PFRAK", "GainSet", "hand_gains", "hand_observer", "observer_error_matrix"]
 
 
 @dataclass(frozen=True)
@@ -70,19 +63,14 @@ class GainSet:
 
     @classmethod
     def from_json(cls, d: dict, source: str = "file") -> "GainSet":
+        """The gain set of a gains.json document (DESIGN §9) already parsed; reading the file is
+        :func:`mavform.gainsfile.read_gains`'s job (core does no I/O)."""
         try:
             return cls(np.asarray(d["K1"]), np.asarray(d["K2"]), np.asarray(d["L"]), np.asarray(d["G"]),
                        tuple(d["s_range"]), source, d.get("rho"), d.get("verified_hinf"),
                        d.get("rho_composite"), d.get("solver"), d.get("status"), d.get("solve_time_s"))
         except KeyError as exc:
             raise MavformError(f"gains file: missing key {exc.args[0]!r}") from None
-
-    @classmethod
-    def load(cls, path: str | Path) -> "GainSet":
-        try:
-            return cls.from_json(json.loads(Path(path).read_text()), source=f"file:{path}")
-        except (OSError, ValueError) as exc:
-            raise MavformError(f"gains file {str(path)!r}: {exc}") from None
 
 
 def observer_error_matrix(L: np.ndarray, G: np.ndarray) -> np.ndarray:
