@@ -49,7 +49,7 @@ def observer_gains(scn, gains: GainSet) -> tuple[np.ndarray, np.ndarray]:
         from mavform.core.synthesis import design_observer_lmi
 
         lmi = design_observer_lmi(scn)
-        return lmi["L"], lmi["G"]
+        return lmi.L, lmi.G
     return gains.L, gains.G
 
 

@@ -8,6 +8,7 @@ import pytest
 from mavform.core import synthesis as sy
 from mavform.core.gains import LAMBDA, PFRAK, observer_error_matrix
 from mavform.errors import MavformError, SynthesisInfeasible
+from mavform.gainsfile import read_gains, write_gains
 from mavform.scenario import load_scenario
 
 
@@ -23,8 +24,9 @@ def gains(scn):
 
 def test_printed_theorem3_is_infeasible(scn):
     out = sy.printed_theorem3(scn)
-    assert out["status"] == "infeasible"
-    assert "N66" in out["reason"] and out["blocks"]["N66 = [[-rho^2 I, I], [I, -I]]"] > 0
+    assert out.status == "infeasible"
+    assert "N66" in out.reason and out.blocks["N66 = [[-rho^2 I, I], [I, -I]]"] > 0
+    assert out.to_json() == {"status": out.status, "reason": out.reason}
 
 
 def test_synthesis_feasible_on_section5(gains):
@@ -97,13 +99,18 @@ def test_infeasible_is_typed(scn):
 
 def test_gains_json_roundtrip(gains, tmp_path):
     path = tmp_path / "gains.json"
-    sy.write_gains_json(gains, path)
+    write_gains(gains, path)
     d = json.loads(path.read_text())
     for key in ("solver", "status", "solve_time_s", "rho", "verified_hinf", "rho_composite", "K1", "K2", "L", "G",
                 "s_range", "H", "C", "W", "M", "printed_theorem3"):
         assert key in d
     assert "status" in d["printed_theorem3"] and "reason" in d["printed_theorem3"]
     assert "rho" in sy.format_report(gains)
+    back = read_gains(path)
+    assert back.source == f"file:{path}"
+    np.testing.assert_array_equal(back.K1, gains.K1)
+    np.testing.assert_array_equal(back.L, gains.L)
+    assert back.s_range == gains.s_range and back.rho == gains.rho
 
 
 def test_split_tracking_lmi_matches_the_full_one_and_is_dpp(scn):
@@ -166,3 +173,34 @@ def test_observer_certificates_and_their_limit(gains):
     # ... but no certificate that uses only the sector bound of (23) exists at η = 0.5 (small gain)
     assert cert["trigger_loop_gain"] > 1 / np.sqrt(rs["eta"])
     assert rs["at_eta"] != "optimal" and 0 < rs["eta_certified"] < cert["eta_small_gain_limit"] < rs["eta"]
+
+
+class _Panic(BaseException):
+    """Stands in for Clarabel's pyo3_runtime.PanicException (a BaseException, not an Exception)."""
+
+
+class _Exploding:
+    def __init__(self, exc):
+        self.exc = exc
+
+    def solve(self, **_):
+        raise self.exc
+
+
+def test_a_solver_panic_is_a_typed_one_line_error():
+    with pytest.raises(SynthesisInfeasible) as exc:
+        sy._solve(_Exploding(_Panic("called `Result::unwrap()`\non an `Err` value")))
+    assert exc.value.status == "solver_error"
+    assert "\n" not in str(exc.value) and "_Panic: called `Result::unwrap()` on an `Err` value" in str(exc.value)
+    with pytest.raises(KeyboardInterrupt):
+        sy._solve(_Exploding(KeyboardInterrupt()))
+
+
+def test_a_failing_printed_theorem3_is_recorded_not_raised(scn, monkeypatch):
+    from mavform.core.synthesis import driver
+
+    def boom(_scn):
+        raise _Panic("solver\npanicked")
+    monkeypatch.setattr(driver, "printed_theorem3", boom)
+    out = driver._printed_diagnostic(scn)
+    assert out.to_json() == {"status": "error", "reason": "_Panic: solver panicked"}

@@ -1,0 +1,275 @@
+"""Independent verification of the synthesized gains (no LMI involved): eigenvalues, H∞ by frequency sweep, index (32).
+
+Every design the synthesis returns passes these checks first (STYLE 8): the continuous loop is Hurwitz and the
+sampled loop (ZOH at T) stable over an s-grid × F ∈ {±I, 0, random}, and the swept H∞ norm of the network stays
+below the level the LMI claims.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from mavform.core.model import LAMBDA, PFRAK, zoh
+from mavform.core.synthesis.sampled import _diag_perturbations, mode_matrix
+from mavform.core.synthesis.spectrum import GraphSpectrum
+
+I3 = np.eye(3)
+
+
+@dataclass(frozen=True)
+class TrackingVerification:
+    """Outcome of :func:`verify_tracking`: max Re eig of the continuous loop, max |eig| of the ZOH loop, the swept
+    H∞ norms w → h (per-axis network at the perturbation vertices, and for random F), the grid sizes and whether
+    the full 6N-state network (N ≤ 12) or its modes were checked."""
+
+    max_re_continuous: float
+    max_radius_discrete: float
+    hinf_network: float
+    hinf_random_F: float
+    n_grid: int
+    n_random_F: int
+    full_network: bool
+
+    def to_json(self) -> dict:
+        """The ``verification`` entry of gains.json (DESIGN §9)."""
+        return {"max_re_continuous": self.max_re_continuous, "max_radius_discrete": self.max_radius_discrete,
+                "hinf_network": self.hinf_network, "hinf_random_F": self.hinf_random_F, "n_grid": self.n_grid,
+                "n_random_F": self.n_random_F, "full_network": self.full_network}
+
+
+def _freqs() -> np.ndarray:
+    return np.concatenate([[0.0], np.logspace(-3, 3, 160)])
+
+
+def _refine(fun, w: np.ndarray, vals: np.ndarray) -> float:
+    """Dense sweep + a fine local grid around the peak."""
+    i = int(np.argmax(vals))
+    lo, hi = w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)]
+    fine = np.linspace(lo, hi, 60)
+    return float(max(vals.max(), np.max(fun(fine))))
+
+
+def _resolvent_fro(T: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """‖(T − μI)⁻¹‖_F for upper-triangular T and a batch of shifts μ, by back substitution vectorised over μ.
+
+    Only elementwise numpy (einsum) is used, no LAPACK: the cost does not depend on BLAS threading, which on a
+    loaded machine makes a batch of 100 × 100 factorisations 10-50 times slower.
+    """
+    n = T.shape[0]
+    X = np.zeros((mu.size, n, n), dtype=complex)
+    piv = np.diagonal(T)[None, :] - mu[:, None]                  # (w, n)
+    for i in range(n - 1, -1, -1):
+        X[:, i, i] = 1.0 / piv[:, i]
+        if i + 1 < n:
+            acc = np.einsum("k,wkj->wj", T[i, i + 1:], X[:, i + 1:, i + 1:])
+            X[:, i, i + 1:] = -acc / piv[:, i:i + 1]
+    return np.sqrt(np.einsum("wij,wij->w", X.real, X.real) + np.einsum("wij,wij->w", X.imag, X.imag))
+
+
+def hinf_axis_network(Lg: np.ndarray, a: float, b: float, schur: np.ndarray | None = None) -> float:
+    """‖w → (p, v)‖∞ of one axis of the whole network p̈ = −Lg(a p + b ṗ) + w, by a frequency sweep.
+
+    σ_max(G(jω)) = √(1 + ω²) / σ_min(M(ω)), M(ω) = Lg(a + jωb) − ω²I. The eigenvector matrix of Lg (which the
+    LMI's modal argument uses) is not used: with the complex Schur form Lg = U T Uᴴ (unitary, so singular values
+    are unchanged; pass it as ``schur`` = T to reuse it) M(ω) = (a + jωb) U (T − μI) Uᴴ, μ = ω²/(a + jωb).
+    On the grid (161 log-spaced points + ω = 0) the result is the exact maximum a plain sweep gives, but an SVD
+    is taken only where a rigorous upper bound could still beat the best value so far: ‖(T − μI)⁻¹‖_F ≥
+    ‖(T − μI)⁻¹‖₂ and, at high frequency, σ_min(M) ≥ ω² − ‖Lg‖₂|a + jωb|. The peak is then refined by a
+    golden-section search (12 SVDs: the bracket shrinks to 0.8 %) between the grid neighbours of the best point.
+    """
+    n = Lg.shape[0]
+    T = scipy.linalg.schur(Lg.astype(complex), output="complex")[0] if schur is None else schur
+    lg_norm = float(np.linalg.norm(Lg, 2)) if n <= 12 else float(np.sqrt(np.abs(Lg).sum(0).max()
+                                                                         * np.abs(Lg).sum(1).max()))
+
+    def exact(w):
+        Mx = Lg[None, :, :] * (a + 1j * w * b)[:, None, None] - (w**2)[:, None, None] * np.eye(n)[None]
+        smin = np.linalg.svd(Mx, compute_uv=False)[:, -1]
+        return np.sqrt(1 + w**2) / smin
+
+    def sweep(w, best):
+        w = np.asarray(w, float)
+        vals = np.full(w.shape, -np.inf)
+        ap = a + 1j * w * b
+        gap = w**2 - lg_norm * np.abs(ap)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ub = np.where(gap > 0, np.sqrt(1 + w**2) / gap, np.inf)
+        live = np.flatnonzero(ub > best)
+        if live.size:
+            fro = np.sqrt(1 + w[live]**2) / np.abs(ap[live]) * _resolvent_fro(T, w[live]**2 / ap[live])
+            ub[live] = np.minimum(ub[live], fro)
+        for i in np.argsort(-ub):
+            if not ub[i] > best:
+                break
+            vals[i] = exact(w[i:i + 1])[0]
+            best = max(best, vals[i])
+        return vals, best
+
+    w = _freqs()
+    best = float(exact(np.array([0.0]))[0])
+    vals, best = sweep(w, best)
+    i = int(np.argmax(vals))
+    return max(best, _golden_max(lambda x: float(exact(np.array([x]))[0]), w[max(i - 1, 0)],
+                                 w[min(i + 1, len(w) - 1)]))
+
+
+def _golden_max(fun, lo: float, hi: float, n_eval: int = 12) -> float:
+    """Largest value of ``fun`` found by a golden-section search on [lo, hi] (the local refinement of a sweep)."""
+    g = (math.sqrt(5) - 1) / 2
+    x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+    f1, f2 = fun(x1), fun(x2)
+    best = max(f1, f2)
+    for _ in range(n_eval - 2):
+        if f1 >= f2:
+            hi, x2, f2 = x2, x1, f1
+            x1 = hi - g * (hi - lo)
+            f1 = fun(x1)
+        else:
+            lo, x1, f1 = x1, x2, f2
+            x2 = lo + g * (hi - lo)
+            f2 = fun(x2)
+        best = max(best, f1, f2)
+    return best
+
+
+def hinf_dense(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> float:
+    """‖C(sI − A)⁻¹B‖∞ by a dense frequency sweep with local refinement (A must be Hurwitz)."""
+    n = A.shape[0]
+
+    def fun(w):
+        Mx = 1j * w[:, None, None] * np.eye(n)[None] - A[None]
+        X = np.linalg.solve(Mx, np.broadcast_to(B, (len(w),) + B.shape))
+        return np.linalg.svd(C[None] @ X, compute_uv=False)[:, 0]
+
+    w = _freqs()
+    return _refine(fun, w, fun(w))
+
+
+def _extreme_modes(lams: np.ndarray) -> list[complex]:
+    """The modes with the smallest/largest |λ| and the largest |arg λ| (sampled H∞ checks for large N)."""
+    idx = {int(np.argmin(np.abs(lams))), int(np.argmax(np.abs(lams))), int(np.argmax(np.abs(np.angle(lams))))}
+    return [complex(lams[i]) for i in sorted(idx)]
+
+
+def _random_F(rng, q, p, n):
+    out = []
+    for _ in range(n):
+        F = rng.standard_normal((q, p))
+        out.append(F / np.linalg.norm(F, 2) * rng.uniform(0.2, 1.0))
+    return out
+
+
+def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, n_grid: int = 5,
+                    n_random: int = 6, seed: int = 0) -> TrackingVerification:
+    """Eigenvalues (continuous and ZOH at T) over an s-grid × F ∈ {±I, 0, random}, and the network H∞ norm.
+
+    Small fleets (N ≤ 12) are checked on the full 6N-state network; larger ones per eigenvalue of H + C (exact:
+    the network matrix is block-triangular in a Schur basis of H + C, so its spectrum is the union of the modes').
+    """
+    rng = np.random.default_rng(seed)
+    lo, hi = s_range
+    grid = np.linspace(lo, hi, n_grid)
+    Fs = [np.eye(W.shape[1], Mp.shape[0]), -np.eye(W.shape[1], Mp.shape[0]), np.zeros((W.shape[1], Mp.shape[0]))]
+    Fs += _random_F(rng, W.shape[1], Mp.shape[0], n_random)
+    n = gs.H.shape[0]
+    Lg = gs.H + gs.C
+    dense = n <= 12
+    Phi, Gam = zoh(LAMBDA, PFRAK, T)
+    # every (F, s_p, s_v) case in one batch of eigenvalue problems
+    KS = np.array([(K + W @ F @ Mp) @ np.diag([sp**2] * 3 + [sv**2] * 3) for F in Fs for sp in grid for sv in grid])
+    if dense:
+        In = np.eye(n)
+        Ac = np.kron(In, LAMBDA)[None] - np.array([np.kron(Lg, PFRAK @ X) for X in KS])
+        Ad = np.kron(In, Phi)[None] - np.array([np.kron(Lg, Gam @ X) for X in KS])
+    else:
+        lam = gs.eigenvalues[None, :, None, None]
+        Ac = (LAMBDA[None, None] - lam * np.einsum("ij,cjk->cik", PFRAK, KS)[:, None]).reshape(-1, 6, 6)
+        Ad = (Phi[None, None] - lam * np.einsum("ij,cjk->cik", Gam, KS)[:, None]).reshape(-1, 6, 6)
+    max_re = float(np.max(np.linalg.eigvals(Ac).real))
+    max_rad = float(np.max(np.abs(np.linalg.eigvals(Ad))))
+    # H∞ of the network w → h: per axis (exact network) where K and ΔK are diagonal, else dense / per mode
+    hinf = 0.0
+    diag = _diag_perturbations(W, Mp)
+    kp, kv = K[0, 0], K[0, 3]
+    is_diag_K = np.allclose(K, np.hstack([kp * I3, kv * I3]))
+    cases = []
+    for sp in (lo, hi):
+        for sv in (lo, hi):
+            cases.append((sp, sv, 0.0))
+    if diag is not None:
+        ms = np.unique(np.round(diag, 12)) if dense else [float(np.min(diag))]   # large N: the worst-DC vertex
+        for m in ms:
+            cases += [(lo, lo, m), (lo, hi, m)]
+    if is_diag_K:
+        schur = scipy.linalg.schur(Lg.astype(complex), output="complex")[0]
+        for sp, sv, m in cases:
+            hinf = max(hinf, hinf_axis_network(Lg, (kp + m) * sp**2, kv * sv**2, schur=schur))
+    hinf_random = 0.0
+    for F in Fs[3:]:
+        Kb = K + W @ F @ Mp
+        for sp in (lo, hi):
+            for sv in (lo, hi):
+                S2 = np.diag([sp**2] * 3 + [sv**2] * 3)
+                if dense:
+                    A = np.kron(np.eye(n), LAMBDA) - np.kron(Lg, PFRAK @ Kb @ S2)
+                    hinf_random = max(hinf_random, hinf_dense(A, np.kron(np.eye(n), PFRAK), np.eye(6 * n)))
+                else:
+                    for lam in _extreme_modes(gs.eigenvalues):
+                        A = mode_matrix(lam, K, sp, sv, W @ F @ Mp)
+                        hinf_random = max(hinf_random, hinf_dense(A, PFRAK.astype(complex), np.eye(6)))
+    return TrackingVerification(max_re, max_rad, hinf, hinf_random, n_grid, n_random, dense)
+
+
+def _per_axis(X: np.ndarray) -> np.ndarray | None:
+    """The per-axis matrix x if every 3 × 3 block of X is x_ij·I₃ (X = x ⊗ I₃ in block layout), else None."""
+    X = np.asarray(X)
+    x = X[::3, ::3]
+    return x if np.allclose(X, np.kron(x, I3), atol=1e-9 * max(1.0, float(np.abs(X).max()))) else None
+
+
+def composite_index(gs: GraphSpectrum, K, L, G, s_range) -> float:
+    """Verified level of the paper's index (32) with U = [h, y, Ξ̃, ξ̃] (Ξ̃* = 0) and ζ = [ḟ, d], F = 0.
+
+    Full network for N ≤ 12, else the worst mode (the observer is identical per follower, so it commutes with the
+    modal transformation). It cannot be below 1: at ω → 0 the observer gives ξ̃ = −d (ERRATA 18). When K, L and G
+    act identically on the three axes (every 3 × 3 block a multiple of I₃, as for the synthesized gains) the closed
+    loop is three identical decoupled copies of one axis, and the norm is that of one axis (a third of the
+    states); otherwise the 3-axis system is used.
+    """
+    n = gs.H.shape[0]
+    Lg = gs.H + gs.C
+    k, l, g = _per_axis(K), _per_axis(L), _per_axis(G)
+    if k is not None and l is not None and g is not None:
+        d, Lam, Pf, K, L, G = 1, LAMBDA[::3, ::3], PFRAK[::3, ::3], k, l, g
+    else:
+        d, Lam, Pf = 3, LAMBDA, PFRAK
+    Id = np.eye(d)
+    Ag = Lam + Pf @ G
+    Aobs = np.block([[Ag - L, Pf], [-G @ Ag, -G @ Pf]])                 # (22), per axis or for the 3 axes
+    Bobs = np.block([[np.zeros((2 * d, d)), Pf], [Id, -G @ Pf]])       # inputs [ḟ, d]
+    Cf = np.hstack([G, Id])                                            # f̃ = ξ̃ + GΞ̃
+    worst = 0.0
+    lams = [None] if n <= 12 else _extreme_modes(gs.eigenvalues)
+    for sp in s_range:
+        for sv in s_range:
+            S2 = np.diag([sp**2] * d + [sv**2] * d)
+            for lam in lams:
+                if lam is None:
+                    In = np.eye(n)
+                    At = np.kron(In, Lam) - np.kron(Lg, Pf @ K @ S2)
+                    Ao, Bo, Co = np.kron(In, Aobs), np.kron(In, Bobs), np.kron(In, Cf)
+                    Pb, S2b = np.kron(In, Pf), np.kron(In, S2)
+                else:
+                    At = Lam - lam * Pf @ K @ S2
+                    Ao, Bo, Co, Pb, S2b = Aobs, Bobs, Cf, Pf, S2
+                nt, no = At.shape[0], Ao.shape[0]
+                A = np.block([[At, Pb @ Co], [np.zeros((no, nt)), Ao]])
+                Bd_in = np.vstack([np.hstack([np.zeros((nt, Bo.shape[1] // 2)), Pb]), Bo])
+                Cout = np.block([[np.eye(nt), np.zeros((nt, no))], [S2b, np.zeros((nt, no))],
+                                 [np.zeros((no, nt)), np.eye(no)]])
+                worst = max(worst, hinf_dense(A.astype(complex), Bd_in.astype(complex), Cout.astype(complex)))
+    return worst
