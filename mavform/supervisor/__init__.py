@@ -1,14 +1,20 @@
-"""The formation supervisor over MAVLink (the only asyncio in ``mavform`` besides ``mavform.demo``).
+"""The formation supervisor over MAVLink.
 
-* :class:`~mavform.supervisor.supervisor.Supervisor` — the ``async with`` supervisor (tick loop, link handling);
-* :mod:`~mavform.supervisor.transport` — UDP endpoints, port plan, learned routes;
-* :mod:`~mavform.supervisor.tlog` — tlog writer and the tlog → :class:`~mavform.runlog.RunLog` reader;
-* :mod:`~mavform.supervisor.commands` — the ``mavform supervise`` / ``mavform demo`` command lines.
+* :mod:`~mavform.supervisor.machine` — the supervisor as a sans-I/O state machine (datagrams in, datagrams and
+  events out; telemetry time and wall time as arguments), with :mod:`.run` (the RUN-phase tick),
+  :mod:`.followers` (link loss, re-admission, the graph), :mod:`.samples` (sample sets, dead reckoning),
+  :mod:`.outbox` (routes, batching, command retries), :mod:`.publish` (what the GCS sees), :mod:`.state` (its
+  vocabulary);
+* :mod:`~mavform.supervisor.aio` — :class:`Supervisor`, the asyncio edge: sockets, timer, tlog file;
+* :mod:`~mavform.supervisor.tlog` — tlog writer and the tlog → :class:`~mavform.runlog.RunLog` reader.
 """
 
-from mavform.supervisor.supervisor import (FollowerStatus, Phase, Supervisor, SupervisorCounters, SupervisorError,
-                                           SupervisorOptions)
+from mavform.supervisor.aio import Supervisor
+from mavform.supervisor.machine import SupervisorMachine
+from mavform.supervisor.state import (
+    SUPERVISOR_SYSID, FollowerStatus, FState, Phase, SupervisorCounters, SupervisorError, SupervisorOptions,
+)
 from mavform.supervisor.tlog import TlogWriter, iter_tlog, read_runlog
 
-__all__ = ["Supervisor", "SupervisorOptions", "SupervisorCounters", "SupervisorError", "FollowerStatus", "Phase",
-           "TlogWriter", "iter_tlog", "read_runlog"]
+__all__ = ["Supervisor", "SupervisorMachine", "SupervisorOptions", "SupervisorCounters", "SupervisorError",
+           "FollowerStatus", "FState", "Phase", "SUPERVISOR_SYSID", "TlogWriter", "iter_tlog", "read_runlog"]

@@ -15,7 +15,8 @@ as it goes, so a run killed by Ctrl-C still leaves a readable log.
   the acceleration in force over that step, :func:`propagate_samples`, exactly as the supervisor did), the
   leader's acceleration from
   its POSITION_TARGET_LOCAL_NED, u from the SET_POSITION_TARGET_LOCAL_NED sent;
-* the true fault f and wind d (only known to the simulator) replayed from the scenario, step by step from τ = 0
+* the true fault f and wind d (only known to the simulator, so passed in as ``truth``) replayed from the
+  scenario, step by step from τ = 0
   as ``mavform.reproduce`` does (``f = faults.total(u_all, t)``, ``d = wind.value(t)``, ``wind.advance(dt)``),
   with the commands that were sent. Faults injected live by PARAM_SET (``SIM_FLT_*``) are NOT in that
   reconstruction, nor is anything when the supervisor took over a fleet already flying (``mf_armed`` = 0):
@@ -35,12 +36,11 @@ import numpy as np
 
 from mavform.frames import ned_to_enu
 from mavform.link.codec import mavlink
+from mavform.core.detection import threshold
 from mavform.runlog import RunLog
+from mavform.supervisor.publish import FOLLOWERS_PER_CHUNK, STATE_FIELDS, STATE_NAME
+from mavform.supervisor.samples import propagate_samples
 
-STATE_NAME = "mf_state"
-STATE_FIELDS = 6                       # f̂ (3), residual, trigger, detected
-CHUNK_FLOATS = 58                      # DEBUG_FLOAT_ARRAY.data holds 58 floats
-FOLLOWERS_PER_CHUNK = CHUNK_FLOATS // STATE_FIELDS   # 9
 _TS = struct.Struct(">Q")
 
 
@@ -113,19 +113,6 @@ def iter_tlog(path):
         yield ts, msg
 
 
-def propagate_samples(xi_enu: np.ndarray, age_s: np.ndarray, accel_enu: np.ndarray) -> np.ndarray:
-    """Samples Ξ (n, 6) aged ``age_s`` (n,) carried forward with the acceleration in force (n, 3).
-
-    A missing telemetry sample "uses the latest": its position is moved on by v τ + ½ a τ² so that the
-    formation error does not jump by v T (≈ 0.4 m at 20 m/s) each time a datagram is lost.
-    """
-    tau = age_s[:, None]
-    out = xi_enu.copy()
-    out[:, :3] += xi_enu[:, 3:] * tau + 0.5 * accel_enu * tau * tau
-    out[:, 3:] += accel_enu * tau
-    return out
-
-
 def _name(msg) -> str:
     name = msg.name
     if isinstance(name, bytes):
@@ -133,10 +120,12 @@ def _name(msg) -> str:
     return name.rstrip("\x00")
 
 
-def read_runlog(path, scn, *, supervisor_sysid: int = 200) -> RunLog:
-    """Rebuild the run of the first formation segment of a supervisor tlog (see the module docstring)."""
-    from sitl.world import fleet_faults, fleet_wind   # simulator truth, only for the estimate figures
+def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog:
+    """Rebuild the run of the first formation segment of a supervisor tlog (see the module docstring).
 
+    ``truth``: what only the simulator knows, ``(faults, wind)`` as made for the scenario by the plant
+    (``fleet_faults(scn), fleet_wind(scn)``), fresh (the wind is advanced here); None: ``f_true``/``d_true`` None.
+    """
     n = scn.n_followers
     t0_ms = None
     armed = False
@@ -245,8 +234,8 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200) -> RunLog:
             detect_time[i] = t[hit[0]]
 
     f_true = d_true = None
-    if armed:
-        faults, wind = fleet_faults(scn), fleet_wind(scn)
+    if armed and truth is not None:
+        faults, wind = truth
         f_true, d_true = np.zeros((K, n, 3)), np.zeros((K, n, 3))
         dt = scn.dt_s
         steps = np.round(t / dt).astype(int)
@@ -261,7 +250,6 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200) -> RunLog:
             d_true[k] = wind.value(tk)[1:]
             wind.advance(dt)
             k_sim += 1
-    from mavform.core.detection import threshold
     gamma = threshold(scn.gamma_gain, scn.disturbance.d_bar_mps2)
     return RunLog(t, leader, xi, u, h, f_hat, residual, triggers, f_true, d_true, detect_time, gamma,
                   guard, reinit, 0, meta={"variant": "proposed", "source": str(path), "t0_ms": t0_ms,

@@ -1,4 +1,7 @@
-"""The formation supervisor against the SITL fleet over real UDP on 127.0.0.1 (issue 5).
+"""The formation supervisor's asyncio shell against the SITL fleet over real UDP on 127.0.0.1 (issue 5).
+
+The protocol's behaviour (loss and re-admission, leader loss, take-over, failsafe timing) is tested exactly, without
+sockets, in ``tests/unit/test_supervisor_machine.py``; these tests cover the shell, the sockets and the real peers.
 
 Every test runs the fleet in lockstep in-process, on ephemeral ports (never the 14540+/14550 plan), bounded by
 ``asyncio.timeout``. Short scenarios (12-20 s) where the claim allows.
@@ -21,7 +24,7 @@ from mavform.metrics import controller_metrics
 from mavform.reproduce import simulate
 from mavform.scenario import load_scenario
 from mavform.supervisor import Supervisor, SupervisorOptions, read_runlog
-from mavform.supervisor.supervisor import SUPERVISOR_SYSID, FState, Phase
+from mavform.supervisor import SUPERVISOR_SYSID
 from sitl.autopilot import Mode
 from sitl.fleet import Fleet, FleetOptions
 
@@ -130,17 +133,16 @@ async def test_stopped_supervisor_followers_loiter_then_restart_recovers(tmp_pat
             async with flying(scn, tmp_path, duration_s=5.0, sup_port=port, fleet=fleet, name="first",
                               hold_on_exit=False) as (sup, _):
                 await sup.run()
-            t_stop = fleet.t_s
+            # (the failsafe's timing, 1.0 s of simulation time, is checked exactly without sockets in
+            # tests/unit/test_supervisor_machine.py; here: it happens, and a new supervisor takes over)
             followers = fleet.model.vehicles[1:]
-            while not all(v.mode is Mode.LOITER for v in followers):
-                assert fleet.t_s - t_stop <= 1.2 + 1e-6, [v.mode for v in followers]
-                await asyncio.sleep(0.002)
-            assert fleet.t_s - t_stop <= 1.2 + 1e-6
+            await fleet.wait_time(fleet.t_s + 1.5)
+            assert all(v.mode is Mode.LOITER for v in followers), [v.mode for v in followers]
             # 2. a new supervisor takes over the flying fleet: no arming, OFFBOARD again, back into the funnel
             async with flying(scn, tmp_path, duration_s=12.0, sup_port=port, fleet=fleet, name="second") as (sup2, _):
                 await sup2.run()
                 assert all(v.mode is Mode.OFFBOARD for v in followers)     # before its hold-on-exit
-            assert sup2.takeover and not sup2.armed_by_us
+            assert sup2.machine.takeover and not sup2.machine.armed_by_us
     log = read_runlog(tmp_path / "second.tlog", scn)
     assert log.f_true is None                       # no truth replay for a take-over (documented)
     m = controller_metrics(log, scn)
@@ -278,103 +280,3 @@ async def test_non_finite_telemetry_is_refused_never_integrated(tmp_path):
     assert np.isfinite(sup.core.observer.x).all() and np.isfinite(sup.core.detector.x_hat).all()
     assert len(sup.core.funnels.violations) == 0
     assert not sup.core.detector.detected[1:].any()          # only UAV 1's scheduled fault (10 s) may show
-
-
-async def until(predicate, step: float = 0.002) -> None:
-    """Poll ``predicate`` (bounded by the caller's ``asyncio.timeout``)."""
-    while not predicate():
-        await asyncio.sleep(step)
-
-
-def statustext(text: str):
-    return lambda r: r.type == "STATUSTEXT" and r.sysid == SUPERVISOR_SYSID and text in r.msg.text
-
-
-async def test_silent_follower_is_lost_then_readmitted(tmp_path):
-    """UAV 2 (sysid 3) goes silent for 2 s (its telemetry cut in a relay): lost after 1 s of telemetry time, the
-    others stop using it, nobody is cut off (Assumption 1 re-checked), the GCS is told; when it is heard again it
-    is re-admitted: "back", 1.2 s of setpoints, OFFBOARD, and it flies back inside its (reopened) funnel."""
-    scn = short(load_scenario(), 16.0, faults=())
-    gcs = await MavClient.open(1)
-    relay = LossyRelay(0.0)
-    relay_port = await relay.open()
-    uav, sysid = 2, 3
-    try:
-        async with asyncio.timeout(60):
-            async with flying(scn, tmp_path, gcs=gcs, target_port=relay_port, set_timeout_s=0.01,
-                              lockstep_timeout_s=0.05) as (sup, fleet):
-                await relay.connect(fleet.sup_ports, (LOCALHOST, sup.ports[0]))
-                vehicle = fleet.model.vehicles[sysid - 1]
-                await until(lambda: sup.t_s is not None and sup.t_s >= 3.0)
-                relay.block(sysid)
-                t_block = sup.t_s
-                await gcs.wait_for(statustext(f"UAV {uav}: lost"), timeout=20)
-                t_lost = sup.t_s
-                assert 0.95 <= t_lost - t_block <= 1.1
-                assert sup.fstate[uav - 1] == FState.LOST and not sup.core.active[uav - 1]
-                assert not sup.core._graph.adjacency[:, uav - 1].any()        # nobody uses its state any more
-                others = [i for i in range(scn.n_followers) if i != uav - 1]
-                assert all(sup.fstate[i] == FState.ACTIVE for i in others)   # Assumption 1 still holds
-                assert sup.phase is Phase.RUN
-                # no setpoints for it any more: its own failsafe puts it in LOITER (while still silent to us)
-                await until(lambda: vehicle.mode is Mode.LOITER)
-                await until(lambda: sup.t_s >= t_block + 2.0)
-                relay.unblock(sysid)
-                t_unblock = sup.t_s
-                await gcs.wait_for(statustext(f"UAV {uav}: back"), timeout=20)
-                await gcs.wait_for(statustext(f"UAV {uav}: re-admitted"), timeout=20)
-                t_readmit = sup.t_s
-                assert 1.2 <= t_readmit - t_unblock <= 1.4                     # the OFFBOARD stream first
-                await until(lambda: vehicle.mode is Mode.OFFBOARD)
-                assert all(v.mode is Mode.OFFBOARD for v in fleet.model.vehicles[1:])
-                await sup.run()
-    finally:
-        relay.close()
-        gcs.close()
-    c = sup.counters
-    assert relay.blocked_count > 50
-    assert c.lost_events == 1 and c.back_events == 1 and c.errors == 0
-    assert (sup.fstate == FState.ACTIVE).all() and sup.core.active.all()
-    assert sup.core._graph.adjacency[:, uav - 1].any()                    # used by its neighbours again
-    res = sup._last_res
-    assert (np.abs(res.h) <= res.bound).all()                               # everyone inside the funnel
-    assert len(sup.core.funnels.violations) == 0
-    assert not sup.core.detector.detected.any(), sup.core.detector.detect_time   # no false alarm, readmit incl.
-    assert float(np.linalg.norm(res.h[uav - 1, :3])) < 1.0                   # flown back into formation
-
-
-async def test_lost_leader_makes_followers_loiter_and_the_formation_resumes(tmp_path):
-    """The leader's telemetry is cut: after 1 s every follower is commanded AUTO.LOITER (HOLD) and the GCS is told;
-    when the leader is heard again the formation restarts as a take-over (new formation clock, OFFBOARD again)."""
-    scn = short(load_scenario(), 40.0, faults=())
-    gcs = await MavClient.open(1)
-    relay = LossyRelay(0.0)
-    relay_port = await relay.open()
-    try:
-        async with asyncio.timeout(60):
-            async with flying(scn, tmp_path, gcs=gcs, target_port=relay_port, set_timeout_s=0.01,
-                              lockstep_timeout_s=0.05) as (sup, fleet):
-                await relay.connect(fleet.sup_ports, (LOCALHOST, sup.ports[0]))
-                followers = fleet.model.vehicles[1:]
-                await until(lambda: sup.t_s is not None and sup.t_s >= 3.0)
-                relay.block(1)
-                t_block = fleet.t_s
-                await gcs.wait_for(statustext("leader lost"), timeout=20)
-                assert sup.phase is Phase.HOLD
-                assert 0.95 <= fleet.t_s - t_block <= 1.2
-                await until(lambda: all(v.mode is Mode.LOITER for v in followers))
-                assert fleet.t_s - t_block <= 1.3                     # held, not chasing stale data
-                assert fleet.model.vehicles[0].mode is Mode.MISSION   # the leader itself flies on
-                relay.unblock(1)
-                await gcs.wait_for(statustext("leader back"), timeout=20)
-                await until(lambda: sup.phase is Phase.RUN and sup.formations == 2)
-                assert sup.takeover and sup.t_s is not None and sup.t_s < 0.1      # a new formation clock
-                await until(lambda: all(v.mode is Mode.OFFBOARD for v in followers))
-                await until(lambda: sup.t_s >= 10.0)
-                res = sup._last_res
-    finally:
-        relay.close()
-        gcs.close()
-    assert sup.counters.errors == 0
-    assert (np.abs(res.h) <= res.bound).all() and len(sup.core.funnels.violations) == 0
-    assert float(np.linalg.norm(res.h[:, :3], axis=1).max()) < 2.0         # converging back into formation

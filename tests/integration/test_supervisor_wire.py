@@ -1,4 +1,4 @@
-"""The supervisor's hot-path framing (mavform.supervisor.wire) against pymavlink, the reference."""
+"""The supervisor's hot-path framing (mavform.link.wire) against pymavlink, the reference."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 from pymavlink.generator import mavcrc
 
-from mavform.supervisor import wire
+from mavform.link import wire
 
 
 def test_x25_matches_pymavlink():

@@ -1,0 +1,466 @@
+"""The formation supervisor as a sans-I/O state machine: datagrams in, datagrams and events out (DESIGN §1, §4-§5).
+
+It owns phases, follower states, sample-set assembly, dead reckoning, command retries, link loss and
+re-admission, and what is published to the GCS; it never touches a socket or a clock. The edge
+(:mod:`mavform.supervisor.aio`) feeds it, in the h11/aioquic shape::
+
+    machine.receive_datagram(data, addr, now_s, via)    # a datagram arrived (wall time now_s)
+    machine.handle_timer(now_s)                         # when machine.next_timer() is due (wall time)
+    machine.datagrams_to_send() -> [Datagram]           # send these, in order
+    machine.packets_to_log() -> [bytes]                 # write these to the tlog, in order
+    machine.events() -> [StatusText | Discovered | FormationStarted | Finished]
+
+Two clocks, never mixed in one function: telemetry time ``T`` (int ms, the vehicles' ``time_boot_ms``), which
+drives everything about the formation, and wall time ``now_s`` (float s, the edge's monotonic clock), which only
+decides when an incomplete sample set is ticked anyway, when the 1 Hz HEARTBEAT goes out and when a silent link is
+announced. So a run is the same at any speedup.
+
+Theory of operation
+-------------------
+Samples. Every vehicle's LOCAL_POSITION_NED carries ``time_boot_ms`` = simulation time. The machine collects the
+*sample set* of one T (the leader, every follower not lost, and the leader's POSITION_TARGET_LOCAL_NED;
+:class:`~mavform.supervisor.samples.SampleTable`) and ticks as soon as it is complete, or when a sample of a later
+T arrives, or ``set_timeout_s`` of wall time after the set opened (a datagram was lost). A missing sample uses the
+vehicle's latest one, carried forward step by step with the acceleration in force (dead reckoning) and counted;
+the core gets ``fresh=False`` for that follower.
+
+Applied-command echo. With every sample T a vehicle sends a POSITION_TARGET_LOCAL_NED of the same T: for a
+follower, the setpoint it actually applied over the step that ended at T. Over a real-time link a setpoint can miss
+its step (the vehicle then flew the previous one); the core is told (``FormationCore.tick(applied=...)``) so that
+the detector and the observer do not see the difference as a fault. A sample older than or equal to the latest of
+its vehicle is a duplicate or out of order: dropped and counted. Time in the core is ``t = (T − T_r)/1000`` where
+T_r is the sample the formation started on.
+
+Phases (a table, STYLE 3)::
+
+    DISCOVER --HEARTBEAT from leader and every follower--> WARMUP
+    WARMUP   --setpoints answered for >= warmup_s, then a complete set T_r--> RUN   (arm / OFFBOARD at T_r)
+    RUN      --leader silent lost_timeout_s--> HOLD (every follower commanded AUTO.LOITER)
+    RUN      --a gap of more than max_catch_up_ticks sample sets--> WARMUP (take-over)
+    HOLD     --leader heard again--> WARMUP (take-over: no arming, new formation clock)
+
+Followers, in RUN (a table; :mod:`mavform.supervisor.followers`)::
+
+    ACTIVE --silent lost_timeout_s--> LOST         (set_active, Assumption 1 re-checked, GCS told)
+    ACTIVE --unreachable from the leader after a loss--> HELD (commanded AUTO.LOITER)
+    LOST / HELD --heard again and reachable--> REWARM (setpoints streamed for warmup_s)
+    REWARM --warmup_s of setpoints--> ACTIVE       (readmit, funnel reopened, DO_SET_MODE OFFBOARD)
+
+Wire order within one tick (lockstep relies on it): the leader's commands, then per follower one datagram with its
+commands before its setpoint; every setpoint's ``time_boot_ms`` is T, the sample it answers. Then the per-tick
+GCS packets (:mod:`mavform.supervisor.publish`).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from mavform.core.formation import FormationCore
+from mavform.link import wire
+from mavform.link.codec import MavCodec, mavlink, statustext
+from mavform.link.modes import PX4_MODES, mode_name
+from mavform.link.ports import Address
+from mavform.supervisor.outbox import CommandQueue, Outbox
+from mavform.supervisor.publish import Publisher
+from mavform.supervisor.run import RunPhase
+from mavform.supervisor.samples import SampleTable
+from mavform.supervisor.state import (
+    GCS_LINK, Datagram, Discovered, FollowerStatus, FState, Phase, StatusText,
+    SupervisorCounters, SupervisorOptions,
+)
+
+log = logging.getLogger(__name__)
+
+#: decoded by pymavlink: HEARTBEAT, COMMAND_ACK, STATUSTEXT, and -1 (not MAVLink 2: MAVLink 1, garbage)
+SLOW_MSGIDS = frozenset({-1, mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
+                         mavlink.MAVLINK_MSG_ID_STATUSTEXT})
+HEARTBEAT_PERIOD_S = 1.0           # wall
+SILENCE_WARNING_S = 2.0            # wall time without any datagram before the GCS is told
+
+
+class SupervisorMachine(RunPhase):
+    """The formation supervisor without I/O (see the module docstring).
+
+    Parameters
+    ----------
+    scn:
+        The :class:`~mavform.scenario.Scenario` the fleet flies (N followers, graph, gains' context).
+    gains:
+        A :class:`~mavform.core.gains.GainSet`.
+    options:
+        :class:`~mavform.supervisor.state.SupervisorOptions` (the network fields are the edge's).
+    duration_s:
+        Formation time after which :class:`~mavform.supervisor.state.Finished` is emitted (None: never).
+    """
+
+    def __init__(self, scn, gains, options: SupervisorOptions = SupervisorOptions(), *,
+                 duration_s: float | None = None, variant: str = "proposed"):
+        options.check()
+        self.scn, self.gains, self.options, self.variant = scn, gains, options, variant
+        self.n = n = scn.n_followers
+        self.v = v = n + 1
+        self.dt_ms = int(round(scn.dt_s * 1000))
+        self.duration_s = duration_s
+        self.counters = SupervisorCounters()
+        self.table = SampleTable(v)
+        self.outbox = Outbox(options.sysid, options.compid, options.gcs_addr)
+        self.commands = CommandQueue()
+        self.publisher = Publisher(n, scn.dt_s, options.gcs_rate_hz)
+        self.statustexts: list[StatusText] = []         # every event announced, in order
+        self._events: list = []
+        self.hb_seen = np.zeros(v, dtype=bool)
+        self.armed = np.zeros(v, dtype=bool)
+        self.custom_mode: list[int | None] = [None] * v
+        self.fstate = np.full(n, FState.ACTIVE, dtype=np.int64)
+        self.rewarm_since = np.zeros(n, dtype=np.int64)
+        # formation
+        self.phase = Phase.DISCOVER
+        self.core: FormationCore | None = None
+        self.T_r: int | None = None
+        self.takeover = False
+        self.armed_by_us = False
+        self.formations = 0
+        self.last_result = None                          # the core's last TickResult
+        self._warm_start: int | None = None
+        self._last_tick_T: int | None = None
+        self._done_T = -1
+        self._pre_commands: dict[int, list[str]] = {}
+        self._prev_u: np.ndarray | None = None         # the core's last command (ENU), for rows without an echo
+        self._unreleased = np.zeros(n, dtype=bool)       # armed at T_r but not yet seen armed (frozen on the rail)
+        self._decoders: dict[int, MavCodec] = {}        # pymavlink per endpoint, for the packets off the fast path
+        self._hb = mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+        # wall-clock timers (the only use of now_s)
+        self._deadline_s: float | None = None            # the open set is ticked anyway at this wall time
+        self._deadline_T: int | None = None
+        self._next_hb_s = float("-inf")                  # the first HEARTBEAT goes out at the first timer call
+        self._last_rx_s: float | None = None
+        self._silence_warned = False
+        self.set_opened_s: float | None = None           # wall time of the datagram that opened the last set
+        self.sample_rx_s = np.zeros(v)                   # wall time of the datagram with each vehicle's sample
+
+    # ====================================================================================================
+    # the edge's interface
+    def receive_datagram(self, data: bytes, addr: Address, now_s: float, via: int = 0) -> None:
+        """One datagram from ``addr`` on local endpoint ``via`` (:data:`~.state.GCS_LINK` for the GCS link), at
+        wall time ``now_s``. Never raises for what is in ``data``."""
+        self._last_rx_s = now_s
+        if via == GCS_LINK:
+            self.counters.gcs_datagrams += 1      # nothing is expected from the GCS
+            return
+        sampled = self._on_datagram(data, addr, via)
+        if sampled:
+            self.sample_rx_s[sampled] = now_s
+        T = self.table.pending_T
+        if T is not None and T != self._deadline_T:
+            self._deadline_s, self._deadline_T = now_s + self.options.set_timeout_s, T
+            self.set_opened_s = now_s
+        if self.table.pending_T is not None and self.table.missing <= 0:
+            self._tick_pending()
+
+    def next_timer(self) -> float:
+        """Wall time at which :meth:`handle_timer` is next due."""
+        if self._deadline_s is not None:
+            return min(self._deadline_s, self._next_hb_s)
+        return self._next_hb_s
+
+    def handle_timer(self, now_s: float) -> None:
+        """Wall-clock duties due at ``now_s``: an incomplete sample set past its deadline, the 1 Hz HEARTBEAT
+        (and guard counters) to the GCS, the silent-link announcement."""
+        if self._deadline_s is not None and now_s >= self._deadline_s:
+            if self.table.pending_T == self._deadline_T:
+                self._tick_pending()
+            self._deadline_s = self._deadline_T = None
+        if now_s >= self._next_hb_s:
+            self._next_hb_s = now_s + HEARTBEAT_PERIOD_S
+            self._heartbeat(now_s)
+
+    def datagrams_to_send(self) -> list[Datagram]:
+        return self.outbox.take()
+
+    def packets_to_log(self) -> list[bytes]:
+        """Every packet received (split) and sent since the last call, in order, for the tlog."""
+        return self.outbox.take_log()
+
+    def events(self) -> list:
+        out, self._events = self._events, []
+        return out
+
+    def close(self) -> None:
+        """A clean stop: the followers are commanded to hold (if ``hold_on_exit`` and flying the formation)."""
+        if self.options.hold_on_exit and self.phase is Phase.RUN:
+            self.hold_followers("supervisor stopping: followers hold (LOITER)")
+
+    # -- what it knows -----------------------------------------------------------------------------------
+    @property
+    def t_s(self) -> float | None:
+        """Formation time of the last tick."""
+        if self.T_r is None or self._last_tick_T is None:
+            return None
+        return (self._last_tick_T - self.T_r) / 1000.0
+
+    @property
+    def leader_target_tb(self) -> int:
+        return int(self.table.echo_tb[0])
+
+    def missing_vehicles(self) -> list[int]:
+        """Vehicle indices k never heard (no HEARTBEAT)."""
+        return [k for k in range(self.v) if not self.hb_seen[k]]
+
+    def status(self) -> list[FollowerStatus]:
+        out = []
+        det = self.core.detector.detected if self.core is not None else np.zeros(self.n, bool)
+        frac = self.core.observer.trigger_fraction if self.core is not None else np.zeros(self.n)
+        err = self.publisher.err
+        for i in range(self.n):
+            out.append(FollowerStatus(i + 1, i + 2, mode_name(self.custom_mode[i + 1]), bool(self.armed[i + 1]),
+                                      FState(self.fstate[i]).name, float(err[i]),
+                                      "DETECTED" if det[i] else "healthy", float(np.asarray(frac)[i])))
+        return out
+
+    def leader_status(self) -> str:
+        return f"{mode_name(self.custom_mode[0])}{' armed' if self.armed[0] else ''}"
+
+    # ====================================================================================================
+    # sending
+    def _send_vehicle(self, sysid: int, msg) -> None:
+        self.outbox.to_vehicle(sysid, self.outbox.pack(msg))
+
+    def _send_gcs(self, msg) -> None:
+        self.outbox.to_gcs(self.outbox.pack(msg))
+
+    def event(self, severity: int, text: str) -> None:
+        """An event: STATUSTEXT to the GCS, the log and :attr:`statustexts`."""
+        self.counters.statustexts += 1
+        t = self.t_s if self.t_s is not None else float("nan")
+        ev = StatusText(t, severity, text)
+        self.statustexts.append(ev)
+        self._events.append(ev)
+        log.log(logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO, "%s", text)
+        self._send_gcs(statustext(severity, text))
+
+    def command(self, sysid: int, command: int, params, what: str) -> None:
+        msg = self.commands.add(sysid, command, params, what, self._done_T)
+        self.counters.commands_sent += 1
+        self._send_vehicle(sysid, msg)
+
+    def arm(self, sysid: int) -> None:
+        self.command(sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "ARM")
+
+    def set_mode(self, sysid: int, name: str) -> None:
+        main, sub = PX4_MODES[name]
+        self.command(sysid, mavlink.MAV_CMD_DO_SET_MODE,
+                     [float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)], name)
+
+    def _retry_commands(self, sysid: int, T: int) -> None:
+        resend, failed = self.commands.due(sysid, T)
+        for pc in failed:
+            self.event(mavlink.MAV_SEVERITY_ERROR, f"sysid {sysid}: {pc.what} failed after {pc.attempts} attempts")
+        for msg in resend:
+            self.counters.commands_sent += 1
+            self._send_vehicle(sysid, msg)
+
+    def hold_followers(self, why: str, which=None) -> None:
+        self.event(mavlink.MAV_SEVERITY_CRITICAL, why)
+        for i in range(self.n) if which is None else which:
+            if self.fstate[i] != FState.LOST:
+                self.set_mode(i + 2, "LOITER")
+
+    def _heartbeat(self, now_s: float) -> None:
+        self._send_gcs(self._hb)
+        if self.phase is Phase.RUN and self.core is not None:
+            T = (self._last_tick_T or 0) & 0xFFFFFFFF
+            f = self.core.funnels
+            self._send_gcs(mavlink.MAVLink_named_value_int_message(T, b"mf_guard", len(f.guard_events)))
+            self._send_gcs(mavlink.MAVLink_named_value_int_message(T, b"mf_reinit", len(f.violations)))
+        silent = now_s - self._last_rx_s if self._last_rx_s is not None else 0.0
+        if silent > SILENCE_WARNING_S and self.phase in (Phase.RUN, Phase.HOLD) and not self._silence_warned:
+            self.event(mavlink.MAV_SEVERITY_CRITICAL, f"no telemetry for {silent:.0f} s (wall)")
+            self._silence_warned = True
+        elif silent < SILENCE_WARNING_S:
+            self._silence_warned = False
+
+    # ====================================================================================================
+    # receiving (telemetry time only)
+    def _on_datagram(self, data: bytes, addr: Address, via: int) -> list[int]:
+        """The two 50 Hz messages are unpacked with ``struct`` (:mod:`mavform.link.wire`), the rest by pymavlink.
+        Returns the vehicles whose sample it carried."""
+        packets, bad = wire.split(data)
+        if bad:
+            self.counters.bad_packets += bad
+        out = self.outbox
+        out.log_many([p[3] for p in packets if p[0] >= 0])
+        v = self.v
+        slow = None
+        learned = 0
+        sampled = []
+        for msgid, src, payload, raw in packets:
+            if not (msgid == wire.ID_LOCAL_POSITION_NED or msgid == wire.ID_POSITION_TARGET_LOCAL_NED):
+                if msgid in SLOW_MSGIDS:                # the rest (GLOBAL_POSITION_INT, ATTITUDE ...) is only logged
+                    if slow is None:
+                        slow = []
+                    slow.append(raw)
+                continue
+            if not 1 <= src <= v:
+                self.counters.unknown_sysid += 1
+                continue
+            if src != learned:
+                out.learn(src, via, addr)
+                learned = src
+            if msgid == wire.ID_LOCAL_POSITION_NED:
+                if self._on_sample(src - 1, wire.unpack(wire.LOCAL_POSITION, payload)):
+                    sampled.append(src - 1)
+            else:
+                self._on_target(src - 1, wire.unpack(wire.POSITION_TARGET, payload))
+        if slow is not None:
+            self._on_slow(b"".join(slow), via, addr, logged=all(p[0] >= 0 for p in packets))
+        return sampled
+
+    def _on_slow(self, data: bytes, via: int, addr: Address, *, logged: bool) -> None:
+        decoder = self._decoders.get(via)
+        if decoder is None:
+            decoder = self._decoders[via] = MavCodec(self.options.sysid, self.options.compid)
+        msgs = decoder.decode(data)
+        if not logged:
+            self.outbox.log_many([m.get_msgbuf() for m in msgs])
+        v = self.v
+        for msg in msgs:
+            src = msg.get_srcSystem()
+            if not 1 <= src <= v:
+                self.counters.unknown_sysid += 1
+                continue
+            self.outbox.learn(src, via, addr)
+            mtype = msg.get_type()
+            k = src - 1
+            if mtype == "HEARTBEAT":
+                self._on_heartbeat(k, msg)
+            elif mtype == "COMMAND_ACK":
+                self._on_ack(src, msg)
+            elif mtype == "STATUSTEXT":
+                log.info("sysid %d: %s", src, msg.text)
+            elif mtype == "LOCAL_POSITION_NED":          # MAVLink 1 from some other autopilot
+                self._on_sample(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+            elif mtype == "POSITION_TARGET_LOCAL_NED":
+                self._on_target(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx,
+                                    msg.afy, msg.afz, msg.yaw, msg.yaw_rate, msg.type_mask, msg.coordinate_frame))
+
+    def _on_heartbeat(self, k: int, msg) -> None:
+        if msg.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
+            return
+        self.hb_seen[k] = True
+        self.armed[k] = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.custom_mode[k] = int(msg.custom_mode)
+
+    def _on_ack(self, sysid: int, msg) -> None:
+        pc = self.commands.acked(sysid, msg.command, msg.result, self._done_T)
+        if pc is None:
+            return
+        self.counters.commands_refused += 1
+        result = mavlink.enums["MAV_RESULT"].get(msg.result)
+        self.event(mavlink.MAV_SEVERITY_WARNING, f"sysid {sysid}: {pc.what} refused "
+                   f"({result.name.replace('MAV_RESULT_', '') if result else msg.result}), retrying")
+
+    def _on_sample(self, k: int, vals: tuple) -> bool:
+        """LOCAL_POSITION_NED ``vals`` = (time_boot_ms, x, y, z, vx, vy, vz) NED of vehicle k; True if taken."""
+        table = self.table
+        why = table.refusal(k, vals)
+        if why is not None:
+            if why == "dropped":
+                self.counters.samples_dropped += 1
+            else:
+                self.counters.samples_invalid += 1
+            return False
+        tb = vals[0]
+        if tb > self._done_T:
+            pending = table.pending_T
+            if pending is None:
+                self._open_set(tb)
+            elif tb > pending:
+                self._tick_pending()            # the set of the earlier T is incomplete: tick it now
+                self._open_set(tb)
+        self.counters.samples += 1
+        table.add_sample(k, vals)
+        return True
+
+    def _on_target(self, k: int, vals: tuple) -> None:
+        """POSITION_TARGET_LOCAL_NED of vehicle k (an acceleration target; others are ignored)."""
+        if not vals[12] & wire.ACCEL_IGNORED:
+            self.table.add_target(k, vals[0], vals[7:10])
+
+    def _open_set(self, T: int) -> None:
+        """Sample set T opens: it waits for the leader unless HOLD, every follower not lost, and the leader's
+        target once it has been seen in RUN."""
+        self.table.open_set(T, wait_leader=self.phase is not Phase.HOLD,
+                            wait_followers=self.fstate != FState.LOST, wait_target=self.phase is Phase.RUN)
+
+    def _complete(self, T: int) -> bool:
+        lt, table = self.table.last_tb, self.table
+        if self.phase is not Phase.HOLD and lt[0] < T:
+            return False
+        if self.phase is Phase.RUN and 0 <= table.echo_tb[0] < T:
+            return False
+        waiting = self.fstate != FState.LOST
+        return bool(np.all(lt[1:][waiting] >= T))
+
+    def _tick_pending(self) -> None:
+        missing = self.table.missing
+        T = self.table.close_set()
+        self._deadline_s = self._deadline_T = None
+        if T is None or T <= self._done_T:
+            return
+        if missing > 0:
+            self.counters.incomplete_sets += 1          # ticked on the deadline or on a later sample
+        self._done_T = T
+        try:
+            self._tick(T)
+        except Exception:  # noqa: BLE001 - nothing may crash the loop; counted and reported
+            self.counters.errors += 1
+            log.exception("supervisor tick at time_boot_ms %d failed (error %d)", T, self.counters.errors)
+            if self.counters.errors in (1, 10, 100):
+                self.event(mavlink.MAV_SEVERITY_ERROR, f"supervisor error #{self.counters.errors} (see log)")
+        self.outbox.flush_gcs()
+
+    # ====================================================================================================
+    # the tick (telemetry time)
+    def _tick(self, T: int) -> None:
+        self.counters.ticks += 1
+        phase = self.phase
+        if phase is Phase.DISCOVER:
+            if self.hb_seen.all():
+                self.takeover = bool(self.armed[0])
+                self._events.append(Discovered(self.takeover))
+                self.phase = Phase.WARMUP
+                self._warm_start = T
+                kind = "take-over of a fleet in flight" if self.takeover else "fleet on the ground (disarmed)"
+                self.event(mavlink.MAV_SEVERITY_INFO, f"{self.v} vehicles found: {kind}")
+            self._warm(T)        # the OFFBOARD stream starts with the first samples heard
+            return
+        if phase is Phase.WARMUP:
+            if T - self._warm_start >= self.options.warmup_s * 1000 and self._complete(T):
+                self._start(T)
+            else:
+                self._warm(T)
+            return
+        if phase is Phase.HOLD:
+            if self.table.last_tb[0] == T:
+                self.event(mavlink.MAV_SEVERITY_NOTICE, "leader back: restarting the formation")
+                self.phase = Phase.WARMUP
+                self.takeover = True
+                self._warm_start = T
+                self._warm(T)
+            return
+        self._formation_tick(T)
+
+    def _warm(self, T: int) -> None:
+        """Answer the sample with a zero setpoint for every follower heard (the OFFBOARD stream)."""
+        lt = self.table.last_tb
+        out = self.outbox
+        for i in range(self.n):
+            if lt[i + 1] >= 0:
+                self._retry_commands(i + 2, T)
+                data = out.framer.setpoint(i + 2, T, 0.0, 0.0, 0.0)
+                out.log(data)
+                self.counters.setpoints_sent += 1
+                out.to_vehicle(i + 2, data)

@@ -1,0 +1,75 @@
+"""What the supervisor publishes to the GCS every tick, as data (the GCS link of DESIGN §4). Pure.
+
+* DEBUG_FLOAT_ARRAY ``mf_state`` every tick: per follower [f̂ ENU x, y, z, ‖z‖, trigger fired, detected],
+  :data:`STATE_FIELDS` floats each, :data:`FOLLOWERS_PER_CHUNK` followers per message (``array_id`` = chunk),
+  ``time_usec`` = formation time t in µs. The tlog reader (:func:`mavform.supervisor.tlog.read_runlog`) rebuilds f̂,
+  residuals and trigger instants from it.
+* NAMED_VALUE_FLOAT ``err<i>``, ``fhat<i>``, ``trig<i>`` per follower i at ``gcs_rate_hz``, spread over the ticks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+STATE_NAME = "mf_state"
+STATE_FIELDS = 6                       # f̂ (3), residual, trigger, detected
+CHUNK_FLOATS = 58                      # DEBUG_FLOAT_ARRAY.data holds 58 floats
+FOLLOWERS_PER_CHUNK = CHUNK_FLOATS // STATE_FIELDS   # 9
+
+
+class Publisher:
+    """Per-tick GCS packets of ``n`` followers sampled every ``dt_s``; queued on an
+    :class:`~mavform.supervisor.outbox.Outbox`."""
+
+    def __init__(self, n: int, dt_s: float, gcs_rate_hz: float):
+        self.n = n
+        self.every = max(1, int(round(1.0 / (gcs_rate_hz * dt_s))))
+        self.chunks = (n + FOLLOWERS_PER_CHUNK - 1) // FOLLOWERS_PER_CHUNK
+        self.err = np.zeros(n)                   # ‖position error‖ of the last tick, m
+        self.fhat_norm = np.zeros(n)
+        self.trig_rate = np.zeros(n)             # fraction of samples with a trigger event (last window)
+        self.detected_reported = np.zeros(n, dtype=bool)
+        self._trig_window = np.zeros(n)
+        self._names = [(f"err{i + 1}".encode(), f"fhat{i + 1}".encode(), f"trig{i + 1}".encode())
+                       for i in range(n)]
+
+    def state(self, outbox, t_s: float, res, detected: np.ndarray) -> None:
+        """The ``mf_state`` chunks of one core tick at formation time ``t_s``."""
+        n = self.n
+        trig = np.zeros(n)
+        for ev in res.triggers:
+            trig[ev.uav - 1] = 1.0
+        block = np.column_stack([res.f_hat, res.residual, trig, detected.astype(float)])
+        per = FOLLOWERS_PER_CHUNK * STATE_FIELDS
+        flat = np.zeros(self.chunks * per)
+        flat[:block.size] = block.ravel()
+        data = np.zeros((self.chunks, CHUNK_FLOATS))
+        data[:, :per] = flat.reshape(self.chunks, per)
+        t_us = int(round(t_s * 1e6))
+        name = STATE_NAME.encode()
+        framer = outbox.framer
+        for c, row in enumerate(data.tolist()):
+            outbox.queue_gcs(framer.debug_float_array(t_us, c, name, row))
+        self._trig_window += trig
+
+    def summarise(self, res) -> None:
+        """Errors and estimate norms of the tick just computed."""
+        self.err = np.linalg.norm(res.h[:, :3], axis=1)
+        self.fhat_norm = np.linalg.norm(res.f_hat, axis=1)
+
+    def values(self, outbox, T: int, tick: int) -> None:
+        """NAMED_VALUE_FLOAT of this tick (telemetry time ``T`` ms, tick count ``tick``): each follower every
+        :attr:`every` ticks."""
+        every = self.every
+        phase = tick % every
+        if phase == 0:
+            self.trig_rate = self._trig_window / every
+            self._trig_window[:] = 0.0
+        t_ms = T & 0xFFFFFFFF
+        framer, names = outbox.framer, self._names
+        err, fhat, trig = self.err, self.fhat_norm, self.trig_rate
+        for i in range(phase, self.n, every):
+            e, f, r = names[i]
+            outbox.queue_gcs(framer.named_value_float(t_ms, e, float(err[i])))
+            outbox.queue_gcs(framer.named_value_float(t_ms, f, float(fhat[i])))
+            outbox.queue_gcs(framer.named_value_float(t_ms, r, float(trig[i])))

@@ -1,0 +1,199 @@
+"""The RUN phase of the supervisor machine: the formation's start, its tick and its setpoints, in telemetry time.
+Pure; mixed into :class:`~mavform.supervisor.machine.SupervisorMachine` (whose attributes it uses) so that the
+machine's file reads as its interface and its phases, and this one as what one formation tick does:
+
+1. Ξ of every vehicle at T, fresh or dead-reckoned (:meth:`SampleTable.carry`);
+2. the applied-command echoes and the followers still on the launch rail decide what the core may measure;
+3. one :meth:`FormationCore.tick` for all followers (vectorised);
+4. one datagram per follower: its pending commands, then its setpoint; then the GCS packets and the link checks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mavform.core.formation import FormationCore
+from mavform.frames import enu_to_ned, ned_to_enu
+from mavform.link.codec import mavlink
+from mavform.supervisor import followers
+from mavform.supervisor.samples import propagate_samples
+from mavform.supervisor.state import Finished, FormationStarted, FState, Phase
+
+ECHO_TOLERANCE_MPS2 = 1e-3         # echo vs command computed: beyond float32 rounding, the setpoint was late
+
+
+class RunPhase:
+    """The RUN-phase methods of :class:`~mavform.supervisor.machine.SupervisorMachine`."""
+
+    def _start(self, T: int) -> None:
+        """Sample set T is the formation's t = 0: arm / switch modes and send the first commands."""
+        self.core = FormationCore(self.scn, self.gains, self.variant)
+        self.T_r = T
+        self._last_tick_T = None
+        self._prev_u = None
+        self.formations += 1
+        self.phase = Phase.RUN
+        self.fstate[:] = FState.ACTIVE
+        self._unreleased = ~self.armed[1:]            # on the launch rail until a HEARTBEAT says armed
+        lost = self.table.last_tb[1:] < T - self.options.lost_timeout_s * 1000
+        self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_t0", T))
+        self.armed_by_us = not self.takeover
+        self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_armed",
+                                                               int(self.armed_by_us)))
+        if not self.takeover:
+            self.arm(1)
+            self.set_mode(1, "MISSION")
+        self._pre_commands = {}
+        for i in range(self.n):
+            if lost[i]:
+                continue
+            cmds = []
+            if not self.armed[i + 1] or not self.takeover:
+                cmds.append("arm")
+            cmds.append("offboard")
+            self._pre_commands[i] = cmds
+        self._events.append(FormationStarted(T, self.takeover))
+        self.event(mavlink.MAV_SEVERITY_INFO,
+                   f"formation start at {T} ms ({'take-over' if self.takeover else 'armed'})")
+        self._formation_tick(T)
+        self._pre_commands = {}
+        if lost.any():
+            for i in np.flatnonzero(lost):
+                self.fstate[i] = FState.LOST
+            followers.apply_graph(self, T)
+
+    def _follower_commands(self, i: int) -> None:
+        for c in self._pre_commands.get(i, ()):
+            if c == "arm":
+                self.arm(i + 2)
+            else:
+                self.set_mode(i + 2, "OFFBOARD")
+
+    def _formation_tick(self, T: int) -> None:
+        dt_ms = self.dt_ms
+        if self._last_tick_T is not None and T - self._last_tick_T > 1.5 * dt_ms:
+            missed = int(round((T - self._last_tick_T) / dt_ms)) - 1
+            if missed > self.options.max_catch_up_ticks:
+                self.event(mavlink.MAV_SEVERITY_CRITICAL, f"telemetry gap of {missed} samples: restarting")
+                self.phase, self.takeover, self._warm_start = Phase.WARMUP, True, T
+                self._warm(T)
+                return
+            for _ in range(missed):
+                self.counters.dropped_ticks += 1
+                self._core_tick(self._last_tick_T + dt_ms, blind=True)
+        res = self._core_tick(T, blind=False)
+        active = self.fstate == FState.ACTIVE
+        self.table.accel_enu[1:] = np.where(active[:, None], res.u, 0.0)
+        self._send_setpoints(T, enu_to_ned(res.u))
+        self._after_tick(T, res)
+
+    def _send_setpoints(self, T: int, u_ned: np.ndarray) -> None:
+        """The leader's pending commands first (lockstep: before any follower's setpoint), then per follower one
+        datagram: its commands, then its setpoint (ACTIVE: the command; REWARM: zero, the OFFBOARD stream)."""
+        fs = self.fstate
+        sending = (fs == FState.ACTIVE) | (fs == FState.REWARM)
+        rewarm = fs == FState.REWARM
+        u = (np.where(rewarm[:, None], 0.0, u_ned) if rewarm.any() else u_ned).tolist()
+        out = self.outbox
+        framer = out.framer
+        packets = []
+        out.begin_batch()
+        try:
+            self._retry_commands(1, T)
+            held = out.held(1)
+            if held:
+                out.send_with(1, held, b"")
+            with_cmds = bool(self.commands) or bool(self._pre_commands)
+            for i in np.flatnonzero(sending).tolist():
+                sysid = i + 2
+                held = None
+                if with_cmds:
+                    self._follower_commands(i)
+                    self._retry_commands(sysid, T)
+                    held = out.held(sysid)
+                ax, ay, az = u[i]
+                sp = framer.setpoint(sysid, T, ax, ay, az)
+                packets.append(sp)
+                out.send_with(sysid, held, sp)
+        finally:
+            out.end_batch()
+        self.counters.setpoints_sent += len(packets)
+        out.log_many(packets)
+
+    def _core_tick(self, T: int, *, blind: bool):
+        core, table = self.core, self.table
+        t = (T - self.T_r) / 1000.0
+        prev_dr = table.dr
+        xi = table.carry(T)
+        applied = None
+        if blind:
+            fresh = np.zeros(self.n, dtype=bool)
+            la = None
+        else:
+            active = self.fstate == FState.ACTIVE
+            fresh = (table.last_tb[1:] == T) & active
+            self.counters.samples_missing += int(np.count_nonzero(active & ~fresh))
+            if table.last_tb[0] != T:
+                self.counters.leader_missing += 1
+            la = table.leader_accel_enu(T)
+            # the command each follower applied over the step that ended at T (its echo); the last command
+            # computed where there is none (then the core sees no difference)
+            if self._prev_u is not None:
+                echo = (table.echo_tb[1:] == T) & active
+                n_echo = int(np.count_nonzero(echo))
+                self.counters.echoes_missing += int(np.count_nonzero(fresh & ~echo))
+                if n_echo:
+                    applied = self._prev_u.copy()
+                    applied[echo] = ned_to_enu(table.echo_ned[1:][echo])
+                    self.counters.echoes_used += n_echo
+                    self.counters.echo_mismatch += int(np.count_nonzero(
+                        np.abs(applied - self._prev_u).max(axis=1) > ECHO_TOLERANCE_MPS2))
+            if self._unreleased.any() and T != self.T_r:
+                fresh = self._check_release(T, prev_dr, fresh)
+        if la is not None:
+            table.accel_enu[0] = la
+        res = core.tick(t, xi[1:], xi[0], leader_accel=la, fresh=fresh, applied=applied)
+        self._prev_u = res.u
+        self._last_tick_T = T
+        self.last_result = res
+        self.publisher.state(self.outbox, t, res, core.detector.detected)
+        return res
+
+    def _check_release(self, T: int, prev_dr: np.ndarray, fresh: np.ndarray) -> np.ndarray:
+        """Followers armed at T_r that are still frozen on the launch rail.
+
+        In lockstep the ARM sent with the setpoint of T_r is processed before the fleet's step T_r -> T_r + dt. Over
+        a real-time link it can arrive after it: the vehicle then stays frozen for a step or more while the
+        observers predict it moving (|z| = v·dt ≈ 0.4 m > γ: a false alarm). A vehicle announces its arming by a
+        HEARTBEAT in the datagram of its next sample, so armed at the tick of T means it moved over [T − dt, T].
+        Until then its samples are not measured (``fresh=False``); released later than T_r + dt, its observer rows
+        restart at the prediction from its frozen sample of T − dt with the command sent then.
+        """
+        armed = self.armed[1:]
+        released = self._unreleased & armed
+        frozen = self._unreleased & ~armed
+        if released.any() and T - self.T_r > self.dt_ms:
+            pred = propagate_samples(prev_dr, np.full(self.v, self.dt_ms / 1000.0), self.table.accel_enu)
+            for i in np.flatnonzero(released).tolist():
+                self.core.readmit(i + 1, pred[1:])
+            self.counters.late_releases += int(np.count_nonzero(released))
+        self._unreleased = frozen
+        return fresh & ~frozen
+
+    def _after_tick(self, T: int, res) -> None:
+        t = (T - self.T_r) / 1000.0
+        core = self.core
+        pub = self.publisher
+        pub.summarise(res)
+        for ev in res.detections:
+            i = ev.uav - 1
+            self.counters.detections += 1
+            if not pub.detected_reported[i]:
+                pub.detected_reported[i] = True
+                self.event(mavlink.MAV_SEVERITY_WARNING,
+                           f"UAV {ev.uav}: fault detected |z|={float(res.residual[i]):.2f} > "
+                           f"gamma={core.detector.gamma:.2f}")
+        pub.values(self.outbox, T, self.counters.ticks)
+        followers.check_links(self, T)
+        if self.duration_s is not None and t >= self.duration_s - 1e-9:
+            self._events.append(Finished(t))

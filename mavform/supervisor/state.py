@@ -1,0 +1,159 @@
+"""The supervisor's vocabulary: phases, follower states, options, counters and the events it emits. Pure.
+
+The state machine itself is :class:`mavform.supervisor.machine.SupervisorMachine`; these are the plain data it
+is made of and what it hands out (STYLE 2: events out, small frozen dataclasses).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from mavform.errors import MavformError
+from mavform.link.codec import mavlink
+from mavform.link.ports import DEFAULT_GCS, DEFAULT_HOST, SUP_BASE, Address
+
+#: the supervisor's own MAVLink system id: not QGroundControl's/MAVProxy's 255 nor MAVSDK's ground-station
+#: default 245 (MavsdkImpl::DEFAULT_SYSTEM_ID_GCS), so a GCS of any kind can share the network with it
+SUPERVISOR_SYSID = 200
+
+#: ``via`` of the GCS link in :meth:`SupervisorMachine.receive_datagram` and in :class:`Datagram`
+GCS_LINK = -1
+
+
+class SupervisorError(MavformError, RuntimeError):
+    """The supervisor cannot do its job (a vehicle never showed up, a port cannot be bound ...)."""
+
+
+class Phase(enum.Enum):
+    DISCOVER = "discover"
+    WARMUP = "warmup"
+    RUN = "run"
+    HOLD = "hold"
+
+
+class FState(enum.IntEnum):
+    """A follower's place in the formation (RUN phase)."""
+
+    ACTIVE = 0
+    LOST = 1
+    HELD = 2
+    REWARM = 3
+
+
+@dataclass(frozen=True)
+class SupervisorOptions:
+    """Network, identity and timing options (the ``mavform supervise`` options).
+
+    Times named ``*_s`` that the machine compares with telemetry time (``warmup_s``, ``lost_timeout_s``) are
+    telemetry seconds; ``set_timeout_s`` and ``discover_timeout_s`` are wall seconds.
+    """
+
+    bind_host: str = DEFAULT_HOST
+    base_port: int = SUP_BASE
+    shared_port: bool | None = None            # None: automatic (more than 10 vehicles)
+    gcs_addr: Address = DEFAULT_GCS
+    sysid: int = SUPERVISOR_SYSID
+    compid: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER   # 191
+    warmup_s: float = 1.2                       # setpoints streamed before OFFBOARD (PX4 needs >= 1 s)
+    lost_timeout_s: float = 1.0                 # telemetry time without a sample -> lost
+    set_timeout_s: float = 0.010                # wall time to wait for the rest of a sample set
+    discover_timeout_s: float = 15.0            # wall time to wait for every vehicle
+    gcs_rate_hz: float = 4.0                    # NAMED_VALUE_FLOAT per follower
+    hold_on_exit: bool = True                   # command AUTO.LOITER to the followers when stopped cleanly
+    max_catch_up_ticks: int = 50                # whole sample sets missed that are integrated blind
+
+    def check(self) -> None:
+        for name in ("warmup_s", "lost_timeout_s", "set_timeout_s", "discover_timeout_s", "gcs_rate_hz"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise SupervisorError(f"{name}: expected a finite number > 0, got {v!r}")
+        if not 1 <= self.sysid <= 255:
+            raise SupervisorError(f"sysid: expected 1..255, got {self.sysid}")
+        if not 0 <= self.base_port <= 65535:
+            raise SupervisorError(f"base port: expected 0..65535, got {self.base_port}")
+
+
+@dataclass
+class SupervisorCounters:
+    ticks: int = 0
+    samples: int = 0
+    samples_missing: int = 0          # follower-samples replaced by the latest (fresh=False)
+    leader_missing: int = 0
+    samples_dropped: int = 0          # duplicates / out of order
+    samples_invalid: int = 0          # non-finite position/velocity: refused, treated as missing
+    incomplete_sets: int = 0          # ticked on deadline or on a later sample
+    dropped_ticks: int = 0            # whole sample sets never seen (integrated blind)
+    setpoints_sent: int = 0
+    commands_sent: int = 0
+    commands_refused: int = 0
+    unknown_sysid: int = 0
+    errors: int = 0                   # exceptions in the tick (counted, reported, never raised)
+    lost_events: int = 0
+    back_events: int = 0
+    detections: int = 0
+    statustexts: int = 0
+    bad_packets: int = 0              # CRC errors, unknown messages, garbage (fast path + pymavlink)
+    echoes_used: int = 0              # follower-ticks corrected by the applied-command echo
+    echoes_missing: int = 0           # active follower-ticks with a fresh sample but no echo (last sent used)
+    late_releases: int = 0            # followers whose ARM took effect after the first formation step
+    echo_mismatch: int = 0            # echoes that differ from the command computed for that step (it was late)
+    gcs_datagrams: int = 0            # received on the GCS link (nothing is expected there)
+    routes_moved: int = 0             # a vehicle's source address changed (restart on a new port, NAT)
+
+
+@dataclass
+class FollowerStatus:
+    uav: int
+    sysid: int
+    mode: str
+    armed: bool
+    state: str
+    error_m: float
+    fault: str
+    trigger_rate: float
+
+
+# -- what the machine hands out --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Datagram:
+    """One UDP datagram to send: ``data`` to ``addr`` from the local endpoint ``via`` (the index of the
+    supervisor port it learned the peer on, or :data:`GCS_LINK`)."""
+
+    data: bytes
+    addr: Address
+    via: int
+    sysid: int = 0                    # the vehicle it is for (0: the GCS)
+
+
+@dataclass(frozen=True)
+class StatusText:
+    """An event the supervisor announced (STATUSTEXT to the GCS); ``t_s`` formation time, NaN before t = 0."""
+
+    t_s: float
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True)
+class Discovered:
+    """Every vehicle has been heard (HEARTBEAT); ``takeover``: the leader was already armed."""
+
+    takeover: bool
+
+
+@dataclass(frozen=True)
+class FormationStarted:
+    """Sample ``T_ms`` (telemetry time) is the formation's t = 0."""
+
+    T_ms: int
+    takeover: bool
+
+
+@dataclass(frozen=True)
+class Finished:
+    """``duration_s`` of formation time has been flown."""
+
+    t_s: float
