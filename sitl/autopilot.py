@@ -9,7 +9,7 @@ vehicle flies when released) and the HEARTBEAT reports both (base_mode armed fla
   frozen. ARM releases it; DISARM freezes it again.
 * The leader's default mode is MISSION (PX4 AUTO.MISSION): it flies the scenario's reference trajectory
   (``mavform/plant/trajectory.py``), so arming the leader is enough to start the formation's reference.
-* A follower's default mode is HOLD (PX4 POSCTL, fixed-wing "position" flight): straight and level along its
+* A follower's default mode is POSCTL (PX4 POSCTL, fixed-wing "position" flight): straight and level along its
   heading at its speed, holding the altitude at which it entered the mode. Followers have no mission: MISSION is
   refused for them.
 * LOITER (PX4 AUTO.LOITER): a counter-clockwise circle of radius NAV_LOITER_RAD through the point where the
@@ -21,7 +21,8 @@ vehicle flies when released) and the HEARTBEAT reports both (base_mode armed fla
   (system_status CRITICAL) until a new mode is accepted or it is disarmed.
 
 The machine itself only decides; it does not know about time, MAVLink or physics. :meth:`Autopilot.handle`
-applies one :class:`Event` and returns an :class:`Outcome`.
+applies one :class:`Event` and returns an :class:`Outcome`. The mode names and their PX4 encoding are those of
+the one mode table, :data:`mavform.link.modes.PX4_MODES`.
 """
 
 from __future__ import annotations
@@ -30,20 +31,25 @@ import enum
 from dataclasses import dataclass
 
 from mavform.link.codec import mavlink
-from mavform.link.modes import Px4AutoSubMode, Px4MainMode, px4_custom_mode, px4_split_custom_mode
+from mavform.link.modes import PX4_MODES, Px4AutoSubMode, Px4MainMode, custom_mode_of, px4_split_custom_mode
 
 
 class Mode(enum.Enum):
-    HOLD = "HOLD"
+    """The modes the vehicle flies; the values are the names of :data:`~mavform.link.modes.PX4_MODES`."""
+
+    POSCTL = "POSCTL"
     MISSION = "MISSION"
     LOITER = "LOITER"
     OFFBOARD = "OFFBOARD"
 
 
+assert {m.value for m in Mode} == set(PX4_MODES), "Mode and mavform.link.modes.PX4_MODES must name the same modes"
+
+
 class Event(enum.Enum):
     ARM = "arm"
     DISARM = "disarm"
-    SET_HOLD = "set HOLD"
+    SET_POSCTL = "set POSCTL"
     SET_MISSION = "set MISSION"
     SET_LOITER = "set LOITER"
     SET_OFFBOARD = "set OFFBOARD"
@@ -65,17 +71,12 @@ class Result(enum.Enum):
     IGNORED = "ignored"                  # nothing to do (event does not apply)
 
 
-#: PX4 (main_mode, sub_mode) of each mode; custom_mode = main << 16 | sub << 24.
-PX4_MODE = {
-    Mode.HOLD: (Px4MainMode.POSCTL, Px4AutoSubMode.NONE),
-    Mode.MISSION: (Px4MainMode.AUTO, Px4AutoSubMode.MISSION),
-    Mode.LOITER: (Px4MainMode.AUTO, Px4AutoSubMode.LOITER),
-    Mode.OFFBOARD: (Px4MainMode.OFFBOARD, Px4AutoSubMode.NONE),
-}
-CUSTOM_MODE = {mode: px4_custom_mode(*mm) for mode, mm in PX4_MODE.items()}
+#: HEARTBEAT custom_mode of each mode (PX4 encoding, from :data:`~mavform.link.modes.PX4_MODES`).
+CUSTOM_MODE = {mode: custom_mode_of(mode.value) for mode in Mode}
 
-_SET_EVENT = {Mode.HOLD: Event.SET_HOLD, Mode.MISSION: Event.SET_MISSION, Mode.LOITER: Event.SET_LOITER,
-              Mode.OFFBOARD: Event.SET_OFFBOARD}
+#: The event that requests each mode.
+SET_EVENT = {Mode.POSCTL: Event.SET_POSCTL, Mode.MISSION: Event.SET_MISSION, Mode.LOITER: Event.SET_LOITER,
+             Mode.OFFBOARD: Event.SET_OFFBOARD}
 
 
 @dataclass(frozen=True)
@@ -92,7 +93,7 @@ class Rule:
 TABLE: dict[Event, Rule] = {
     Event.ARM: Rule(Guard.MODE_READY, armed=True, failsafe=False),
     Event.DISARM: Rule(Guard.NONE, armed=False, failsafe=False),
-    Event.SET_HOLD: Rule(Guard.NONE, mode=Mode.HOLD, failsafe=False),
+    Event.SET_POSCTL: Rule(Guard.NONE, mode=Mode.POSCTL, failsafe=False),
     Event.SET_MISSION: Rule(Guard.HAS_MISSION, mode=Mode.MISSION, failsafe=False),
     Event.SET_LOITER: Rule(Guard.NONE, mode=Mode.LOITER, failsafe=False),
     Event.SET_OFFBOARD: Rule(Guard.OFFBOARD_READY, mode=Mode.OFFBOARD, failsafe=False),
@@ -100,7 +101,7 @@ TABLE: dict[Event, Rule] = {
 }
 
 #: The guard of entering each mode (used by ARM's MODE_READY).
-ENTRY_GUARD = {Mode.HOLD: Guard.NONE, Mode.MISSION: Guard.HAS_MISSION, Mode.LOITER: Guard.NONE,
+ENTRY_GUARD = {Mode.POSCTL: Guard.NONE, Mode.MISSION: Guard.HAS_MISSION, Mode.LOITER: Guard.NONE,
                Mode.OFFBOARD: Guard.OFFBOARD_READY}
 
 #: What a failing guard answers.
@@ -129,7 +130,7 @@ class Autopilot:
     def __init__(self, *, has_mission: bool):
         self.has_mission = bool(has_mission)
         self.armed = False
-        self.mode = Mode.MISSION if has_mission else Mode.HOLD
+        self.mode = Mode.MISSION if has_mission else Mode.POSCTL
         self.failsafe = False
 
     def _guard_ok(self, guard: Guard, guards: Guards) -> bool:
@@ -165,7 +166,7 @@ class Autopilot:
         return Outcome(Result.ACCEPTED, event, (self.armed, self.mode) != before[:2])
 
     def request_mode(self, mode: Mode, guards: Guards = Guards()) -> Outcome:
-        return self.handle(_SET_EVENT[mode], guards)
+        return self.handle(SET_EVENT[mode], guards)
 
     # -- what the HEARTBEAT says -------------------------------------------------------------------------
     @property
@@ -200,7 +201,8 @@ def mode_from_px4(main: int, sub: int) -> Mode | None:
     main, sub = int(main), int(sub)
     if main == Px4MainMode.AUTO and sub in (Px4AutoSubMode.NONE, Px4AutoSubMode.READY):
         sub = Px4AutoSubMode.MISSION
-    for mode, (m, s) in PX4_MODE.items():
+    for mode in Mode:
+        m, s = PX4_MODES[mode.value]
         if m == main and (s == sub or main != Px4MainMode.AUTO):
             return mode
     return None

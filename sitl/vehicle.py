@@ -471,7 +471,7 @@ class Vehicle:
 
     @staticmethod
     def _set_event(mode: Mode) -> Event:
-        return {Mode.HOLD: Event.SET_HOLD, Mode.MISSION: Event.SET_MISSION, Mode.LOITER: Event.SET_LOITER,
+        return {Mode.POSCTL: Event.SET_POSCTL, Mode.MISSION: Event.SET_MISSION, Mode.LOITER: Event.SET_LOITER,
                 Mode.OFFBOARD: Event.SET_OFFBOARD}[mode]
 
     def _apply(self, event: Event, now: float, out, link=None, addr=None) -> int:
@@ -674,7 +674,7 @@ class Vehicle:
             centripetal = speed * speed / max(dist, radius)
             ux = -centripetal * ex + K_VEL_PER_S * (vdx - vx)
             uy = -centripetal * ey + K_VEL_PER_S * (vdy - vy)
-        else:   # HOLD, and OFFBOARD's fallback before any setpoint
+        else:   # POSCTL, and OFFBOARD's fallback before any setpoint
             ux = K_VEL_PER_S * (self._hold_velocity[0] - vx)
             uy = K_VEL_PER_S * (self._hold_velocity[1] - vy)
         return np.array([ux, uy, uz])

@@ -47,7 +47,7 @@ async def test_every_sysid_heartbeat_and_rates(fleet_env):
                 assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
                 assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
                 assert hb.system_status == M.MAV_STATE_STANDBY
-                assert hb.custom_mode == CUSTOM_MODE[Mode.MISSION if sysid == 1 else Mode.HOLD]
+                assert hb.custom_mode == CUSTOM_MODE[Mode.MISSION if sysid == 1 else Mode.POSCTL]
                 assert hb.get_srcComponent() == 1
                 for type_, rate in EXPECTED_RATES_HZ[name].items():
                     measured = _rate_hz(client.of(type_, sysid), (500, 5500))

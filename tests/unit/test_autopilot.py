@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from mavform.link.codec import mavlink
-from mavform.link.modes import px4_custom_mode
+from mavform.link.modes import PX4_MODES, px4_custom_mode
 from sitl.autopilot import (
     CUSTOM_MODE, TABLE, Autopilot, Event, Guards, Mode, Result, mode_from_custom_mode, mode_from_px4,
 )
@@ -13,10 +13,10 @@ from sitl.autopilot import (
 READY = Guards(offboard_ready=True)
 
 
-def test_defaults_leader_mission_follower_hold_disarmed():
+def test_defaults_leader_mission_follower_posctl_disarmed():
     leader, follower = Autopilot(has_mission=True), Autopilot(has_mission=False)
     assert (leader.armed, leader.mode) == (False, Mode.MISSION)
-    assert (follower.armed, follower.mode) == (False, Mode.HOLD)
+    assert (follower.armed, follower.mode) == (False, Mode.POSCTL)
     assert follower.system_status == mavlink.MAV_STATE_STANDBY
     assert follower.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert not follower.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -27,7 +27,7 @@ def test_every_event_has_a_rule():
 
 
 def test_custom_mode_table_is_px4():
-    assert CUSTOM_MODE == {Mode.HOLD: px4_custom_mode(3), Mode.MISSION: px4_custom_mode(4, 4),
+    assert CUSTOM_MODE == {Mode.POSCTL: px4_custom_mode(3), Mode.MISSION: px4_custom_mode(4, 4),
                            Mode.LOITER: px4_custom_mode(4, 3), Mode.OFFBOARD: px4_custom_mode(6)}
     for mode, cm in CUSTOM_MODE.items():
         assert mode_from_custom_mode(cm) is mode
@@ -35,10 +35,14 @@ def test_custom_mode_table_is_px4():
     assert mode_from_px4(1, 0) is None and mode_from_px4(4, 5) is None
 
 
+def test_modes_are_the_link_mode_table():
+    assert [m.value for m in Mode] == list(PX4_MODES)
+
+
 def test_offboard_needs_the_stream():
     ap = Autopilot(has_mission=False)
     assert ap.request_mode(Mode.OFFBOARD).result is Result.TEMPORARILY_REJECTED
-    assert ap.mode is Mode.HOLD
+    assert ap.mode is Mode.POSCTL
     out = ap.request_mode(Mode.OFFBOARD, READY)
     assert out.result is Result.ACCEPTED and out.changed and ap.mode is Mode.OFFBOARD
 
