@@ -1,0 +1,98 @@
+"""The ``SIM_*`` parameters on the wire (DESIGN §4): the one table of names, defaults, ranges and types, and its
+validator. Pure.
+
+Faults and disturbances are injected ArduPilot-style, by parameter, so any ground station can do it
+(``param set SIM_FLT_AX 2`` in MAVProxy). The SITL vehicle (``sitl/params.py``) serves these parameters and
+refuses what :func:`check_param` refuses; ``gcs_scripts/inject_fault`` checks a request with the same function
+before it sends it. A parameter's ``default`` is the value of a vehicle without a scenario; the vehicle takes
+``SIM_ACC_MAX``, ``SIM_DIST_MAX`` and ``SIM_DIST_SEED`` from its scenario (see ``docs/sitl.md``).
+
+Types on the wire: REAL32, or INT32 for the integer parameters (``is_int``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from mavform.errors import MavformError
+from mavform.link.codec import mavlink
+
+
+class ParamValueError(MavformError, ValueError):
+    """A parameter value outside its range, not an integer where one is needed, non-finite, or an unknown name;
+    the message names the parameter, its range and the value."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: ``minimum <= value <= maximum`` (or one of ``allowed_extra``), an integer if ``is_int``."""
+
+    name: str
+    default: float
+    minimum: float
+    maximum: float
+    is_int: bool = False
+    doc: str = ""
+    allowed_extra: tuple[float, ...] = ()   # values allowed outside [minimum, maximum] (e.g. -1 = "at once")
+
+    @property
+    def range_text(self) -> str:
+        """The accepted values as a user reads them: ``0 .. 1e+06 or -1``."""
+        kind = "an integer " if self.is_int else ""
+        return f"{kind}{self.minimum:g} .. {self.maximum:g}" + "".join(f" or {v:g}" for v in self.allowed_extra)
+
+    @property
+    def mav_type(self) -> int:
+        """MAV_PARAM_TYPE of PARAM_VALUE / PARAM_SET."""
+        return mavlink.MAV_PARAM_TYPE_INT32 if self.is_int else mavlink.MAV_PARAM_TYPE_REAL32
+
+    def check(self, value: float) -> float:
+        """``value`` as a float if accepted; :class:`ParamValueError` otherwise."""
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ParamValueError(f"{self.name}: expected {self.range_text}, got {value!r}") from None
+        if not math.isfinite(v):
+            raise ParamValueError(f"{self.name}: expected a finite number, {self.range_text}, got {v}")
+        if self.is_int and v != int(v):
+            raise ParamValueError(f"{self.name}: expected {self.range_text}, got {v:g}")
+        if not (self.minimum <= v <= self.maximum or v in self.allowed_extra):
+            raise ParamValueError(f"{self.name}: expected {self.range_text}, got {v:g}")
+        return v
+
+
+#: The simulator's parameters, in PARAM_VALUE order (after the vehicle's own, ``sitl/params.py``).
+SIM_PARAMS: dict[str, ParamSpec] = {p.name: p for p in (
+    ParamSpec("SIM_ACC_MAX", 30.0, 1.0, 100.0,
+              doc="setpoint magnitude limit ‖u‖, m/s² (larger setpoints are clamped and counted); "
+                  "default: the scenario's limits.command_mps2"),
+    ParamSpec("SIM_FLT_AX", 0.0, -30.0, 30.0, doc="additive fault u_a, north, m/s²"),
+    ParamSpec("SIM_FLT_AY", 0.0, -30.0, 30.0, doc="additive fault u_a, east, m/s²"),
+    ParamSpec("SIM_FLT_AZ", 0.0, -30.0, 30.0, doc="additive fault u_a, down, m/s²"),
+    ParamSpec("SIM_FLT_DELTA", 0.0, 0.0, 1.0, doc="loss of effectiveness δ ∈ [0, 1] of (4)"),
+    ParamSpec("SIM_FLT_SHAPE", 0, 0, 3, True, "0 constant, 1 sine, 2 ramp (per s), 3 one-minus-cos"),
+    ParamSpec("SIM_FLT_FREQ", 0.0, 0.0, 10.0, doc="frequency of the sine / one-minus-cos shapes, Hz"),
+    ParamSpec("SIM_FLT_START", -1.0, 0.0, 1e6, doc="onset in flight time, s; −1 = at the change",
+              allowed_extra=(-1.0,)),
+    ParamSpec("SIM_DIST_MAX", 0.0, 0.0, 10.0,
+              doc="disturbance (wind) bound d̄ on ‖d‖, m/s²; default: the scenario's d̄ (0 for the leader)"),
+    ParamSpec("SIM_DIST_SEED", 0, 0, 2 ** 24, True,
+              "seed of the disturbance (wind) generator; default: mavform.plant.world.wind_seed(scn, k)"),
+)}
+
+#: The parameters that together define a vehicle's fault (writing one replaces the fault with all of them).
+FAULT_PARAM_NAMES = ("SIM_FLT_AX", "SIM_FLT_AY", "SIM_FLT_AZ", "SIM_FLT_DELTA", "SIM_FLT_SHAPE", "SIM_FLT_FREQ",
+                     "SIM_FLT_START")
+
+#: ``SIM_FLT_SHAPE`` codes by the names a user types.
+SHAPES = {"const": 0, "constant": 0, "sine": 1, "ramp": 2, "omc": 3, "one-minus-cos": 3}
+
+
+def check_param(name: str, value: float) -> float:
+    """``value`` as a float if ``name`` (a :data:`SIM_PARAMS` name) accepts it; :class:`ParamValueError`
+    (a ValueError) naming the parameter, its range and the value otherwise. NaN and ±inf are refused."""
+    spec = SIM_PARAMS.get(name)
+    if spec is None:
+        raise ParamValueError(f"{name}: not a SIM_ parameter (expected one of {', '.join(SIM_PARAMS)})")
+    return spec.check(value)
