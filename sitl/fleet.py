@@ -1,6 +1,6 @@
 """The asyncio edge of the SITL fleet: UDP endpoints, the simulation clock, ``--speedup`` and ``--lockstep``.
 
-All vehicle logic is in the pure :class:`sitl.vehicle.FleetModel`; this module only moves datagrams between
+All vehicle logic is in the pure :class:`sitl.fleet_model.FleetModel`; this module only moves datagrams between
 sockets and the model and decides *when* the model advances.
 
 Port plan (DESIGN §4, PX4's multi-vehicle layout), vehicle k = 0..N, sysid k+1:
@@ -46,7 +46,7 @@ import time
 from dataclasses import dataclass, field
 
 from mavform.errors import MavformError
-from sitl.vehicle import FleetConfig, FleetModel, Link
+from sitl.fleet_model import FleetConfig, FleetModel, Link
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +133,7 @@ class Fleet:
         :class:`FleetOptions`.
 
     The clock starts when the ``async with`` block is entered. Useful members: :attr:`model`
-    (:class:`~sitl.vehicle.FleetModel`), :attr:`gcs_ports`, :attr:`sup_ports` (bound ports, vehicle order),
+    (:class:`~sitl.fleet_model.FleetModel`), :attr:`gcs_ports`, :attr:`sup_ports` (bound ports, vehicle order),
     :attr:`sup_targets`, :attr:`stats`, :meth:`run_until`, :meth:`wait_time`, :meth:`stop`.
 
     Example::

@@ -140,7 +140,7 @@ def _arm_all(client, env, n):
 
 async def test_param_set_fault_changes_that_vehicles_motion(fleet_env, scenario):
     """Deterministic in lockstep: arm at 0.2 s, SIM_FLT_AZ=-6 on sysid 3 at 0.5 s; compare with the pure model."""
-    from sitl.vehicle import FleetModel
+    from sitl.fleet_model import FleetModel
 
     env_box = {}
 

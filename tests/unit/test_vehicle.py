@@ -1,4 +1,4 @@
-"""sitl.vehicle: peer-pair tests, a pure codec peer wired to the fleet model with no socket."""
+"""sitl.vehicle / sitl.fleet_model: peer-pair tests, a pure codec peer wired to the fleet model, no socket."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from mavform.plant import physics
 from mavform.plant.trajectory import Reference, tracking_accel
 from mavform.plant.world import fleet_faults, fleet_state, fleet_wind
 from sitl.autopilot import CUSTOM_MODE, Mode
-from sitl.vehicle import FleetModel, Link
+from sitl.fleet_model import FleetModel, Link
 
 
 class Peer:
@@ -201,7 +201,7 @@ def test_loiter_circles(model):
     peer.command(5, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert peer.command(5, M.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == M.MAV_RESULT_ACCEPTED
     peer.step(1)
-    centre = np.array(model.vehicles[4]._loiter_centre)
+    centre = np.array(model.vehicles[4].guidance.loiter_centre)
     radii = []
     for _ in range(40):
         peer.step(25)
@@ -219,7 +219,7 @@ def test_bad_bytes_never_raise(model):
 
 def test_streamed_telemetry_bytes_equal_pymavlink_packing(model):
     """Every streamed message packed from its field values equals pymavlink's pack of the same message."""
-    from sitl.vehicle import _TEMPLATES
+    from sitl.telemetry import TEMPLATES
 
     peer = Peer(model)
     peer.command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -231,14 +231,14 @@ def test_streamed_telemetry_bytes_equal_pymavlink_packing(model):
             for msg in raw.parse_buffer(o.data) or []:
                 assert msg.get_type() != "BAD_DATA"
                 mid = msg.get_msgId()
-                if mid in _TEMPLATES:
+                if mid in TEMPLATES:
                     seen.add(mid)
                     ref = M.MAVLink(None, srcSystem=msg.get_srcSystem(), srcComponent=1)
                     ref.seq = msg.get_seq()
-                    rebuilt = _TEMPLATES[mid].message(_TEMPLATES[mid].values_of(msg))
+                    rebuilt = TEMPLATES[mid].message(TEMPLATES[mid].values_of(msg))
                     assert rebuilt.pack(ref) == bytes(msg.get_msgbuf())
         model.advance()
-    assert seen == set(_TEMPLATES)
+    assert seen == set(TEMPLATES)
     # a streamed message requested by MAV_CMD_REQUEST_MESSAGE carries the latest sample's values
     v = model.vehicles[1]
     lp = v.stream_message(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)

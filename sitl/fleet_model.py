@@ -1,0 +1,162 @@
+"""The SITL fleet model: every vehicle, their vectorised physics and the simulation clock; pure (no sockets, no clock).
+
+:class:`FleetModel` — the vectorised physics state of every vehicle (:mod:`mavform.plant.physics`), their
+faults and wind, and the simulation clock as an integer step counter (``t = k·dt``,
+``time_boot_ms = round(k·dt·1000)``). One physics call per step for all vehicles (the hot path). The vehicles
+(:class:`sitl.vehicle.Vehicle`) are its MAVLink endpoints; it decides nothing on their behalf.
+
+The asyncio edge (``sitl/fleet.py``) moves bytes between sockets and :meth:`FleetModel.receive`, and drives the
+clock with :meth:`FleetModel.begin_sample` (telemetry of the current sample) and :meth:`FleetModel.advance`
+(one physics step)::
+
+    model = FleetModel(load_scenario())
+    while True:
+        send(model.begin_sample())          # timers, commands, telemetry of sample k
+        ... deliver datagrams: send(model.receive(i, link, data, addr)) ...
+        model.advance()                     # physics k -> k+1 with the commands in force
+
+Start-up: every vehicle is DISARMED at its scenario initial state (``mavform.plant.world.fleet_state``), its physics
+frozen but its telemetry streaming. ARM releases it from the next step on; from then its flight time
+τ = (number of released steps)·dt drives the leader's reference, the fault schedule and the wind.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mavform.plant import physics
+from mavform.plant.world import fleet_faults, fleet_state, fleet_wind
+from sitl.autopilot import Mode
+from sitl.telemetry import Link, Outgoing, Row, basic_rows, telemetry_rows
+from sitl.vehicle import Vehicle, VehicleConfig
+
+__all__ = ["FleetConfig", "FleetModel", "Link", "Outgoing"]
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """What the fleet model needs beyond the scenario."""
+
+    followers: int | None = None               # None: the scenario's N
+    position_rate_supervisor_hz: float = 50.0
+    position_rate_gcs_hz: float = 10.0
+
+
+class FleetModel:
+    """The fleet's vehicles, their vectorised physics and the simulation clock (pure).
+
+    Attributes: ``vehicles`` (leader first), ``state`` (:class:`mavform.plant.physics.State` of every vehicle),
+    ``faults``, ``wind``, ``step_index`` k, ``t_s`` = k·dt, ``time_boot_ms`` = round(k·dt·1000).
+    """
+
+    def __init__(self, scn, config: FleetConfig = FleetConfig()):
+        if config.followers is not None:
+            scn = scn.with_followers(int(config.followers))
+        self.scenario = scn
+        self.config = config
+        self.dt = float(scn.dt_s)
+        self.state = fleet_state(scn)
+        self.faults = fleet_faults(scn)
+        self.wind = fleet_wind(scn)
+        n = len(self.state)
+        vcfg = VehicleConfig(self.dt, config.position_rate_supervisor_hz, config.position_rate_gcs_hz)
+        self.vehicles = [Vehicle(k, scn, self.faults, self.wind, vcfg) for k in range(n)]
+        self.step_index = 0
+        self.released_steps = np.zeros(n, dtype=np.int64)
+        self.u = np.zeros((n, 3))                 # command in force for the step that starts at this sample
+        self.saturated_steps = np.zeros(n, dtype=np.int64)
+        self._sampled = False
+
+    def __len__(self) -> int:
+        return len(self.vehicles)
+
+    @property
+    def t_s(self) -> float:
+        return self.step_index * self.dt
+
+    @property
+    def time_boot_ms(self) -> int:
+        return round(self.step_index * self.dt * 1000)
+
+    def flight_times(self) -> np.ndarray:
+        """τ of every vehicle, s: released steps · dt."""
+        return self.released_steps * self.dt
+
+    # -- the loop ----------------------------------------------------------------------------------------
+    def receive(self, index: int, link: Link, data: bytes, addr=None) -> list[tuple[int, Outgoing]]:
+        """A datagram for vehicle ``index`` on ``link``; returns (index, :class:`Outgoing`) pairs."""
+        return [(index, o) for o in self.vehicles[index].receive(data, link, addr, self.t_s)]
+
+    def _commands(self, only_dirty: bool) -> None:
+        pos, vel = self.state.position, self.state.velocity
+        for i, v in enumerate(self.vehicles):
+            if v.autopilot.mode is Mode.OFFBOARD and v.setpoint_time_boot_ms >= 0:
+                self.u[i] = v.setpoint_enu
+            elif not only_dirty or v.command_dirty:
+                self.u[i] = v.own_command(pos[i], vel[i])
+
+    def begin_sample(self) -> list[tuple[int, Outgoing]]:
+        """Timers, commands and the telemetry of the current sample k (call once per sample)."""
+        now = self.t_s
+        t_ms = self.time_boot_ms
+        out: list[tuple[int, Outgoing]] = []
+        tau = self.flight_times()
+        for i, v in enumerate(self.vehicles):
+            v.flight_time_s = float(tau[i])
+            for o in v.check_timers(now):
+                out.append((i, o))
+        self._commands(only_dirty=False)
+        basic, accel_ned = basic_rows(self.state, self.u)
+        cache = {}
+
+        def row_of(i):
+            def row():
+                if "full" not in cache:
+                    cache["full"] = telemetry_rows(self.state, self.u)
+                return cache["full"][i]
+            return row
+        for i, v in enumerate(self.vehicles):
+            for o in v.tele.due(t_ms, Row(basic[i], row_of(i)), accel_ned[i]):
+                out.append((i, o))
+        self._sampled = True
+        return out
+
+    def lockstep_waiting(self, wait_all: bool = False) -> list[int]:
+        """Followers that must answer the current sample in lockstep (OFFBOARD or streaming; all if asked)."""
+        now = self.t_s
+        return [i for i, v in enumerate(self.vehicles[1:], start=1)
+                if wait_all or v.autopilot.mode is Mode.OFFBOARD or v.streaming(now)]
+
+    def advance(self) -> None:
+        """One physics step k -> k+1 for the whole fleet, with the commands in force (one vectorised call)."""
+        if not self._sampled:
+            self.begin_sample_silent()
+        self._commands(only_dirty=True)
+        released = np.fromiter((v.autopilot.armed for v in self.vehicles), bool, len(self.vehicles))
+        if released.any():
+            tau = self.flight_times()
+            u = self.u
+            accel = u + self.faults.total(u, tau) + self.wind.value(tau)
+            old = self.state
+            new, saturated = physics.step(old, accel, self.dt)
+            if not released.all():
+                frozen = ~released
+                new.position[frozen] = old.position[frozen]
+                new.speed[frozen] = old.speed[frozen]
+                new.phi[frozen] = old.phi[frozen]
+                new.mu[frozen] = old.mu[frozen]
+            self.state = new
+            self.saturated_steps += saturated & released
+            self.wind.advance(self.dt, mask=released)
+            self.released_steps += released
+            tau = self.flight_times()
+            for i, v in enumerate(self.vehicles):
+                v.flight_time_s = float(tau[i])
+        self.step_index += 1
+        self._sampled = False
+
+    def begin_sample_silent(self) -> None:
+        """Run a sample's timers and commands without telemetry (a model stepped without the edge)."""
+        self.begin_sample()

@@ -1,0 +1,76 @@
+"""A SITL vehicle's own guidance in POSCTL, LOITER and MISSION: the command u (ENU, m/s²) it flies when it is not
+flying offboard setpoints; pure.
+
+* MISSION (leader): :func:`~mavform.plant.trajectory.tracking_accel` of the scenario's reference at the flight
+  time τ.
+* POSCTL: straight and level. At mode entry the horizontal velocity direction, the speed and the altitude are
+  latched; a velocity loop holds the first two, an altitude loop the third.
+* LOITER: a counter-clockwise circle of radius NAV_LOITER_RAD through the point of mode entry (its centre is to
+  the left of the velocity at entry): centripetal acceleration plus a radial correction and the velocity loop.
+
+Gains (documented in docs/sitl.md): a horizontal velocity loop K_VEL_PER_S, an altitude loop (K_ALT_PER_S2,
+K_VZ_PER_S: ω_n ≈ 0.45 rad/s, ζ ≈ 0.9) and a loiter radial loop K_RADIAL_PER_S.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mavform.plant.trajectory import Reference, tracking_accel
+from sitl.autopilot import Mode
+
+K_VEL_PER_S = 0.5               # horizontal velocity loop
+K_ALT_PER_S2 = 0.2              # altitude loop (ω_n ≈ 0.45 rad/s, ζ ≈ 0.9 with K_VZ)
+K_VZ_PER_S = 0.8
+K_RADIAL_PER_S = 0.3            # loiter: radial error -> radial velocity
+
+
+class Guidance:
+    """The latched state of POSCTL / LOITER and the mission reference of one vehicle."""
+
+    def __init__(self, reference: Reference):
+        self.reference = reference
+        self.latch_pending = True          # latch at the next command (mode entry, arming, new loiter radius)
+        self.hold_velocity = (0.0, 0.0)
+        self.hold_speed = 0.0
+        self.hold_alt = 0.0
+        self.loiter_centre = (0.0, 0.0)
+
+    def relatch(self) -> None:
+        """Latch the hold / loiter targets again from the state of the next command."""
+        self.latch_pending = True
+
+    def command(self, mode: Mode, flight_time_s: float, position: np.ndarray, velocity: np.ndarray,
+                loiter_radius_m: float) -> np.ndarray:
+        """The command u (ENU, m/s², shape (3,)) in ``mode`` (not OFFBOARD: there it is the fallback before any
+        setpoint, as POSCTL) from the state of the current sample (ENU position, m, and velocity, m/s)."""
+        if mode is Mode.MISSION:
+            return tracking_accel(self.reference, flight_time_s, position, velocity)
+        px, py, pz = position.tolist()
+        vx, vy, vz = velocity.tolist()
+        if self.latch_pending:
+            self.latch_pending = False
+            speed_h = math.hypot(vx, vy) or 1.0
+            self.hold_speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+            self.hold_velocity = (self.hold_speed * vx / speed_h, self.hold_speed * vy / speed_h)
+            self.hold_alt = pz
+            radius = loiter_radius_m
+            self.loiter_centre = (px - radius * vy / speed_h, py + radius * vx / speed_h)   # left: CCW
+        uz = K_ALT_PER_S2 * (self.hold_alt - pz) - K_VZ_PER_S * vz
+        if mode is Mode.LOITER:
+            radius = loiter_radius_m
+            rx, ry = px - self.loiter_centre[0], py - self.loiter_centre[1]
+            dist = math.hypot(rx, ry) or 1e-6
+            ex, ey = rx / dist, ry / dist
+            speed = self.hold_speed
+            radial = max(-0.5 * speed, min(0.5 * speed, -K_RADIAL_PER_S * (dist - radius)))
+            vdx, vdy = -ey * speed + radial * ex, ex * speed + radial * ey
+            centripetal = speed * speed / max(dist, radius)
+            ux = -centripetal * ex + K_VEL_PER_S * (vdx - vx)
+            uy = -centripetal * ey + K_VEL_PER_S * (vdy - vy)
+        else:   # POSCTL, and OFFBOARD's fallback before any setpoint
+            ux = K_VEL_PER_S * (self.hold_velocity[0] - vx)
+            uy = K_VEL_PER_S * (self.hold_velocity[1] - vy)
+        return np.array([ux, uy, uz])
