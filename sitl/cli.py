@@ -1,28 +1,37 @@
-"""``mavform-sitl``: the SITL fleet alone, on the DESIGN §4 port plan, until Ctrl-C (or ``--duration``)."""
+"""``mavform-sitl``: the SITL fleet alone, on the DESIGN §4 port plan, until Ctrl-C / SIGTERM (or ``--duration``).
+
+SIGTERM (``kill``, ``docker stop``, systemd) is the same clean stop as SIGINT (Ctrl-C): the run is cancelled,
+the fleet's ``async with`` closes every socket, one line on stderr, exit status 0.
+"""
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import signal
 import sys
 
 from mavform.errors import MavformError
+from mavform.link import ports
 from mavform.scenario import load_scenario
 
 EXIT_USAGE = 2
 
 
 def _host_port(text: str) -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
-    return host, int(port)
+    """argparse type: ``HOST:PORT`` (:func:`mavform.link.ports.parse_host_port`)."""
+    try:
+        return ports.parse_host_port(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _port(text: str) -> int:
-    if not text.isdigit() or not 0 <= int(text) <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a port 0..65535, got {text!r}")
-    return int(text)
+    """argparse type: a port, 0 = ephemeral (:func:`mavform.link.ports.parse_port`)."""
+    try:
+        return ports.parse_port(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,15 +56,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep-wait-all", action="store_true",
                    help="in lockstep, wait for every follower from t=0 (start the supervisor first; makes the "
                         "whole run, start-up included, deterministic)")
-    p.add_argument("--bind", metavar="ADDR", default="127.0.0.1", help="address the vehicles' sockets bind to")
-    p.add_argument("--gcs", metavar="HOST:PORT", type=_host_port, default=("127.0.0.1", 14550),
+    p.add_argument("--bind", metavar="ADDR", default=ports.DEFAULT_HOST, help="address the vehicles' sockets bind to")
+    p.add_argument("--gcs", metavar="HOST:PORT", type=_host_port, default=ports.DEFAULT_GCS,
                    help="where every vehicle sends its GCS-link telemetry (QGroundControl / MAVProxy)")
-    p.add_argument("--gcs-base-port", metavar="PORT", type=_port, default=18570,
+    p.add_argument("--gcs-base-port", metavar="PORT", type=_port, default=ports.VEHICLE_GCS_BASE,
                    help="vehicle k binds its GCS link to PORT+k (0: ephemeral ports)")
-    p.add_argument("--sup-base-port", metavar="PORT", type=_port, default=14580,
+    p.add_argument("--sup-base-port", metavar="PORT", type=_port, default=ports.VEHICLE_SUP_BASE,
                    help="vehicle k binds its supervisor link to PORT+k (0: ephemeral ports)")
-    p.add_argument("--sup-target", metavar="HOST:PORT", type=_host_port, default=("127.0.0.1", 14540),
-                   help="supervisor address base: vehicle k sends to HOST:PORT+k; above 10 vehicles (or with "
+    p.add_argument("--sup-target", metavar="HOST:PORT", type=_host_port, default=ports.DEFAULT_SUP_TARGET,
+                   help="supervisor address base: vehicle k sends to HOST:PORT+k; above "
+                        f"{ports.MAX_PER_VEHICLE_PORTS} vehicles (or with "
                         "--sup-single-port) all send to HOST:PORT and the supervisor demultiplexes by sysid")
     p.add_argument("--sup-single-port", action="store_true",
                    help="every vehicle sends supervisor-link telemetry to the single --sup-target port")
@@ -66,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "machine does not delay the telemetry tick; 0: normal scheduling. For real-time pacing: "
                         "a busy --lockstep run would hold a whole core")
     p.add_argument("--duration", metavar="S", type=float, default=None,
-                   help="stop after S seconds of simulation time (default: run until Ctrl-C)")
+                   help="stop after S seconds of simulation time (default: run until Ctrl-C or SIGTERM)")
     p.add_argument("--seed", type=int, default=None,
                    help="override the scenario's seed (initial errors, wind phases and noise)")
     return p
@@ -76,6 +86,7 @@ async def _run(scn, options, duration) -> None:
     from sitl.fleet import Fleet
 
     async with Fleet(scn, options) as fleet:
+        _terminate_like_ctrl_c()
         n = len(fleet.model)
         print(f"mavform-sitl: {n} vehicles (sysid 1..{n}); GCS link -> {options.gcs_addr[0]}:{options.gcs_addr[1]} "
               f"from ports {fleet.gcs_ports[0]}..{fleet.gcs_ports[-1]}; supervisor link -> "
@@ -86,6 +97,18 @@ async def _run(scn, options, duration) -> None:
         s = fleet.stats
         print(f"mavform-sitl: stopped at t={fleet.t_s:.2f} s ({s.steps} steps, {s.lockstep_timeouts} lockstep "
               f"timeouts, {s.handler_errors} handler errors)", flush=True)
+
+
+def _terminate_like_ctrl_c() -> None:
+    """On SIGTERM, cancel the running task as asyncio.run does on SIGINT: the cancellation unwinds the fleet's
+    ``async with`` (sockets closed) and :func:`main` exits 0. Where the loop cannot take signal handlers
+    (Windows), SIGTERM keeps its default action."""
+    loop = asyncio.get_running_loop()
+    task = asyncio.current_task()
+    try:
+        loop.add_signal_handler(signal.SIGTERM, task.cancel)
+    except (NotImplementedError, RuntimeError):
+        pass
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -118,6 +141,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("mavform-sitl: interrupted, sockets closed", file=sys.stderr)
+        return 0
+    except asyncio.CancelledError:      # only SIGTERM cancels the run (_terminate_like_ctrl_c)
+        print("mavform-sitl: terminated, sockets closed", file=sys.stderr)
         return 0
     return 0
 

@@ -3,13 +3,15 @@
 All vehicle logic is in the pure :class:`sitl.fleet_model.FleetModel`; this module only moves datagrams between
 sockets and the model and decides *when* the model advances.
 
-Port plan (DESIGN §4, PX4's multi-vehicle layout), vehicle k = 0..N, sysid k+1:
+Port plan (DESIGN §4, PX4's multi-vehicle layout; the numbers and the rule are :mod:`mavform.link.ports`),
+vehicle k = 0..N, sysid k+1:
 
 * GCS link: binds ``bind:(gcs_base_port + k)`` (18570+k), sends telemetry to ``gcs_addr`` (127.0.0.1:14550).
 * Supervisor link: binds ``bind:(sup_base_port + k)`` (14580+k), sends telemetry to
-  ``sup_target_host:(sup_target_base_port + k)`` (14540+k). With more than 10 vehicles that plan would reach
-  14550 (the GCS port), so then — or when ``sup_single_port`` is set — every vehicle sends to the single port
-  ``sup_target_base_port`` and the supervisor demultiplexes by sysid.
+  ``sup_target_host:(sup_target_base_port + k)`` (14540+k). With more than
+  :data:`~mavform.link.ports.MAX_PER_VEHICLE_PORTS` (10) vehicles that plan would reach 14550 (the GCS port), so
+  then — or when ``sup_single_port`` is set — every vehicle sends to the single port ``sup_target_base_port`` and
+  the supervisor demultiplexes by sysid.
 * A base port of 0 binds every socket of that link to an ephemeral port (tests); :attr:`Fleet.gcs_ports` and
   :attr:`Fleet.sup_ports` tell which.
 * Replies (COMMAND_ACK, PARAM_VALUE, requested messages, refusals) go to the address the request came from;
@@ -46,11 +48,11 @@ import time
 from dataclasses import dataclass, field
 
 from mavform.errors import MavformError
+from mavform.link import ports
 from sitl.fleet_model import FleetConfig, FleetModel, Link
 
 log = logging.getLogger(__name__)
 
-SHARED_SUP_PORT_ABOVE = 10     # vehicles: above this, all vehicles send to one supervisor port
 PRECISE_PERIOD_S = 0.005       # pacing periods at least this long: compute ahead, send in a burst at the tick
 LEAD_SLACK_S = 0.0025          # lead = recent compute time + this (asyncio's sleep wakes up to ~1 ms late)
 FINE_WAIT_S = 0.001            # the last part of the wait onto a tick is a spin on the clock (at most this)
@@ -64,13 +66,13 @@ class FleetError(MavformError, ValueError):
 class FleetOptions:
     """Network and clock options of a :class:`Fleet` (the CLI's options; defaults are the port plan)."""
 
-    bind_host: str = "127.0.0.1"
-    gcs_addr: tuple[str, int] = ("127.0.0.1", 14550)
-    gcs_base_port: int = 18570
-    sup_base_port: int = 14580
-    sup_target_host: str = "127.0.0.1"
-    sup_target_base_port: int = 14540
-    sup_single_port: bool = False          # force the single supervisor port (automatic above 10 vehicles)
+    bind_host: str = ports.DEFAULT_HOST
+    gcs_addr: tuple[str, int] = ports.DEFAULT_GCS
+    gcs_base_port: int = ports.VEHICLE_GCS_BASE
+    sup_base_port: int = ports.VEHICLE_SUP_BASE
+    sup_target_host: str = ports.DEFAULT_HOST
+    sup_target_base_port: int = ports.SUP_BASE
+    sup_single_port: bool = False          # force the single supervisor port (automatic: ports.is_shared)
     speedup: float = 1.0
     lockstep: bool = False
     lockstep_timeout_s: float = 1.0
@@ -147,10 +149,9 @@ class Fleet:
         self.options = options
         self.model = FleetModel(scenario, FleetConfig(options.followers, options.rate_hz, options.gcs_rate_hz))
         n = len(self.model)
-        self.single_sup_port = options.sup_single_port or n > SHARED_SUP_PORT_ABOVE
-        host = options.sup_target_host
-        self.sup_targets = [(host, options.sup_target_base_port + (0 if self.single_sup_port else k))
-                            for k in range(n)]
+        self.single_sup_port = ports.is_shared(n, True if options.sup_single_port else None)
+        host, base = options.sup_target_host, options.sup_target_base_port
+        self.sup_targets = [(host, ports.supervisor_port(base, k, self.single_sup_port)) for k in range(n)]
         self.gcs_targets = [tuple(options.gcs_addr)] * n
         self._targets = {Link.GCS: self.gcs_targets, Link.SUPERVISOR: self.sup_targets}
         self._transports: dict[Link, list] = {Link.GCS: [], Link.SUPERVISOR: []}
@@ -177,7 +178,7 @@ class Fleet:
         loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
         try:
-            for link, base, ports in ((Link.GCS, self.options.gcs_base_port, self.gcs_ports),
+            for link, base, bound in ((Link.GCS, self.options.gcs_base_port, self.gcs_ports),
                                       (Link.SUPERVISOR, self.options.sup_base_port, self.sup_ports)):
                 for k in range(len(self.model)):
                     port = 0 if base == 0 else base + k
@@ -189,7 +190,7 @@ class Fleet:
                         raise FleetError(f"--bind / base port: cannot bind {self.options.bind_host}:{port} "
                                          f"({exc.strerror})") from None
                     self._transports[link].append(transport)
-                    ports.append(transport.get_extra_info("sockname")[1])
+                    bound.append(transport.get_extra_info("sockname")[1])
             self._open_poller()
             self._set_rt_priority()
             self._tg = asyncio.TaskGroup()

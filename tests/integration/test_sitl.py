@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import asyncio
 import math
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -334,3 +338,24 @@ async def test_paced_fleet_time_is_the_last_sample_sent(fleet_env):
         assert len(env.fleet.tick_lateness_s) > 0          # the precise path ran
         stamps = [r.msg.time_boot_ms for r in env.sup.of("LOCAL_POSITION_NED", 2)]
         assert stamps == list(range(stamps[0], stamps[-1] + 20, 20))       # every sample, in order
+
+
+def test_mavform_sitl_sigterm_is_a_clean_stop_like_ctrl_c():
+    """``kill`` / ``docker stop`` send SIGTERM: the fleet closes its sockets and exits 0, as on Ctrl-C. Ephemeral
+    ports only (base ports 0, telemetry to the discard port 9), never the default plan."""
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--gcs-base-port", "0", "--sup-base-port", "0",
+                             "--gcs", "127.0.0.1:9", "--sup-target", "127.0.0.1:9", "--sup-single-port"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert "vehicles" in proc.stdout.readline()     # running: the signal handler is installed
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=15)
+        elapsed_s = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    assert proc.returncode == 0, err
+    assert elapsed_s < 10.0
+    assert "sockets closed" in err and "Traceback" not in err
