@@ -2,35 +2,26 @@
 
 from __future__ import annotations
 
-import argparse
-
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from mavform.supervisor import commands
+from mavform.cli import main
 from mavform.supervisor.tlog import TlogWriter, iter_tlog
 
 
-def _parse(add, argv):
-    p = argparse.ArgumentParser()
-    add(p)
-    return p.parse_args(argv)
-
-
-@pytest.mark.parametrize("run,add", [(commands.run_demo, commands.add_demo_args),
-                                     (commands.run_supervise, commands.add_supervise_args)])
-def test_missing_scenario_file_is_one_line_exit_2(run, add, tmp_path, capsys):
-    ns = _parse(add, ["--scenario", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")])
-    assert run(ns) == 2
+@pytest.mark.parametrize("command", ["demo", "supervise"])
+def test_missing_scenario_file_is_one_line_exit_2(command, tmp_path, capsys):
+    assert main([command, "--scenario", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error" in err[0] and "Traceback" not in err[0]
 
 
-def test_bad_option_values_are_rejected_by_the_parser():
-    with pytest.raises(SystemExit):
-        _parse(commands.add_demo_args, ["--speedup", "-3"])
-    with pytest.raises(SystemExit):
-        _parse(commands.add_supervise_args, ["--gcs", "localhost"])
+@pytest.mark.parametrize("argv", [["demo", "--speedup", "-3"], ["supervise", "--gcs", "localhost"]])
+def test_bad_option_values_are_rejected_by_the_parser(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert len(capsys.readouterr().err.splitlines()) == 1
 
 
 def test_tlog_records_round_trip(tmp_path):

@@ -1,12 +1,23 @@
-"""The command line: clear one-line errors with exit code 2, and the files each command writes."""
+"""The command line: clear one-line errors with exit code 2, help that shows defaults as typed, the live status
+block of ``supervise``, and the files each command writes."""
 
 import json
+import os
+import re
+import select
 import subprocess
 import sys
+import time
 
 import pytest
 
-from mavform.cli import main
+from mavform.cli import build_parser, main
+from mavform.cli.live import StatusDisplay, status_lines
+from mavform.core.gains import hand_gains
+from mavform.scenario import load_scenario
+from mavform.supervisor import Supervisor, SupervisorOptions
+
+COMMANDS = ("demo", "supervise", "reproduce", "synthesize")
 
 
 def run(*args, timeout=120):
@@ -93,3 +104,154 @@ def test_supervise_without_a_fleet_is_one_line_exit_2():
     errors = [line for line in proc.stderr.splitlines() if "error" in line]
     assert len(errors) == 1 and "no HEARTBEAT" in errors[0]
     assert "Traceback" not in proc.stderr
+
+
+# ---------------------------------------------------------------------------------------------- argparse
+@pytest.mark.parametrize("argv", [
+    ["bogus"],
+    ["--nope"],
+    ["demo", "--speedup", "x"],
+    ["demo", "--speedup", "-3"],
+    ["demo", "--gcs", "localhost"],
+    ["demo", "--nope"],
+    ["supervise", "--gcs", "127.0.0.1:99999"],
+    ["supervise", "--base-port", "0"],
+    ["supervise", "--sysid", "300"],
+    ["supervise", "--discover-timeout"],
+    ["reproduce", "--duration", "-1"],
+    ["reproduce", "--seed", "-3"],
+    ["reproduce", "extra"],
+    ["synthesize", "--json"],
+    ["synthesize", "--seed", "one"],
+], ids=" ".join)
+def test_an_argparse_error_is_one_line_exit_2(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    captured = capsys.readouterr()
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and "error:" in lines[0], captured.err
+    assert lines[0].startswith(f"mavform {argv[0]}: error:" if argv[0] in COMMANDS else "mavform: error:")
+    assert captured.out == ""
+
+
+def test_an_argparse_error_is_one_line_in_a_real_process():
+    proc = run("demo", "--speedup", "x", timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines() == [
+        "mavform demo: error: argument --speedup: expected a number, got 'x' (see mavform demo --help)"]
+
+
+def _help(argv, capsys, monkeypatch) -> str:
+    monkeypatch.setenv("COLUMNS", "100")
+    with pytest.raises(SystemExit) as exc:
+        main([*argv, "--help"])
+    assert exc.value.code == 0
+    return capsys.readouterr().out
+
+
+def _option_blocks(text: str) -> list[str]:
+    """Every option's help, continuation lines joined."""
+    blocks = []
+    for line in text.split("options:", 1)[1].splitlines():
+        if re.match(r"\s{2}-", line):
+            blocks.append(line.strip())
+        elif line.strip() and blocks:
+            blocks[-1] += " " + line.strip()
+    return blocks
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_shows_defaults_as_typed_once(command, capsys, monkeypatch):
+    text = _help([command], capsys, monkeypatch)
+    assert "(default: None)" not in text and "(default: False)" not in text
+    assert "('" not in text                       # no tuple repr of an address
+    blocks = _option_blocks(text)
+    assert blocks[0].startswith("-h, --help") and any(b.startswith("--scenario FILE") for b in blocks)
+    for block in blocks:
+        assert block.count("(default") <= 1, block
+    if command in ("demo", "supervise"):
+        gcs = next(b for b in blocks if b.startswith("--gcs"))
+        assert gcs.startswith("--gcs HOST:PORT") and gcs.endswith("(default: 127.0.0.1:14550)"), gcs
+    if command == "supervise":
+        ports = {b.split()[0]: b for b in blocks}
+        assert ports["--base-port"].endswith("(default: 14540)")
+        assert ports["--bind"].endswith("(default: 127.0.0.1)")
+        assert ports["--discover-timeout"].endswith("(default: 30)")
+
+
+def test_defaults_typed_as_text_are_parsed_values():
+    ns = build_parser().parse_args(["supervise"])
+    assert ns.gcs == ("127.0.0.1", 14550) and ns.base_port == 14540 and ns.discover_timeout == 30.0
+    assert build_parser().parse_args(["demo"]).speedup == 1.0
+
+
+# ----------------------------------------------------------------------------------------- status block
+def test_status_lines_from_the_supervisor_alone():
+    scn = load_scenario(None)
+    # constructed, not entered: no socket is opened
+    sup = Supervisor(scn, hand_gains(), SupervisorOptions(base_port=0, shared_port=True), tlog_path=None)
+    lines = status_lines(sup)
+    assert len(lines) == 1 + scn.n_followers
+    head = lines[0]
+    assert "discover" in head and "leader" in head and "ticks 0" in head and "missing 0" in head
+    assert "sim" not in head                     # no fleet in this process: only what the supervisor knows
+    for k, line in enumerate(lines[1:], start=1):
+        assert line.startswith(f"  UAV {k} (sysid {k + 1})") and "err" in line and "trigger" in line
+
+
+def test_status_display_redraws_in_place_on_a_terminal():
+    master, slave = os.openpty()
+    with open(slave, "w") as stream, open(master, "rb", buffering=0) as reader:
+        display = StatusDisplay(stream, period_plain=None)
+        assert display.tty
+        display.refresh(["a", "b"], 0.0)
+        display.refresh(["c", "d"], 0.1)
+        out = ""
+        while out.count("\x1b[J") < 2 and select.select([reader], [], [], 5)[0]:
+            out += reader.read(4096).decode()
+    assert "\x1b[2A" in out and out.index("a") < out.index("\x1b[2A") < out.index("c")
+
+
+def test_status_display_plain_output_off_when_asked(capsys):
+    display = StatusDisplay(sys.stdout, period_plain=None)
+    display.refresh(["a"], 0.0, final=True)
+    assert capsys.readouterr().out == ""
+
+
+def test_supervise_on_a_terminal_shows_the_status_block(tmp_path):
+    """``mavform supervise`` with its stdout on a pty: the status block (here in the discovery phase, no fleet)
+    is drawn in place, then the discovery timeout is one error line on stderr."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    master, slave = os.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "mavform.cli", "supervise", "--gains", "hand", "--base-port",
+                             str(port), "--single-port", "--gcs", "127.0.0.1:9", "--discover-timeout", "1",
+                             "--out", str(tmp_path / "run")], stdout=slave, stderr=subprocess.PIPE, text=True)
+    os.close(slave)
+    out = b""
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([master], [], [], 0.5)
+        if ready:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:                       # the child closed the pty
+                break
+            if not chunk:
+                break
+            out += chunk
+        elif proc.poll() is not None:
+            break
+    os.close(master)
+    err = proc.communicate(timeout=30)[1]
+    text = out.decode(errors="replace")
+    assert proc.returncode == 2, err
+    assert "listening on udp" in text
+    assert "\x1b[2K" in text and "discover" in text and "leader" in text
+    assert "UAV 1 (sysid 2)" in text and "UAV 4 (sysid 5)" in text
+    errors = [line for line in err.splitlines() if "error" in line]
+    assert len(errors) == 1 and "no HEARTBEAT" in errors[0] and "Traceback" not in err

@@ -1,0 +1,90 @@
+"""``mavform``: the command line (DESIGN §6).
+
+    mavform demo        fleet + supervisor on loopback, the paper's scenario, a run folder   (demo.py)
+    mavform supervise   the supervisor alone, against a running fleet (``mavform-sitl``)       (supervise.py)
+    mavform reproduce   the paper's Section 5 offline (no sockets): proposed and both baselines (reproduce.py)
+    mavform synthesize  the gains (LMIs with Clarabel) and their independent verification      (synthesize.py)
+
+The option sets and the one scenario loader are in ``options.py``, the run folder in ``runfolder.py``, the live
+status block in ``live.py``. Every user error — a bad option, a bad scenario, a port in use, a supervisor that
+finds no fleet — is one line on stderr and exit code 2; never a traceback.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+
+def _single_threaded_blas() -> None:
+    """Our matrices are small (≤ 100 × 100): BLAS threads only add contention on a loaded machine (a 100 × 100
+    SVD takes 2 ms single-threaded and 15-120 ms with OpenBLAS's default threads on 2 busy cores). A user's
+    own OPENBLAS_NUM_THREADS / OMP_NUM_THREADS wins. Must run before numpy is imported."""
+    if "numpy" not in sys.modules:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+_single_threaded_blas()      # here, before the subcommands below import numpy (the console script imports us first)
+
+import asyncio  # noqa: E402
+
+from mavform.cli import demo, reproduce, supervise, synthesize  # noqa: E402
+from mavform.cli.options import OneLineParser  # noqa: E402
+from mavform.errors import MavformError  # noqa: E402
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+def build_parser() -> OneLineParser:
+    parser = OneLineParser(
+        prog="mavform",
+        description="MAVLink SITL-in-the-loop formation control: the DET fault-tolerant prescribed-performance "
+                    "scheme flying a fixed-wing MAVLink fleet.",
+        epilog="Start with `mavform demo`. The fleet alone is `mavform-sitl`.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for command in (demo, supervise, reproduce, synthesize):
+        command.add_parser(sub)
+    return parser
+
+
+def _leaves(group: BaseExceptionGroup) -> list[BaseException]:
+    out = []
+    for exc in group.exceptions:
+        out.extend(_leaves(exc) if isinstance(exc, BaseExceptionGroup) else [exc])
+    return out
+
+
+def _user_error(exc: BaseException) -> bool:
+    """An error the user can act on (bad input, a port in use, no fleet): reported in one line."""
+    return isinstance(exc, (MavformError, OSError))
+
+
+def _fail(command: str | None, exc: BaseException) -> int:
+    print(f"mavform{' ' + command if command else ''}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def main(argv: list[str] | None = None) -> int:
+    _single_threaded_blas()
+    parser = build_parser()
+    ns = parser.parse_args(argv)
+    if not getattr(ns, "func", None):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return int(ns.func(ns) or 0)
+    except BrokenPipeError:                      # the reader went away (`mavform synthesize | head`): not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # no second error at interpreter exit
+        return 0
+    except (MavformError, OSError) as exc:
+        return _fail(ns.command, exc)
+    except BaseExceptionGroup as group:          # an error raised inside a TaskGroup (supervise, demo)
+        errors = [e for e in _leaves(group) if not isinstance(e, asyncio.CancelledError)]
+        if not errors or not all(_user_error(e) for e in errors):
+            raise
+        return _fail(ns.command, errors[0])
+    except KeyboardInterrupt:
+        print(f"mavform {ns.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED

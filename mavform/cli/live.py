@@ -1,0 +1,171 @@
+"""What the live commands (``demo``, ``supervise``) share: the status block, log routing, the run folder from the
+supervisor's tlog, and the end-of-run summary.
+
+While a supervisor flies, a status line per vehicle (mode, position error, fault state, trigger rate) is
+refreshed in place on a terminal. On a terminal, log records (warnings from anywhere, the supervisor's events —
+vehicles found, take-over, formation start, faults — and the vehicles' STATUSTEXTs) would tear the refreshed
+block apart if they went to stderr as they happen; while the block is on screen they are buffered
+(:class:`LogBuffer`) and printed above it at the next refresh, where they scroll like a log. Plain output (a pipe,
+a file) is unchanged: records go to stderr as usual.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import sys
+from pathlib import Path
+
+from mavform.cli.runfolder import METRICS_JSON, SUPERVISOR_TLOG, summary_table, write_run_folder
+from mavform.supervisor import Supervisor, read_runlog
+
+
+def status_lines(sup: Supervisor, fleet=None) -> list[str]:
+    """The status block: a head line (formation time or phase, the leader, link counters; the simulation clock
+    when the ``fleet`` runs in this process), then one line per follower, all from what ``sup`` knows."""
+    t = sup.t_s
+    head = f"t = {t:6.2f} s" if t is not None else f"{sup.phase.value:>10s}"
+    if fleet is not None:
+        head += f"  sim {fleet.t_s:6.2f} s"
+    head += f"  leader {sup.leader_status():<14s} ticks {sup.counters.ticks}  missing {sup.counters.samples_missing}"
+    lines = [head]
+    for s in sup.status():
+        lines.append(f"  UAV {s.uav} (sysid {s.sysid})  {s.mode:<8s} {'armed' if s.armed else 'disarmed':<8s} "
+                     f"{s.state:<6s} err {s.error_m:7.3f} m  {s.fault:<8s}  trigger {s.trigger_rate:5.1%}")
+    return lines
+
+
+class LogBuffer(logging.Handler):
+    """Holds log records while the in-place status block is on a terminal (printed above it by the refresh).
+
+    Takes WARNING and above from any logger and INFO from ``mavform.supervisor`` (events, vehicles' STATUSTEXT).
+    """
+
+    def __init__(self):
+        super().__init__(logging.INFO)
+        self.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
+        self.lines: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.levelno < logging.WARNING and not record.name.startswith("mavform.supervisor"):
+            return
+        try:
+            self.lines.extend(self.format(record).splitlines())
+        except Exception:  # noqa: BLE001 - logging must never raise
+            self.handleError(record)
+
+    def take(self) -> list[str]:
+        out, self.lines = self.lines, []
+        return out
+
+
+@contextlib.contextmanager
+def routed_logs(enabled: bool):
+    """While the block is refreshed in place: log records into a :class:`LogBuffer` instead of stderr."""
+    if not enabled:
+        yield None
+        return
+    buf = LogBuffer()
+    root, sup_log = logging.getLogger(), logging.getLogger("mavform.supervisor")
+    saved_handlers, saved_level = root.handlers[:], sup_log.level
+    for h in saved_handlers:            # a configured stderr handler would tear the block too
+        if isinstance(h, logging.StreamHandler) and getattr(h, "stream", None) in (sys.stderr, sys.stdout):
+            root.removeHandler(h)
+    root.addHandler(buf)
+    if sup_log.getEffectiveLevel() > logging.INFO:
+        sup_log.setLevel(logging.INFO)
+    try:
+        yield buf
+    finally:
+        root.removeHandler(buf)
+        for h in saved_handlers:
+            if h not in root.handlers:
+                root.addHandler(h)
+        sup_log.setLevel(saved_level)
+
+
+def is_tty(stream) -> bool:
+    return hasattr(stream, "isatty") and stream.isatty()
+
+
+class StatusDisplay:
+    """The per-vehicle status block: refreshed in place on a terminal (log lines printed above it), printed every
+    ``period_plain`` s of simulation time otherwise (never when ``period_plain`` is None)."""
+
+    def __init__(self, stream, logs: LogBuffer | None = None, period_plain: float | None = 5.0):
+        self.stream, self.logs, self.period_plain = stream, logs, period_plain
+        self.tty = is_tty(stream)
+        self.printed = 0
+        self._last_plain = -1e9
+
+    @property
+    def shown(self) -> bool:
+        """Whether anything is displayed on this stream at all."""
+        return self.tty or self.period_plain is not None
+
+    def refresh(self, lines: list[str], t_sim: float, *, final: bool = False) -> None:
+        stream = self.stream
+        if self.tty:
+            if self.printed:
+                stream.write(f"\x1b[{self.printed}A")
+            # new log lines overwrite the top of the old block and stay above the new one (they scroll)
+            above = self.logs.take() if self.logs is not None else []
+            stream.write("".join(f"\x1b[2K{line}\n" for line in above + lines) + "\x1b[J")
+            self.printed = len(lines)
+        elif self.period_plain is None:
+            return
+        elif final or t_sim - self._last_plain >= self.period_plain * 0.999:
+            self._last_plain = t_sim
+            stream.write("\n".join(lines) + "\n")
+        stream.flush()
+
+
+def _clock(sup: Supervisor, fleet) -> float:
+    """The time the plain display is paced by: the fleet's simulation clock, else the formation time."""
+    if fleet is not None:
+        return fleet.t_s
+    return sup.t_s if sup.t_s is not None else 0.0
+
+
+async def _status_loop(display: StatusDisplay, sup: Supervisor, fleet, period_tty: float = 0.2) -> None:
+    while True:
+        display.refresh(status_lines(sup, fleet), _clock(sup, fleet))
+        await asyncio.sleep(period_tty if display.tty else 0.25)
+
+
+async def run_with_status(sup: Supervisor, display: StatusDisplay | None, fleet=None) -> None:
+    """``await sup.run()`` with ``display`` refreshed meanwhile (None or nothing shown: just run), and once more
+    at the end."""
+    if display is None or not display.shown:
+        await sup.run()
+        return
+    async with asyncio.TaskGroup() as tg:
+        status = tg.create_task(_status_loop(display, sup, fleet))
+        try:
+            await sup.run()
+        finally:
+            status.cancel()
+    display.refresh(status_lines(sup, fleet), _clock(sup, fleet), final=True)
+
+
+def supervisor_run_folder(out_dir: Path, scn, *, sup: Supervisor, sysid: int, gains_source: str, extra: dict,
+                          figures: bool = True) -> dict:
+    """The run folder of a supervisor run, from its tlog in ``out_dir``: metrics.json (with the link counters
+    and the events) and the figures."""
+    log = read_runlog(out_dir / SUPERVISOR_TLOG, scn, supervisor_sysid=sysid)
+    extra = {"source": "MAVLink SITL (supervisor tlog)", **extra,
+             "link": {k: int(v) for k, v in vars(sup.counters).items()},
+             "events": [{"t_s": (None if t != t else t), "text": text} for t, text in sup.events]}
+    return write_run_folder(out_dir, scn, {"proposed": log}, gains_source=gains_source, extra=extra,
+                            figures=figures)
+
+
+def print_summary(doc: dict, out: Path, wall_s: float) -> None:
+    print(summary_table({"proposed": doc["controllers"]["proposed"]}))
+    link = doc["link"]
+    figures = doc.get("figures")
+    print(f"\nflew {doc['t_final_s']:.1f} s in {wall_s:.1f} s wall; {link['ticks']} ticks, "
+          f"{link['samples_missing']} samples missing, {link['samples_dropped']} dropped, {link['errors']} errors; "
+          f"wrote {out / METRICS_JSON}, {out / SUPERVISOR_TLOG}"
+          f"{', ' + str(len(figures)) + ' figures' if figures else ''}")

@@ -1,0 +1,195 @@
+"""What the subcommands share: the parser class (one-line errors), the help formatter (defaults as typed), the
+option types, the scenario / gains / run-folder / GCS option sets, and THE loader of a run's inputs.
+
+Every subcommand reads its scenario through :func:`load_inputs`, so every run validates the same things and
+states the same :func:`departures` from the built-in scenario in its metrics.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from mavform.core.gains import GainSet
+from mavform.errors import MavformError
+from mavform.gains_default import default_gains
+from mavform.link import ports
+from mavform.scenario import Control, Scenario, load_scenario
+
+#: ``--gains`` values that name a design; anything else is a gains.json path.
+GAINS_DESIGNS = ("synthesized", "hand")
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr, ``PROG: error: MESSAGE``, and exit code 2.
+
+    Subparsers made by :meth:`add_subparsers` are of the same class, so every subcommand behaves alike; an
+    unknown option after a subcommand is reported by that subcommand's parser (argparse leaves it to the top).
+    """
+
+    _commands = None                       # the subparsers action, once added
+
+    def add_subparsers(self, **kwargs):
+        self._commands = super().add_subparsers(**kwargs)
+        return self._commands
+
+    def parse_args(self, args=None, namespace=None):
+        ns, extra = self.parse_known_args(args, namespace)
+        if extra:
+            parser = self
+            if self._commands is not None:
+                parser = self._commands.choices.get(getattr(ns, self._commands.dest, None), self)
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        return ns
+
+    def error(self, message: str):
+        text = " ".join(message.split())
+        self.exit(2, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Appends ``(default: VALUE)`` to an option's help when the default is a value the user could type.
+
+    Not for a default of None or False (the help text says in words what happens then), nor when the help
+    already states its default. A default is given as the user types it (``"127.0.0.1:14550"``, converted by
+    the option's type), so the help shows it that way.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (not action.option_strings or "(default" in text or default is None or default is False
+                or default is argparse.SUPPRESS):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def add_command(sub, name: str, *, help: str, description: str) -> argparse.ArgumentParser:
+    """A subcommand parser with the project's formatter (the parser class is inherited from the parent)."""
+    return sub.add_parser(name, help=help, description=description, formatter_class=HelpFormatter)
+
+
+# ---------------------------------------------------------------------------------------------------- types
+def _argument_type(parse, name: str):
+    """An argparse ``type`` from a parser that raises ValueError: its message becomes argparse's error."""
+    def convert(text: str):
+        try:
+            return parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    convert.__name__ = name
+    return convert
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise ValueError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"expected a finite number > 0, got {text!r}")
+    return v
+
+
+def _non_negative_int(text: str) -> int:
+    s = text.strip()
+    if not s.isdigit():
+        raise ValueError(f"expected a non-negative integer, got {text!r}")
+    return int(s)
+
+
+def _int_in(lo: int, hi: int):
+    def parse(text: str) -> int:
+        s = text.strip()
+        if not s.isdigit() or not lo <= int(s) <= hi:
+            raise ValueError(f"expected an integer {lo}..{hi}, got {text!r}")
+        return int(s)
+    return parse
+
+
+positive_float = _argument_type(_positive_float, "positive_float")
+non_negative_int = _argument_type(_non_negative_int, "non_negative_int")
+sysid = _argument_type(_int_in(1, 255), "sysid")
+port = _argument_type(lambda text: ports.parse_port(text, allow_zero=False), "port")
+host_port = _argument_type(ports.parse_host_port, "host_port")
+
+
+# ---------------------------------------------------------------------------------------------- option sets
+def add_scenario_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", metavar="FILE", default=None,
+                   help="scenario TOML file (default: the built-in paper Section 5 scenario)")
+    p.add_argument("--seed", type=non_negative_int, default=None, metavar="N",
+                   help="override the scenario's seed (initial errors, wind phases and noise)")
+
+
+def add_gains_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--gains", default=None, metavar="SOURCE",
+                   help="'synthesized' (LMI synthesis), 'hand' (documented pole placement) or a gains.json path "
+                        "(default: the scenario's control.gains, 'synthesized')")
+
+
+def add_run_folder_options(p: argparse.ArgumentParser, *, contents: str, duration_help: str) -> None:
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help=f"run folder for {contents} (default: a new folder under runs/)")
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S", help=duration_help)
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def add_gcs_option(p: argparse.ArgumentParser, *, help: str) -> None:
+    p.add_argument("--gcs", type=host_port, default=ports.format_host_port(ports.DEFAULT_GCS), metavar="HOST:PORT",
+                   help=help)
+
+
+# ---------------------------------------------------------------------------------------------------- loader
+@dataclass(frozen=True)
+class RunInputs:
+    """A run's scenario (command-line overrides applied), where its gains come from, and what departs from the
+    built-in scenario (stated in metrics.json)."""
+
+    scn: Scenario
+    departures: dict
+    gains_file: str | None = None       # a gains.json given with --gains; None: the scenario's control.gains
+
+    def gains(self) -> GainSet:
+        return default_gains(self.scn, self.gains_file)
+
+
+def load_inputs(ns: argparse.Namespace) -> RunInputs:
+    """The scenario of ``--scenario`` with ``--seed``, ``--duration`` and ``--gains`` applied (those a
+    subcommand has). A design name (``hand``, ``synthesized``) becomes the scenario's ``control.gains``;
+    anything else is a gains.json path."""
+    scn = load_scenario(ns.scenario)
+    seed, duration, gains = (getattr(ns, k, None) for k in ("seed", "duration", "gains"))
+    if seed is not None:
+        scn = dataclasses.replace(scn, seed=seed)
+    if duration is not None:
+        scn = dataclasses.replace(scn, duration_s=float(duration))
+    gains_file = None
+    if gains in GAINS_DESIGNS:
+        scn = dataclasses.replace(scn, control=dataclasses.replace(scn.control, gains=gains))
+    elif gains is not None:
+        if not gains.strip():
+            raise MavformError("--gains: expected 'synthesized', 'hand' or a gains.json path, got ''")
+        gains_file = gains
+    return RunInputs(scn, departures(scn, gains_file), gains_file)
+
+
+def departures(scn: Scenario, gains_file: str | None = None) -> dict:
+    """What this run does differently from the built-in scenario: seed, duration, ``control.*``, the scenario
+    file and a gains file."""
+    ref = load_scenario(None)
+    out = {}
+    if scn.seed != ref.seed:
+        out["seed"] = scn.seed
+    if scn.duration_s != ref.duration_s:
+        out["duration_s"] = scn.duration_s
+    for f in dataclasses.fields(Control):
+        if getattr(scn.control, f.name) != getattr(Control(), f.name):
+            out[f"control.{f.name}"] = getattr(scn.control, f.name)
+    if scn.source != ref.source:
+        out["scenario_file"] = scn.source
+    if gains_file is not None:
+        out["gains"] = gains_file
+    return out
