@@ -2,14 +2,12 @@
 
 Both the offline loop and the MAVLink supervisor (from its tlog) produce a :class:`RunLog`, so ``reproduce`` and
 ``demo`` report the same figures the same way. Shapes: K samples, N followers; the leader is separate.
-Frame ENU, SI units.
+Frame ENU, SI units. Pure data; the run folder these go into is :mod:`mavform.cli.runfolder`.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -46,13 +44,3 @@ class RunLog:
         arrays = {k: v for k, v in self.__dict__.items() if isinstance(v, np.ndarray)}
         np.savez_compressed(path, **arrays)
 
-
-def new_run_dir(kind: str) -> Path:
-    """A new, not yet existing folder ``runs/<kind>-<local time>[-k]`` for a run's outputs."""
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    path = Path("runs") / f"{kind}-{stamp}"
-    k = 1
-    while path.exists():
-        path = Path("runs") / f"{kind}-{stamp}-{k}"
-        k += 1
-    return path
