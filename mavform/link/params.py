@@ -5,7 +5,8 @@ Faults and disturbances are injected ArduPilot-style, by parameter, so any groun
 (``param set SIM_FLT_AX 2`` in MAVProxy). The SITL vehicle (``sitl/params.py``) serves these parameters and
 refuses what :func:`check_param` refuses; ``gcs_scripts/inject_fault`` checks a request with the same function
 before it sends it. A parameter's ``default`` is the value of a vehicle without a scenario; the vehicle takes
-``SIM_ACC_MAX``, ``SIM_DIST_MAX`` and ``SIM_DIST_SEED`` from its scenario (see ``docs/sitl.md``).
+``SIM_ACC_MAX`` (the command limit), ``SIM_DIST_MAX`` (d̄, 0 for the leader) and ``SIM_DIST_SEED``
+(``mavform.plant.world.wind_seed``) from its scenario (see ``docs/sitl.md``).
 
 Types on the wire: REAL32, or INT32 for the integer parameters (``is_int``).
 """
@@ -64,9 +65,7 @@ class ParamSpec:
 
 #: The simulator's parameters, in PARAM_VALUE order (after the vehicle's own, ``sitl/params.py``).
 SIM_PARAMS: dict[str, ParamSpec] = {p.name: p for p in (
-    ParamSpec("SIM_ACC_MAX", 30.0, 1.0, 100.0,
-              doc="setpoint magnitude limit ‖u‖, m/s² (larger setpoints are clamped and counted); "
-                  "default: the scenario's limits.command_mps2"),
+    ParamSpec("SIM_ACC_MAX", 30.0, 1.0, 100.0, doc="setpoint magnitude limit ‖u‖, m/s² (larger: clamped, counted)"),
     ParamSpec("SIM_FLT_AX", 0.0, -30.0, 30.0, doc="additive fault u_a, north, m/s²"),
     ParamSpec("SIM_FLT_AY", 0.0, -30.0, 30.0, doc="additive fault u_a, east, m/s²"),
     ParamSpec("SIM_FLT_AZ", 0.0, -30.0, 30.0, doc="additive fault u_a, down, m/s²"),
@@ -75,10 +74,8 @@ SIM_PARAMS: dict[str, ParamSpec] = {p.name: p for p in (
     ParamSpec("SIM_FLT_FREQ", 0.0, 0.0, 10.0, doc="frequency of the sine / one-minus-cos shapes, Hz"),
     ParamSpec("SIM_FLT_START", -1.0, 0.0, 1e6, doc="onset in flight time, s; −1 = at the change",
               allowed_extra=(-1.0,)),
-    ParamSpec("SIM_DIST_MAX", 0.0, 0.0, 10.0,
-              doc="disturbance (wind) bound d̄ on ‖d‖, m/s²; default: the scenario's d̄ (0 for the leader)"),
-    ParamSpec("SIM_DIST_SEED", 0, 0, 2 ** 24, True,
-              "seed of the disturbance (wind) generator; default: mavform.plant.world.wind_seed(scn, k)"),
+    ParamSpec("SIM_DIST_MAX", 0.0, 0.0, 10.0, doc="wind (disturbance) bound d̄ on ‖d‖, m/s²"),
+    ParamSpec("SIM_DIST_SEED", 0, 0, 2 ** 24, True, "seed of the wind (disturbance) generator"),
 )}
 
 #: The parameters that together define a vehicle's fault (writing one replaces the fault with all of them).
