@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from mavform.cli.runfolder import METRICS_JSON, SUPERVISOR_TLOG, summary_table, write_run_folder
+from mavform.plant.world import fleet_faults, fleet_wind
 from mavform.supervisor import Supervisor, read_runlog
 
 
@@ -152,8 +153,12 @@ async def run_with_status(sup: Supervisor, display: StatusDisplay | None, fleet=
 def supervisor_run_folder(out_dir: Path, scn, *, sup: Supervisor, sysid: int, gains_source: str, extra: dict,
                           figures: bool = True) -> dict:
     """The run folder of a supervisor run, from its tlog in ``out_dir``: metrics.json (with the link counters
-    and the events) and the figures."""
-    log = read_runlog(out_dir / SUPERVISOR_TLOG, scn, supervisor_sysid=sysid)
+    and the events) and the figures.
+
+    The true faults and wind (for the estimate figures and metrics) are the SITL fleet's for ``scn``: what
+    ``mavform demo`` flies, and ``mavform-sitl`` with the same scenario."""
+    truth = (fleet_faults(scn), fleet_wind(scn))
+    log = read_runlog(out_dir / SUPERVISOR_TLOG, scn, supervisor_sysid=sysid, truth=truth)
     extra = {"source": "MAVLink SITL (supervisor tlog)", **extra,
              "link": {k: int(v) for k, v in vars(sup.counters).items()},
              "events": [{"t_s": (None if t != t else t), "text": text} for t, text in sup.events]}
