@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from mavform.supervisor.machine import SupervisorMachine
 from mavform.supervisor.state import GCS_LINK, StatusText, SupervisorOptions
 from sitl.autopilot import Mode
-from sitl.vehicle import FleetConfig, FleetModel, Link
+from sitl.fleet_model import FleetConfig, FleetModel, Link
 
 VEHICLE_BASE_PORT = 20000           # fake source addresses: vehicle k is 127.0.0.1:(VEHICLE_BASE_PORT + k)
 
