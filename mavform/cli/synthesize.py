@@ -23,7 +23,7 @@ def run(ns: argparse.Namespace) -> int:
 
     scn = load_inputs(ns).scn
     t0 = time.perf_counter()
-    gains = synthesis.synthesize_for_scenario(scn)
+    gains = synthesis.synthesize_for_scenario(scn, printed=True)   # this command reports the printed LMI's verdict
     print(synthesis.format_report(gains))
     print(f"total (synthesis + verification): {time.perf_counter() - t0:.2f} s")
     if ns.json:
