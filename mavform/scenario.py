@@ -97,6 +97,7 @@ class Control:
     leader_accel: str = "published"     # "published" (leader's target) | "derivative" | "none"
     compensate: str = "always"           # "after_detection" | "always" | "never"
     neighbour_signal: str = "S_j eps_j"  # ERRATA 13: "S_j eps_j" (29) or "S_i eps_j" (25)
+    threshold: str = "sampled"          # detection γ: "sampled" (bounds the sampled residual) | "paper" (ERRATA 4)
 
 
 @dataclass(frozen=True)
@@ -367,9 +368,11 @@ def parse_scenario(doc: dict, source: str = "<dict>") -> Scenario:
 
 def preflight(scn: Scenario) -> None:
     """Checks before flight: Assumption 1 on the graph and the separation condition (10) (ERRATA 14)."""
+    from mavform.core.detection import check_threshold
     from mavform.core.graph import Topology
     from mavform.core.ppc import FunnelSpec, check_separation
 
+    check_threshold(scn)
     Topology(scn.adjacency, scn.pinning).check()
     check_separation(scn.offsets_m, FunnelSpec.from_scenario(scn.funnel), scn.safe_distance_m)
 

@@ -87,7 +87,7 @@ class FormationCore:
             self.WM = scn.W @ (scn.M / self.normaliser)
         self.omega = scn.perturbation_omega_radps
         self.u_max = scn.command_limit_mps2
-        self.detector = FaultDetector(n, gamma_gain=scn.gamma_gain, d_bar=scn.disturbance.d_bar_mps2, dt=self.dt)
+        self.detector = FaultDetector.for_scenario(scn)
         L_obs, G_obs = observer_gains(scn, gains)
         self.observer = EventTriggeredObserver(
             n, L=L_obs, G=G_obs, dt=self.dt, eta=scn.eta, pi_gain=scn.pi_gain,
