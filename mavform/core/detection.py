@@ -131,7 +131,7 @@ def residual_gains(gamma_gain: float, dt: float, *, rel_tol: float = 1e-10) -> R
     while np.linalg.norm(power, 2) >= 1.0:
         p, power = p + 1, power @ a_z
         if p > 100_000:
-            raise ValueError(f"residual_gains: A_z not contractive within 1e5 steps (Γ = {gamma_gain}, T = {dt})")
+            raise ValueError(f"residual_gains: A_z not contractive in 1e5 steps (Γ = {gamma_gain}, T = {dt})")
     q = float(np.linalg.norm(power, 2))
     chunk = max(256, p)
     g_sum = g_n = 0.0
@@ -162,7 +162,7 @@ def residual_gains(gamma_gain: float, dt: float, *, rel_tol: float = 1e-10) -> R
 
 
 def measurement_error_m() -> float:
-    """Bound on ‖n_k‖ (m; the 6-vector [p; v]) from float32 telemetry rounding (ROUNDING_POSITION_M, _VELOCITY_MPS)."""
+    """Bound on ‖n_k‖ (m; the 6-vector [p; v]) from the float32 telemetry rounding (ROUNDING_* above)."""
     return math.sqrt(3 * ROUNDING_POSITION_M ** 2 + 3 * ROUNDING_VELOCITY_MPS ** 2)
 
 
@@ -183,7 +183,7 @@ def sampled_threshold(gamma_gain: float, d_bar: float, dt: float, *,
 
 
 def threshold(gamma_gain: float, d_bar: float, dt: float, rule: str = "sampled") -> float:
-    """The threshold γ (m) in use: ``"sampled"`` → :func:`sampled_threshold` ``.gamma``, ``"paper"`` → ERRATA 4."""
+    """The threshold γ (m) in use: ``"sampled"`` → :func:`sampled_threshold`, ``"paper"`` → ERRATA 4."""
     if rule == "sampled":
         return sampled_threshold(gamma_gain, d_bar, dt).gamma
     if rule == "paper":
@@ -192,7 +192,7 @@ def threshold(gamma_gain: float, d_bar: float, dt: float, rule: str = "sampled")
 
 
 def check_threshold(scn) -> None:
-    """Scenario validation: a known rule, and a γ that bounds the fault-free sampled residual (no false alarms)."""
+    """Scenario validation: a known rule, and a γ above the bound of the fault-free sampled residual."""
     rule = scn.control.threshold
     if rule not in THRESHOLD_RULES:
         raise ScenarioError(f"control.threshold: expected one of {THRESHOLD_RULES}, got {rule!r}")

@@ -120,7 +120,7 @@ def test_gain_is_the_closed_form_and_below_the_l1_bound(dt, g):
     assert gains.disturbance == pytest.approx(closed_form_gain(dt, g), rel=1e-9)
     assert gains.disturbance <= gains.disturbance_sum <= 1.1 * gains.disturbance
     continuous = np.sqrt(1 / g ** 4 + 1 / g ** 2)
-    assert gains.disturbance > continuous                 # the sampled residual has the larger gain (≈ 1 + ΓT/2)
+    assert gains.disturbance > continuous                 # the sampled residual's gain is larger (≈ 1 + ΓT/2)
     th = sampled_threshold(g, D_BAR, dt)
     assert th.gamma == pytest.approx(1.03 * th.bound) and th.bound > D_BAR * gains.disturbance
 
