@@ -23,7 +23,7 @@ import _checkout  # noqa: F401  (the checkout on sys.path, before the mavform im
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavform.link import params, ports
-from mavform.supervisor.supervisor import SUPERVISOR_SYSID  # noqa: F401  (the supervisor's default sysid)
+from mavform.supervisor.state import SUPERVISOR_SYSID  # noqa: F401  (the supervisor's default sysid)
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1

@@ -15,9 +15,9 @@ import _checkout  # noqa: F401  (the checkout on sys.path, before the mavform im
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavform.link import modes
-from mavform.supervisor.supervisor import SUPERVISOR_SYSID
-from mavform.supervisor.tlog import FOLLOWERS_PER_CHUNK as STATE_PER_CHUNK
-from mavform.supervisor.tlog import STATE_FIELDS  # (f̂ x, y, z, ‖z‖, trigger, detected)
+from mavform.supervisor.state import SUPERVISOR_SYSID
+from mavform.supervisor.publish import FOLLOWERS_PER_CHUNK as STATE_PER_CHUNK
+from mavform.supervisor.publish import STATE_FIELDS  # (f̂ x, y, z, ‖z‖, trigger, detected)
 
 
 def mode_name(base_mode: int, custom_mode: int) -> str:

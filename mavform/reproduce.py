@@ -1,6 +1,6 @@
 """The offline closed loop: the paper's Section 5 with no network (``mavform reproduce``).
 
-The same physics (``sitl.physics``), initial states, wind and fault schedule (``sitl.world``) as the SITL fleet,
+The same physics (``mavform.plant.physics``), initial states, wind and fault schedule (``mavform.plant.world``) as the SITL fleet,
 and the same control tick (:class:`~mavform.core.formation.FormationCore`) as the MAVLink supervisor; only the
 transport is missing. Order of one step k (t = kT), identical to a lockstep SITL run:
 

@@ -32,7 +32,7 @@ from conftest import free_udp_port, free_udp_ports, stop_process
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = ROOT / "gcs_scripts"
 MAVPROXY = shutil.which("mavproxy.py")
-from mavform.supervisor.supervisor import SUPERVISOR_SYSID  # noqa: E402
+from mavform.supervisor.state import SUPERVISOR_SYSID  # noqa: E402
 OFFBOARD = 6 << 16
 FIGURES = ("fig3_trajectories_3d.png", "fig4_proposed.png", "fig7_funnel.png", "fig8_faults.png",
            "fig_triggers.png", "fig6_error_bars.png")
