@@ -5,11 +5,18 @@
   ``time_usec`` = formation time t in µs. The tlog reader (:func:`mavform.supervisor.tlog.read_runlog`) rebuilds f̂,
   residuals and trigger instants from it.
 * NAMED_VALUE_FLOAT ``err<i>``, ``fhat<i>``, ``trig<i>`` per follower i at ``gcs_rate_hz``, spread over the ticks.
+
+Both are packed by pymavlink (:meth:`mavform.link.wire.Framer.pack_msg`) from message objects made once and
+mutated per tick: ~37 packets a tick at 100 followers, where a hand packer saved 0.04-0.10 ms a tick (measured,
+``benchmarks/bench_codec.py``), not worth a second packer. A NAMED_VALUE_FLOAT's name is fixed at construction
+(pymavlink packs ``_name_raw``; assigning ``.name`` does not change the bytes), hence one object per name.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from mavform.link.codec import mavlink
 
 STATE_NAME = "mf_state"
 STATE_FIELDS = 6                       # f̂ (3), residual, trigger, detected
@@ -30,8 +37,13 @@ class Publisher:
         self.trig_rate = np.zeros(n)             # fraction of samples with a trigger event (last window)
         self.detected_reported = np.zeros(n, dtype=bool)
         self._trig_window = np.zeros(n)
-        self._names = [(f"err{i + 1}".encode(), f"fhat{i + 1}".encode(), f"trig{i + 1}".encode())
-                       for i in range(n)]
+        # reused pymavlink messages: one mf_state (array_id, time_usec, data set per chunk), three named values
+        # per follower (time_boot_ms, value set per tick)
+        self._state_msg = mavlink.MAVLink_debug_float_array_message(0, STATE_NAME.encode(), 0,
+                                                                    [0.0] * CHUNK_FLOATS)
+        self._value_msgs = [tuple(mavlink.MAVLink_named_value_float_message(0, f"{key}{i + 1}".encode(), 0.0)
+                                  for key in ("err", "fhat", "trig"))
+                            for i in range(n)]
 
     def state(self, outbox, t_s: float, res, detected: np.ndarray) -> None:
         """The ``mf_state`` chunks of one core tick at formation time ``t_s``."""
@@ -45,11 +57,12 @@ class Publisher:
         flat[:block.size] = block.ravel()
         data = np.zeros((self.chunks, CHUNK_FLOATS))
         data[:, :per] = flat.reshape(self.chunks, per)
-        t_us = int(round(t_s * 1e6))
-        name = STATE_NAME.encode()
-        framer = outbox.framer
+        msg = self._state_msg
+        msg.time_usec = int(round(t_s * 1e6))
+        pack = outbox.framer.pack_msg
         for c, row in enumerate(data.tolist()):
-            outbox.queue_gcs(framer.debug_float_array(t_us, c, name, row))
+            msg.array_id, msg.data = c, row
+            outbox.queue_gcs(pack(msg))
         self._trig_window += trig
 
     def summarise(self, res) -> None:
@@ -66,10 +79,9 @@ class Publisher:
             self.trig_rate = self._trig_window / every
             self._trig_window[:] = 0.0
         t_ms = T & 0xFFFFFFFF
-        framer, names = outbox.framer, self._names
+        pack, msgs = outbox.framer.pack_msg, self._value_msgs
         err, fhat, trig = self.err, self.fhat_norm, self.trig_rate
         for i in range(phase, self.n, every):
-            e, f, r = names[i]
-            outbox.queue_gcs(framer.named_value_float(t_ms, e, float(err[i])))
-            outbox.queue_gcs(framer.named_value_float(t_ms, f, float(fhat[i])))
-            outbox.queue_gcs(framer.named_value_float(t_ms, r, float(trig[i])))
+            for msg, value in zip(msgs[i], (err[i], fhat[i], trig[i])):
+                msg.time_boot_ms, msg.value = t_ms, float(value)
+                outbox.queue_gcs(pack(msg))
