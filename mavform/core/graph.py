@@ -79,3 +79,65 @@ class Topology:
         active = np.asarray(active, dtype=bool)
         keep = np.outer(active, active)
         return Topology(np.where(keep, self.adjacency, 0.0), np.where(active, self.pinning, 0.0))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# random pinned digraphs (the sample the synthesis tests and benchmarks/bench_graphs.py share)
+
+#: the shapes :func:`random_pinned_digraph` draws: a random tree, a chain (a path), a tree with cross edges
+#: (which may close cycles), and a tree with one follower cut off from the leader (Assumption 1 fails)
+GRAPH_KINDS = ("tree", "chain", "cross", "unreached")
+
+
+def random_pinned_digraph(rng: np.random.Generator, n: int, kind: str = "tree", *,
+                          unit_weights: bool = False) -> Topology:
+    """A random digraph on ``n`` followers whose leader reaches everyone through a pinned spanning tree.
+
+    Followers are visited in a random order; follower ``order[k]`` (k ≥ 1) hears one earlier follower: a uniformly
+    drawn one (``"tree"``) or ``order[k − 1]`` (``"chain"``), and ``order[0]`` is pinned. ``"cross"`` adds
+    1 … max(1, n // 3) edges between random pairs (cycles allowed) and pins up to two more followers.
+    ``"unreached"`` is a tree in which one follower other than the root has lost its only incoming edge (it and
+    its subtree are not reached: Assumption 1 fails). Every weight (edges and pinning) is drawn from
+    U[0.5, 1.5] rounded to 2 decimals (so repeated in-weights are common), or is 1 with ``unit_weights``.
+    Pure: all randomness comes from ``rng``.
+    """
+    if kind not in GRAPH_KINDS:
+        raise ValueError(f"kind: expected one of {GRAPH_KINDS}, got {kind!r}")
+    if n < (3 if kind == "unreached" else 1):
+        raise ValueError(f"n: expected at least {3 if kind == 'unreached' else 1} followers for {kind!r}, got {n}")
+
+    def weight() -> float:
+        return 1.0 if unit_weights else float(np.round(rng.uniform(0.5, 1.5), 2))
+
+    order = rng.permutation(n)
+    adjacency = np.zeros((n, n))
+    pinning = np.zeros(n)
+    pinning[order[0]] = weight()
+    for k in range(1, n):
+        parent = order[k - 1] if kind == "chain" else order[rng.integers(0, k)]
+        adjacency[order[k], parent] = weight()
+    if kind == "cross":
+        for _ in range(int(rng.integers(1, max(1, n // 3) + 1))):
+            i, j = rng.choice(n, size=2, replace=False)
+            if adjacency[i, j] == 0:
+                adjacency[i, j] = weight()
+        for i in rng.choice(n, size=int(rng.integers(0, min(2, n - 1) + 1)), replace=False):
+            pinning[i] = pinning[i] or weight()
+    elif kind == "unreached":
+        cut = order[rng.integers(1, n)]
+        adjacency[cut, :] = 0.0
+    return Topology(adjacency, pinning)
+
+
+def pinned_digraph_sample(count: int, seed: int = 0, n_range: tuple[int, int] = (2, 30)
+                          ) -> list[tuple[str, Topology]]:
+    """``count`` graphs from :func:`random_pinned_digraph`, kinds ``tree``, ``chain``, ``cross`` in turn, with
+    n_range[0] … n_range[1] followers (uniform), all drawn from one ``numpy.random.default_rng(seed)``; each comes
+    with a label ``"<kind>-<n>#<index>"``. The same (count, seed) always gives the same list."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for index in range(count):
+        kind = GRAPH_KINDS[index % 3]
+        n = int(rng.integers(n_range[0], n_range[1] + 1))
+        out.append((f"{kind}-{n}#{index}", random_pinned_digraph(rng, n, kind)))
+    return out

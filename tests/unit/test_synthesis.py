@@ -79,14 +79,21 @@ def test_observer_hurwitz_and_fast(scn, gains):
         assert 0 < slowest < 1.0
 
 
-def test_defective_graph_gets_clear_error():
+def test_graph_without_pinned_spanning_tree_gets_one_typed_line():
     # a follower not reached from the leader: Re λ = 0
-    with pytest.raises(sy.GraphAssumptionError, match="Assumption 1"):
+    with pytest.raises(sy.GraphAssumptionError, match="Assumption 1") as exc:
         sy.graph_spectrum(np.array([[0.0, 0.0], [0.0, 0.0]]), np.array([1.0, 0.0]))
-    # a chain with equal pinning: H + C = [[1, 0], [-1, 1]] is a Jordan block
-    with pytest.raises(sy.GraphAssumptionError, match="defective"):
-        sy.graph_spectrum(np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([1.0, 0.0]))
+    assert "UAV 2" in str(exc.value) and "\n" not in str(exc.value)
     assert issubclass(sy.GraphAssumptionError, MavformError) and issubclass(sy.GraphAssumptionError, ValueError)
+
+
+def test_defective_graph_is_accepted_with_its_exact_spectrum():
+    # a chain with equal pinning: H + C = [[1, 0], [-1, 1]] is a Jordan block; its Schur form is a permutation
+    gs = sy.graph_spectrum(np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([1.0, 0.0]))
+    assert gs.defective and gs.V is None and gs.schur_residual == 0.0
+    np.testing.assert_array_equal(gs.eigenvalues, [1.0, 1.0])
+    np.testing.assert_allclose(gs.Q @ gs.T @ gs.Q.conj().T, gs.H + gs.C)
+    assert np.allclose(np.tril(gs.T, -1), 0)
 
 
 def test_infeasible_is_typed(scn):

@@ -27,11 +27,16 @@ def _printed_diagnostic(scn) -> PrintedTheorem3:
         return PrintedTheorem3("error", one_line(exc))
 
 
-def synthesize_for_scenario(scn, *, rho_target: float = 0.4, printed: bool | None = None) -> GainSet:
+def synthesize_for_scenario(scn, *, rho_target: float = 0.4, printed: bool = False) -> GainSet:
     """Sound synthesis of K1 = K2, L, G for ``scn``, verified before it is returned (docs/synthesis.md).
 
-    Raises :class:`GraphAssumptionError` for graphs outside the assumptions and :class:`SynthesisInfeasible`
-    (with the solver status) when no certified design exists or a verification fails.
+    ``printed=True`` also re-proves the infeasibility of the printed Theorem 3 (:func:`printed_theorem3`, a
+    diagnostic whose size grows with N; a failure of it is recorded, never raised); by default it is not run and
+    gains.json records ``{"status": "not run", ...}``.
+
+    Raises :class:`GraphAssumptionError` for a graph without a pinned spanning tree and :class:`SynthesisInfeasible`
+    (with the solver status and message, on one line) when no certified design exists, a solver fails or a
+    verification fails.
     """
     gs = graph_spectrum(scn.adjacency, scn.pinning)
     W, Mp = perturbation_in_y(scn)
@@ -49,26 +54,31 @@ def synthesize_for_scenario(scn, *, rho_target: float = 0.4, printed: bool | Non
                                   f"sampled tracking loop unstable at T = {T}: {ver.to_json()}")
     gamma = trk.gamma_mode
     verified = max(ver.hinf_network, ver.hinf_random_F)
-    # network-level guarantee of the modal LMI: κ(V)·γ (V not unitary for a non-normal H + C)
-    rho = gamma if verified <= gamma * (1 + 1e-6) else gamma * gs.kappa
-    if verified > rho * (1 + 1e-6):
+    # network-level guarantee of the modal LMI: κ(V)·γ (V not unitary for a non-normal H + C), or the Schur
+    # cascade bound, which needs no eigenvectors (the only one for a defective H + C); the smaller of the two
+    coupling = (float(np.linalg.norm(K, 2)) + float(np.linalg.norm(W, 2) * np.linalg.norm(Mp, 2))) * trk.s_hi**2
+    network_bound = min(gamma * gs.kappa, gs.cascade_bound(gamma, coupling))
+    rho = gamma if verified <= gamma * (1 + 1e-6) else network_bound
+    if not verified <= rho * (1 + 1e-6):
         raise SynthesisInfeasible("verification_failed",
                                   f"frequency-sweep H∞ {verified:.4g} exceeds the LMI level {rho:.4g}")
     rho_comp = composite_index(gs, K, obs.L, obs.G, s_range)
-    if printed is None:
-        printed = scn.n_followers <= 8
     if printed:
         pt = _printed_diagnostic(scn)
     else:
-        pt = PrintedTheorem3("not_solved", f"N = {scn.n_followers}: the printed LMI (47) grows with N; its "
-                             "constant blocks N66, N77 are indefinite for every N (see docs/synthesis.md §1)")
+        pt = PrintedTheorem3("not run", "the printed Theorem 3 re-proof is a diagnostic, run only on request "
+                             "(synthesize_for_scenario(scn, printed=True)); its LMI (47) grows with N and its "
+                             "constant blocks N66, N77 are indefinite for every N (docs/synthesis.md §1)")
     solve_time = trk.lmi_solve_time_s + obs.lmi_solve_time_s
     extra = {
         "H": gs.H.tolist(), "C": np.diag(gs.C).tolist(), "W": np.asarray(scn.W).tolist(),
         "M": np.asarray(scn.M).tolist(), "M_prime": Mp.tolist(),
         "printed_theorem3": pt.to_json(),
-        "spectrum": [[float(z.real), float(z.imag)] for z in gs.eigenvalues], "kappa_V": gs.kappa,
-        "rho_mode": gamma, "rho_network_bound": gamma * gs.kappa,
+        "spectrum": [[float(z.real), float(z.imag)] for z in gs.eigenvalues],
+        "kappa_V": gs.kappa if not gs.defective else None,
+        "graph": {"defective": gs.defective, "components": [len(m) for m in gs.components],
+                  "schur_residual": gs.schur_residual},
+        "rho_mode": gamma, "rho_network_bound": network_bound if np.isfinite(network_bound) else None,
         "tracking": trk.to_json(),
         "observer": obs.to_json(),
         "verification": ver.to_json(), "sample_period_s": T,

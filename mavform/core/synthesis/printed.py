@@ -1,7 +1,10 @@
 """The LMI (47) of Theorem 3 as printed, on the Section 5 data: a diagnostic re-proof of its infeasibility.
 
-Nothing the gains depend on comes from here (docs/synthesis.md §1; the driver records a failure of this
-re-proof as ``status = "error"`` instead of raising).
+Nothing the gains depend on comes from here (docs/synthesis.md §1): the driver runs it only on request
+(``synthesize_for_scenario(scn, printed=True)``) and records a failure of it as ``status = "error"`` instead of
+raising. Clarabel decides (47) up to :data:`PRINTED_SOLVE_MAX_N` followers (3 s at N = 4; the LMI has a 6N × 6N
+variable and O(N²) rows: 20 s at N = 8, 150 s at N = 12); beyond, the verdict rests on the constant blocks alone,
+which prove infeasibility for any decision variables and any N without a solver (ERRATA 17).
 """
 
 from __future__ import annotations
@@ -12,8 +15,11 @@ import cvxpy as cp
 import numpy as np
 
 from mavform.core.model import G_PRINTED, LAMBDA, PFRAK
-from mavform.core.synthesis.solver import _EPS, _solve, _solve_time
+from mavform.core.synthesis.solver import _EPS, GROWING_LMI_SETTINGS, _solve, _solve_time
 from mavform.core.synthesis.spectrum import graph_spectrum
+
+#: largest fleet on which :func:`printed_theorem3` has Clarabel solve (47) (the Section 5 size)
+PRINTED_SOLVE_MAX_N = 4
 
 
 @dataclass(frozen=True)
@@ -33,8 +39,29 @@ class PrintedTheorem3:
         return {"status": self.status, "reason": self.reason}
 
 
-def printed_theorem3(scn, rho: float = 0.4) -> PrintedTheorem3:
+def _constant_blocks(n: int, rho: float, pi_gain: float) -> dict[str, float]:
+    """Max eigenvalue of each constant block of (47) (or constant principal submatrix): > 0 means (47) ≺ 0 is
+    infeasible whatever the decision variables (ERRATA 17)."""
+    I = np.eye
+    Pb = np.kron(I(n), PFRAK)
+    N3, N6 = 3 * n, 6 * n
+    Pi = pi_gain * I(N6)
+    return {
+        "N66 = [[-rho^2 I, I], [I, -I]]": float(np.linalg.eigvalsh(np.block([[-rho**2 * I(N3), I(N3)],
+                                                                              [I(N3), -I(N3)]])).max()),
+        "N77 = [[-rho^2 I, Pbar^T], [Pbar, -I/4]]": float(np.linalg.eigvalsh(np.block([[-rho**2 * I(N3), Pb.T],
+                                                                                       [Pb, -0.25 * I(N6)]])).max()),
+        "N55 (1,1)-(2,2) = [[I - Pi, I], [I, -I]]": float(np.linalg.eigvalsh(np.block([[I(N6) - Pi, I(N6)],
+                                                                                      [I(N6), -I(N6)]])).max()),
+        "N11[11] position-position block = 0 + I": 1.0,
+    }
+
+
+def printed_theorem3(scn, rho: float = 0.4, *, solve_max_n: int = PRINTED_SOLVE_MAX_N) -> PrintedTheorem3:
     """Build the LMI (47) of Theorem 3 on the Section 5 data as printed and solve it with Clarabel.
+
+    For more than ``solve_max_n`` followers no solver runs: the constant blocks decide (status "infeasible",
+    ``solver_status`` None).
 
     The matrix (47) is block diagonal, so it is ≺ 0 iff every diagonal block Ñ11 … Ñ77 is: each block is
     imposed as its own (≼ −εI) constraint. Interpretations where the print has no consistent dimensions are listed
@@ -42,6 +69,13 @@ def printed_theorem3(scn, rho: float = 0.4) -> PrintedTheorem3:
     """
     gs = graph_spectrum(scn.adjacency, scn.pinning)
     n = scn.n_followers
+    const = _constant_blocks(n, rho, scn.pi_gain)
+    certificate = "; ".join(f"{k}: max eig {v:+.3f}" for k, v in const.items())
+    if n > solve_max_n:
+        return PrintedTheorem3("infeasible", "the block-diagonal LMI (47) needs every diagonal block negative "
+                               f"definite, but constant blocks are indefinite for any decision variables: {certificate}"
+                               f" (rho = {rho}); not given to a solver (N = {n} > {solve_max_n}: (47) has a 6N × 6N "
+                               "variable and O(N²) rows)", blocks=const)
     H, C = gs.H, gs.C
     In = np.eye(n)
     Lb = np.kron(In, LAMBDA)                      # Λ̄ (Ā in Theorems 1-3)
@@ -108,23 +142,10 @@ def printed_theorem3(scn, rho: float = 0.4) -> PrintedTheorem3:
     for b in blocks.values():
         cons.append((b + b.T) / 2 << -_EPS * np.eye(b.shape[0]))
     prob = cp.Problem(cp.Minimize(0), cons)
-    status = _solve(prob)
+    status = _solve(prob, **GROWING_LMI_SETTINGS)
     dt = _solve_time(prob)
-
-    # block-wise certificates that need no solver (ERRATA 17)
-    const = {
-        "N66 = [[-rho^2 I, I], [I, -I]]": np.linalg.eigvalsh(np.block([[-rho**2 * I(N3), I(N3)],
-                                                                        [I(N3), -I(N3)]])).max(),
-        "N77 = [[-rho^2 I, Pbar^T], [Pbar, -I/4]]": np.linalg.eigvalsh(np.block([[-rho**2 * I(N3), Pb.T],
-                                                                                 [Pb, -0.25 * I(N6)]])).max(),
-        "N55 (1,1)-(2,2) = [[I - Pi, I], [I, -I]]": np.linalg.eigvalsh(np.block([[I(N6) - Pi, I(N6)],
-                                                                                [I(N6), -I(N6)]])).max(),
-        "N11[11] position-position block = 0 + I": 1.0,
-    }
     reason = ("the block-diagonal LMI (47) needs every diagonal block negative definite, but constant blocks are "
-              "indefinite for any decision variables: " +
-              "; ".join(f"{k}: max eig {v:+.3f}" for k, v in const.items()) +
-              f" (rho = {rho}); Clarabel status: {status}")
+              f"indefinite for any decision variables: {certificate} (rho = {rho}); Clarabel status: {status}")
     return PrintedTheorem3("infeasible" if status in ("infeasible", "infeasible_inaccurate") else status, reason,
-                           solver_status=status, solve_time_s=dt, blocks={k: float(v) for k, v in const.items()})
+                           solver_status=status, solve_time_s=dt, blocks=const)
 

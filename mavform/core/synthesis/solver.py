@@ -9,6 +9,11 @@ import cvxpy as cp
 from mavform.errors import SynthesisInfeasible
 
 SOLVER = "CLARABEL"
+#: Clarabel settings for LMIs whose size grows with N (the printed LMI (47)): Clarabel 0.11's default clique merge
+#: of its chordal decomposition ("clique_graph") panics on (47) for N ≥ 8 (index out of bounds in clique_graph.rs);
+#: the "parent_child" merge does not, with the same verdict. The tracking and observer LMIs have one size and
+#: structure for every graph and keep Clarabel's defaults (their results are unchanged).
+GROWING_LMI_SETTINGS = {"chordal_decomposition_merge_method": "parent_child"}
 _EPS = 1e-7
 
 #: never turned into a synthesis error: the user or the interpreter is stopping the process
@@ -20,8 +25,8 @@ def one_line(exc: BaseException) -> str:
     return " ".join(f"{type(exc).__name__}: {exc}".split())
 
 
-def _solve(problem: cp.Problem) -> str:
-    """Solve ``problem`` with :data:`SOLVER` and return its cvxpy status.
+def _solve(problem: cp.Problem, **settings) -> str:
+    """Solve ``problem`` with :data:`SOLVER` (Clarabel ``settings`` passed on) and return its cvxpy status.
 
     cvxpy's ``SolverError`` (the solver gave up) is the status ``"solver_error"``, which every caller treats as
     "no certificate" like any non-optimal status. Anything else the solver raises, including Clarabel's
@@ -32,7 +37,7 @@ def _solve(problem: cp.Problem) -> str:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            problem.solve(solver=SOLVER)
+            problem.solve(solver=SOLVER, **settings)
         except cp.error.SolverError:
             return "solver_error"
         except _NOT_OURS:

@@ -149,6 +149,25 @@ def hinf_dense(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> float:
     return _refine(fun, w, fun(w))
 
 
+def hinf_network_3axis(Lg: np.ndarray, Kp: np.ndarray, Kv: np.ndarray) -> float:
+    """‖w → h‖∞ of the whole network ḧ-form p̈ = −(Lg ⊗ Kp)p − (Lg ⊗ Kv)ṗ + w (all followers, three coupled axes),
+    h = (p, ṗ), by a frequency sweep with local refinement; Kp, Kv are 3 × 3 (the gain with ΔK and S² applied).
+
+    The same number as :func:`hinf_dense` on I ⊗ Λ − Lg ⊗ 𝔓[Kp, Kv] with B = I ⊗ 𝔓, C = I, but from the 3N × 3N
+    matrix M(ω) = Lg ⊗ (Kp + jωKv) − ω²I: v = jωp, so σ_max(G(jω)) = √(1 + ω²)/σ_min(M(ω)) (one SVD of half the
+    size instead of a 6N solve and a 6N × 3N SVD).
+    """
+    n3 = 3 * Lg.shape[0]
+    LKp, LKv = np.kron(Lg, Kp), np.kron(Lg, Kv)
+
+    def fun(w):
+        Mx = LKp[None] + 1j * w[:, None, None] * LKv[None] - (w**2)[:, None, None] * np.eye(n3)[None]
+        return np.sqrt(1 + w**2) / np.linalg.svd(Mx, compute_uv=False)[:, -1]
+
+    w = _freqs()
+    return _refine(fun, w, fun(w))
+
+
 def _extreme_modes(lams: np.ndarray) -> list[complex]:
     """The modes with the smallest/largest |λ| and the largest |arg λ| (sampled H∞ checks for large N)."""
     idx = {int(np.argmin(np.abs(lams))), int(np.argmax(np.abs(lams))), int(np.argmax(np.abs(np.angle(lams))))}
@@ -163,12 +182,35 @@ def _random_F(rng, q, p, n):
     return out
 
 
+def _network_blocks(gs: GraphSpectrum, dense_max: int = 12) -> tuple[list[np.ndarray], np.ndarray]:
+    """The diagonal blocks of H + C the network checks use: the strongly connected components of at most
+    ``dense_max`` followers as dense (m × m) blocks of H + C, and the eigenvalues of the larger ones.
+
+    Exact for every H + C: ordered by :attr:`GraphSpectrum.components` the network matrix I ⊗ Λ − (H + C) ⊗ 𝔓X is
+    block upper triangular (a permutation), so its spectrum is the union of its diagonal blocks' — one per
+    component, and a component's block is itself block triangular in that component's Schur basis.
+    """
+    Lg = gs.H + gs.C
+    dense, modal = [], []
+    pos = 0
+    for m in gs.components:
+        k = len(m)
+        if k == 1 or k > dense_max:
+            modal.append(np.diagonal(gs.T)[pos:pos + k])
+        else:
+            dense.append(Lg[np.ix_(m, m)])
+        pos += k
+    return dense, (np.concatenate(modal) if modal else np.zeros(0, complex))
+
+
 def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, n_grid: int = 5,
                     n_random: int = 6, seed: int = 0) -> TrackingVerification:
     """Eigenvalues (continuous and ZOH at T) over an s-grid × F ∈ {±I, 0, random}, and the network H∞ norm.
 
-    Small fleets (N ≤ 12) are checked on the full 6N-state network; larger ones per eigenvalue of H + C (exact:
-    the network matrix is block-triangular in a Schur basis of H + C, so its spectrum is the union of the modes').
+    The eigenvalues are those of the network's diagonal blocks (:func:`_network_blocks`, exact by block
+    triangularity): a strongly connected component of ≤ 12 followers as its dense 6m-state block, a single
+    follower or a larger component per eigenvalue of H + C — never through eigenvectors, so a defective H + C is
+    checked as exactly as a diagonalisable one. The H∞ norms are swept on the whole network (N ≤ 12 for random F).
     """
     rng = np.random.default_rng(seed)
     lo, hi = s_range
@@ -179,18 +221,22 @@ def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, 
     Lg = gs.H + gs.C
     dense = n <= 12
     Phi, Gam = zoh(LAMBDA, PFRAK, T)
-    # every (F, s_p, s_v) case in one batch of eigenvalue problems
+    # every (F, s_p, s_v) case in one batch of eigenvalue problems per block size
     KS = np.array([(K + W @ F @ Mp) @ np.diag([sp**2] * 3 + [sv**2] * 3) for F in Fs for sp in grid for sv in grid])
-    if dense:
-        In = np.eye(n)
-        Ac = np.kron(In, LAMBDA)[None] - np.array([np.kron(Lg, PFRAK @ X) for X in KS])
-        Ad = np.kron(In, Phi)[None] - np.array([np.kron(Lg, Gam @ X) for X in KS])
-    else:
-        lam = gs.eigenvalues[None, :, None, None]
+    blocks, lam_modes = _network_blocks(gs)
+    max_re, max_rad = -np.inf, 0.0
+    for B in blocks:
+        Im = np.eye(B.shape[0])
+        Ac = np.kron(Im, LAMBDA)[None] - np.array([np.kron(B, PFRAK @ X) for X in KS])
+        Ad = np.kron(Im, Phi)[None] - np.array([np.kron(B, Gam @ X) for X in KS])
+        max_re = max(max_re, float(np.max(np.linalg.eigvals(Ac).real)))
+        max_rad = max(max_rad, float(np.max(np.abs(np.linalg.eigvals(Ad)))))
+    if lam_modes.size:
+        lam = np.unique(np.round(lam_modes, 14))[None, :, None, None]
         Ac = (LAMBDA[None, None] - lam * np.einsum("ij,cjk->cik", PFRAK, KS)[:, None]).reshape(-1, 6, 6)
         Ad = (Phi[None, None] - lam * np.einsum("ij,cjk->cik", Gam, KS)[:, None]).reshape(-1, 6, 6)
-    max_re = float(np.max(np.linalg.eigvals(Ac).real))
-    max_rad = float(np.max(np.abs(np.linalg.eigvals(Ad))))
+        max_re = max(max_re, float(np.max(np.linalg.eigvals(Ac).real)))
+        max_rad = max(max_rad, float(np.max(np.abs(np.linalg.eigvals(Ad)))))
     # H∞ of the network w → h: per axis (exact network) where K and ΔK are diagonal, else dense / per mode
     hinf = 0.0
     diag = _diag_perturbations(W, Mp)
@@ -205,9 +251,8 @@ def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, 
         for m in ms:
             cases += [(lo, lo, m), (lo, hi, m)]
     if is_diag_K:
-        schur = scipy.linalg.schur(Lg.astype(complex), output="complex")[0]
         for sp, sv, m in cases:
-            hinf = max(hinf, hinf_axis_network(Lg, (kp + m) * sp**2, kv * sv**2, schur=schur))
+            hinf = max(hinf, hinf_axis_network(Lg, (kp + m) * sp**2, kv * sv**2, schur=gs.T))
     hinf_random = 0.0
     for F in Fs[3:]:
         Kb = K + W @ F @ Mp
@@ -215,13 +260,14 @@ def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, 
             for sv in (lo, hi):
                 S2 = np.diag([sp**2] * 3 + [sv**2] * 3)
                 if dense:
-                    A = np.kron(np.eye(n), LAMBDA) - np.kron(Lg, PFRAK @ Kb @ S2)
-                    hinf_random = max(hinf_random, hinf_dense(A, np.kron(np.eye(n), PFRAK), np.eye(6 * n)))
+                    KS2 = Kb @ S2
+                    hinf_random = max(hinf_random, hinf_network_3axis(Lg, KS2[:, :3], KS2[:, 3:]))
                 else:
                     for lam in _extreme_modes(gs.eigenvalues):
                         A = mode_matrix(lam, K, sp, sv, W @ F @ Mp)
                         hinf_random = max(hinf_random, hinf_dense(A, PFRAK.astype(complex), np.eye(6)))
-    return TrackingVerification(max_re, max_rad, hinf, hinf_random, n_grid, n_random, dense)
+    return TrackingVerification(max_re, max_rad, hinf, hinf_random, n_grid, n_random,
+                                all(len(m) <= 12 for m in gs.components))
 
 
 def _per_axis(X: np.ndarray) -> np.ndarray | None:
