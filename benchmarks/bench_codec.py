@@ -2,27 +2,28 @@
 ``python3 benchmarks/bench_codec.py [--repeat R] [--target-ms T]``; about 5-10 s; prints a table, asserts nothing
 about timing).
 
-pymavlink >= 2.4.4x computes its X.25 CRC with ``fastcrc`` (Rust) when that is installed, so "pymavlink's CRC is a
-Python loop" (the reason given for the hand paths) may no longer hold. This measures, µs per operation, best of
+pymavlink 2.4.50 computes its X.25 CRC with ``fastcrc`` (Rust; a hard dependency), so "pymavlink's CRC is a Python
+loop" (the reason once given for the hand paths) no longer holds: this measures whether they still pay. It measures, µs per operation, best of
 ``--repeat`` repeats (each repeat an inner loop of ~``--target-ms`` ms, ``time.perf_counter_ns``, GC off; many short
 repeats, because the machine is shared and the best short window is the least disturbed one):
 
 (a) CRC-16/MCRF4XX + CRC_EXTRA of a LOCAL_POSITION_NED packet (header[1:] + 28-byte payload):
-    ``codec.mavlink2_crc`` vs pymavlink's ``x25crc(buf).accumulate(bytes([crc_extra]))`` (what ``_pack`` does)
+    ``wire.mavlink2_crc`` vs pymavlink's ``x25crc(buf).accumulate(bytes([crc_extra]))`` (what ``_pack`` does)
     vs a bare ``fastcrc.crc16.mcrf4xx`` call (the floor);
 (b) encode one SET_POSITION_TARGET_LOCAL_NED (acceleration setpoint): ``wire.Framer.setpoint`` vs
     ``MAVLink(None).set_position_target_local_ned_encode(...).pack(mav)`` vs ``mav.set_position_target_local_ned_send``
     (a MAVLink with a list-append "file") vs ``MavCodec.encode(accel_setpoint(...))`` (the project's pymavlink
     wrapper) vs re-packing one reused message object;
 (c) encode one LOCAL_POSITION_NED + POSITION_TARGET_LOCAL_NED pair (one telemetry datagram): the SITL's
-    ``MavCodec.encode_values(PacketTemplate, values)`` vs pymavlink ``*_encode(...).pack`` vs reused objects;
+    ``MavCodec.encode_values(wire.PacketTemplate, values)`` vs pymavlink ``*_encode(...).pack`` vs reused objects;
 (d) decode one datagram into field tuples: ``wire.split`` + ``wire.unpack`` vs ``MAVLink.parse_buffer`` + attribute
     reads (and vs ``MavCodec.decode``), for LPN+PT (the 50 Hz datagram) and LPN+PT+HEARTBEAT (1 Hz);
-(d') the SITL's setpoint decode: ``MavCodec.decode_setpoint`` vs ``MavCodec.decode`` (pymavlink), each followed by
-    ``parse_accel_setpoint``;
+(d') the SITL's setpoint decode: ``MavCodec.decode_setpoint`` (``wire.decode_setpoint``) vs ``MavCodec.decode``
+    (pymavlink), each followed by ``parse_accel_setpoint``;
 (f) encode one DEBUG_FLOAT_ARRAY ``mf_state`` chunk (58 floats; 12 a tick for 100 followers) and
-(g) one NAMED_VALUE_FLOAT (~25 a tick at the default gcs_rate_hz 4): ``wire.Framer.debug_float_array`` /
-    ``named_value_float`` vs pymavlink ``*_encode(...).pack``;
+(g) one NAMED_VALUE_FLOAT (~25 a tick at the default gcs_rate_hz 4): the removed hand packers (kept in this
+    file, verbatim) vs ``wire.Framer.pack_msg`` on a reused message object (what ``supervisor/publish.py`` does
+    since they were dropped) vs pymavlink ``*_encode(...).pack``;
 (e) per-tick totals, 1 leader + 100 followers, measured as whole loops over 101 distinct vehicles: supervisor rx
     (101 datagrams decoded), supervisor tx (100 setpoints), fleet tx (101 telemetry datagrams), fleet rx
     (100 setpoints); each as µs per tick and % of the 20 ms tick, next to the UDP cost of the same datagrams:
@@ -57,73 +58,37 @@ try:
 except ImportError:  # pragma: no cover
     _fast_mcrf4xx = None
 
-# --- the hand-written paths, imported from the project. The SITL's telemetry packer and setpoint decoder are
-# codec.PacketTemplate / MavCodec.encode_values / MavCodec.decode_setpoint; the supervisor's framer is ``wire``
-# (mavform/link/wire.py, formerly mavform/supervisor/wire.py). If ``wire`` is in neither place (a refactor in
-# flight), a verbatim copy of the functions measured here is used instead (and said so in the header).
-try:
-    from mavform.link.codec import (MavCodec, PacketTemplate, accel_setpoint, frame_v2, mavlink2_crc,  # noqa: E402
-                                    parse_accel_setpoint)
-except ImportError as exc:  # pragma: no cover
-    raise SystemExit(f"bench_codec: cannot import mavform.link.codec ({exc}); update the imports")
-try:
-    from mavform.link import wire  # noqa: E402
-    SOURCE = "mavform.link.codec + mavform.link.wire"
-except ImportError:
-    try:
-        from mavform.supervisor import wire  # noqa: E402
-        SOURCE = "mavform.link.codec + mavform.supervisor.wire"
-    except ImportError as exc:
-        SOURCE = f"mavform.link.codec + embedded copy of wire ({exc})"
-        import types
+# --- the hand-written paths, imported from the project: all in mavform/link/wire.py (MavCodec.encode_values and
+# MavCodec.decode_setpoint are the codec's doors to wire.PacketTemplate and wire.decode_setpoint).
+from mavform.link import wire  # noqa: E402
+from mavform.link.codec import MavCodec, accel_setpoint, parse_accel_setpoint  # noqa: E402
+from mavform.link.wire import PacketTemplate, mavlink2_crc  # noqa: E402
 
-        wire = types.SimpleNamespace(
-            ID_LOCAL_POSITION_NED=32, ID_POSITION_TARGET_LOCAL_NED=85, ID_SET_POSITION_TARGET_LOCAL_NED=84,
-            LOCAL_POSITION=struct.Struct("<I6f"), POSITION_TARGET=struct.Struct("<I11fHB"),
-            SETPOINT=struct.Struct("<I11fHBBB"))
+SOURCE = "mavform.link.wire (+ MavCodec.encode_values / decode_setpoint)"
 
-        def _split(data):
-            out, bad, n, i = [], 0, len(data), 0
-            while i < n:
-                if data[i] != 0xFD or i + 12 > n:
-                    out.append((-1, 0, b"", data[i:]))
-                    break
-                end_crc = i + 10 + data[i + 1]
-                end = end_crc + 2 + (13 if data[i + 2] & 1 else 0)
-                if end > n:
-                    out.append((-1, 0, b"", data[i:]))
-                    break
-                msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-                if mavlink2_crc(data[i + 1:end_crc], msgid) != (data[end_crc] | (data[end_crc + 1] << 8)):
-                    bad += 1
-                    i = end
-                    continue
-                out.append((msgid, data[i + 5], data[i + 10:end_crc], data[i:end]))
-                i = end
-            return out, bad
+# The GCS packers (f), (g) were dropped (publish.py packs them with Framer.pack_msg on reused pymavlink messages);
+# their hand versions live on here, verbatim, so the decision can be re-measured.
+_DEBUG_FLOAT_ARRAY = struct.Struct("<QH10s58f")                 # time_usec, array_id, name, data[58]
+_NAMED_VALUE_FLOAT = struct.Struct("<If10s")                    # time_boot_ms, value, name
 
-        def _unpack(st, payload):
-            if len(payload) < st.size:
-                payload = payload + bytes(st.size - len(payload))
-            elif len(payload) > st.size:
-                payload = payload[:st.size]
-            return st.unpack(payload)
 
-        class _Framer:
-            def __init__(self, system_id, component_id):
-                self.system_id, self.component_id, self.seq, self.sent = int(system_id), int(component_id), 0, 0
+class HandGcsFramer(wire.Framer):
+    """wire.Framer plus the removed hand packers of DEBUG_FLOAT_ARRAY / NAMED_VALUE_FLOAT."""
 
-            def frame(self, msgid, payload):
-                data = frame_v2(self.seq, self.system_id, self.component_id, msgid, payload)
-                self.seq = (self.seq + 1) & 0xFF
-                self.sent += 1
-                return data
+    def _frame(self, msgid, payload):
+        data = wire.frame_v2(self.seq, self.system_id, self.component_id, msgid, payload)
+        self.seq = (self.seq + 1) & 0xFF
+        self.sent += 1
+        return data
 
-            def setpoint(self, target_system, time_boot_ms, afx, afy, afz):
-                return self.frame(84, wire.SETPOINT.pack(time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                                         afx, afy, afz, 0.0, 0.0, 3135, target_system, 1, 1))
+    def debug_float_array(self, time_usec, array_id, name, data58):
+        return self._frame(mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY,
+                           _DEBUG_FLOAT_ARRAY.pack(time_usec, array_id, name, *data58))
 
-        wire.split, wire.unpack, wire.Framer = _split, _unpack, _Framer
+    def named_value_float(self, time_boot_ms, name, value):
+        return self._frame(mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
+                           _NAMED_VALUE_FLOAT.pack(time_boot_ms & 0xFFFFFFFF, value, name))
+
 
 TICK_MS = 20.0
 FOLLOWERS = 100
@@ -284,18 +249,21 @@ def check_correctness():
     mav.seq = (mav.seq + 1) & 0xFF
     if a != b:
         errors.append("Framer.setpoint != pymavlink pack")
-    # GCS packers
-    if hasattr(fr, "debug_float_array"):
-        row58 = [0.001 * k for k in range(58)]
-        a = fr.debug_float_array(123456, 3, b"mf_state", row58)
-        b = mav.debug_float_array_encode(123456, b"mf_state", 3, row58).pack(mav)
-        if a != b:
-            errors.append("Framer.debug_float_array != pymavlink pack")
-        a = fr.named_value_float(1234, b"err17", 0.75)
-        mav.seq = (mav.seq + 1) & 0xFF
-        b = mav.named_value_float_encode(1234, b"err17", 0.75).pack(mav)
-        if a != b:
-            errors.append("Framer.named_value_float != pymavlink pack")
+    # GCS packers: the removed hand packers == pymavlink, fresh and reused (as publish.py packs them)
+    row58 = [0.001 * k for k in range(58)]
+    hand_fr, pub_fr = HandGcsFramer(SUP_SYSID, SUP_COMPID), wire.Framer(SUP_SYSID, SUP_COMPID)
+    dfa = mavlink.MAVLink_debug_float_array_message(0, b"mf_state", 0, [0.0] * 58)
+    nvf = mavlink.MAVLink_named_value_float_message(0, b"err17", 0.0)
+    dfa.time_usec, dfa.array_id, dfa.data = 123456, 3, row58
+    nvf.time_boot_ms, nvf.value = 1234, 0.75
+    mav.seq = 0
+    if not (hand_fr.debug_float_array(123456, 3, b"mf_state", row58) == pub_fr.pack_msg(dfa)
+            == mav.debug_float_array_encode(123456, b"mf_state", 3, row58).pack(mav)):
+        errors.append("DEBUG_FLOAT_ARRAY: hand packer != Framer.pack_msg(reused) != pymavlink pack")
+    mav.seq = 1
+    if not (hand_fr.named_value_float(1234, b"err17", 0.75) == pub_fr.pack_msg(nvf)
+            == mav.named_value_float_encode(1234, b"err17", 0.75).pack(mav)):
+        errors.append("NAMED_VALUE_FLOAT: hand packer != Framer.pack_msg(reused) != pymavlink pack")
     # telemetry pair
     enc = MavCodec(3, 1)
     mav = pym_mav(3, 1)
@@ -435,7 +403,7 @@ def main(argv=None) -> int:
         return c.crc
 
     crc_count = 2 * VEHICLES + FOLLOWERS      # per tick, per process: 202 telemetry + 100 setpoints
-    row("a", "hand  codec.mavlink2_crc(body, 32)", lambda: mavlink2_crc(body, 32), crc_count)
+    row("a", "hand  wire.mavlink2_crc(body, 32)", lambda: mavlink2_crc(body, 32), crc_count)
     row("a", "pym   x25crc(body).accumulate(extra)", crc_pym, crc_count)
     if _fast_mcrf4xx is not None:
         row("a", "floor mcrf4xx(extra, mcrf4xx(body))", lambda: _fast_mcrf4xx(extra_b, _fast_mcrf4xx(body)), None)
@@ -511,10 +479,20 @@ def main(argv=None) -> int:
     row("d'", "pym   MavCodec.decode+parse_accel", lambda: parse_accel_setpoint(dec_sp.decode(sp_bytes)[0]),
         FOLLOWERS)
 
-    # (f), (g) GCS packers ------------------------------------------------------------------------------------
-    has_gcs = hasattr(fr, "debug_float_array") and hasattr(fr, "named_value_float")
+    # (f), (g) GCS packers: the removed hand packer vs what publish.py does now -----------------------------
     row58 = [0.001 * k for k in range(58)]
+    hand_fr, pub_fr = HandGcsFramer(SUP_SYSID, SUP_COMPID), wire.Framer(SUP_SYSID, SUP_COMPID)
     mav_f = pym_mav(SUP_SYSID, SUP_COMPID)
+    dfa = mavlink.MAVLink_debug_float_array_message(0, b"mf_state", 0, [0.0] * 58)
+    nvf = mavlink.MAVLink_named_value_float_message(0, b"err17", 0.0)
+
+    def dfa_reused():
+        dfa.time_usec, dfa.array_id, dfa.data = 123456, 3, row58
+        return pub_fr.pack_msg(dfa)
+
+    def nvf_reused():
+        nvf.time_boot_ms, nvf.value = 1234, 0.75
+        return pub_fr.pack_msg(nvf)
 
     def dfa_pym():
         data = mav_f.debug_float_array_encode(123456, b"mf_state", 3, row58).pack(mav_f)
@@ -526,13 +504,14 @@ def main(argv=None) -> int:
         mav_f.seq = (mav_f.seq + 1) & 0xFF
         return data
 
-    if has_gcs:
-        row("f", "hand  wire.Framer.debug_float_array", lambda: fr.debug_float_array(123456, 3, b"mf_state", row58),
-            DFA_PER_TICK)
-        row("f", "pym   mav.*_encode(...).pack(mav)", dfa_pym, DFA_PER_TICK)
-        row("g", "hand  wire.Framer.named_value_float", lambda: fr.named_value_float(1234, b"err17", 0.75),
-            NVF_PER_TICK)
-        row("g", "pym   mav.*_encode(...).pack(mav)", nvf_pym, NVF_PER_TICK)
+    row("f", "hand  (removed) Framer.debug_float_array",
+        lambda: hand_fr.debug_float_array(123456, 3, b"mf_state", row58), DFA_PER_TICK)
+    row("f", "pym   Framer.pack_msg(reused msg)", dfa_reused, DFA_PER_TICK)
+    row("f", "pym   mav.*_encode(...).pack(mav)", dfa_pym, None)
+    row("g", "hand  (removed) Framer.named_value_float",
+        lambda: hand_fr.named_value_float(1234, b"err17", 0.75), NVF_PER_TICK)
+    row("g", "pym   Framer.pack_msg(reused msg)", nvf_reused, NVF_PER_TICK)
+    row("g", "pym   mav.*_encode(...).pack(mav)", nvf_pym, None)
 
     # (e) per-tick totals, whole loops over 101 vehicles -----------------------------------------------------
     grams = datagrams(1234, False)
@@ -627,13 +606,13 @@ def main(argv=None) -> int:
 
     # ---- verdicts -------------------------------------------------------------------------------------------
     tick_by_item = {item: (h, p) for item, _s, h, p in tick_rows}
-    names = {"a": "CRC (codec.mavlink2_crc / crc16_mcrf4xx)",
-             "b": "setpoint encode (wire.Framer.setpoint/frame, codec.frame_v2)",
-             "c": "telemetry encode (codec.PacketTemplate + MavCodec.encode_values)",
+    names = {"a": "CRC (wire.mavlink2_crc)",
+             "b": "setpoint encode (wire.Framer.setpoint, wire.frame_v2)",
+             "c": "telemetry encode (wire.PacketTemplate + MavCodec.encode_values)",
              "d": "telemetry decode (wire.split + wire.unpack)",
-             "d'": "setpoint decode (MavCodec.decode_setpoint)",
-             "f": f"DEBUG_FLOAT_ARRAY encode (wire.Framer.debug_float_array), {DFA_PER_TICK}/tick",
-             "g": f"NAMED_VALUE_FLOAT encode (wire.Framer.named_value_float), {NVF_PER_TICK}/tick"}
+             "d'": "setpoint decode (wire.decode_setpoint via MavCodec)",
+             "f": f"DEBUG_FLOAT_ARRAY encode (removed hand packer), {DFA_PER_TICK}/tick",
+             "g": f"NAMED_VALUE_FLOAT encode (removed hand packer), {NVF_PER_TICK}/tick"}
     print()
     print(f"  verdicts (keep iff pym/hand >= {KEEP_RATIO:g}x AND saving >= {KEEP_SAVING_MS:g} ms per 100-follower "
           f"tick):")
@@ -650,7 +629,7 @@ def main(argv=None) -> int:
         print(f"  ({item:2}) {names[item]:66s} {ratio:5.2f}x {saving_ms:6.3f} ms/tick ({how}): "
               f"{'keep' if keep else 'drop (use pymavlink)'}")
     print("  note: (a) is a part of (b)-(d'), not a path of its own: its verdict is whether the kept framers should call\n"
-          "  pymavlink's x25crc object instead of codec.mavlink2_crc (both are fastcrc underneath); the saving sits near\n"
+          "  pymavlink's x25crc object instead of wire.mavlink2_crc (both are fastcrc underneath); the saving sits near\n"
           "  the 0.2 ms line, so it may flip between runs.")
     print(f"\n  total {time.perf_counter() - t_start:.1f} s")
     return 0

@@ -32,7 +32,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mavform.link.codec import MavCodec, PacketTemplate, accel_setpoint, mavlink  # noqa: E402
+from mavform.link.codec import MavCodec, accel_setpoint, mavlink  # noqa: E402
+from mavform.link.wire import PacketTemplate  # noqa: E402
 from mavform.scenario import load_scenario  # noqa: E402
 from sitl.fleet import Fleet, FleetOptions  # noqa: E402
 

@@ -4,7 +4,7 @@ Every vehicle streams on both links (:class:`Link`) at the DESIGN §4 rates (:da
 LOCAL_POSITION_NED is per link, and POSITION_TARGET_LOCAL_NED follows it unless given its own interval).
 MAV_CMD_SET_MESSAGE_INTERVAL changes a stream (:meth:`Telemetry.set_interval`), MAV_CMD_REQUEST_MESSAGE asks for
 a message once (:meth:`Telemetry.one_off`). A sample packs bytes directly from field values
-(:class:`~mavform.link.codec.PacketTemplate`), not from pymavlink message objects: the hot path of the fleet.
+(:class:`~mavform.link.wire.PacketTemplate`), not from pymavlink message objects: the hot path of the fleet.
 
 The fleet-wide sample rows (:func:`basic_rows`, :func:`telemetry_rows`) are computed once per sample for every
 vehicle, vectorised, from the physics state (ENU) and the commands in force; a vehicle reads its own row.
@@ -19,7 +19,8 @@ from typing import NamedTuple
 import numpy as np
 
 from mavform.frames import G_MPS2, enu_to_ned, rotation_D
-from mavform.link.codec import ACCEL_ONLY_TYPE_MASK, FRAME_LOCAL_NED, PacketTemplate, mavlink
+from mavform.link.codec import ACCEL_ONLY_TYPE_MASK, FRAME_LOCAL_NED, mavlink
+from mavform.link.wire import PacketTemplate
 
 
 class Link(enum.IntEnum):

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mavform.frames import enu_to_ned, ned_to_enu
+from mavform.link import wire
 from mavform.link.codec import AccelSetpoint, MavCodec, RefusalReason, mavlink, parse_accel_setpoint, statustext
 from mavform.plant import physics
 from mavform.plant.trajectory import Reference
@@ -29,7 +30,6 @@ from sitl.guidance import Guidance
 from sitl.params import FAULT_PARAM_NAMES, Parameters, fault_of_params, param_specs, params_of_fault
 from sitl.telemetry import MSG, Link, Outgoing, Telemetry
 
-_SETPOINT_PACKET_LEN = 65          # MAVLink 2 SET_POSITION_TARGET_LOCAL_NED, unsigned, full payload
 _CLAMP_MARGIN = 1.0 - 1e-9         # below this fraction of SIM_ACC_MAX² a setpoint is surely not clamped
 
 STREAM_MAX_GAP_S = 0.5          # >= 2 Hz: a gap longer than this restarts the stream
@@ -180,7 +180,7 @@ class Vehicle:
     def receive(self, data: bytes, link: Link, addr, now: float) -> list[Outgoing]:
         """Process one datagram received on ``link`` from ``addr`` at sample time ``now``; the datagrams to send."""
         out: list[Outgoing] = []
-        if len(data) == _SETPOINT_PACKET_LEN:      # the hot path: one setpoint, decoded without pymavlink
+        if len(data) == wire.SETPOINT_PACKET_LEN:  # the hot path: one setpoint, decoded without pymavlink
             fields = self._dec[link].decode_setpoint(data)
             if fields is not None:
                 self._on_setpoint(fields, link, addr, now, out)

@@ -1,61 +1,154 @@
-"""The supervisor's hot-path MAVLink 2 framing: split a datagram into checked packets, unpack the two telemetry
-messages that arrive 50 times a second per vehicle with ``struct``, and frame outgoing payloads (setpoints,
-DEBUG_FLOAT_ARRAY, NAMED_VALUE_FLOAT) without building pymavlink objects. Pure: no sockets, no clock.
+"""Every hand-written MAVLink 2 fast path of the project, in one place; pure (no sockets, no clock).
 
-Why: at 100 followers and 50 Hz the supervisor handles ~5000 telemetry packets and ~5000 setpoints a second in
-one Python thread. pymavlink's ``parse_buffer`` / ``pack`` cost 10-30 µs a message (its X.25 CRC is a Python loop);
-here a packet costs ~2 µs. The CRC and the framing are the codec's (:func:`mavform.link.codec.mavlink2_crc`,
-:func:`~mavform.link.codec.frame_v2`), shared with the fleet. A check against pymavlink is in
-``tests/integration/test_supervisor_wire.py``.
+Four hot paths, at 1 leader + 100 followers and 50 Hz (one 20 ms tick), pack or parse bytes here with ``struct``
+and fastcrc instead of building pymavlink message objects:
 
-Everything else (HEARTBEAT, COMMAND_ACK, STATUSTEXT, MAVLink 1 ...) is handed back as raw packets for pymavlink
-to decode; pymavlink is also the reference the fast paths are tested against.
+============================  =======================================  =================================
+path                          here                                     used by
+============================  =======================================  =================================
+supervisor telemetry decode   :func:`split` + :func:`unpack`           ``mavform.supervisor.machine``
+supervisor setpoint encode    :meth:`Framer.setpoint`                  ``Outbox.framer`` (supervisor)
+SITL telemetry encode         :class:`PacketTemplate`                  ``sitl.telemetry`` (via
+                                                                       ``MavCodec.encode_values``)
+SITL setpoint decode          :func:`decode_setpoint`                  ``sitl.vehicle`` (via
+                                                                       ``MavCodec.decode_setpoint``)
+============================  =======================================  =================================
+
+Why, measured (``python3 benchmarks/bench_codec.py``: pymavlink 2.4.50, Python 3.11, 2 shared CPUs, best of 31;
+µs per 100-follower tick, hand vs pymavlink, over two runs):
+
+* telemetry decode, 101 datagrams: 236-238 vs 1332-1449 (5.7-6.1x, 1.1-1.2 ms saved a tick);
+* setpoint encode, 100 setpoints: 108-110 vs 353-377 (3.3-3.4x, 0.24-0.27 ms);
+* telemetry encode, 101 datagrams: 200-211 vs 835-901 (4.2-4.3x, 0.64-0.69 ms);
+* setpoint decode + validation, 100 setpoints: 212-228 vs 816-879 (3.9x, 0.60-0.65 ms).
+
+Together ~2.7 ms of the 20 ms tick, more than the loopback sockets cost (~0.13 ms per 101 blocking datagrams).
+The CRC is *not* the reason: pymavlink 2.4.50 computes its X.25 with ``fastcrc`` (Rust, a hard dependency) and
+:func:`mavlink2_crc` calls the same function (0.17 µs vs 0.68 µs through pymavlink's ``x25crc`` object, a small
+part of a packet). The saving is pymavlink's per-message Python: a header object, ``bytearray`` appends,
+attribute-by-attribute packing, ``parse_buffer``'s state machine. Rejected, and packed by pymavlink with
+:meth:`Framer.pack_msg` on reused message objects: DEBUG_FLOAT_ARRAY (12 a tick) and NAMED_VALUE_FLOAT (~25 a
+tick), 2.7-4.3x faster by hand but 0.03-0.10 ms a tick, not worth a second packer. Every path here is checked
+byte for byte against pymavlink in ``tests/unit/test_wire.py``.
+
+Everything else (HEARTBEAT, COMMAND_ACK, STATUSTEXT, MAVLink 1, signed packets ...) is handed back as raw packets
+for pymavlink to decode (:class:`mavform.link.codec.MavCodec`).
 """
 
 from __future__ import annotations
 
 import struct
+from typing import NamedTuple
 
-from mavform.link.codec import ACCEL_ONLY_TYPE_MASK, FRAME_LOCAL_NED, crc16_mcrf4xx, frame_v2, mavlink, mavlink2_crc
+from fastcrc.crc16 import mcrf4xx
+from pymavlink.dialects.v20 import common as mavlink
+
+__all__ = [
+    "ACCEL_ONLY_TYPE_MASK", "FRAME_LOCAL_NED", "ACCEL_IGNORED", "mavlink2_crc", "frame_v2", "PacketTemplate",
+    "split", "unpack", "LOCAL_POSITION", "POSITION_TARGET", "SETPOINT", "SetpointFields", "decode_setpoint",
+    "SETPOINT_PACKET_LEN", "Framer",
+]
 
 MAGIC_V2 = 0xFD
 HEADER_V2 = 10                      # magic, len, incompat, compat, seq, sysid, compid, msgid (3)
 IFLAG_SIGNED = 0x01
 SIGNATURE_LEN = 13
+_HEADER = struct.Struct("<BBBBBBBHB")     # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bits)
+
+#: ``type_mask`` of an acceleration-only setpoint (DESIGN §4): position (1|2|4), velocity (8|16|32), yaw (1024)
+#: and yaw rate (2048) ignored; acceleration used, and bit 512 clear (acceleration, not force).
+ACCEL_ONLY_TYPE_MASK = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
+assert ACCEL_ONLY_TYPE_MASK == 3135
+FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED  # = 1
+#: POSITION_TARGET_LOCAL_NED type_mask bits that say the acceleration is ignored (then there is no echo)
+ACCEL_IGNORED = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                 | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
 
 ID_LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED                    # 32
 ID_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED      # 85
-ID_SET_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
-ID_DEBUG_FLOAT_ARRAY = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
-ID_NAMED_VALUE_FLOAT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+ID_SET_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED  # 84
 
 # payload layouts (wire order, as pymavlink's unpackers)
 LOCAL_POSITION = struct.Struct("<I6f")                         # time_boot_ms, x, y, z, vx, vy, vz
 POSITION_TARGET = struct.Struct("<I11fHB")                     # ..., afx, afy, afz, yaw, yaw_rate, type_mask, frame
 SETPOINT = struct.Struct("<I11fHBBB")                          # ..., type_mask, target_sys, target_comp, frame
-DEBUG_FLOAT_ARRAY = struct.Struct("<QH10s58f")                 # time_usec, array_id, name, data[58]
-NAMED_VALUE_FLOAT = struct.Struct("<If10s")                    # time_boot_ms, value, name
 assert mavlink.MAVLink_local_position_ned_message.unpacker.format.lstrip("<") == "Iffffff"
 assert mavlink.MAVLink_position_target_local_ned_message.unpacker.format.lstrip("<") == "IfffffffffffHB"
 assert mavlink.MAVLink_set_position_target_local_ned_message.unpacker.format.lstrip("<") == "IfffffffffffHBBB"
-assert mavlink.MAVLink_debug_float_array_message.unpacker.format.lstrip("<") == "QH10s58f"
-assert mavlink.MAVLink_named_value_float_message.unpacker.format.lstrip("<") == "If10s"
-
-#: POSITION_TARGET_LOCAL_NED type_mask bits that say the acceleration is ignored (then there is no echo)
-ACCEL_IGNORED = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
-                 | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
 
 
-x25 = crc16_mcrf4xx        # MAVLink's X.25 CRC (kept under the name the wire tests use)
+# ----------------------------------------------------------------------------------------------------------
+# CRC and framing
 
+#: msgid -> its crc_extra byte
+_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in mavlink.mavlink_map.items()}
+
+
+def mavlink2_crc(body, msg_id: int) -> int | None:
+    """The checksum of a MAVLink 2 packet: X.25 (CRC-16/MCRF4XX, fastcrc's, as pymavlink's ``x25crc``) over
+    ``body`` (the packet from the length byte to the end of the payload), then the message's crc_extra byte.
+    None for a msgid the dialect does not know."""
+    extra = _EXTRA.get(msg_id)
+    return None if extra is None else mcrf4xx(extra, mcrf4xx(body))
+
+
+def frame_v2(seq: int, system_id: int, component_id: int, msg_id: int, payload: bytes) -> bytes:
+    """One unsigned MAVLink 2 packet around ``payload`` (trailing zero bytes stripped as the standard requires,
+    at least one kept); byte-identical to pymavlink's ``msg.pack``."""
+    if payload and not payload[-1]:
+        payload = payload.rstrip(b"\0") or b"\0"
+    header = _HEADER.pack(MAGIC_V2, len(payload), 0, 0, seq & 0xFF, system_id, component_id, msg_id & 0xFFFF,
+                          msg_id >> 16)
+    crc = mavlink2_crc(header[1:] + payload, msg_id)
+    return header + payload + bytes((crc & 0xFF, crc >> 8))
+
+
+class PacketTemplate:
+    """A MAVLink 2 packer for one message type: field values (wire order, ``msg_cls.ordered_fieldnames``) to
+    bytes, without a message object. Byte-identical to pymavlink's ``msg.pack`` (unsigned, trailing zero bytes
+    of the payload stripped as MAVLink 2 does, at least one byte kept)."""
+
+    __slots__ = ("msg_cls", "msg_id", "crc_extra", "fieldnames", "_struct")
+
+    def __init__(self, msg_cls):
+        self.msg_cls = msg_cls
+        self.msg_id = int(msg_cls.id)
+        self.crc_extra = int(msg_cls.crc_extra)
+        self.fieldnames = tuple(msg_cls.ordered_fieldnames)
+        if getattr(msg_cls, "array_lengths", None) and any(msg_cls.array_lengths):
+            raise ValueError(f"PacketTemplate: {msg_cls.__name__} has array fields (not supported)")
+        self._struct = msg_cls.unpacker
+
+    def pack(self, seq: int, system_id: int, component_id: int, values) -> bytes:
+        return frame_v2(seq, system_id, component_id, self.msg_id, self._struct.pack(*values))
+
+    def values_of(self, msg) -> tuple:
+        """The field values of a message object in wire order."""
+        return tuple(getattr(msg, name) for name in self.fieldnames)
+
+    def message(self, values):
+        """A pymavlink message object with these field values (wire order)."""
+        msg = self.msg_cls.__new__(self.msg_cls)
+        msg.__init__(*(values[self.fieldnames.index(n)] for n in self.msg_cls.fieldnames))
+        return msg
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the supervisor's telemetry decode
 
 def split(data: bytes) -> tuple[list[tuple[int, int, bytes, bytes]], int]:
     """The good MAVLink 2 packets of one datagram and the number of bad ones.
 
     Returns ``([(msgid, sysid, payload, packet), ...], bad)``; ``payload`` is as on the wire (MAVLink 2 drops
     trailing zero bytes: see :func:`unpack`). A packet with a bad CRC or an unknown msgid counts as bad and is
-    skipped; a datagram that is not MAVLink 2 from some point on (MAVLink 1, garbage, truncated) is returned as
-    one pseudo-packet with msgid -1 holding the rest, for pymavlink to sort out.
+    skipped; a signed packet is returned whole (signature included, not checked); a datagram that is not
+    MAVLink 2 from some point on (MAVLink 1, garbage, truncated) is returned as one pseudo-packet with msgid -1
+    holding the rest, for pymavlink to sort out.
     """
     out = []
     bad = 0
@@ -90,11 +183,55 @@ def unpack(st: struct.Struct, payload: bytes) -> tuple:
     return st.unpack(payload)
 
 
-class Framer:
-    """Frames payloads into MAVLink 2 packets with our sysid/compid and one sequence counter.
+# ----------------------------------------------------------------------------------------------------------
+# the SITL's setpoint decode
 
-    pymavlink message objects (the rare ones: commands, STATUSTEXT, HEARTBEAT) are packed by pymavlink with the
-    same counter (:meth:`pack_msg`), so the sequence seen on the wire is continuous.
+class SetpointFields(NamedTuple):
+    """The fields of a SET_POSITION_TARGET_LOCAL_NED decoded by :func:`decode_setpoint` (the names
+    :func:`mavform.link.codec.parse_accel_setpoint` reads)."""
+
+    src_system: int
+    src_component: int
+    time_boot_ms: int
+    target_system: int
+    target_component: int
+    coordinate_frame: int
+    type_mask: int
+    afx: float
+    afy: float
+    afz: float
+
+
+#: bytes of an unsigned SET_POSITION_TARGET_LOCAL_NED with its full 53-byte payload
+SETPOINT_PACKET_LEN = HEADER_V2 + SETPOINT.size + 2                                  # 65
+_SP_MSGID_BYTES = ID_SET_POSITION_TARGET_LOCAL_NED.to_bytes(3, "little")
+assert mavlink.MAVLink_set_position_target_local_ned_message.ordered_fieldnames[12:16] == [
+    "type_mask", "target_system", "target_component", "coordinate_frame"]
+
+
+def decode_setpoint(data: bytes) -> SetpointFields | None:
+    """If ``data`` is exactly one unsigned, full-length SET_POSITION_TARGET_LOCAL_NED with a good CRC, its fields;
+    else None (use pymavlink). Full length: MAVLink 2 strips trailing zero bytes, and a setpoint in frame 1 ends
+    with the non-zero frame byte, so every frame-1 setpoint has the full 53-byte payload."""
+    if (len(data) != SETPOINT_PACKET_LEN or data[0] != MAGIC_V2 or data[1] != SETPOINT.size or data[2] != 0
+            or data[7:10] != _SP_MSGID_BYTES):
+        return None
+    crc = mavlink2_crc(data[1:SETPOINT_PACKET_LEN - 2], ID_SET_POSITION_TARGET_LOCAL_NED)
+    if crc != (data[-2] | data[-1] << 8):
+        return None
+    f = SETPOINT.unpack_from(data, HEADER_V2)
+    return SetpointFields(data[5], data[6], f[0], f[13], f[14], f[15], f[12], f[7], f[8], f[9])
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the supervisor's setpoint encode
+
+class Framer:
+    """Frames the supervisor's packets with our sysid/compid and one sequence counter.
+
+    Setpoints are packed by hand (:meth:`setpoint`); every other message (commands, STATUSTEXT, HEARTBEAT, the
+    GCS's DEBUG_FLOAT_ARRAY / NAMED_VALUE_FLOAT) is a pymavlink message object packed by pymavlink with the same
+    counter (:meth:`pack_msg`), so the sequence seen on the wire is continuous.
     """
 
     def __init__(self, system_id: int, component_id: int):
@@ -104,27 +241,18 @@ class Framer:
         self.sent = 0
 
     def pack_msg(self, msg) -> bytes:
+        """``msg`` (a pymavlink message object, reusable) packed with our ids and the next sequence number."""
         self._mav.seq = self.seq
         data = msg.pack(self._mav)
         self.seq = (self.seq + 1) & 0xFF
         self.sent += 1
         return data
 
-    def frame(self, msgid: int, payload: bytes) -> bytes:
-        """One MAVLink 2 packet for ``payload`` with our ids and the next sequence number."""
-        data = frame_v2(self.seq, self.system_id, self.component_id, msgid, payload)
+    def setpoint(self, target_system: int, time_boot_ms: int, afx: float, afy: float, afz: float) -> bytes:
+        """SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED, type_mask 3135, acceleration NED m/s²."""
+        payload = SETPOINT.pack(time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, afx, afy, afz, 0.0, 0.0,
+                                ACCEL_ONLY_TYPE_MASK, target_system, 1, FRAME_LOCAL_NED)
+        data = frame_v2(self.seq, self.system_id, self.component_id, ID_SET_POSITION_TARGET_LOCAL_NED, payload)
         self.seq = (self.seq + 1) & 0xFF
         self.sent += 1
         return data
-
-    def setpoint(self, target_system: int, time_boot_ms: int, afx: float, afy: float, afz: float) -> bytes:
-        """SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED, type_mask 3135, acceleration NED m/s²."""
-        return self.frame(ID_SET_POSITION_TARGET_LOCAL_NED, SETPOINT.pack(
-            time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, afx, afy, afz, 0.0, 0.0,
-            ACCEL_ONLY_TYPE_MASK, target_system, 1, FRAME_LOCAL_NED))
-
-    def debug_float_array(self, time_usec: int, array_id: int, name: bytes, data58) -> bytes:
-        return self.frame(ID_DEBUG_FLOAT_ARRAY, DEBUG_FLOAT_ARRAY.pack(time_usec, array_id, name, *data58))
-
-    def named_value_float(self, time_boot_ms: int, name: bytes, value: float) -> bytes:
-        return self.frame(ID_NAMED_VALUE_FLOAT, NAMED_VALUE_FLOAT.pack(time_boot_ms & 0xFFFFFFFF, value, name))

@@ -1,4 +1,4 @@
-"""mavform.link.codec: the pure MAVLink codec wrapper."""
+"""mavform.link.codec: the pure MAVLink codec wrapper (its fast paths are checked in test_wire.py)."""
 
 from __future__ import annotations
 
@@ -75,22 +75,3 @@ def test_statustext_is_cut_to_the_field():
     (msg,) = MavCodec(2).decode(MavCodec(1).encode(statustext(4, "x" * 80)))
     assert msg.text == "x" * 50
 
-
-@pytest.mark.parametrize("backend", ["fastcrc", "binascii"])
-def test_frame_v2_is_byte_identical_to_pymavlink_with_either_crc_backend(backend, monkeypatch):
-    from mavform.link import codec as codec_mod
-
-    if backend == "binascii":
-        monkeypatch.setattr(codec_mod, "_mcrf4xx", None)
-    elif codec_mod._mcrf4xx is None:
-        pytest.skip("fastcrc is not installed")
-    mav = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
-    for seq, msg in enumerate([
-            mavlink.MAVLink_local_position_ned_message(1234, 1.5, -2.0, -100.0, 20.0, 0.0, -1.5),
-            mavlink.MAVLink_attitude_message(40, 0.1, -0.2, 1.5, 0.0, 0.0, 0.0),
-            mavlink.MAVLink_heartbeat_message(1, 0, 129, 393216, 4, 3)]):
-        payload = msg.unpacker.pack(*(getattr(msg, f) for f in msg.ordered_fieldnames))
-        mav.seq = seq
-        expected = msg.pack(mav)
-        assert codec_mod.frame_v2(seq, 7, 1, msg.id, payload) == expected
-        assert codec_mod.mavlink2_crc(expected[1:-2], msg.id) == expected[-2] | expected[-1] << 8
