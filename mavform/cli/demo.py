@@ -27,14 +27,18 @@ from sitl.fleet import Fleet, FleetOptions
 
 
 def add_parser(sub) -> None:
-    p = add_command(sub, "demo", help="fleet + supervisor on loopback, the paper's scenario; writes a run folder",
-                    description="Start the SITL fleet (leader + 4 followers) and the supervisor on loopback, fly "
-                                "the scenario with a live status line per vehicle, then write the run folder "
-                                "(tlog, metrics.json, figures). Finishes by itself.")
+    p = add_command(sub, "demo", help="fleet + supervisor on loopback flying a scenario (default: the paper's); "
+                                      "writes a run folder",
+                    description=lambda scn: (
+                        f"Start the SITL fleet of scenario {scn.name!r} (leader + {scn.n_followers} followers) and "
+                        f"the supervisor on loopback, fly the scenario for {scn.duration_s:g} s with a live status "
+                        "line per vehicle, then write the run folder (tlog, metrics.json, figures). Finishes by "
+                        "itself."))
     add_scenario_options(p)
     add_gains_option(p)
     add_run_folder_options(p, contents="the tlog, metrics.json and the figures",
-                           duration_help="formation time to fly, s (default: the scenario's, 40 s)")
+                           duration_help=lambda scn: f"formation time to fly, s (default: the scenario's, "
+                                                     f"{scn.duration_s:g} s)")
     p.add_argument("--speedup", type=positive_float, default="1", metavar="K",
                    help="run the simulation clock K times faster than the wall clock")
     p.add_argument("--lockstep", action="store_true",

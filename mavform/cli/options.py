@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import sys
 from dataclasses import dataclass
+from typing import Callable
 
 from mavform.core.gains import GainSet
 from mavform.errors import MavformError
@@ -30,6 +32,34 @@ class OneLineParser(argparse.ArgumentParser):
     """
 
     _commands = None                       # the subparsers action, once added
+    #: help texts that come from the scenario in use: "description" or an option's dest -> text(scenario)
+    scenario_texts: dict[str, Callable[[Scenario], str]] | None = None
+    _scenario_arg: str | None = None       # --scenario as given on this parser's command line
+
+    def parse_known_args(self, args=None, namespace=None):
+        if self.scenario_texts:            # before argparse: --help may come before --scenario
+            self._scenario_arg = _scenario_arg(sys.argv[1:] if args is None else list(args))
+        return super().parse_known_args(args, namespace)
+
+    def format_help(self) -> str:
+        if self.scenario_texts:
+            self._fill_scenario_texts()
+        return super().format_help()
+
+    def _fill_scenario_texts(self) -> None:
+        """The help texts of :attr:`scenario_texts` for the scenario of ``--scenario`` (else the built-in one;
+        a file that does not load is named with its error, and the built-in scenario is described)."""
+        note = ""
+        try:
+            scn = load_scenario(self._scenario_arg)
+        except MavformError as exc:
+            scn, note = load_scenario(None), f" [--scenario {self._scenario_arg}: {exc}; the built-in scenario shown]"
+        for key, text in self.scenario_texts.items():
+            if key == "description":
+                self.description = text(scn) + note
+            for action in self._actions:
+                if action.dest == key:
+                    action.help = text(scn).replace("%", "%%")
 
     def add_subparsers(self, **kwargs):
         self._commands = super().add_subparsers(**kwargs)
@@ -66,9 +96,29 @@ class HelpFormatter(argparse.HelpFormatter):
         return f"{text} (default: %(default)s)"
 
 
-def add_command(sub, name: str, *, help: str, description: str) -> argparse.ArgumentParser:
-    """A subcommand parser with the project's formatter (the parser class is inherited from the parent)."""
-    return sub.add_parser(name, help=help, description=description, formatter_class=HelpFormatter)
+def add_command(sub, name: str, *, help: str, description: str | Callable[[Scenario], str]
+                ) -> argparse.ArgumentParser:
+    """A subcommand parser with the project's formatter (the parser class is inherited from the parent).
+
+    ``description`` may be a function of the scenario in use (``--scenario``, else the built-in one), called
+    when the help is shown."""
+    if not callable(description):
+        return sub.add_parser(name, help=help, description=description, formatter_class=HelpFormatter)
+    p = sub.add_parser(name, help=help, formatter_class=HelpFormatter)
+    p.scenario_texts = {"description": description}
+    return p
+
+
+def _scenario_arg(args: list[str]) -> str | None:
+    """The value of ``--scenario`` in ``args`` (``--scenario F``, ``--scenario=F`` or a prefix such as
+    ``--scen F``), None if it is not there."""
+    for k, arg in enumerate(args):
+        name, eq, value = arg.partition("=")
+        if len(name) > 4 and "--scenario".startswith(name):
+            if eq:
+                return value
+            return args[k + 1] if k + 1 < len(args) else None
+    return None
 
 
 # ---------------------------------------------------------------------------------------------------- types
@@ -130,10 +180,17 @@ def add_gains_option(p: argparse.ArgumentParser) -> None:
                         "(default: the scenario's control.gains, 'synthesized')")
 
 
-def add_run_folder_options(p: argparse.ArgumentParser, *, contents: str, duration_help: str) -> None:
+def add_run_folder_options(p: argparse.ArgumentParser, *, contents: str,
+                           duration_help: str | Callable[[Scenario], str]) -> None:
+    """``--out``, ``--duration`` (its help may be a function of the scenario in use, as in :func:`add_command`)
+    and ``--no-figures``."""
     p.add_argument("--out", metavar="DIR", default=None,
                    help=f"run folder for {contents} (default: a new folder under runs/)")
-    p.add_argument("--duration", type=positive_float, default=None, metavar="S", help=duration_help)
+    if callable(duration_help):
+        p.scenario_texts = {**(p.scenario_texts or {}), "duration": duration_help}
+        p.add_argument("--duration", type=positive_float, default=None, metavar="S")
+    else:
+        p.add_argument("--duration", type=positive_float, default=None, metavar="S", help=duration_help)
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
