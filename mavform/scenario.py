@@ -2,21 +2,25 @@
 
 The built-in default is ``mavform/scenarios/paper.toml`` (the paper's Section 5 as pinned in
 ``shared/scenario-paper.md``). Frame: ENU (x east, y north, z up), SI units.
+
+A file means what it says (docs/scenarios.md): it is complete on its own, or it names the scenario it changes with
+``base = "paper"`` (a built-in name or a ``.toml`` path relative to the file) and is layered over it
+(:func:`layered`). The validation of a complete document is in :mod:`mavform.scenario_schema`.
 """
 
 from __future__ import annotations
 
-import math
+import re
 import tomllib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from mavform.errors import ScenarioError
 
 FAULT_SHAPES = ("const", "sin", "one_minus_cos", "ramp")
+_SHAPE_KIND = {"const": "step", "sin": "sine", "one_minus_cos": "sine", "ramp": "ramp"}
 
 
 @dataclass(frozen=True)
@@ -72,15 +76,11 @@ class FaultSpec:
 
     @property
     def kind(self) -> str:
-        """DESIGN §7 kind: step / sine / ramp, 'mult' for a pure loss of effectiveness."""
-        if not any(self.amplitude_mps2):
-            return "mult"
-        shapes = {s for s, a in zip(self.shape, self.amplitude_mps2) if a}
-        if shapes <= {"const"}:
-            return "step"
-        if "ramp" in shapes:
-            return "ramp"
-        return "sine"
+        """What the fault is: ``loss`` for δ > 0, then the additive part's shapes (``step``, ``sine``, ``ramp``),
+        joined by ``+``: ``step``, ``loss``, ``loss+sine``, ``step+ramp`` ... (``one_minus_cos`` is a sine)."""
+        parts = ["loss"] if self.delta else []
+        shapes = {_SHAPE_KIND[s] for s, a in zip(self.shape, self.amplitude_mps2) if a}
+        return "+".join(parts + [k for k in ("step", "sine", "ramp") if k in shapes])
 
 
 @dataclass(frozen=True)
@@ -163,207 +163,20 @@ class Scenario:
 
 
 # ----------------------------------------------------------------------------------------------------------
-# loading and validation
-
-def _num(table: dict, key: str, where: str, *, positive: bool = False, nonneg: bool = False,
-         default: Any = None) -> float:
-    if key not in table:
-        if default is not None:
-            return float(default)
-        raise ScenarioError(f"{where}.{key}: missing")
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{where}.{key}: expected a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise ScenarioError(f"{where}.{key}: expected > 0, got {value!r}")
-    if nonneg and value < 0:
-        raise ScenarioError(f"{where}.{key}: expected >= 0, got {value!r}")
-    return float(value)
-
-
-def _array(value: Any, shape: tuple[int, ...], where: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ScenarioError(f"{where}: expected a numeric array of shape {shape}, got {value!r}") from None
-    if arr.shape != shape:
-        raise ScenarioError(f"{where}: expected shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ScenarioError(f"{where}: non-finite value")
-    return arr
-
-
-def _check_keys(table: dict, allowed: set[str], where: str) -> None:
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise ScenarioError(f"{where}.{unknown[0]}: unknown key (expected one of: {', '.join(sorted(allowed))})")
-
-
-def _table(doc: dict, key: str) -> dict:
-    value = doc.get(key, {})
-    if not isinstance(value, dict):
-        raise ScenarioError(f"{key}: expected a table")
-    return value
-
-
-def _dataclass_from(cls, table: dict, where: str):
-    names = {f.name: f for f in fields(cls)}
-    _check_keys(table, set(names), where)
-    kwargs = {}
-    for name, f in names.items():
-        if name not in table:
-            continue
-        default = f.default
-        value = table[name]
-        if isinstance(default, str):
-            if not isinstance(value, str):
-                raise ScenarioError(f"{where}.{name}: expected a string, got {value!r}")
-            kwargs[name] = value
-        elif isinstance(default, tuple):
-            kwargs[name] = tuple(float(x) for x in _array(value, (len(default),), f"{where}.{name}"))
-        else:
-            kwargs[name] = _num(table, name, where)
-    return cls(**kwargs)
-
-
-def _fault(table: dict, i: int, n: int) -> FaultSpec:
-    where = f"faults[{i}]"
-    _check_keys(table, {"uav", "onset_s", "amplitude_mps2", "shape", "omega_radps", "delta"}, where)
-    uav = table.get("uav")
-    if not isinstance(uav, int) or isinstance(uav, bool) or not 1 <= uav <= n:
-        raise ScenarioError(f"{where}.uav: expected a follower id 1..{n}, got {uav!r}")
-    onset = _num(table, "onset_s", where, nonneg=True)
-    amp = tuple(_array(table.get("amplitude_mps2", [0, 0, 0]), (3,), f"{where}.amplitude_mps2"))
-    shape = table.get("shape", ["const"] * 3)
-    if isinstance(shape, str):
-        shape = [shape] * 3
-    if not isinstance(shape, list) or len(shape) != 3 or any(s not in FAULT_SHAPES for s in shape):
-        raise ScenarioError(f"{where}.shape: expected 3 of {FAULT_SHAPES}, got {shape!r}")
-    omega = tuple(_array(table.get("omega_radps", [0, 0, 0]), (3,), f"{where}.omega_radps"))
-    delta = _num(table, "delta", where, default=0.0)
-    if not 0.0 <= delta <= 1.0:
-        raise ScenarioError(f"{where}.delta: expected 0 <= delta <= 1, got {delta}")
-    return FaultSpec(uav, onset, tuple(float(a) for a in amp), tuple(shape), tuple(float(w) for w in omega),
-                     delta)
-
+# loading: files, bases, layering
 
 def parse_scenario(doc: dict, source: str = "<dict>") -> Scenario:
-    """Validate a parsed TOML document into a :class:`Scenario` (errors name the field)."""
-    _check_keys(doc, {"scenario", "graph", "leader", "formation", "initial", "funnel", "detection", "trigger",
-                      "perturbation", "disturbance", "limits", "faults", "control"}, "scenario file")
-    sc = _table(doc, "scenario")
-    _check_keys(sc, {"name", "seed", "duration_s", "dt_s"}, "scenario")
-    name = sc.get("name", Path(source).stem)
-    seed = sc.get("seed", 1)
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise ScenarioError(f"scenario.seed: expected a non-negative integer, got {seed!r}")
-    duration = _num(sc, "duration_s", "scenario", positive=True, default=40.0)
-    dt = _num(sc, "dt_s", "scenario", positive=True, default=0.02)
-    if dt > 0.1:
-        raise ScenarioError(f"scenario.dt_s: expected <= 0.1 s, got {dt}")
+    """Validate a parsed TOML document into a :class:`Scenario` (errors name the field).
 
-    graph = _table(doc, "graph")
-    _check_keys(graph, {"pinning", "adjacency"}, "graph")
-    if "pinning" not in graph:
-        raise ScenarioError("graph.pinning: missing")
-    pinning = np.asarray(graph["pinning"], dtype=float) if isinstance(graph["pinning"], list) else None
-    if pinning is None or pinning.ndim != 1 or pinning.size == 0:
-        raise ScenarioError(f"graph.pinning: expected a list of N pinning gains, got {graph['pinning']!r}")
-    n = pinning.size
-    pinning = _array(pinning, (n,), "graph.pinning")
-    if np.any(pinning < 0):
-        raise ScenarioError("graph.pinning: gains must be >= 0")
-    adjacency = _array(graph.get("adjacency", np.zeros((n, n)).tolist()), (n, n), "graph.adjacency")
-    if np.any(adjacency < 0):
-        raise ScenarioError("graph.adjacency: weights must be >= 0")
-    if np.any(np.diag(adjacency) != 0):
-        raise ScenarioError("graph.adjacency: the diagonal must be zero (no self-loops)")
+    A ``base`` in ``doc`` is applied first (a built-in name, or a path relative to ``source``'s folder)."""
+    from mavform.scenario_schema import validate
 
-    leader = _dataclass_from(Leader, _table(doc, "leader"), "leader")
-    if leader.kind not in ("spiral", "line", "circle"):
-        raise ScenarioError(f"leader.kind: expected 'spiral', 'circle' or 'line', got {leader.kind!r}")
-    if leader.speed_mps <= 0 or (leader.kind != "line" and leader.radius_m <= 0):
-        raise ScenarioError("leader.speed_mps / leader.radius_m: expected > 0")
-
-    form = _table(doc, "formation")
-    _check_keys(form, {"offsets_m", "safe_distance_m"}, "formation")
-    if "offsets_m" not in form:
-        raise ScenarioError("formation.offsets_m: missing")
-    offsets = _array(form["offsets_m"], (n, 3), "formation.offsets_m")
-    ds = _num(form, "safe_distance_m", "formation", positive=True, default=10.0)
-
-    init = _table(doc, "initial")
-    _check_keys(init, {"position_error_m", "velocity_error_mps"}, "initial")
-    pe = _num(init, "position_error_m", "initial", nonneg=True, default=5.0)
-    ve = _num(init, "velocity_error_mps", "initial", nonneg=True, default=3.0)
-
-    funnel = _dataclass_from(Funnel, _table(doc, "funnel"), "funnel")
-    for f_ in fields(Funnel):
-        if getattr(funnel, f_.name) <= 0:
-            raise ScenarioError(f"funnel.{f_.name}: expected > 0, got {getattr(funnel, f_.name)}")
-    if funnel.position_rho_inf_m > funnel.position_rho0_m or funnel.velocity_rho_inf_mps > funnel.velocity_rho0_mps:
-        raise ScenarioError("funnel: rho_inf must not exceed rho0 (Definition 2 needs a decreasing funnel)")
-    if pe >= funnel.M * funnel.position_rho0_m or ve >= funnel.M * funnel.velocity_rho0_mps:
-        raise ScenarioError("initial: the initial errors must lie inside the funnel M*rho(0)")
-
-    det = _table(doc, "detection")
-    _check_keys(det, {"gamma_gain"}, "detection")
-    gamma_gain = _num(det, "gamma_gain", "detection", positive=True, default=5.0)
-    if gamma_gain <= 0.5:
-        raise ScenarioError("detection.gamma_gain: expected > 0.5 so that Gamma - sym(Lambda) > 0 (ERRATA 4)")
-
-    trig = _table(doc, "trigger")
-    _check_keys(trig, {"eta", "pi_gain", "min_interval_s"}, "trigger")
-    eta = _num(trig, "eta", "trigger", nonneg=True, default=0.5)
-    if eta > 1:
-        raise ScenarioError(f"trigger.eta: expected 0 <= eta <= 1, got {eta}")
-    pi_gain = _num(trig, "pi_gain", "trigger", positive=True, default=1.0)
-    l0 = _num(trig, "min_interval_s", "trigger", positive=True, default=0.025)
-
-    pert = _table(doc, "perturbation")
-    _check_keys(pert, {"W", "M", "observer_amplitude", "frequency_radps"}, "perturbation")
-    W = _array(pert.get("W", np.eye(3).tolist()), (3, 3), "perturbation.W")
-    Mp = _array(pert.get("M", np.zeros((3, 6)).tolist()), (3, 6), "perturbation.M")
-    obs_amp = _num(pert, "observer_amplitude", "perturbation", nonneg=True, default=0.0)
-    pert_w = _num(pert, "frequency_radps", "perturbation", nonneg=True, default=1.0)
-
-    dist = _dataclass_from(Disturbance, _table(doc, "disturbance"), "disturbance")
-    if dist.d_bar_mps2 <= 0:
-        raise ScenarioError("disturbance.d_bar_mps2: expected > 0 (the detection threshold needs it)")
-    if dist.noise_tau_s <= 0:
-        raise ScenarioError("disturbance.noise_tau_s: expected > 0")
-
-    lim = _table(doc, "limits")
-    _check_keys(lim, {"command_mps2"}, "limits")
-    u_max = _num(lim, "command_mps2", "limits", positive=True, default=30.0)
-
-    raw_faults = doc.get("faults", [])
-    if not isinstance(raw_faults, list) or not all(isinstance(f, dict) for f in raw_faults):
-        raise ScenarioError("faults: expected an array of tables ([[faults]])")
-    faults = tuple(_fault(f, i, n) for i, f in enumerate(raw_faults))
-
-    control = _dataclass_from(Control, _table(doc, "control"), "control")
-    _check_choice(control.gains, ("synthesized", "hand"), "control.gains")
-    _check_choice(control.observer_G, ("designed", "lmi", "printed"), "control.observer_G")
-    _check_choice(control.trigger, ("static", "dynamic", "periodic"), "control.trigger")
-    _check_choice(control.trigger_hold, ("model", "zoh"), "control.trigger_hold")
-    _check_choice(control.leader_accel, ("published", "derivative", "none"), "control.leader_accel")
-    _check_choice(control.compensate, ("after_detection", "always", "never"), "control.compensate")
-    _check_choice(control.neighbour_signal, ("S_j eps_j", "S_i eps_j"), "control.neighbour_signal")
-    for cap in ("r_cap_position", "r_cap_velocity"):
-        if not 0 < getattr(control, cap) < 1:
-            raise ScenarioError(f"control.{cap}: expected 0 < cap < 1, got {getattr(control, cap)}")
-    if not 0 <= control.gain_floor <= 1:
-        raise ScenarioError(f"control.gain_floor: expected 0 <= floor <= 1, got {control.gain_floor}")
-
-    scn = Scenario(name=str(name), seed=seed, duration_s=duration, dt_s=dt, pinning=pinning,
-                    adjacency=adjacency, leader=leader, offsets_m=offsets, safe_distance_m=ds,
-                    position_error_m=pe, velocity_error_mps=ve, funnel=funnel, gamma_gain=gamma_gain,
-                    eta=eta, pi_gain=pi_gain, min_interval_s=l0, W=W, M=Mp, observer_perturbation=obs_amp,
-                    perturbation_omega_radps=pert_w, disturbance=dist, command_limit_mps2=u_max,
-                    faults=faults, control=control, source=source)
-    preflight(scn)
-    return scn
+    here = Path(source).parent if source.endswith(".toml") else Path.cwd()
+    merged, inherited = _with_base(doc, here, ())
+    try:
+        return validate(merged, source, Path(source).stem if source.endswith(".toml") else "scenario")
+    except ScenarioError as exc:
+        raise _blame_the_base(exc, inherited, doc.get("base")) from None
 
 
 def preflight(scn: Scenario) -> None:
@@ -377,13 +190,17 @@ def preflight(scn: Scenario) -> None:
     check_separation(scn.offsets_m, FunnelSpec.from_scenario(scn.funnel), scn.safe_distance_m)
 
 
-def _check_choice(value: str, choices: tuple[str, ...], where: str) -> None:
-    if value not in choices:
-        raise ScenarioError(f"{where}: expected one of {choices}, got {value!r}")
+def builtin_dir() -> Path:
+    return Path(__file__).resolve().parent / "scenarios"
 
 
 def default_scenario_path() -> Path:
-    return Path(__file__).resolve().parent / "scenarios" / "paper.toml"
+    return builtin_dir() / "paper.toml"
+
+
+def builtin_names() -> list[str]:
+    """The names a ``base`` may give: the stems of ``mavform/scenarios/*.toml``."""
+    return sorted(p.stem for p in builtin_dir().glob("*.toml"))
 
 
 def _read_toml(path: Path) -> dict:
@@ -397,8 +214,53 @@ def _read_toml(path: Path) -> dict:
         raise ScenarioError(f"scenario file {str(path)!r}: invalid TOML ({exc})") from None
 
 
+def _base_path(base, here: Path) -> Path:
+    names = builtin_names()
+    if isinstance(base, str) and base in names:
+        return builtin_dir() / f"{base}.toml"
+    if isinstance(base, str) and base.endswith(".toml"):
+        return (here / base).resolve()
+    raise ScenarioError(f"base: expected a built-in scenario ({', '.join(names)}) or a .toml path, got {base!r}")
+
+
+def _with_base(doc: dict, here: Path, seen: tuple[Path, ...]) -> tuple[dict, set[str]]:
+    """``doc`` with its ``base`` chain applied, and the fields it inherited (``table.key``, ``table`` for a
+    whole table or array)."""
+    if "base" not in doc:
+        return doc, set()
+    path = _base_path(doc["base"], here)
+    if path in seen:
+        raise ScenarioError(f"base: {doc['base']!r} is a base of itself")
+    base, _ = _with_base(_read_toml(path), path.parent, seen + (path,))
+    own = {k: v for k, v in doc.items() if k != "base"}
+    inherited = set()
+    for key, value in base.items():
+        if key not in own:
+            inherited.add(key)
+        elif isinstance(value, dict) and isinstance(own[key], dict):
+            inherited.update(f"{key}.{k}" for k in value if k not in own[key])
+    merged = layered(own, base)
+    if "scenario" in merged and "name" not in own.get("scenario", {}):
+        merged["scenario"] = {k: v for k, v in merged["scenario"].items() if k != "name"}   # the file's own name
+    return merged, inherited
+
+
+def _blame_the_base(exc: ScenarioError, inherited: set[str], base) -> ScenarioError:
+    """``exc`` with a note when the field it names came from the base, not from the file."""
+    match = re.match(r"([A-Za-z_]+)(?:\[\d+\])?(?:\.([A-Za-z_0-9]+))?", str(exc))
+    if not inherited or not match:
+        return exc
+    table, key = match.groups()
+    if table in inherited or f"{table}.{key}" in inherited:
+        field_name = table if table in inherited else f"{table}.{key}"
+        return type(exc)(f"{exc} ({field_name} comes from base {base!r}: this file does not set it; "
+                         f"give it here to match the file's other changes)")
+    return exc
+
+
 def layered(doc: dict, base: dict) -> dict:
-    """``doc`` over ``base``: each table's keys replace the base's; arrays (``[[faults]]``) replace whole."""
+    """``doc`` over ``base``: keys merge within a table (the file's replace the base's); an array
+    (``[[faults]]``) replaces the base's whole, ``faults = []`` removes them."""
     out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
     for key, value in doc.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
@@ -411,17 +273,8 @@ def layered(doc: dict, base: dict) -> dict:
 def load_scenario(path: str | Path | None = None) -> Scenario:
     """Load and validate a scenario TOML file; ``None`` gives the built-in paper scenario.
 
-    A file is layered over the built-in scenario (:func:`layered`): it needs to say only what it changes, e.g.
-    ``[funnel] decay_per_s = 1.0``. Its name defaults to the file's stem.
+    A file is complete on its own or names its base (``base = "paper"``); see :func:`layered` and
+    docs/scenarios.md. Its name defaults to the file's stem.
     """
-    builtin = default_scenario_path()
-    base = _read_toml(builtin)
-    if path is None:
-        return parse_scenario(base, source=str(builtin))
-    path = Path(path)
-    doc = _read_toml(path)
-    merged = layered(doc, base)
-    merged["scenario"].setdefault("name", path.stem)
-    if "name" not in doc.get("scenario", {}):
-        merged["scenario"]["name"] = path.stem
-    return parse_scenario(merged, source=str(path))
+    path = default_scenario_path() if path is None else Path(path)
+    return parse_scenario(_read_toml(path), source=str(path))

@@ -1,4 +1,5 @@
-"""Scenario files: the built-in one is the pinned Section 5; bad input names the field."""
+"""Scenario files: the built-in one is the pinned Section 5; bad input names the field; a file means what it
+says (complete on its own, or layered over the base it names); help texts describe the scenario in use."""
 
 import tomllib
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 
 from mavform.errors import FunnelError, ScenarioError, TopologyError
-from mavform.scenario import default_scenario_path, load_scenario, parse_scenario
+from mavform.scenario import FaultSpec, default_scenario_path, load_scenario, parse_scenario
 
 
 def doc():
@@ -23,7 +24,7 @@ def test_builtin_is_the_pinned_section5():
     assert s.gamma_gain == 5 and s.eta == 0.5 and s.min_interval_s == 0.025
     assert s.disturbance.d_bar_mps2 == 0.6 and s.command_limit_mps2 == 30
     kinds = {f.uav: f.kind for f in s.faults}
-    assert kinds == {1: "step", 2: "mult", 3: "sine"}
+    assert kinds == {1: "step", 2: "loss", 3: "loss+sine"}
     np.testing.assert_array_equal(s.M[:, :3], np.diag([0.8, 0.6, 0.4]))
 
 
@@ -79,12 +80,141 @@ def test_with_followers_extends_the_graph_reachably():
     Topology(s.adjacency, s.pinning).check()
 
 
-def test_a_file_says_only_what_it_changes(tmp_path):
-    path = tmp_path / "faster_funnel.toml"
-    path.write_text("[funnel]\ndecay_per_s = 1.0\n[control]\ntrigger = \"static\"\n")
+def write(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def paper_text(*drop: str) -> str:
+    """The built-in file's text without the tables (and [[faults]]) named in ``drop``."""
+    text = default_scenario_path().read_text()
+    blocks = text.split("\n[")
+    keep = [blocks[0]] + [b for b in blocks[1:] if b.split("]")[0].strip("[") not in drop]
+    return "\n[".join(keep)
+
+
+def test_a_file_with_base_says_only_what_it_changes(tmp_path):
+    path = write(tmp_path, "faster_funnel.toml",
+                 'base = "paper"\n[funnel]\ndecay_per_s = 1.0\n[control]\ntrigger = "static"\n')
     s = load_scenario(path)
     assert s.name == "faster_funnel" and s.funnel.decay_per_s == 1.0 and s.control.trigger == "static"
     assert s.funnel.position_rho0_m == 9.0 and s.n_followers == 4 and len(s.faults) == 3
-    no_faults = tmp_path / "calm.toml"
-    no_faults.write_text("faults = []\n")
-    assert load_scenario(no_faults).faults == ()
+    assert load_scenario(write(tmp_path, "calm.toml", 'base = "paper"\nfaults = []\n')).faults == ()
+    # a base given by path, relative to the file, and chained
+    write(tmp_path, "mid.toml", 'base = "paper"\n[detection]\ngamma_gain = 6.0\n')
+    top = load_scenario(write(tmp_path, "top.toml", 'base = "mid.toml"\n[trigger]\neta = 0.3\n'))
+    assert (top.gamma_gain, top.eta, top.name) == (6.0, 0.3, "top")
+
+
+def test_a_file_without_base_does_not_fly_the_paper(tmp_path):
+    """The issue's cases: a partial file used to be layered silently over the built-in one."""
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(write(tmp_path, "funnel_only.toml", "[funnel]\ndecay_per_s = 1.0\n"))
+    assert str(exc.value).startswith("scenario: missing table [scenario]") and "base = " in str(exc.value)
+    # a complete file without [[faults]] flies no fault (not the paper's three)
+    s = load_scenario(write(tmp_path, "no_faults.toml", paper_text("faults")))
+    assert s.faults == () and s.n_followers == 4
+    # ... and with 2 followers it loads, instead of failing on faults[2].uav, a fault the file never wrote
+    two = paper_text("faults", "graph", "formation") + """
+[graph]
+pinning = [1, 1]
+adjacency = [[0, 1], [1, 0]]
+[formation]
+offsets_m = [[-30.0, 30.0, 0.0], [-30.0, -30.0, 0.0]]
+safe_distance_m = 10.0
+"""
+    assert load_scenario(write(tmp_path, "two.toml", two)).n_followers == 2
+
+
+def test_a_missing_table_is_named(tmp_path):
+    for table in ("graph", "funnel", "limits"):
+        with pytest.raises(ScenarioError) as exc:
+            load_scenario(write(tmp_path, f"no_{table}.toml", paper_text(table)))
+        msg = str(exc.value)
+        assert msg.startswith(f"{table}: missing table [{table}]") and "\n" not in msg, msg
+        assert "offsets_m" not in msg
+    # optional tables: no [perturbation] is no gain perturbation; no [control] the documented defaults
+    s = load_scenario(write(tmp_path, "plain.toml", paper_text("perturbation")))
+    assert s.observer_perturbation == 0 and not s.M.any()
+
+
+def test_a_missing_key_is_named(tmp_path):
+    text = paper_text().replace("decay_per_s = 0.6\n", "")
+    with pytest.raises(ScenarioError, match=r"^funnel\.decay_per_s: missing$"):
+        load_scenario(write(tmp_path, "no_decay.toml", text))
+
+
+def test_base_errors_say_where_the_value_came_from(tmp_path):
+    six = write(tmp_path, "six.toml", 'base = "paper"\n[graph]\npinning = [1, 1, 0, 1, 1, 1]\n')
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(six)
+    msg = str(exc.value)
+    assert msg.startswith("graph.adjacency: expected shape (6, 6), got (4, 4)") and "from base 'paper'" in msg
+    with pytest.raises(ScenarioError, match=r"^funnel\.decay: unknown key"):
+        load_scenario(write(tmp_path, "typo.toml", 'base = "paper"\n[funnel]\ndecay = 1.0\n'))
+    with pytest.raises(ScenarioError, match=r"^base: expected a built-in scenario \(paper"):
+        load_scenario(write(tmp_path, "nobase.toml", 'base = "papper"\n'))
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_scenario(write(tmp_path, "gone.toml", 'base = "missing.toml"\n'))
+    with pytest.raises(ScenarioError, match="base of itself"):
+        load_scenario(write(tmp_path, "loop.toml", 'base = "loop.toml"\n'))
+
+
+def test_several_faults_per_uav_are_a_list_in_onset_order(tmp_path):
+    two = 'base = "paper"\n[[faults]]\nuav = 1\nonset_s = 10.0\ndelta = 0.3\n' \
+          '[[faults]]\nuav = 1\nonset_s = 16.0\namplitude_mps2 = [1.0, 0.0, 0.0]\n'
+    s = load_scenario(write(tmp_path, "two_on_one.toml", two))
+    assert [(f.uav, f.onset_s, f.kind) for f in s.faults] == [(1, 10.0, "loss"), (1, 16.0, "step")]
+    backwards = two.replace("onset_s = 16.0", "onset_s = 5.0")
+    with pytest.raises(ScenarioError, match=r"^faults\[1\]\.onset_s: UAV 1's faults must be listed in onset order"):
+        load_scenario(write(tmp_path, "backwards.toml", backwards))
+    too_much = two.replace("amplitude_mps2 = [1.0, 0.0, 0.0]", "delta = 0.8")
+    with pytest.raises(ScenarioError, match=r"^faults\[1\]\.delta: UAV 1's losses add up to 1.1 > 1"):
+        load_scenario(write(tmp_path, "too_much.toml", too_much))
+    nothing = 'base = "paper"\n[[faults]]\nuav = 1\nonset_s = 10.0\n'
+    with pytest.raises(ScenarioError, match=r"^faults\[0\]: no amplitude_mps2 and no delta"):
+        load_scenario(write(tmp_path, "nothing.toml", nothing))
+
+
+@pytest.mark.parametrize("delta, amplitude, shape, kind", [
+    (0.0, (2, -1.5, 1), ("const",) * 3, "step"),
+    (0.4, (0, 0, 0), ("const",) * 3, "loss"),
+    (0.2, (1, 0, 0), ("const",) * 3, "loss+step"),
+    (0.2, (1.5, 1.0, 0.8), ("sin", "sin", "one_minus_cos"), "loss+sine"),
+    (0.0, (1, 1, 0), ("const", "ramp", "sin"), "step+ramp"),
+    (0.0, (1, 1, 0), ("sin", "ramp", "const"), "sine+ramp"),
+])
+def test_fault_kind_says_what_the_fault_is(delta, amplitude, shape, kind):
+    assert FaultSpec(1, 0.0, amplitude, shape, (0.5, 0.5, 0.5), delta).kind == kind
+
+
+def six_follower_file(tmp_path):
+    s6 = load_scenario().with_followers(6)
+    return write(tmp_path, "six.toml", f"""base = "paper"
+[scenario]
+duration_s = 25.0
+[graph]
+pinning = {s6.pinning.tolist()}
+adjacency = {s6.adjacency.tolist()}
+[formation]
+offsets_m = {s6.offsets_m.tolist()}
+""")
+
+
+def test_demo_help_describes_the_scenario_in_use(tmp_path, capsys):
+    from mavform.cli import main
+
+    six = six_follower_file(tmp_path)
+    assert load_scenario(six).n_followers == 6
+    for argv in (["demo", "--scenario", str(six), "--help"], ["demo", "--help", f"--scenario={six}"]):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 0
+        text = " ".join(capsys.readouterr().out.split())
+        assert "leader + 6 followers" in text and "4 followers" not in text
+        assert "(default: the scenario's, 25 s)" in text
+    with pytest.raises(SystemExit):
+        main(["demo", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "leader + 4 followers" in text and "(default: the scenario's, 40 s)" in text
