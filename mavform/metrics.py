@@ -1,4 +1,13 @@
-"""metrics.json (DESIGN §7) from a :class:`~mavform.runlog.RunLog`; pure."""
+"""metrics.json (DESIGN §7) from a :class:`~mavform.runlog.RunLog`; pure.
+
+A field is null only where it does not apply (docs/scenarios.md, "metrics.json"): ``*_after_5s_m`` for a run
+shorter than 5 s; ``settle_time_s`` when the error never stays below 1 m; ``min_interval_s`` with fewer than two
+observer events; a fault event's ``magnitude`` and estimates when the fault starts after the run or the true
+fault is unknown (a supervisor run without the simulator's truth), ``detect_delay_s`` unless ``detection`` is
+``"detected"``; ``threshold`` for an infinite γ; ``envelope_saturations`` when the log cannot know it (the
+supervisor's tlog: only the SITL sees its envelope); ``within_certified_range`` when the run's log does not
+carry the controller's verdict.
+"""
 
 from __future__ import annotations
 
@@ -62,32 +71,50 @@ def controller_metrics(log: RunLog, scn) -> dict:
         "fault": fault_metrics(log, scn),
         "event_trigger": trigger_metrics(log, scn),
         "guard": {"activations": int(log.guard_events), "funnel_reinitialisations": int(log.funnel_reinits)},
-        "envelope_saturations": int(log.envelope_saturations),
+        "envelope_saturations": (None if log.envelope_saturations is None
+                                 else int(log.envelope_saturations)),
         "within_certified_range": log.meta.get("within_certified_range"),
     }
 
 
 def fault_metrics(log: RunLog, scn) -> dict:
+    """False alarms and one event per scheduled fault (DESIGN §7).
+
+    The detector latches per UAV (``detect_time`` is its first detection), so an event's detection window is from
+    its onset to the onset of the UAV's next fault: a detection in it gives ``detect_delay_s`` from this fault's
+    onset; one before the onset, after an earlier fault of the UAV, is ``"detection": "already_detected"``
+    (delay null: no delay is invented); none in the window is ``"not_detected"`` (or ``"after_end"`` when the
+    fault starts after the run). A false alarm is a detection before the UAV's first fault (or with none).
+    """
     t = log.t
     detect = log.detect_time if log.detect_time is not None else np.full(log.n, np.nan)
-    onsets = {f.uav: f for f in scn.faults}
-    false_alarms = 0
-    for i in range(log.n):
-        spec = onsets.get(i + 1)
-        if np.isfinite(detect[i]) and (spec is None or detect[i] < spec.onset_s):
-            false_alarms += 1
+    first_onset: dict[int, float] = {}
+    for f in scn.faults:
+        first_onset.setdefault(f.uav, f.onset_s)
+    false_alarms = sum(1 for i in range(log.n)
+                       if np.isfinite(detect[i]) and detect[i] < first_onset.get(i + 1, np.inf))
     events = []
-    for spec in scn.faults:
+    for k, spec in enumerate(scn.faults):
         i = spec.uav - 1
         after = t >= spec.onset_s
+        next_onset = next((f.onset_s for f in scn.faults[k + 1:] if f.uav == spec.uav), np.inf)
         ev = {"uav": spec.uav, "kind": spec.kind, "onset_s": spec.onset_s, "magnitude": None,
-              "detect_delay_s": None, "estimate_rms_after_detect": None, "estimate_rms_vs_fault": None}
-        if log.f_true is not None and after.any():
+              "detection": "after_end", "detect_delay_s": None, "estimate_rms_after_detect": None,
+              "estimate_rms_vs_fault": None}
+        if not after.any():
+            events.append(ev)
+            continue
+        if log.f_true is not None:
             ev["magnitude"] = float(np.sqrt(np.mean(np.sum(log.f_true[after, i] ** 2, axis=1))))
         td = detect[i]
-        if np.isfinite(td) and td >= spec.onset_s:
-            ev["detect_delay_s"] = float(td - spec.onset_s)
-            window = t >= td + 2.0
+        if np.isfinite(td) and spec.onset_s <= td < next_onset:
+            ev["detection"], ev["detect_delay_s"] = "detected", float(td - spec.onset_s)
+        elif np.isfinite(td) and td < spec.onset_s and first_onset[spec.uav] < spec.onset_s:
+            ev["detection"] = "already_detected"
+        else:
+            ev["detection"] = "not_detected"
+        if ev["detection"] != "not_detected":
+            window = t >= max(td, spec.onset_s) + 2.0
             if window.any() and log.f_true is not None:
                 lumped = log.f_true[window, i] + (log.d_true[window, i] if log.d_true is not None else 0.0)
                 ev["estimate_rms_after_detect"] = float(

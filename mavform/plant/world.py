@@ -7,9 +7,11 @@ Vehicle index k = 0 is the leader, k = 1..N the followers.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
-from mavform.plant.physics import Faults, State, Wind, faults_from_specs
+from mavform.plant.physics import Faults, State, Wind
 from mavform.plant.trajectory import Reference
 
 
@@ -47,9 +49,51 @@ def fleet_wind(scn) -> Wind:
     return wind
 
 
-def fleet_faults(scn) -> Faults:
-    """The scenario's fault schedule for every vehicle (leader first, never faulty)."""
-    followers = faults_from_specs(scn.faults, scn.n_followers)
-    none = Faults.none(1)
-    return Faults(*(np.concatenate([getattr(none, f), getattr(followers, f)])
-                    for f in ("amplitude", "shape", "omega", "delta", "onset")))
+@dataclass
+class FaultSchedule(Faults):
+    """Several faults per vehicle: f_i = Σ_k (−δ_ik u_i + u_a,ik(t)), each with its own onset, shapes and δ.
+
+    The :class:`Faults` row of vehicle i (the arrays of this object) holds its first scheduled fault — the row the
+    ``SIM_FLT_*`` parameters show and replace; ``layers[k]`` holds every vehicle's (k + 2)-th fault. A vehicle
+    with one fault has nothing in the layers, a scenario with at most one fault per vehicle no layer at all, so
+    :meth:`total` is then exactly that of :class:`Faults`.
+    """
+
+    layers: list[Faults] = field(default_factory=list)
+
+    def set(self, i: int, **fault) -> None:
+        """Replace vehicle ``i``'s whole schedule by one fault (a fault set by parameter replaces them all)."""
+        super().set(i, **fault)
+        for layer in self.layers:
+            layer.set(i, onset=np.inf)
+
+    def additive(self, t) -> np.ndarray:
+        out = super().additive(t)
+        for layer in self.layers:
+            out = out + layer.additive(t)
+        return out
+
+    def loss(self, t) -> np.ndarray:
+        out = super().loss(t)
+        for layer in self.layers:
+            out = out + layer.loss(t)
+        return out
+
+
+def fleet_faults(scn) -> FaultSchedule:
+    """The scenario's fault schedule for every vehicle (leader first, never faulty).
+
+    A UAV's faults go in the order of the scenario (its first in the row, the next ones in the layers).
+    """
+    n = scn.n_followers + 1
+    rows = [FaultSchedule.none(n)]
+    per_uav: dict[int, int] = {}
+    for spec in scn.faults:
+        k = per_uav.get(spec.uav, 0)
+        per_uav[spec.uav] = k + 1
+        if k == len(rows):
+            rows.append(Faults.none(n))
+        rows[k].set(spec.uav, amplitude=spec.amplitude_mps2, shape=spec.shape, omega=spec.omega_radps,
+                    delta=spec.delta, onset=spec.onset_s)
+    rows[0].layers = rows[1:]
+    return rows[0]
