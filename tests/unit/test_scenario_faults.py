@@ -1,0 +1,116 @@
+"""Scheduled faults as the scenario writes them: several per UAV add up in the plant at their own onsets, the
+metrics report one event per fault, labelled by what it is, and never invent a detection delay."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mavform.gains_default import default_gains
+from mavform.metrics import controller_metrics, fault_metrics
+from mavform.plant.physics import Faults
+from mavform.plant.world import FaultSchedule, fleet_faults
+from mavform.reproduce import simulate
+from mavform.scenario import load_scenario
+
+TWO_ON_ONE = """base = "paper"
+[scenario]
+duration_s = 24.0
+[[faults]]
+uav = 1
+onset_s = 10.0
+delta = 0.3
+[[faults]]
+uav = 1
+onset_s = 16.0
+amplitude_mps2 = [1.0, -0.5, 0.0]
+[[faults]]
+uav = 2
+onset_s = 12.0
+amplitude_mps2 = [1.5, 0.0, 0.0]
+delta = 0.2
+"""
+
+
+@pytest.fixture
+def two_on_one(tmp_path):
+    path = tmp_path / "two_on_one.toml"
+    path.write_text(TWO_ON_ONE)
+    return load_scenario(path)
+
+
+def test_two_faults_on_one_uav_both_act_at_their_own_onsets(two_on_one):
+    faults = fleet_faults(two_on_one)
+    assert isinstance(faults, FaultSchedule) and len(faults.layers) == 1
+    u = np.full((5, 3), 2.0)                            # leader + 4 followers
+    np.testing.assert_array_equal(faults.total(u, 9.9), np.zeros((5, 3)))
+    np.testing.assert_allclose(faults.total(u, 12.0)[1], [-0.6, -0.6, -0.6])               # the loss alone
+    np.testing.assert_allclose(faults.total(u, 20.0)[1], [-0.6 + 1.0, -0.6 - 0.5, -0.6])   # loss + step
+    np.testing.assert_allclose(faults.total(u, 20.0)[2], [-0.4 + 1.5, -0.4, -0.4])         # loss+step, one fault
+    assert not faults.total(u, 20.0)[[0, 3, 4]].any()
+    # per-vehicle times (the SITL's flight times) agree with a scalar time
+    np.testing.assert_array_equal(faults.total(u, np.full(5, 20.0)), faults.total(u, 20.0))
+
+
+def test_the_row_holds_the_first_fault_and_a_live_fault_replaces_the_schedule(two_on_one):
+    faults = fleet_faults(two_on_one)
+    assert faults.onset[1] == 10.0 and faults.delta[1] == 0.3          # what SIM_FLT_* mirror
+    faults.set(1, amplitude=(0.0, 0.0, 0.5), onset=30.0)                 # as a PARAM_SET of SIM_FLT_AZ does
+    u = np.ones((5, 3))
+    assert not faults.total(u, 25.0)[1].any()
+    np.testing.assert_allclose(faults.total(u, 31.0)[1], [0.0, 0.0, 0.5])
+
+
+def test_paper_faults_are_what_they_were():
+    """One fault per UAV: no layer, the same total as the plain Faults rows."""
+    scn = load_scenario()
+    faults = fleet_faults(scn)
+    assert faults.layers == []
+    plain = Faults.none(5)
+    for f in scn.faults:
+        plain.set(f.uav, amplitude=f.amplitude_mps2, shape=f.shape, omega=f.omega_radps, delta=f.delta,
+                  onset=f.onset_s)
+    u = np.random.default_rng(0).normal(size=(5, 3))
+    for t in (0.0, 10.0, 15.5, 20.0, 33.3):
+        np.testing.assert_array_equal(faults.total(u, t), plain.total(u, t))
+
+
+def test_metrics_one_event_per_fault_and_no_invented_delay(two_on_one):
+    scn = two_on_one
+    log = simulate(scn, default_gains(scn, "hand"))
+    m = controller_metrics(log, scn)
+    fault = m["fault"]
+    assert fault["false_alarms"] == 0
+    first, second, other = fault["events"]
+    assert (first["kind"], second["kind"], other["kind"]) == ("loss", "step", "loss+step")
+    assert first["detection"] == "detected" and 0 <= first["detect_delay_s"] < 1.0
+    assert second["detection"] == "already_detected" and second["detect_delay_s"] is None
+    assert other["detection"] == "detected" and other["detect_delay_s"] < 1.0
+    # the second fault's magnitude is that of the total fault after its own onset (loss + step)
+    after = log.t >= 16.0
+    assert second["magnitude"] == pytest.approx(np.sqrt(np.mean(np.sum(log.f_true[after, 0] ** 2, axis=1))))
+    assert second["magnitude"] > first["magnitude"] * 0.5
+    assert m["within_certified_range"] is True and m["envelope_saturations"] == 0
+
+    # the detector latches: detected only after the second onset, the first fault is "not_detected" and the
+    # second's delay is counted from its own onset
+    late = dataclasses.replace(log, detect_time=np.array([17.0, log.detect_time[1], np.nan, np.nan]))
+    first, second, _ = fault_metrics(late, scn)["events"]
+    assert first["detection"] == "not_detected" and first["detect_delay_s"] is None
+    assert second["detection"] == "detected" and second["detect_delay_s"] == pytest.approx(1.0)
+    # a detection before the UAV's first fault is a false alarm, not an "already detected"
+    early = dataclasses.replace(log, detect_time=np.array([5.0, log.detect_time[1], np.nan, np.nan]))
+    fm = fault_metrics(early, scn)
+    assert fm["false_alarms"] == 1 and fm["events"][0]["detection"] == "not_detected"
+
+
+def test_metrics_fields_not_applicable_are_null(two_on_one):
+    scn = dataclasses.replace(two_on_one, duration_s=3.0)
+    log = simulate(scn, default_gains(scn, "hand"))
+    log.meta.pop("within_certified_range")
+    log.envelope_saturations = None                     # as from a supervisor tlog (the SITL's envelope)
+    m = controller_metrics(log, scn)
+    assert m["per_uav"][0]["mean_abs_err_after_5s_m"] is None
+    assert m["within_certified_range"] is None and m["envelope_saturations"] is None
+    for ev in m["fault"]["events"]:                     # every fault starts after the run
+        assert ev["detection"] == "after_end" and ev["magnitude"] is None and ev["detect_delay_s"] is None
