@@ -6,8 +6,9 @@ trigger error Ξ̃* under rule (23) (S-procedure multiplier σ); docs/synthesis.
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cvxpy as cp
 import numpy as np
@@ -267,48 +268,61 @@ def design_observer(scn, alpha: float = 1.5) -> ObserverDesign:
     verified independently (Hurwitz at ΔL = ±I and for random ‖F‖ ≤ 1, slowest τ); it is used. The full 9 × 9
     Lyapunov certificate with the trigger error (:func:`certify_observer`) is attempted and its status reported:
     at η = 0.5 it fails for this gain — the honest limit of the S-procedure bound on (23).
+
+    Depends only on (η, π, ΔL amplitude) — not on the graph — and is solved once per process for each of them.
     """
+    d = _design_observer(float(scn.eta), float(scn.pi_gain), float(scn.observer_perturbation), float(alpha))
+    return replace(d, L=d.L.copy(), G=d.G.copy())       # the cached design's arrays are never handed out
+
+
+@functools.lru_cache(maxsize=16)
+def _design_observer(eta: float, pi_gain: float, amp: float, alpha: float) -> ObserverDesign:
+    """:func:`design_observer` on the scenario's scalars (a pure function of them, so it is cached)."""
     t_solve = 0.0
     L, G = hand_observer(OBSERVER_POLE, OBSERVER_POLE)
-    tau_s = observer_slowest_tau(L, G, scn.observer_perturbation)
+    tau_s = observer_slowest_tau(L, G, amp)
     if not tau_s < 1.0:
         raise SynthesisInfeasible("verification_failed", f"structured observer: slowest τ = {tau_s:.3g} s")
-    cert_status, dt = certify_observer(L, G, 1.0, scn.eta, scn.pi_gain, scn.observer_perturbation)
+    cert_status, dt = certify_observer(L, G, 1.0, eta, pi_gain, amp)
     t_solve += dt
     # the less conservative certificate: ΔL = δ(t)·I₆ as a polytope, the trigger error with its sector bound
     gain, w_peak = trigger_loop_gain(L, G)
     eta_sg = 1.0 / gain**2                     # no sector-based certificate can exist beyond this η
-    poly = ObserverPolytopeCertificate(L, G, CERT_ALPHA, scn.pi_gain, scn.observer_perturbation)
+    poly = ObserverPolytopeCertificate(L, G, CERT_ALPHA, pi_gain, amp)
     poly_no_trigger = poly.status(0.0)
-    poly_eta = poly.status(scn.eta)
+    poly_eta = poly.status(eta)
     if poly_eta == "optimal":
-        eta_cert = scn.eta
+        eta_cert = eta
     elif poly_no_trigger == "optimal":
-        eta_cert = poly.max_eta(min(eta_sg, scn.eta))     # certified on [0, eta_cert]
+        eta_cert = poly.max_eta(min(eta_sg, eta))     # certified on [0, eta_cert]
     else:
         eta_cert = 0.0
     t_solve += poly.solve_time_s
-    lmi = design_observer_lmi(scn, alpha)
+    lmi = _design_observer_lmi(eta, pi_gain, amp, alpha)
     t_solve += lmi.lmi_solve_time_s
-    certificate = ObserverCertificate(cert_status, CERT_ALPHA, poly_no_trigger, poly_eta, scn.eta, eta_cert,
+    certificate = ObserverCertificate(cert_status, CERT_ALPHA, poly_no_trigger, poly_eta, eta, eta_cert,
                                       gain, w_peak, eta_sg)
     return ObserverDesign(L, G, None, OBSERVER_POLE, tau_s, "pole placement", OBSERVER_POLE, cert_status,
-                          certificate, lmi, t_solve, scn.eta, scn.observer_perturbation)
+                          certificate, lmi, t_solve, eta, amp)
 
 
 def design_observer_lmi(scn, alpha: float = 1.5) -> ObserverLMIDesign:
     """L and G = [0 | g I3] from the observer LMI with decay rate alpha (τ < 1/alpha), robust to ΔL and the
     trigger error (selectable as ``control.observer_G = "lmi"``)."""
+    return _design_observer_lmi(float(scn.eta), float(scn.pi_gain), float(scn.observer_perturbation), float(alpha))
+
+
+def _design_observer_lmi(eta: float, pi_gain: float, amp: float, alpha: float) -> ObserverLMIDesign:
     tried = []
     t_solve = 0.0
     for a in (alpha, 1.25, 1.0):
         for g in (4.0, 2.0, 6.0, 3.0):
-            status, L, G, dt = observer_lmi(g, a, scn.eta, scn.pi_gain, scn.observer_perturbation)
+            status, L, G, dt = observer_lmi(g, a, eta, pi_gain, amp)
             t_solve += dt
             tried.append((a, g, status))
             if L is None:
                 continue
-            tau_s = observer_slowest_tau(L, G, scn.observer_perturbation)
+            tau_s = observer_slowest_tau(L, G, amp)
             if tau_s < 1.0:
                 return ObserverLMIDesign(L, G, a, g, tau_s, t_solve, tuple(tried))
     raise SynthesisInfeasible("infeasible", f"observer LMI: no (alpha, g) gave a verified slowest τ < 1 s: {tried}")

@@ -11,6 +11,7 @@ usual Y = KQ linearisation); the LMI in (P0, P1, τ, γ²) is linear for fixed K
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -206,6 +207,21 @@ class TrackingLMI:
                                "blocks": [b[0] for b in self.blocks]}
 
 
+@functools.lru_cache(maxsize=8)
+def _compiled(cplx: bool, W_bytes: bytes, Mp_bytes: bytes, shapes: tuple) -> TrackingLMI:
+    """One compiled :class:`TrackingLMI` per structure and perturbation, reused across syntheses in a process:
+    every solve refills all its parameters (DPP), so a re-solve is independent of what was solved before."""
+    W = np.frombuffer(W_bytes).reshape(shapes[0])
+    Mp = np.frombuffer(Mp_bytes).reshape(shapes[1])
+    return TrackingLMI(cplx, W, Mp)
+
+
+def compiled_tracking_lmi(cplx: bool, W, Mp) -> TrackingLMI:
+    """The cached :class:`TrackingLMI` for a real (``cplx`` False) or complex spectrum and the perturbation W, M'."""
+    W, Mp = np.ascontiguousarray(W, float), np.ascontiguousarray(Mp, float)
+    return _compiled(bool(cplx), W.tobytes(), Mp.tobytes(), (W.shape, Mp.shape))
+
+
 def tracking_lmi(kp: float, kv: float, s_hi: float, tp: TrackingProblem,
                  compiled: TrackingLMI | None = None) -> tuple[str, float | None, dict]:
     """Robust H∞ LMI of the decomposed tracking loop (docs/synthesis.md §2) for K = [kp I, kv I].
@@ -257,26 +273,91 @@ class TrackingDesign:
     lmi_solves: int
     tried: tuple[tuple, ...]
     box: SpectrumBox
+    partition: tuple[SpectrumBox, ...] = ()
 
     def to_json(self) -> dict:
         """The ``tracking`` entry of gains.json (DESIGN §9)."""
         return {"kp": self.kp, "kv": self.kv, "lmi_solves": self.lmi_solves, "gain_margin_checked": GAIN_MARGIN,
-                "sampled_radius_with_margin": self.sampled_radius_margin, "spectrum_box": self.box.to_json()}
+                "sampled_radius_with_margin": self.sampled_radius_margin, "spectrum_box": self.box.to_json(),
+                **({"spectrum_partition": [b.to_json() for b in self.partition]} if self.partition else {})}
+
+
+def _spectrum_partition(lams: np.ndarray, max_ratio: float = 4.0) -> list[tuple[float, float, float, float]]:
+    """Boxes (r_lo, r_hi, cos θ, sin θ) that together contain spec(H + C), much tighter than its hull box: the real
+    eigenvalues in runs of |λ| ratio ≤ ``max_ratio``, each complex pair on its own (r_lo = r_hi, θ = its angle).
+    Complex boxes come first, the widest angle first (the hardest, so an infeasible candidate is rejected early)."""
+    lams = np.asarray(lams)
+    real = np.sort(np.abs(lams[np.abs(lams.imag) < 1e-9].real))
+    pairs = sorted({(round(float(abs(z)), 12), round(float(abs(np.angle(z))), 12))
+                    for z in lams if abs(z.imag) >= 1e-9}, key=lambda p: -p[1])
+    boxes = [(math.sqrt(m), math.sqrt(m), math.cos(th), math.sin(th)) for m, th in pairs]
+    start = 0
+    for i in range(1, len(real) + 1):
+        if i == len(real) or real[i] > max_ratio * real[start]:
+            boxes.append((math.sqrt(real[start]), math.sqrt(real[i - 1]), 1.0, 0.0))
+            start = i
+    return boxes
 
 
 def design_tracking(gs: GraphSpectrum, W, Mp, T: float, rho_target: float = 0.4,
                     s_lo: float = 1.0) -> TrackingDesign:
-    """Search K = [kp I, kv I] and the widest s_hi: sampled-data check first (cheap), then the robust LMI."""
+    """Search K = [kp I, kv I] and the widest s_hi: sampled-data check first (cheap), then the robust LMI.
+
+    The LMI is first imposed on the hull box of spec(H + C) (one solve per candidate). If no candidate passes, the
+    search is repeated with the spectrum covered by the tighter boxes of :func:`_spectrum_partition`, one LMI
+    (own P(r), τ, γ) per box and γ the largest: every mode still has its certificate, but a complex pair at
+    53° no longer forces that angle on every real mode (docs/synthesis.md §2, "Spectrum partition").
+    """
     r_lo, r_hi, cth, sth = gs.box()
     tp = TrackingProblem(r_lo, r_hi, cth, sth, W, Mp, s_lo)
+    hull = SpectrumBox(r_lo, r_hi, cth, sth)
+    lmi = compiled_tracking_lmi(len(_c_vertices(tp)) > 1, W, Mp)   # compiled once, re-solved per candidate (DPP)
+
+    def on_hull(kp, kv, s_hi):
+        status, gamma, cert = lmi.solve(kp, kv, s_hi, tp)
+        return status, gamma, cert["solve_time_s"], 1
+
+    boxes = _spectrum_partition(gs.eigenvalues)
+    compiled: dict[bool, TrackingLMI] = {lmi.cplx: lmi}
+
+    def on_partition(kp, kv, s_hi):
+        worst, t, k = 0.0, 0.0, 0
+        for box in boxes:
+            cplx = box[3] > 0.0
+            if cplx not in compiled:
+                compiled[cplx] = compiled_tracking_lmi(cplx, W, Mp)
+            status, gamma, cert = compiled[cplx].solve(kp, kv, s_hi, TrackingProblem(*box, W, Mp, s_lo))
+            t, k = t + cert["solve_time_s"], k + 1
+            if gamma is None:
+                return status, None, t, k
+            worst = max(worst, gamma)
+        return "optimal", worst, t, k
+
+    tried: list[tuple] = []
+    found = _search(gs, W, Mp, T, rho_target, s_lo, on_hull, tried)
+    partition: tuple[SpectrumBox, ...] = ()
+    if found is None and len(boxes) > 1:
+        found = _search(gs, W, Mp, T, rho_target, s_lo, on_partition, tried)
+        partition = tuple(SpectrumBox(*b) for b in boxes)
+    if found is None:
+        raise SynthesisInfeasible("infeasible", f"no K = [kp I, kv I] on the grid passes both the sampled-data "
+                                  f"check at T = {T} s and the robust LMI for any s_hi >= {s_lo}; "
+                                  f"tried {[t[:5] for t in tried[-4:]]}")
+    kp, kv, s_hi, gamma, rad = found
+    t_solve = sum(t[5] for t in tried)
+    n_solves = sum(t[6] for t in tried)
+    return TrackingDesign(kp, kv, s_hi, gamma, rad, t_solve, n_solves, tuple(t[:5] for t in tried), hull, partition)
+
+
+def _search(gs: GraphSpectrum, W, Mp, T: float, rho_target: float, s_lo: float, solve, tried: list):
+    """The K / s_hi search of :func:`design_tracking` with ``solve(kp, kv, s_hi) -> (status, gamma, time, n)``;
+    appends (s_hi, kp, kv, status, gamma, time, n) to ``tried``; returns (kp, kv, s_hi, gamma, radius) or None."""
     lam_abs_max, lam_abs_min = float(np.abs(gs.eigenvalues).max()), float(np.abs(gs.eigenvalues).min())
     diag = _diag_perturbations(W, Mp)
     kv_list = [beta / (lam_abs_max * T) for beta in (0.36, 0.45, 0.54, 0.72)]
     pairs = [(round(kv * f, 3), round(kv, 3)) for kv in kv_list for f in (1.0, 1.5, 2.0, 3.0)]
     perf = [pr for pr in pairs if lam_abs_min * pr[0] >= 3.0]
     pairs = perf or pairs
-    t_solve, n_solves, tried = 0.0, 0, []
-    lmi = TrackingLMI(len(_c_vertices(tp)) > 1, W, Mp)       # compiled once, re-solved per candidate (DPP)
     for s_hi in S_HI_CANDIDATES:
         if s_hi < s_lo:
             continue
@@ -293,25 +374,19 @@ def design_tracking(gs: GraphSpectrum, W, Mp, T: float, rho_target: float = 0.4,
             continue
         ok.sort(key=lambda x: (-x[1], -x[0]))              # strongest damping first
         kp, kv, rad = ok[0]
-        status, gamma, cert = lmi.solve(kp, kv, s_hi, tp)
-        t_solve += cert["solve_time_s"]
-        n_solves += 1
-        tried.append((s_hi, kp, kv, status, gamma))
+        status, gamma, dt, k = solve(kp, kv, s_hi)
+        tried.append((s_hi, kp, kv, status, gamma, dt, k))
         if gamma is None:
             continue
         results = [(kp, kv, rad, gamma)]
-        gentle = [x for x in ok[1:] if x[1] == kv][:2]      # same damping, softer position gain
+        gentle = [x for x in ok[1:] if x[1] == kv]          # same damping, every softer position gain
         for kp2, kv2, rad2 in gentle:
-            st2, g2, cert2 = lmi.solve(kp2, kv2, s_hi, tp)
-            t_solve += cert2["solve_time_s"]
-            n_solves += 1
-            tried.append((s_hi, kp2, kv2, st2, g2))
+            st2, g2, dt2, k2 = solve(kp2, kv2, s_hi)
+            tried.append((s_hi, kp2, kv2, st2, g2, dt2, k2))
             if g2 is not None:
                 results.append((kp2, kv2, rad2, g2))
         g_min = min(r[3] for r in results)
         good = [r for r in results if r[3] <= max(rho_target, 1.2 * g_min)]
         kp, kv, rad, gamma = min(good, key=lambda r: (r[1], r[0]))
-        return TrackingDesign(kp, kv, s_hi, gamma, rad, t_solve, n_solves, tuple(tried),
-                              SpectrumBox(r_lo, r_hi, cth, sth))
-    raise SynthesisInfeasible("infeasible", f"no K = [kp I, kv I] on the grid passes both the sampled-data check "
-                              f"at T = {T} s and the robust LMI for any s_hi >= {s_lo}; tried {tried[-4:]}")
+        return kp, kv, s_hi, gamma, rad
+    return None
