@@ -3,7 +3,8 @@
 Coordinates are those of :mod:`mavform.core.gains` (K acts on the normalised PPC signal y ≈ S² h). The derivation,
 every interpretation of the printed LMI and the assumptions are in ``docs/synthesis.md``. The modules:
 
-* :mod:`.spectrum` — spec(H + C) and the assumptions of the modal decomposition;
+* :mod:`.spectrum` — the Schur form of H + C from the graph's components, spec(H + C), Assumption 1, the cascade
+  bound (defective H + C included);
 * :mod:`.printed` — the LMI (47) of Theorem 3 on the Section 5 data as printed, for Clarabel to decide (infeasible);
 * :mod:`.tracking` — the decomposed robust H∞ LMI of the tracking loop and the search for K = [kp I, kv I];
   :mod:`.sampled` its cheap sampled-data (ZOH) pre-checks;
@@ -32,7 +33,7 @@ from mavform.core.synthesis.observer import (
     observer_slowest_tau,
     trigger_loop_gain,
 )
-from mavform.core.synthesis.printed import PrintedTheorem3, printed_theorem3
+from mavform.core.synthesis.printed import PRINTED_SOLVE_MAX_N, PrintedTheorem3, printed_theorem3
 from mavform.core.synthesis.sampled import (
     _ad_bd,
     _diag_perturbations,
@@ -43,8 +44,8 @@ from mavform.core.synthesis.sampled import (
     mode_matrix,
     sampled_ok,
 )
-from mavform.core.synthesis.solver import SOLVER, _solve, _solve_time
-from mavform.core.synthesis.spectrum import GraphAssumptionError, GraphSpectrum, graph_spectrum
+from mavform.core.synthesis.solver import GROWING_LMI_SETTINGS, SOLVER, _solve, _solve_time
+from mavform.core.synthesis.spectrum import KAPPA_DEFECTIVE, GraphAssumptionError, GraphSpectrum, graph_spectrum
 from mavform.core.synthesis.tracking import (
     GAIN_MARGIN,
     S_HI_CANDIDATES,
@@ -55,6 +56,8 @@ from mavform.core.synthesis.tracking import (
     _axis_blocks,
     _c_vertices,
     _realify,
+    _spectrum_partition,
+    compiled_tracking_lmi,
     design_tracking,
     perturbation_in_y,
     tracking_lmi,
@@ -72,20 +75,23 @@ from mavform.core.synthesis.verify import (
     composite_index,
     hinf_axis_network,
     hinf_dense,
+    hinf_network_3axis,
     verify_tracking,
 )
 
 __all__ = [
-    "CERT_ALPHA", "GAIN_MARGIN", "OBSERVER_POLE", "SOLVER", "S_HI_CANDIDATES",
+    "CERT_ALPHA", "GAIN_MARGIN", "GROWING_LMI_SETTINGS", "KAPPA_DEFECTIVE", "OBSERVER_POLE", "PRINTED_SOLVE_MAX_N",
+    "SOLVER", "S_HI_CANDIDATES",
     "GraphAssumptionError", "GraphSpectrum", "ObserverCertificate", "ObserverDesign", "ObserverLMIDesign",
     "ObserverPolytopeCertificate", "PrintedTheorem3", "SpectrumBox", "TrackingDesign", "TrackingLMI",
     "TrackingProblem", "TrackingVerification",
-    "certify_observer", "composite_index", "design_observer", "design_observer_lmi", "design_tracking",
-    "discrete_radius", "format_report", "graph_spectrum", "hinf_axis_network", "hinf_dense", "mode_matrix",
+    "certify_observer", "compiled_tracking_lmi", "composite_index", "design_observer", "design_observer_lmi", "design_tracking",
+    "discrete_radius", "format_report", "graph_spectrum", "hinf_axis_network", "hinf_dense",
+    "hinf_network_3axis", "mode_matrix",
     "observer_lmi", "observer_slowest_tau", "perturbation_in_y", "printed_theorem3", "sampled_ok",
     "synthesize_for_scenario", "tracking_lmi", "tracking_lmi_full", "trigger_loop_gain", "verify_tracking", "zoh",
     # private helpers the unit tests exercise directly
     "_ad_bd", "_axis_blocks", "_c_vertices", "_diag_perturbations", "_extreme_modes", "_freqs", "_golden_max",
     "_max_abs_eig2", "_per_axis", "_random_F", "_realify", "_refine", "_resolvent_fro", "_sampled_radius",
-    "_sampled_radius_batch", "_solve", "_solve_time",
+    "_sampled_radius_batch", "_solve", "_solve_time", "_spectrum_partition",
 ]
