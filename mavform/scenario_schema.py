@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from mavform.errors import ScenarioError
-from mavform.scenario import (FAULT_SHAPES, Control, Disturbance, FaultSpec, Funnel, Leader, Scenario,
+from mavform.scenario_model import (FAULT_SHAPES, Control, Disturbance, FaultSpec, Funnel, Leader, Scenario,
                               preflight)
 
 REQUIRED_TABLES = ("scenario", "graph", "leader", "formation", "initial", "funnel", "detection", "trigger",

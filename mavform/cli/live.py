@@ -159,6 +159,8 @@ def supervisor_run_folder(out_dir: Path, scn, *, sup: Supervisor, sysid: int, ga
     ``mavform demo`` flies, and ``mavform-sitl`` with the same scenario."""
     truth = (fleet_faults(scn), fleet_wind(scn))
     log = read_runlog(out_dir / SUPERVISOR_TLOG, scn, supervisor_sysid=sysid, truth=truth)
+    if sup.core is not None:
+        log.meta["within_certified_range"] = sup.core.within_certified_range
     extra = {"source": "MAVLink SITL (supervisor tlog)", **extra,
              "link": {k: int(v) for k, v in vars(sup.counters).items()},
              "events": [{"t_s": (None if t != t else t), "text": text} for t, text in sup.events]}

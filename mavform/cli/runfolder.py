@@ -66,12 +66,15 @@ def summary_table(metrics: dict) -> str:
         lines.append(f"\nfault detection (γ = {fault['threshold']:.3f}): false alarms {fault['false_alarms']}")
         for ev in fault["events"]:
             if ev["magnitude"] is None:
-                lines.append(f"  UAV {ev['uav']} {ev['kind']:5s} at {ev['onset_s']:5.1f} s: after the end of the run")
+                lines.append(f"  UAV {ev['uav']} {ev['kind']:9s} at {ev['onset_s']:5.1f} s: after the end of the run")
                 continue
-            delay = "never" if ev["detect_delay_s"] is None else f"{ev['detect_delay_s']:.2f} s"
             rms = ev["estimate_rms_after_detect"]
             rel = f"{rms:.3f} m/s² ({rms / ev['magnitude']:.0%} of {ev['magnitude']:.2f})" if rms is not None else "n/a"
-            lines.append(f"  UAV {ev['uav']} {ev['kind']:5s} at {ev['onset_s']:5.1f} s: detected after {delay}; "
+            if ev.get("detection") == "already_detected":
+                seen = "already detected (an earlier fault of this UAV)"
+            else:
+                seen = "never detected" if ev["detect_delay_s"] is None else f"detected after {ev['detect_delay_s']:.2f} s"
+            lines.append(f"  UAV {ev['uav']} {ev['kind']:9s} at {ev['onset_s']:5.1f} s: {seen}; "
                          f"estimate RMS vs f+d {rel}")
         trig = prop["event_trigger"]
         gap = "n/a" if trig["min_interval_s"] is None else f"{trig['min_interval_s']:.3f} s"

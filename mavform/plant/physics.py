@@ -255,15 +255,6 @@ class Faults:
         return -self.loss(t)[:, None] * u + self.additive(t)
 
 
-def faults_from_specs(specs, n: int) -> Faults:
-    """Faults from scenario :class:`~mavform.scenario.FaultSpec` entries (uav ids are 1-based followers)."""
-    faults = Faults.none(n)
-    for spec in specs:
-        faults.set(spec.uav - 1, amplitude=spec.amplitude_mps2, shape=spec.shape, omega=spec.omega_radps,
-                   delta=spec.delta, onset=spec.onset_s)
-    return faults
-
-
 # ----------------------------------------------------------------------------------------------------------
 # bounded wind / turbulence d (Assumption 3, amplitude bound)
 

@@ -252,5 +252,5 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
             k_sim += 1
     gamma = threshold(scn.gamma_gain, scn.disturbance.d_bar_mps2, scn.dt_s, scn.control.threshold)
     return RunLog(t, leader, xi, u, h, f_hat, residual, triggers, f_true, d_true, detect_time, gamma,
-                  guard, reinit, 0, meta={"variant": "proposed", "source": str(path), "t0_ms": t0_ms,
+                  guard, reinit, None, meta={"variant": "proposed", "source": str(path), "t0_ms": t0_ms,
                                           "armed_by_supervisor": armed})

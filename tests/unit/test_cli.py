@@ -26,7 +26,7 @@ def run(*args, timeout=120):
 
 
 @pytest.mark.parametrize("content, field", [
-    ("[funnel]\ndecay_per_s = -1\n", "funnel.decay_per_s"),
+    ('base = "paper"\n[funnel]\ndecay_per_s = -1\n', "funnel.decay_per_s"),
     ("[graph]\npinning = [1, 1, 0, 1]\nadjacency = [[0,0,0,0],[0,0,0,0],[0,0,0,0],[0,0,0,0]]\n", "UAV 3"),
     ("[scenario\n", "invalid TOML"),
 ])

@@ -241,5 +241,5 @@ def test_section5_detection_delays_unchanged():
     fault = controller_metrics(simulate(scn, default_gains(scn, "synthesized")), scn)["fault"]
     delays = {ev["kind"]: ev["detect_delay_s"] for ev in fault["events"]}
     assert fault["false_alarms"] == 0
-    for kind, before in {"step": 0.02, "mult": 0.06, "sine": 0.88}.items():
+    for kind, before in {"step": 0.02, "loss": 0.06, "loss+sine": 0.88}.items():
         assert delays[kind] <= 1.1 * before + 1e-9, (kind, delays[kind])
