@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from mavform.supervisor.machine import SupervisorMachine
 from mavform.supervisor.state import GCS_LINK, StatusText, SupervisorOptions
 from sitl.autopilot import Mode
@@ -36,7 +38,8 @@ class PeerPair:
     gains: object
     options: SupervisorOptions = field(default_factory=lambda: SupervisorOptions(set_timeout_s=0.01))
     duration_s: float | None = None
-    drop: object = None              # (k, t_s) -> bool
+    drop: object = None              # (k, t_s) -> bool: the vehicle's telemetry datagram is lost
+    delay: object = None             # (k, t_s) -> int: steps the machine's datagrams to vehicle k are late
     followers: int | None = None
 
     def __post_init__(self):
@@ -47,7 +50,9 @@ class PeerPair:
         self.events: list = []           # every machine event, in order
         self.gcs_datagrams = 0
         self.setpoints_to: dict[int, int] = {}      # vehicle k -> setpoint-bearing datagrams received
+        self.reset_separation()
         self._last = [(v.mode, v.autopilot.armed) for v in self.fleet.vehicles]
+        self._late: list[tuple[int, int, object]] = []     # (due step, vehicle, datagram)
 
     # -- the peers ---------------------------------------------------------------------------------------
     def start_supervisor(self, machine: SupervisorMachine | None = None) -> SupervisorMachine:
@@ -87,11 +92,18 @@ class PeerPair:
                     self.gcs_datagrams += 1
                     continue
                 k = d.addr[1] - VEHICLE_BASE_PORT
-                if d.sysid >= 2:
-                    self.setpoints_to[k] = self.setpoints_to.get(k, 0) + 1
-                for _, o in self.fleet.receive(k, Link.SUPERVISOR, d.data, d.addr):
-                    if o.link is Link.SUPERVISOR:
-                        self._to_machine(k, o.data, self.t_s)
+                late = self.delay(k, self.t_s) if self.delay is not None else 0
+                if late > 0:
+                    self._late.append((self.fleet.step_index + late, k, d))
+                    continue
+                self._deliver(k, d)
+
+    def _deliver(self, k: int, d) -> None:
+        if d.sysid >= 2:
+            self.setpoints_to[k] = self.setpoints_to.get(k, 0) + 1
+        for _, o in self.fleet.receive(k, Link.SUPERVISOR, d.data, d.addr):
+            if o.link is Link.SUPERVISOR:
+                self._to_machine(k, o.data, self.t_s)
 
     def step(self) -> None:
         """One sample: the fleet's telemetry to the machine, its answers back, then one physics step."""
@@ -102,6 +114,12 @@ class PeerPair:
                 continue
             self._to_machine(k, o.data, now_s)
         self._pump()
+        if self._late:
+            due = [x for x in self._late if x[0] <= fleet.step_index]
+            self._late = [x for x in self._late if x[0] > fleet.step_index]
+            for _, k, d in due:
+                self._deliver(k, d)
+            self._pump()
         m = self.machine
         if m is not None:
             if m.table.pending_T is not None:        # a set waits for a lost datagram: its wall deadline passes
@@ -115,17 +133,65 @@ class PeerPair:
                 self.modes.append(ModeChange(fleet.t_s, k, v.mode, v.autopilot.armed))
                 self._last[k] = state
         fleet.advance()
+        p = fleet.state.position
+        d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
+        d[np.diag_indices(len(p))] = np.inf
+        np.minimum(self.min_pair_m, d, out=self.min_pair_m)
 
     def run_until(self, t_s: float) -> None:
         while self.fleet.t_s < t_s - 1e-9:
             self.step()
 
+    def gcs_command(self, k: int, command: int, *params) -> list[int]:
+        """A COMMAND_LONG from a ground station (sysid 255) to vehicle k on its GCS link; the ACK results."""
+        from mavform.link.codec import MavCodec, mavlink
+        codec = MavCodec(255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
+        p = list(params) + [0.0] * (7 - len(params))
+        data = codec.encode(mavlink.MAVLink_command_long_message(k + 1, 1, command, 0, *p))
+        results = []
+        for _, o in self.fleet.receive(k, Link.GCS, data, ("127.0.0.1", 14550)):
+            for msg in codec.decode(o.data):
+                if msg.get_type() == "COMMAND_ACK" and msg.command == command:
+                    results.append(msg.result)
+        return results
+
+    def gcs_param_set(self, k: int, name: str, value: float) -> None:
+        from mavform.link.codec import MavCodec, mavlink
+        codec = MavCodec(255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
+        data = codec.encode(mavlink.MAVLink_param_set_message(k + 1, 1, name.encode(), float(value),
+                                                              mavlink.MAV_PARAM_TYPE_REAL32))
+        self.fleet.receive(k, Link.GCS, data, ("127.0.0.1", 14550))
+
+    def gcs_set_mode(self, k: int, name: str) -> list[int]:
+        from mavform.link.codec import mavlink
+        from mavform.link.modes import PX4_MODES
+        main, sub = PX4_MODES[name]
+        return self.gcs_command(k, mavlink.MAV_CMD_DO_SET_MODE, float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                                float(main), float(sub))
+
+    def gcs_arm(self, k: int, arm: bool = True, force: bool = False) -> list[int]:
+        from mavform.link.codec import mavlink
+        return self.gcs_command(k, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0,
+                                21196.0 if force else 0.0)
+
     # -- reading what happened ---------------------------------------------------------------------------
+    def reset_separation(self) -> None:
+        n = len(self.fleet.vehicles)
+        self.min_pair_m = np.full((n, n), np.inf)     # the closest each pair of vehicles came since the reset
+
+    def min_separation(self, vehicles=None) -> float:
+        """The closest any two of ``vehicles`` (indices k; all if None) came since the last reset, m."""
+        ks = list(range(len(self.fleet.vehicles))) if vehicles is None else list(vehicles)
+        return float(self.min_pair_m[np.ix_(ks, ks)].min())
+
     def texts(self) -> list[StatusText]:
         return [e for e in self.events if isinstance(e, StatusText)]
 
     def first_text(self, fragment: str) -> StatusText | None:
         return next((e for e in self.texts() if fragment in e.text), None)
+
+    def texts_about(self, uav: int, fragment: str = "") -> list[StatusText]:
+        return [e for e in self.texts() if e.text.startswith(f"UAV {uav}:") and fragment in e.text]
 
     def mode_changes(self, k: int, mode: Mode | None = None) -> list[ModeChange]:
         return [c for c in self.modes if c.k == k and (mode is None or c.mode is mode)]

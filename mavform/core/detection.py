@@ -68,6 +68,22 @@ class FaultDetected:
 
 
 @dataclass(frozen=True)
+class FaultCleared:
+    """Event: follower ``uav`` (1-based) has stayed below ``CLEAR_FRACTION`` γ for ``CLEAR_HOLD_S`` up to ``t_s``."""
+
+    t_s: float
+    uav: int
+    residual: float
+
+
+#: hysteresis of the fault state: cleared after ‖z‖ < CLEAR_FRACTION·γ for CLEAR_HOLD_S (onset is ‖z‖ > γ). The
+#: hysteresis is in time, not in level: a wind within d̄ alone keeps ‖z‖ up to 0.97 γ (the bound is attained), so
+#: any level below γ may never be reached after a real fault has gone.
+CLEAR_FRACTION = 1.0
+CLEAR_HOLD_S = 1.0
+
+
+@dataclass(frozen=True)
 class SampledThreshold:
     """The derived threshold and its parts (m, the residual's unit; gains in s² for d, dimensionless for noise)."""
 
@@ -212,7 +228,16 @@ def discretise_double_integrator(dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 class FaultDetector:
-    """Residual generator and latch for N followers; pure (sample times come in as arguments)."""
+    """Residual generator and fault state of N followers; pure (sample times come in as arguments).
+
+    Fault state per follower (a table)::
+
+        healthy --‖z‖ > γ--> detected                          (FaultDetected; ``latched`` from then on)
+        detected --‖z‖ < CLEAR_FRACTION γ for CLEAR_HOLD_S--> healthy   (FaultCleared)
+
+    ``detect_time`` is the first detection; ``latched`` (what the law's compensation follows) stays set after a
+    clearing, since the estimate f̂ then decays to zero by itself.
+    """
 
     def __init__(self, n: int, *, gamma_gain: float, d_bar: float, dt: float, rule: str = "sampled"):
         self.n = n
@@ -224,7 +249,10 @@ class FaultDetector:
         self.z = np.zeros((n, 6))
         self._residual = np.zeros(n)
         self.detected = np.zeros(n, dtype=bool)
+        self.latched = np.zeros(n, dtype=bool)
         self.detect_time = np.full(n, np.nan)
+        self.cleared: list[FaultCleared] = []          # the clearings of the last sample
+        self._quiet_since = np.full(n, np.nan)        # since when a detected follower has been below the level
 
     @classmethod
     def for_scenario(cls, scn) -> "FaultDetector":
@@ -253,13 +281,26 @@ class FaultDetector:
         self.z = z
         res = np.sqrt(np.einsum("ij,ij->i", z, z))
         self._residual = res
+        self.cleared = []
+        if self.detected.any():
+            self._clearings(t, res, fresh)
         new = (res > self.gamma) & ~self.detected & fresh
         if not new.any():
             return []
         events = [FaultDetected(t, int(i) + 1, float(res[i]), self.gamma) for i in np.flatnonzero(new)]
         self.detected |= new
-        self.detect_time = np.where(new, t, self.detect_time)
+        self.latched |= new
+        self.detect_time = np.where(new & np.isnan(self.detect_time), t, self.detect_time)
         return events
+
+    def _clearings(self, t: float, res: np.ndarray, fresh) -> None:
+        quiet = self.detected & (res < CLEAR_FRACTION * self.gamma) & fresh
+        self._quiet_since = np.where(quiet, np.where(np.isnan(self._quiet_since), t, self._quiet_since), np.nan)
+        done = quiet & (t - self._quiet_since >= CLEAR_HOLD_S - 1e-9)
+        if done.any():
+            self.cleared = [FaultCleared(t, int(i) + 1, float(res[i])) for i in np.flatnonzero(done)]
+            self.detected &= ~done
+            self._quiet_since = np.where(done, np.nan, self._quiet_since)
 
     def predict(self, xi: np.ndarray, u: np.ndarray) -> None:
         """Propagate X̂ to the next sample with the command u (N, 3) held over the step."""
@@ -274,4 +315,6 @@ class FaultDetector:
     def clear(self, uav: int) -> None:
         """Re-arm follower ``uav`` (1-based) after an operator reset."""
         self.detected[uav - 1] = False
+        self.latched[uav - 1] = False
         self.detect_time[uav - 1] = np.nan
+        self._quiet_since[uav - 1] = np.nan

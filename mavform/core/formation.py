@@ -4,6 +4,11 @@
 supervisor, so both produce the same commands from the same samples. Time is an argument (seconds since the
 formation started); nothing here touches a clock or a socket.
 
+A follower far from its slot (outside the nominal funnel start) is first flown by the join guidance
+(:mod:`mavform.core.join`), outside the graph and the funnel, and handed to the funnel once inside it::
+
+    joining --error inside the join box--> in the funnel (ρ0 reopened around the present error, t0 = now)
+
 Fault lifecycle per follower (a table, STYLE 3)::
 
     healthy --‖z‖ > γ--> detected --(compensate)--> estimated: u includes −f̂
@@ -17,9 +22,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mavform.core.control import LeaderAccel, limit_norm, network_feedback
-from mavform.core.detection import FaultDetected, FaultDetector
+from mavform.core.detection import FaultCleared, FaultDetected, FaultDetector
 from mavform.core.gains import G_PRINTED, GainSet
 from mavform.core.graph import Topology
+from mavform.core.join import JoinSpec, join_accel, join_done, needs_join
 from mavform.core.observer import EventTriggeredObserver, TriggerFired
 from mavform.core.ppc import Funnels, FunnelSpec, cap_for_factor
 
@@ -37,6 +43,8 @@ class TickResult:
     detections: list[FaultDetected] = field(default_factory=list)
     triggers: list[TriggerFired] = field(default_factory=list)
     capped: np.ndarray | None = None   # (N, 6) guard active
+    joined: list[int] = field(default_factory=list)     # followers (0-based) whose join ended at this tick
+    cleared: list[FaultCleared] = field(default_factory=list)
 
 
 def observer_gains(scn, gains: GainSet) -> tuple[np.ndarray, np.ndarray]:
@@ -95,6 +103,8 @@ class FormationCore:
             perturbation_amplitude=scn.observer_perturbation, perturbation_omega=self.omega)
         self.leader_accel = LeaderAccel(ctl.leader_accel if variant != "baseline_hinf" else "none")
         self.compensate = ctl.compensate if variant == "proposed" else "never"
+        self.join_spec = JoinSpec.from_scenario(scn)
+        self.joining = np.zeros(n, dtype=bool)
         self._last_u: np.ndarray | None = None
 
     # -- graph changes (lost / re-admitted followers) ----------------------------------------------------
@@ -112,6 +122,29 @@ class FormationCore:
         if self.detector.x_hat is not None:
             self.detector.x_hat[uav - 1] = xi[uav - 1]
             self.detector.z[uav - 1] = 0.0
+
+    def enter(self, i: int, t: float, h_i: np.ndarray) -> list[int]:
+        """Follower i (0-based) enters the graph at t with error h_i (6,): its funnel opens around the error, and
+        so do those of the followers that use its state (a newcomer's error drives its neighbours through the
+        consensus terms of (26): their settled funnels would be left). Returns those neighbours."""
+        f, spec = self.funnels, self.funnels.spec
+        f.rho0[i] = np.maximum(spec.rho0, np.abs(h_i) / (spec.M * 0.8))
+        f.t0[i] = t
+        users = [j for j in np.flatnonzero(self.topology.adjacency[:, i]).tolist() if self.active[j] and j != i]
+        if users:
+            rho_now = f.rho(t)[0][users]
+            f.rho0[users] = np.maximum(spec.rho0, rho_now)
+            f.t0[users] = t
+        return users
+
+    def begin_join(self, rows: np.ndarray) -> None:
+        """Followers ``rows`` (N,) bool join: flown to their slots by the join guidance, outside the graph (the
+        caller removes them with :meth:`set_active`) and the funnel, until inside the join box."""
+        self.joining |= np.asarray(rows, dtype=bool)
+
+    def needs_join(self, h: np.ndarray) -> np.ndarray:
+        """Followers (N,) whose error h (N, 6) is outside the nominal funnel start (they must join first)."""
+        return needs_join(h, self.funnels.spec.M * self.funnels.spec.rho0, self.join_spec)
 
     # -- the tick ----------------------------------------------------------------------------------------
     def tick(self, t: float, xi: np.ndarray, xi0: np.ndarray, *, leader_accel: np.ndarray | None = None,
@@ -133,7 +166,8 @@ class FormationCore:
                 du = np.where(np.abs(du) > 1e-4, du, 0.0)
                 self.detector.correct_input(du)
                 self.observer.correct_input(du)
-        fresh = self.active if fresh is None else np.asarray(fresh, dtype=bool) & self.active
+        member = self.active | self.joining if self.joining.any() else self.active
+        fresh = member if fresh is None else np.asarray(fresh, dtype=bool) & member
         h = xi - xi0 - self.offsets
         a0 = self.leader_accel.update(t, xi0[3:], leader_accel)
         detections = self.detector.measure(t, xi, fresh)
@@ -155,7 +189,7 @@ class FormationCore:
             if self.compensate == "always":
                 u = u - f_hat
             elif self.compensate == "after_detection":
-                u = u - self.detector.detected[:, None] * f_hat
+                u = u - self.detector.latched[:, None] * f_hat
         else:
             bound = self.funnels.rho(t)[0] * self.funnels.spec.M
             u = a0 - network_feedback(K1, K2, g.pinning, g.adjacency, h)
@@ -164,7 +198,27 @@ class FormationCore:
         u, sat = limit_norm(u, self.u_max)
         if self.variant == "proposed" and sat.any():
             self.funnels.freeze(self.dt, sat)
+        joined: list[int] = []
+        if self.joining.any():
+            u, joined = self._join(t, xi, xi0, a0, h, u)
         self.detector.predict(xi, u)
         self.observer.propagate(t, u)
         self._last_u = u
-        return TickResult(u, h, bound, f_hat, self.detector.residual.copy(), sat, detections, triggers, capped)
+        return TickResult(u, h, bound, f_hat, self.detector.residual.copy(), sat, detections, triggers, capped,
+                          joined, self.detector.cleared)
+
+    def _join(self, t, xi, xi0, a0, h, u):
+        """Joining rows get the join guidance (this tick still, also those that leave it now: they enter the graph
+        from the next tick, by :meth:`enter`, which opens their funnel)."""
+        rows = self.joining
+        spec = self.funnels.spec
+        u = u.copy()
+        others = np.vstack([xi0[None, :], xi])
+        u[rows] = join_accel(xi[rows], xi0, self.offsets[rows, :3], a0, self.join_spec, others)
+        if self.compensate != "never":          # a detected fault is compensated during the join too
+            comp = self.detector.latched if self.compensate == "after_detection" else np.ones(self.n, bool)
+            u[rows] -= comp[rows, None] * self.observer.f_hat[rows]
+        done = rows & join_done(h, spec.M * spec.rho0, self.join_spec)
+        if done.any():
+            self.joining = rows & ~done
+        return u, np.flatnonzero(done).tolist()

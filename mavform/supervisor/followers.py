@@ -1,14 +1,24 @@
-"""Followers in the RUN phase: link loss, re-admission and the graph of the active followers (Assumption 1),
-in telemetry time. Pure; functions of a :class:`~mavform.supervisor.machine.SupervisorMachine`.
+"""Followers in the RUN phase: who is in the formation, who joins, who is out, in telemetry time. Pure; functions
+of a :class:`~mavform.supervisor.machine.SupervisorMachine`.
 
-The table (theory of operation)::
+The supervisor follows the vehicles' state and never fights the operator: a follower that leaves OFFBOARD (a
+ground station's or an RC mode change, a failsafe) or is disarmed is *out* at once — no longer in the graph, its
+neighbours re-planned without it — and it rejoins only when it is back in OFFBOARD (put there by the operator).
+The supervisor itself commands OFFBOARD only when it starts a formation (start, take-over, leader back).
 
-    ACTIVE --silent lost_timeout_s--> LOST         (set_active, Assumption 1 re-checked, GCS told)
-    ACTIVE --unreachable from the leader after a loss--> HELD (commanded AUTO.LOITER)
-    LOST / HELD --heard again and reachable--> REWARM (setpoints streamed for warmup_s)
-    REWARM --warmup_s of setpoints--> ACTIVE       (readmit, funnel reopened, DO_SET_MODE OFFBOARD)
+The table (theory of operation; "admit" = into JOIN if its error is outside the nominal funnel start, else ACTIVE
+with its funnel reopened around the error)::
 
-A silent leader sends the whole formation to HOLD (every follower commanded AUTO.LOITER).
+    admitted --error outside the funnel start--> JOIN   (join guidance to its slot, outside graph and funnel)
+    JOIN   --inside the join box, reachable from the leader--> ACTIVE     (its funnel reopened, in the graph)
+    ACTIVE --unreachable from the leader (a neighbour left)--> JOIN       (flown to its slot directly)
+    ACTIVE / JOIN --HEARTBEAT: not OFFBOARD or disarmed--> OUT            (zero setpoints keep OFFBOARD possible)
+    ACTIVE / JOIN --not in OFFBOARD within ENGAGE_TIMEOUT_MS of admission--> OUT
+    OUT    --HEARTBEAT: OFFBOARD and armed--> admitted
+    ACTIVE / JOIN / OUT --silent lost_timeout_s--> LOST
+    LOST   --heard again (and a HEARTBEAT since)--> admitted if in OFFBOARD and armed, else OUT
+
+A silent leader sends the whole formation to HOLD (every follower not out commanded AUTO.LOITER).
 """
 
 from __future__ import annotations
@@ -16,11 +26,22 @@ from __future__ import annotations
 import numpy as np
 
 from mavform.link.codec import mavlink
+from mavform.link.modes import custom_mode_of, mode_name
 from mavform.supervisor.state import FState, Phase
 
+ENGAGE_TIMEOUT_MS = 3000            # an admitted follower not seen in OFFBOARD by then is out
+OFFBOARD = custom_mode_of("OFFBOARD")
+MEMBERS = (FState.ACTIVE, FState.JOIN)
 
-def check_links(m, T: int) -> None:
-    """After the tick of T: lost, back and re-warmed followers; a lost leader."""
+
+def engaged_now(m) -> np.ndarray:
+    """Followers (N,) whose latest HEARTBEAT says OFFBOARD and armed."""
+    modes = np.array([-1 if c is None else c for c in m.custom_mode[1:]], dtype=np.int64)
+    return (modes == OFFBOARD) & m.armed[1:]
+
+
+def update(m, T: int) -> None:
+    """After the tick of T: a lost leader; lost, back, out and returning followers."""
     lost_ms = m.options.lost_timeout_s * 1000
     last_tb = m.table.last_tb
     if T - last_tb[0] >= lost_ms:
@@ -29,73 +50,122 @@ def check_links(m, T: int) -> None:
         return
     st = m.fstate
     silent = T - last_tb[1:]
-    live = (st == FState.ACTIVE) | (st == FState.REWARM)
-    lost_now = live & (silent >= lost_ms)
-    back_now = (st == FState.LOST) & (silent < 2 * m.dt_ms)
-    warm_done = (st == FState.REWARM) & (T - m.rewarm_since >= m.options.warmup_s * 1000)
-    flagged = lost_now | back_now | warm_done
+    member = (st == FState.ACTIVE) | (st == FState.JOIN)
+    ob = engaged_now(m)
+    m.engaged |= ob & member
+    lost_now = (member | (st == FState.OUT)) & (silent >= lost_ms)
+    back_now = (st == FState.LOST) & (silent < 2 * m.dt_ms) & (m.hb_T[1:] > m.lost_T)
+    left_now = member & m.engaged & ~ob
+    no_engage = member & ~m.engaged & (T - m.admitted_T > ENGAGE_TIMEOUT_MS)
+    in_now = (st == FState.OUT) & ob
+    flagged = lost_now | back_now | left_now | no_engage | in_now
     if not flagged.any():
         return
-    changed = False
     for i in np.flatnonzero(flagged).tolist():
+        uav = i + 1
         if lost_now[i]:
-            m.fstate[i] = FState.LOST
+            leave(m, i, FState.LOST)
+            m.lost_T[i] = T
             m.counters.lost_events += 1
-            m.event(mavlink.MAV_SEVERITY_CRITICAL, f"UAV {i + 1}: lost (no telemetry for {silent[i] / 1000:.1f} s)")
-            changed = True
+            m.event(mavlink.MAV_SEVERITY_CRITICAL, f"UAV {uav}: lost (no telemetry for {silent[i] / 1000:.1f} s)")
         elif back_now[i]:
             m.counters.back_events += 1
-            m.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {i + 1}: back, re-admitting")
-            m.fstate[i] = FState.REWARM
-            m.rewarm_since[i] = T
-        elif warm_done[i]:
-            if readmit(m, i, T):
-                changed = True
-    if changed:
-        apply_graph(m, T)
+            if ob[i]:
+                m.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {uav}: back in OFFBOARD, rejoining")
+                admit(m, i, T)
+            else:
+                leave(m, i, FState.OUT)
+                m.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {uav}: back in {_mode(m, i)}: out of the formation "
+                        "until it is switched to OFFBOARD")
+        elif left_now[i] or no_engage[i]:
+            why = "did not enter OFFBOARD" if no_engage[i] else "left OFFBOARD (operator or failsafe)"
+            leave(m, i, FState.OUT)
+            m.counters.out_events += 1
+            m.event(mavlink.MAV_SEVERITY_WARNING, f"UAV {uav}: out of the formation: {why}, now {_mode(m, i)}")
+        elif in_now[i]:
+            m.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {uav}: back in OFFBOARD, rejoining")
+            admit(m, i, T)
+    apply_graph(m, T)
 
 
-def readmit(m, i: int, T: int) -> bool:
-    """Follower i back into the formation at T, if the leader can reach it through the active followers."""
-    trial = m.fstate.copy()
-    trial[i] = FState.ACTIVE
-    active = trial == FState.ACTIVE
+def _mode(m, i: int) -> str:
+    name = mode_name(m.custom_mode[i + 1])
+    return name if m.armed[i + 1] else f"{name}, disarmed"
+
+
+def leave(m, i: int, state: FState) -> None:
+    """Follower i out of the graph and the join (into ``state``)."""
+    m.fstate[i] = state
+    m.core.joining[i] = False
+    m.engaged[i] = False
+
+
+def admit(m, i: int, T: int) -> None:
+    """Follower i back under the formation at T: JOIN if its error is outside the funnel start, else ACTIVE."""
     core = m.core
-    if i in core.topology.restricted(active).unreachable(active):
-        return False                     # still cut off: keep streaming, try again next tick
     xi_all = m.table.dr                  # Ξ at T, as the tick used it
     # The tick at T has already propagated the observers to T + dt: start the row there too, with the command the
     # core assumed for it (0, it was inactive); the echo at T + dt corrects that by what it really flew.
     core.readmit(i + 1, m.table.predicted(m.scn.dt_s)[1:])
-    # reopen its funnel around the present error (as at a start: Definition 2 needs h(0) inside)
     h = xi_all[i + 1] - xi_all[0] - core.offsets[i]
-    f = core.funnels
-    f.rho0[i] = np.maximum(f.spec.rho0, np.abs(h) / (f.spec.M * 0.8))
-    f.t0[i] = (T - m.T_r) / 1000.0
-    m.fstate[i] = FState.ACTIVE
     m.publisher.detected_reported[i] = False
-    if not m.armed[i + 1]:
-        m.arm(i + 2)
-    m.set_mode(i + 2, "OFFBOARD")
-    m.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {i + 1}: re-admitted (OFFBOARD)")
-    return True
+    m.engaged[i] = bool(engaged_now(m)[i])
+    m.admitted_T[i] = T
+    if core.needs_join(h[None, :])[0]:
+        start_join(m, i, T, h)
+        return
+    m.fstate[i] = FState.ACTIVE
+    _enter(m, i, T, h, "in the formation")
+
+
+def _enter(m, i: int, T: int, h: np.ndarray, what: str) -> None:
+    users = m.core.enter(i, (T - m.T_r) / 1000.0, h)
+    also = f" (funnels of UAV {', '.join(str(j + 1) for j in users)} reopened)" if users else ""
+    m.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {i + 1}: {what}{also}")
+
+
+def start_join(m, i: int, T: int, h: np.ndarray | None = None, why: str = "") -> None:
+    rows = np.zeros(m.n, dtype=bool)
+    rows[i] = True
+    m.core.begin_join(rows)
+    m.fstate[i] = FState.JOIN
+    m.join_T[i] = T
+    m.waiting_path[i] = False
+    if h is None:
+        xi = m.table.latest_enu()
+        h = xi[i + 1] - xi[0] - m.core.offsets[i]
+    m.event(mavlink.MAV_SEVERITY_INFO, f"UAV {i + 1}: join starts{why} (error {np.linalg.norm(h[:3]):.1f} m, "
+            f"{np.linalg.norm(h[3:]):.1f} m/s)")
+
+
+def joined(m, done: list[int], T: int) -> None:
+    """The core says these joining followers are inside the join box: into the graph where the leader reaches
+    them; the others keep flying to their slots directly until it does."""
+    core = m.core
+    for i in done:
+        trial = m.fstate == FState.ACTIVE
+        trial[i] = True
+        if i in core.topology.restricted(trial).unreachable(trial):
+            rows = np.zeros(m.n, dtype=bool)
+            rows[i] = True
+            core.begin_join(rows)
+            if not m.waiting_path[i]:
+                m.waiting_path[i] = True
+                m.event(mavlink.MAV_SEVERITY_INFO, f"UAV {i + 1}: in its slot, waiting for a path from the leader")
+            continue
+        m.fstate[i] = FState.ACTIVE
+        xi = m.table.dr
+        _enter(m, i, T, xi[i + 1] - xi[0] - core.offsets[i],
+               f"join done in {(T - m.join_T[i]) / 1000:.1f} s, in its funnel")
+    apply_graph(m, T)
 
 
 def apply_graph(m, T: int) -> None:
-    """Use only the active followers; hold those the leader can no longer reach (Assumption 1)."""
+    """Use only the active followers; those the leader can no longer reach through them fly to their slots
+    directly (JOIN) until it can (Assumption 1)."""
     for _ in range(m.n):
-        active = m.fstate == FState.ACTIVE
-        unreachable = m.core.set_active(active)
+        unreachable = m.core.set_active(m.fstate == FState.ACTIVE)
         if not unreachable:
             break
-        names = ", ".join(str(j + 1) for j in unreachable)
         for j in unreachable:
-            m.fstate[j] = FState.HELD
-        m.hold_followers(f"UAV {names}: cut off from the leader, hold (LOITER)", unreachable)
-    # held followers whose path to the leader is back get the OFFBOARD sequence again
-    for j in np.flatnonzero(m.fstate == FState.HELD):
-        trial = m.fstate == FState.ACTIVE
-        trial[j] = True
-        if j not in m.core.topology.restricted(trial).unreachable(trial):
-            m.fstate[j] = FState.REWARM
-            m.rewarm_since[j] = T
+            start_join(m, j, T, why=": no path from the leader without the followers out")

@@ -39,12 +39,8 @@ Phases (a table, STYLE 3)::
     RUN      --a gap of more than max_catch_up_ticks sample sets--> WARMUP (take-over)
     HOLD     --leader heard again--> WARMUP (take-over: no arming, new formation clock)
 
-Followers, in RUN (a table; :mod:`mavform.supervisor.followers`)::
-
-    ACTIVE --silent lost_timeout_s--> LOST         (set_active, Assumption 1 re-checked, GCS told)
-    ACTIVE --unreachable from the leader after a loss--> HELD (commanded AUTO.LOITER)
-    LOST / HELD --heard again and reachable--> REWARM (setpoints streamed for warmup_s)
-    REWARM --warmup_s of setpoints--> ACTIVE       (readmit, funnel reopened, DO_SET_MODE OFFBOARD)
+Followers, in RUN: ACTIVE (in the graph and its funnel), JOIN (flown into its slot first), OUT (the operator's or a
+failsafe's: not in OFFBOARD or disarmed), LOST (silent); the table is in :mod:`mavform.supervisor.followers`.
 
 Wire order within one tick (lockstep relies on it): the leader's commands, then per follower one datagram with its
 commands before its setpoint; every setpoint's ``time_boot_ms`` is T, the sample it answers. Then the per-tick
@@ -114,7 +110,12 @@ class SupervisorMachine(RunPhase):
         self.armed = np.zeros(v, dtype=bool)
         self.custom_mode: list[int | None] = [None] * v
         self.fstate = np.full(n, FState.ACTIVE, dtype=np.int64)
-        self.rewarm_since = np.zeros(n, dtype=np.int64)
+        self.hb_T = np.full(v, -1, dtype=np.int64)       # telemetry time of each vehicle's latest HEARTBEAT
+        self.engaged = np.zeros(n, dtype=bool)           # seen in OFFBOARD and armed since admitted
+        self.admitted_T = np.zeros(n, dtype=np.int64)
+        self.lost_T = np.zeros(n, dtype=np.int64)
+        self.join_T = np.zeros(n, dtype=np.int64)
+        self.waiting_path = np.zeros(n, dtype=bool)
         # formation
         self.phase = Phase.DISCOVER
         self.core: FormationCore | None = None
@@ -265,7 +266,7 @@ class SupervisorMachine(RunPhase):
     def hold_followers(self, why: str, which=None) -> None:
         self.event(mavlink.MAV_SEVERITY_CRITICAL, why)
         for i in range(self.n) if which is None else which:
-            if self.fstate[i] != FState.LOST:
+            if self.fstate[i] not in (FState.LOST, FState.OUT):       # an out follower is the operator's
                 self.set_mode(i + 2, "LOITER")
 
     def _heartbeat(self, now_s: float) -> None:
@@ -350,6 +351,7 @@ class SupervisorMachine(RunPhase):
         if msg.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
             return
         self.hb_seen[k] = True
+        self.hb_T[k] = self.table.last_tb[k]
         self.armed[k] = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         self.custom_mode[k] = int(msg.custom_mode)
 

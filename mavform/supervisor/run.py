@@ -34,6 +34,9 @@ class RunPhase:
         self.formations += 1
         self.phase = Phase.RUN
         self.fstate[:] = FState.ACTIVE
+        self.engaged[:] = False
+        self.admitted_T[:] = T
+        self.waiting_path[:] = False
         self._unreleased = ~self.armed[1:]            # on the launch rail until a HEARTBEAT says armed
         lost = self.table.last_tb[1:] < T - self.options.lost_timeout_s * 1000
         self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_t0", T))
@@ -55,6 +58,13 @@ class RunPhase:
         self._events.append(FormationStarted(T, self.takeover))
         self.event(mavlink.MAV_SEVERITY_INFO,
                    f"formation start at {T} ms ({'take-over' if self.takeover else 'armed'})")
+        xi = self.table.latest_enu()                  # the samples of T: who is outside the funnel start joins
+        h0 = xi[1:] - xi[0] - self.core.offsets
+        join = self.core.needs_join(h0) & ~lost
+        if join.any():
+            for i in np.flatnonzero(join).tolist():
+                followers.start_join(self, i, T, h0[i])
+            followers.apply_graph(self, T)
         self._formation_tick(T)
         self._pre_commands = {}
         if lost.any():
@@ -82,18 +92,19 @@ class RunPhase:
                 self.counters.dropped_ticks += 1
                 self._core_tick(self._last_tick_T + dt_ms, blind=True)
         res = self._core_tick(T, blind=False)
-        active = self.fstate == FState.ACTIVE
-        self.table.accel_enu[1:] = np.where(active[:, None], res.u, 0.0)
+        flown = (self.fstate == FState.ACTIVE) | (self.fstate == FState.JOIN)
+        self.table.accel_enu[1:] = np.where(flown[:, None], res.u, 0.0)
         self._send_setpoints(T, enu_to_ned(res.u))
         self._after_tick(T, res)
 
     def _send_setpoints(self, T: int, u_ned: np.ndarray) -> None:
         """The leader's pending commands first (lockstep: before any follower's setpoint), then per follower one
-        datagram: its commands, then its setpoint (ACTIVE: the command; REWARM: zero, the OFFBOARD stream)."""
+        datagram: its commands, then its setpoint (ACTIVE, JOIN: the command; OUT: zero, the stream that lets the
+        operator switch it back to OFFBOARD)."""
         fs = self.fstate
-        sending = (fs == FState.ACTIVE) | (fs == FState.REWARM)
-        rewarm = fs == FState.REWARM
-        u = (np.where(rewarm[:, None], 0.0, u_ned) if rewarm.any() else u_ned).tolist()
+        out_ = fs == FState.OUT
+        sending = (fs == FState.ACTIVE) | (fs == FState.JOIN) | out_
+        u = (np.where(out_[:, None], 0.0, u_ned) if out_.any() else u_ned).tolist()
         out = self.outbox
         framer = out.framer
         packets = []
@@ -130,7 +141,7 @@ class RunPhase:
             fresh = np.zeros(self.n, dtype=bool)
             la = None
         else:
-            active = self.fstate == FState.ACTIVE
+            active = (self.fstate == FState.ACTIVE) | (self.fstate == FState.JOIN)
             fresh = (table.last_tb[1:] == T) & active
             self.counters.samples_missing += int(np.count_nonzero(active & ~fresh))
             if table.last_tb[0] != T:
@@ -194,6 +205,12 @@ class RunPhase:
                            f"UAV {ev.uav}: fault detected |z|={float(res.residual[i]):.2f} > "
                            f"gamma={core.detector.gamma:.2f}")
         pub.values(self.outbox, T, self.counters.ticks)
-        followers.check_links(self, T)
+        for ev in res.cleared:
+            self.counters.clearings += 1
+            pub.detected_reported[ev.uav - 1] = False
+            self.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {ev.uav}: fault cleared |z|={ev.residual:.2f}")
+        if res.joined:
+            followers.joined(self, res.joined, T)
+        followers.update(self, T)
         if self.duration_s is not None and t >= self.duration_s - 1e-9:
             self._events.append(Finished(t))

@@ -122,6 +122,11 @@ class SampleTable:
         self.dr_tb[:] = T
         return dr
 
+    def latest_enu(self) -> np.ndarray:
+        """Every vehicle's latest sample as it came (v, 6), ENU; no dead reckoning."""
+        xn = self.xi_ned
+        return np.hstack([ned_to_enu(xn[:, :3]), ned_to_enu(xn[:, 3:])])
+
     def predicted(self, dt_s: float) -> np.ndarray:
         """Ξ of the last tick moved on one step ``dt_s`` with the accelerations in force (v, 6)."""
         return propagate_samples(self.dr, np.full(self.v, dt_s), self.accel_enu)

@@ -34,12 +34,12 @@ class Phase(enum.Enum):
 
 
 class FState(enum.IntEnum):
-    """A follower's place in the formation (RUN phase)."""
+    """A follower's place in the formation (RUN phase; the table is in :mod:`mavform.supervisor.followers`)."""
 
-    ACTIVE = 0
-    LOST = 1
-    HELD = 2
-    REWARM = 3
+    ACTIVE = 0          # in the graph, in its funnel
+    LOST = 1            # silent
+    JOIN = 2            # flown to its slot by the join guidance, outside the graph and the funnel
+    OUT = 3             # not in OFFBOARD (or disarmed): the operator's or a failsafe's; zero setpoints streamed
 
 
 @dataclass(frozen=True)
@@ -92,6 +92,8 @@ class SupervisorCounters:
     errors: int = 0                   # exceptions in the tick (counted, reported, never raised)
     lost_events: int = 0
     back_events: int = 0
+    out_events: int = 0               # followers that left OFFBOARD or were disarmed under the formation
+    clearings: int = 0                # faults announced as cleared
     detections: int = 0
     statustexts: int = 0
     bad_packets: int = 0              # CRC errors, unknown messages, garbage (fast path + pymavlink)

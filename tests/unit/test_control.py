@@ -97,7 +97,7 @@ def test_applied_command_correction_removes_a_late_setpoint_false_alarm():
             applied = applied if late else res.u         # what the vehicle will apply over this step
             xi = xi @ phi.T + applied @ gam.T
             xi0 = xi0 @ phi.T
-        results[use_echo] = core.detector.detected.copy()
+        results[use_echo] = core.detector.latched.copy()       # ever raised (a cleared alarm counts)
     assert results[False].any()                          # without the echo: false alarms
     assert not results[True].any()                       # with it: none
 

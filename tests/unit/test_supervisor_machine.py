@@ -16,7 +16,7 @@ from mavform.core.gains import hand_gains
 from mavform.reproduce import simulate
 from mavform.scenario import load_scenario
 from mavform.supervisor.machine import SupervisorMachine
-from mavform.supervisor.state import Discovered, Finished, FormationStarted, FState, Phase
+from mavform.supervisor.state import Discovered, Finished, FormationStarted, FState, Phase, StatusText
 from peer_pair import PeerPair
 from sitl.autopilot import Mode
 
@@ -76,32 +76,95 @@ def test_scheduled_fault_detected_without_false_alarm():
     assert text is not None and text.t_s == pytest.approx(det.detect_time[i], abs=DT)
 
 
-def test_silent_follower_lost_then_readmitted_in_telemetry_time():
-    """UAV 2's telemetry is lost for 2 s: LOST exactly lost_timeout_s after its last sample; the others fly on
-    (Assumption 1 holds); its own failsafe loiters it 1 s after its last setpoint; heard again, it is "back",
-    streamed warmup_s of setpoints, re-admitted in OFFBOARD and flies back into its funnel."""
-    scn = short(20.0, faults=())
+def test_silent_follower_lost_then_out_until_the_operator_puts_it_back():
+    """UAV 2's telemetry is lost for 2 s: LOST exactly lost_timeout_s after its last sample, the others fly on
+    (Assumption 1 holds); its own failsafe loiters it 1 s after its last setpoint; heard again it is out (in LOITER,
+    the supervisor does not fight it); put back in OFFBOARD by the operator it joins and flies back into its funnel."""
+    scn = short(40.0, faults=())
     cut = (4.0, 6.0)                    # simulation time
     pair = PeerPair(scn, GAINS, drop=lambda k, t: k == 2 and cut[0] <= t < cut[1])
-    pair.run_until(16.0)
+    pair.run_until(9.0)
     m = pair.machine
     t0 = formation_start(pair).T_ms / 1000.0
-    lost, back, readmit = (pair.first_text(f"UAV 2: {w}") for w in ("lost", "back", "re-admitted"))
-    last_sample = cut[0] - DT
-    assert lost.t_s + t0 == pytest.approx(last_sample + m.options.lost_timeout_s, abs=1e-9)
-    assert back.t_s + t0 == pytest.approx(cut[1], abs=DT + 1e-9)
-    assert readmit.t_s - back.t_s == pytest.approx(m.options.warmup_s, abs=DT + 1e-9)
-    loiter = pair.mode_changes(2, Mode.LOITER)[0].t_s         # no setpoints for it since it was lost
+    lost, back = pair.first_text("UAV 2: lost"), pair.first_text("UAV 2: back in LOITER")
+    assert lost.t_s + t0 == pytest.approx(cut[0] - DT + m.options.lost_timeout_s, abs=1e-9)
+    assert back is not None and cut[1] <= back.t_s + t0 <= cut[1] + 1.0 + DT
+    loiter = pair.mode_changes(2, Mode.LOITER)[0].t_s          # no setpoints for it since it was lost
     assert loiter - (lost.t_s + t0) == pytest.approx(1.0, abs=DT + 1e-9)      # COM_OF_LOSS_T
-    offboard = [c.t_s for c in pair.mode_changes(2, Mode.OFFBOARD) if c.t_s > loiter][0]
-    assert offboard == pytest.approx(readmit.t_s + t0, abs=DT + 1e-9)
+    assert m.fstate[1] == FState.OUT and not m.core.active[1]
     assert all(not pair.mode_changes(k, Mode.LOITER) for k in (1, 3, 4))
-    assert m.counters.lost_events == 1 and m.counters.back_events == 1 and m.counters.errors == 0
+    assert len(pair.mode_changes(2, Mode.OFFBOARD)) == 1      # the supervisor never switched it back itself
+    t_op = pair.t_s
+    assert pair.gcs_set_mode(2, "OFFBOARD") == [0]            # the operator (MAV_RESULT_ACCEPTED)
+    pair.run_until(40.0)
+    rejoin = pair.texts_about(2, "back in OFFBOARD")[-1]
+    assert rejoin.t_s + t0 == pytest.approx(t_op + DT, abs=DT + 1e-9)      # at the next sample
+    assert pair.texts_about(2, "join done") or pair.texts_about(2, "in the formation")
+    assert m.counters.lost_events == 1 and m.counters.errors == 0
     assert (m.fstate == FState.ACTIVE).all() and m.core.active.all()
     res = m.last_result
     assert (np.abs(res.h) <= res.bound).all() and len(m.core.funnels.violations) == 0
     assert not m.core.detector.detected.any(), m.core.detector.detect_time
-    assert float(np.linalg.norm(res.h[1, :3])) < 1.0
+    assert float(np.linalg.norm(res.h[:, :3], axis=1).max()) < 0.5
+
+
+@pytest.mark.parametrize("how", ["loiter", "disarm"])
+def test_operator_takes_a_follower_and_gives_it_back(how):
+    """A ground station switches UAV 3 to LOITER (or disarms it, with PX4's force code) by COMMAND_LONG: it is out
+    of the formation at the next sample, the others keep their funnels and d_s, nobody raises a false alarm;
+    switched back to OFFBOARD (re-armed first) it joins and flies into its funnel."""
+    scn = short(60.0, faults=())
+    pair = PeerPair(scn, GAINS)
+    pair.run_until(5.0)
+    m = pair.machine
+    t0 = formation_start(pair).T_ms / 1000.0
+    t_op = pair.t_s
+    if how == "loiter":
+        assert pair.gcs_set_mode(3, "LOITER") == [0]
+    else:
+        assert pair.gcs_arm(3, False, force=True) == [0]
+    sep_start = len(pair.events)
+    pair.reset_separation()
+    pair.run_until(9.0)
+    out = pair.texts_about(3, "out of the formation")[0]
+    assert out.t_s + t0 == pytest.approx(t_op + DT, abs=DT + 1e-9)
+    assert ("disarmed" in out.text) == (how == "disarm")
+    assert m.fstate[2] == FState.OUT and not m.core.active[2]
+    others = [0, 1, 3]
+    res = m.last_result
+    assert (np.abs(res.h[others]) <= res.bound[others]).all() and len(m.core.funnels.violations) == 0
+    if how == "disarm":
+        assert pair.gcs_arm(3, True) == [0]
+    assert pair.gcs_set_mode(3, "OFFBOARD") == [0]
+    pair.run_until(60.0)
+    assert pair.texts_about(3, "join done")
+    # the rest of the formation (the leader and the followers still in it) kept d_s; the one out is not the
+    # supervisor's to steer (disarmed, the SITL freezes it in the air, and the formation may pass near it)
+    assert pair.min_separation([0, 1, 2, 4]) >= scn.safe_distance_m
+    assert (m.fstate == FState.ACTIVE).all() and len(m.core.funnels.violations) == 0
+    assert not m.core.detector.detected.any(), m.core.detector.detect_time
+    assert m.counters.errors == 0 and len(pair.events) > sep_start
+    assert float(np.linalg.norm(m.last_result.h[:, :3], axis=1).max()) < 0.5
+
+
+def test_live_fault_detected_then_cleared():
+    """A fault injected by PARAM_SET is detected; set back to 0 it is announced as cleared within 1.5 s."""
+    scn = short(20.0, faults=())
+    pair = PeerPair(scn, GAINS)
+    pair.run_until(5.0)
+    t0 = formation_start(pair).T_ms / 1000.0
+    pair.gcs_param_set(1, "SIM_FLT_AX", 2.0)
+    t_on = pair.t_s
+    pair.run_until(9.0)
+    pair.gcs_param_set(1, "SIM_FLT_AX", 0.0)
+    t_off = pair.t_s
+    pair.run_until(12.0)
+    det = pair.texts_about(1, "fault detected")
+    clr = pair.texts_about(1, "fault cleared")
+    assert len(det) == 1 and 0.0 <= det[0].t_s + t0 - t_on <= 0.5
+    assert len(clr) == 1 and 0.0 <= clr[0].t_s + t0 - t_off <= 1.5
+    assert not pair.texts_about(2, "fault") and not pair.texts_about(3, "fault") and not pair.texts_about(4, "fault")
+    assert pair.machine.counters.clearings == 1
 
 
 def test_lost_leader_holds_everyone_then_the_formation_resumes():
@@ -136,15 +199,75 @@ def test_dead_supervisor_failsafe_then_take_over_without_arming():
         assert pair.mode_changes(k, Mode.LOITER)[0].t_s - (t_dead - DT) == pytest.approx(1.0, abs=DT + 1e-9)
     n_events = len(pair.events)
     m2 = pair.start_supervisor()
-    pair.run_until(22.0)
+    pair.run_until(40.0)
     later = pair.events[n_events:]
     assert any(isinstance(e, Discovered) and e.takeover for e in later)
     assert m2.takeover and not m2.armed_by_us
     assert not any(pc for pcs in m2.commands.pending.values() for pc in pcs.values() if pc.what == "ARM")
     assert all(pair.fleet.vehicles[k].mode is Mode.OFFBOARD for k in range(1, scn.n_followers + 1))
-    res = m2.last_result
-    assert m2.counters.errors == 0 and len(m2.core.funnels.violations) == 0
-    assert float(np.linalg.norm(res.h[:, :3], axis=1).max()) < 1.0
+    assert_took_over(pair, m2, scn, n_events)
+
+
+def assert_took_over(pair, m, scn, since: int) -> list[float]:
+    """0 funnel violations, 0 false alarms, d_s kept from the formation's start, error ≤ 0.5 m within 5 s of the
+    last join; returns the join times (s)."""
+    later = pair.events[since:]
+    start = next(e for e in later if isinstance(e, FormationStarted))
+    assert m.counters.errors == 0 and len(m.core.funnels.violations) == 0
+    assert not m.core.detector.detected.any(), m.core.detector.detect_time
+    joins = [e for e in later if isinstance(e, StatusText) and "join done" in e.text]
+    starts = [e for e in later if isinstance(e, StatusText) and "join starts" in e.text]
+    assert len(joins) == len(starts)
+    assert (m.fstate == FState.ACTIVE).all()
+    last = max([e.t_s for e in joins], default=0.0)
+    assert m.t_s >= last + 5.0, (m.t_s, last)
+    assert float(np.linalg.norm(m.last_result.h[:, :3], axis=1).max()) <= 0.5
+    del start
+    return [float(e.text.split(" in ")[1].split(" s")[0]) for e in joins]
+
+
+@pytest.mark.parametrize("loiter_s, followers", [(5.0, None), (30.0, None), (120.0, None), (30.0, 8)])
+def test_take_over_of_a_loitering_fleet(loiter_s, followers):
+    """The fleet is armed by a ground station, the followers loiter, the leader flies its mission; the supervisor
+    starts after ``loiter_s``: every follower joins, then flies in its funnel with d_s kept and no false alarm."""
+    scn = short(loiter_s + 60.0, faults=())
+    if followers:
+        scn = scn.with_followers(followers)
+    pair = PeerPair(scn, GAINS)
+    pair.stop_supervisor(clean=False)
+    pair.gcs_set_mode(0, "MISSION")
+    assert pair.gcs_arm(0) == [0]
+    for k in range(1, scn.n_followers + 1):
+        pair.gcs_set_mode(k, "LOITER")
+        assert pair.gcs_arm(k) == [0]
+    pair.run_until(loiter_s)
+    since = len(pair.events)
+    m = pair.start_supervisor()
+    while not any(isinstance(e, FormationStarted) for e in pair.events[since:]):
+        pair.step()
+    pair.run_until(pair.t_s + 1.0)      # its first commands act; two loitering aircraft closing faster than any
+    pair.reset_separation()             # command can part them within the first second are the fleet's own
+    pair.run_until(loiter_s + 50.0)
+    joins = assert_took_over(pair, m, scn, since)
+    assert pair.min_separation() >= scn.safe_distance_m
+    assert joins and max(joins) < 40.0
+
+
+def test_fresh_starts_with_late_release_raise_no_false_alarm():
+    """50 fresh starts whose followers' ARM (and first setpoints) arrive 0-3 steps late, as over a loaded
+    real-time link: the late release is recognised, never a fault."""
+    rng = np.random.default_rng(5)
+    scn = short(4.0, faults=())
+    alarms = 0
+    for _ in range(50):
+        late = rng.integers(0, 4, scn.n_followers + 1)
+        pair = PeerPair(scn, GAINS, delay=lambda k, t, late=late, w=SupervisorMachine: int(late[k])
+                        if 1.2 <= t < 1.6 else 0)
+        pair.run_until(4.5)
+        m = pair.machine
+        assert m.core is not None and m.counters.errors == 0
+        alarms += int(m.core.detector.detected.sum())
+    assert alarms == 0
 
 
 def test_clean_stop_commands_hold_at_once():
