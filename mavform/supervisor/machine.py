@@ -72,6 +72,10 @@ log = logging.getLogger(__name__)
 #: decoded by pymavlink: HEARTBEAT, COMMAND_ACK, STATUSTEXT, and -1 (not MAVLink 2: MAVLink 1, garbage)
 SLOW_MSGIDS = frozenset({-1, mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
                          mavlink.MAVLINK_MSG_ID_STATUSTEXT})
+#: a datagram longer than one Ethernet MTU's UDP payload is dropped before any parsing. (A MAVLink 2 frame is at
+#: most 280 bytes, but autopilots bundle several frames in one datagram, as the fleet and PX4 do.)
+MAX_DATAGRAM_BYTES = 1472
+ROUTE_CONFIRM = 3                  # accepted samples from a new address before a vehicle's route moves there
 HEARTBEAT_PERIOD_S = 1.0           # wall
 SILENCE_WARNING_S = 2.0            # wall time without any datagram before the GCS is told
 
@@ -98,6 +102,8 @@ class SupervisorMachine(RunPhase):
         self.n = n = scn.n_followers
         self.v = v = n + 1
         self.dt_ms = int(round(scn.dt_s * 1000))
+        self.future_tol_ms = max(3 * self.dt_ms, 60)     # a sample may lead the fleet's clock by this much
+        self._route_candidate: dict[int, tuple[int, Address, int]] = {}   # sysid -> (via, addr, samples)
         self.duration_s = duration_s
         self.counters = SupervisorCounters()
         self.table = SampleTable(v)
@@ -150,6 +156,9 @@ class SupervisorMachine(RunPhase):
         self._last_rx_s = now_s
         if via == GCS_LINK:
             self.counters.gcs_datagrams += 1      # nothing is expected from the GCS
+            return
+        if len(data) > MAX_DATAGRAM_BYTES:
+            self.counters.oversize_datagrams += 1
             return
         sampled = self._on_datagram(data, addr, via)
         if sampled:
@@ -295,7 +304,6 @@ class SupervisorMachine(RunPhase):
         out.log_many([p[3] for p in packets if p[0] >= 0])
         v = self.v
         slow = None
-        learned = 0
         sampled = []
         for msgid, src, payload, raw in packets:
             if not (msgid == wire.ID_LOCAL_POSITION_NED or msgid == wire.ID_POSITION_TARGET_LOCAL_NED):
@@ -307,12 +315,10 @@ class SupervisorMachine(RunPhase):
             if not 1 <= src <= v:
                 self.counters.unknown_sysid += 1
                 continue
-            if src != learned:
-                out.learn(src, via, addr)
-                learned = src
             if msgid == wire.ID_LOCAL_POSITION_NED:
                 if self._on_sample(src - 1, wire.unpack(wire.LOCAL_POSITION, payload)):
                     sampled.append(src - 1)
+                    self._learn(src, via, addr)
             else:
                 self._on_target(src - 1, wire.unpack(wire.POSITION_TARGET, payload))
         if slow is not None:
@@ -332,7 +338,6 @@ class SupervisorMachine(RunPhase):
             if not 1 <= src <= v:
                 self.counters.unknown_sysid += 1
                 continue
-            self.outbox.learn(src, via, addr)
             mtype = msg.get_type()
             k = src - 1
             if mtype == "HEARTBEAT":
@@ -342,10 +347,31 @@ class SupervisorMachine(RunPhase):
             elif mtype == "STATUSTEXT":
                 log.info("sysid %d: %s", src, msg.text)
             elif mtype == "LOCAL_POSITION_NED":          # MAVLink 1 from some other autopilot
-                self._on_sample(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+                if self._on_sample(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)):
+                    self._learn(src, via, addr)
             elif mtype == "POSITION_TARGET_LOCAL_NED":
                 self._on_target(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx,
                                     msg.afy, msg.afz, msg.yaw, msg.yaw_rate, msg.type_mask, msg.coordinate_frame))
+
+    def _learn(self, sysid: int, via: int, addr: Address) -> None:
+        """A vehicle's route is where its accepted samples come from; it moves to a new address only after
+        :data:`ROUTE_CONFIRM` accepted samples from there (a restart on a new port, a NAT rebinding), never on one
+        packet that names its sysid."""
+        route = self.outbox.routes.get(sysid)
+        if route is None:
+            self.outbox.learn(sysid, via, addr)
+            return
+        if route == (via, addr):
+            self._route_candidate.pop(sysid, None)
+            return
+        cand = self._route_candidate.get(sysid)
+        count = cand[2] + 1 if cand is not None and cand[:2] == (via, addr) else 1
+        if count >= ROUTE_CONFIRM:
+            self._route_candidate.pop(sysid, None)
+            self.outbox.learn(sysid, via, addr)
+            self.counters.routes_moved += 1
+        else:
+            self._route_candidate[sysid] = (via, addr, count)
 
     def _on_heartbeat(self, k: int, msg) -> None:
         if msg.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
@@ -367,12 +393,15 @@ class SupervisorMachine(RunPhase):
     def _on_sample(self, k: int, vals: tuple) -> bool:
         """LOCAL_POSITION_NED ``vals`` = (time_boot_ms, x, y, z, vx, vy, vz) NED of vehicle k; True if taken."""
         table = self.table
-        why = table.refusal(k, vals)
+        why = table.refusal(k, vals, self.future_tol_ms)
         if why is not None:
+            c = self.counters
             if why == "dropped":
-                self.counters.samples_dropped += 1
+                c.samples_dropped += 1
+            elif why == "time":
+                c.samples_future += 1
             else:
-                self.counters.samples_invalid += 1
+                c.samples_invalid += 1
             return False
         tb = vals[0]
         if tb > self._done_T:
@@ -419,7 +448,9 @@ class SupervisorMachine(RunPhase):
             self._tick(T)
         except Exception:  # noqa: BLE001 - nothing may crash the loop; counted and reported
             self.counters.errors += 1
-            log.exception("supervisor tick at time_boot_ms %d failed (error %d)", T, self.counters.errors)
+            n_err = self.counters.errors
+            if n_err <= 3 or n_err % 1000 == 0:           # logged, but never once per packet
+                log.exception("supervisor tick at time_boot_ms %d failed (error %d)", T, n_err)
             if self.counters.errors in (1, 10, 100):
                 self.event(mavlink.MAV_SEVERITY_ERROR, f"supervisor error #{self.counters.errors} (see log)")
         self.outbox.flush_gcs()

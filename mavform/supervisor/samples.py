@@ -7,11 +7,20 @@ Vehicle index k = sysid − 1 (k = 0 is the leader); follower i = k − 1.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
 from mavform.frames import ned_to_enu
+
+
+#: what any aircraft of this project can report (DESIGN §4 "physical plausibility"): beyond, a sample is refused
+#: like NaN. Positions relative to the local origin, NED; speeds over ground.
+MAX_HORIZONTAL_M = 100_000.0
+MAX_ALTITUDE_M = 20_000.0
+MAX_SPEED_MPS = 150.0
+MAX_ACCEL_MPS2 = 100.0
+TELEPORT_SLACK_M = 50.0             # a sample may be this much farther from the last than MAX_SPEED_MPS allows
+JUMP_CONFIRM_MS = 250               # a sample ahead of the fleet's clock counts once the next one follows it
 
 
 def propagate_samples(xi_enu: np.ndarray, age_s: np.ndarray, accel_enu: np.ndarray) -> np.ndarray:
@@ -45,6 +54,8 @@ class SampleTable:
         self.dr = np.zeros((v, 6))                      # Ξ used at the last tick (ENU; dead-reckoned if missing)
         self.dr_tb = np.full(v, -1, dtype=np.int64)
         # the open sample set: which vehicles it waits for and how many are still missing
+        self.clock_ms = -1                              # the latest sample time accepted from any vehicle
+        self._candidate = np.full(v, -1, dtype=np.int64)   # a sample ahead of the clock, awaiting its successor
         self.pending_T: int | None = None
         self._need = [False] * (v + 1)                  # index k = vehicle; index v = the leader's target
         self.missing = 0
@@ -66,14 +77,37 @@ class SampleTable:
         return T
 
     # -- receiving ---------------------------------------------------------------------------------------
-    def refusal(self, k: int, vals: tuple) -> str | None:
-        """Why a LOCAL_POSITION_NED ``vals`` = (time_boot_ms, x, y, z, vx, vy, vz) of vehicle k is refused:
-        ``"dropped"`` (not newer than its latest: a duplicate or out of order), ``"invalid"`` (not finite: it
-        never reaches a state, the sample counts as missing); None if it is accepted."""
-        if vals[0] <= self.last_tb[k]:
+    def refusal(self, k: int, vals: tuple, future_tol_ms: int) -> str | None:
+        """Why a LOCAL_POSITION_NED ``vals`` = (time_boot_ms, x, y, z, vx, vy, vz) of vehicle k is refused, None if
+        it is accepted:
+
+        * ``"dropped"``: not newer than its latest (a duplicate or out of order);
+        * ``"invalid"``: not finite, or physically implausible (beyond the documented bounds, or farther from its
+          last sample than any aircraft could fly meanwhile): it never reaches a state, it counts as missing;
+        * ``"time"``: more than ``future_tol_ms`` ahead of the fleet's clock (the latest sample of any vehicle)
+          and not confirmed by a next sample of the same vehicle within :data:`JUMP_CONFIRM_MS` — one forged
+          future time must not move the formation's clock.
+        """
+        tb = vals[0]
+        last = self.last_tb[k]
+        if tb <= last:
             return "dropped"
-        if not all(map(math.isfinite, vals[1:])):
-            return "invalid"
+        x, y, z, vx, vy, vz = vals[1:]
+        if not (abs(x) <= MAX_HORIZONTAL_M and abs(y) <= MAX_HORIZONTAL_M and abs(z) <= MAX_ALTITUDE_M
+                and vx * vx + vy * vy + vz * vz <= MAX_SPEED_MPS * MAX_SPEED_MPS):
+            return "invalid"                            # NaN fails every comparison too
+        if last >= 0:
+            p = self.xi_ned[k]
+            reach = MAX_SPEED_MPS * (tb - last) / 1000.0 + TELEPORT_SLACK_M
+            if (x - p[0]) ** 2 + (y - p[1]) ** 2 + (z - p[2]) ** 2 > reach * reach:
+                return "invalid"
+        if self.clock_ms >= 0 and tb > self.clock_ms + future_tol_ms:
+            cand = self._candidate[k]
+            if cand >= 0 and 0 < tb - cand <= JUMP_CONFIRM_MS:
+                self._candidate[k] = -1
+                return None
+            self._candidate[k] = tb
+            return "time"
         return None
 
     def add_sample(self, k: int, vals: tuple) -> None:
@@ -81,6 +115,8 @@ class SampleTable:
         tb = vals[0]
         self.last_tb[k] = tb
         self.xi_ned[k] = vals[1:]
+        if tb > self.clock_ms:
+            self.clock_ms = tb
         if tb == self.pending_T and self._need[k]:
             self._need[k] = False
             self.missing -= 1
@@ -89,7 +125,10 @@ class SampleTable:
         """POSITION_TARGET_LOCAL_NED acceleration of vehicle k at ``tb``: the leader's guidance acceleration for
         the step starting at ``tb`` (feed-forward), a follower's applied command over the step that ended there
         (echo). Older or non-finite ones are ignored."""
-        if tb <= self.echo_tb[k] or not all(map(math.isfinite, accel_ned)):
+        if tb <= self.echo_tb[k] or tb > self.clock_ms + JUMP_CONFIRM_MS:
+            return
+        ax, ay, az = accel_ned
+        if not ax * ax + ay * ay + az * az <= MAX_ACCEL_MPS2 * MAX_ACCEL_MPS2:     # NaN fails too
             return
         self.echo_tb[k] = tb
         self.echo_ned[k] = accel_ned

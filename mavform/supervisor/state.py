@@ -82,7 +82,9 @@ class SupervisorCounters:
     samples_missing: int = 0          # follower-samples replaced by the latest (fresh=False)
     leader_missing: int = 0
     samples_dropped: int = 0          # duplicates / out of order
-    samples_invalid: int = 0          # non-finite position/velocity: refused, treated as missing
+    samples_invalid: int = 0          # non-finite or implausible position/velocity: refused, treated as missing
+    samples_future: int = 0           # ahead of the fleet's clock and not confirmed: refused
+    oversize_datagrams: int = 0       # longer than MAX_DATAGRAM_BYTES: dropped unparsed
     incomplete_sets: int = 0          # ticked on deadline or on a later sample
     dropped_ticks: int = 0            # whole sample sets never seen (integrated blind)
     setpoints_sent: int = 0

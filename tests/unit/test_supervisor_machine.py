@@ -297,6 +297,39 @@ def test_bad_datagrams_change_nothing():
     assert m.counters.errors == 0 and len(m.core.funnels.violations) == 0
 
 
+def _forged(sysid: int, msg) -> bytes:
+    from mavform.link.codec import MavCodec
+    return MavCodec(sysid, 1).encode(msg)
+
+
+def test_one_forged_packet_moves_nothing():
+    """A future-timestamped sample, a 1e30 m sample, spoofed HEARTBEATs naming a follower's sysid from another
+    address, and a 65 kB datagram: refused and counted; the formation keeps flying and its setpoints keep going to
+    the follower's real address."""
+    from mavform.link.codec import mavlink as M
+    scn = short(12.0, faults=())
+    pair = PeerPair(scn, GAINS)
+    pair.run_until(4.0)
+    m = pair.machine
+    route = m.outbox.routes[3]
+    spy = ("127.0.0.1", 40000)
+    T = int(m.table.clock_ms)
+    future = _forged(3, M.MAVLink_local_position_ned_message(T + 64_149_108, 0, 0, -100, 20, 0, 0))
+    huge = _forged(3, M.MAVLink_local_position_ned_message(T + 20, 1e30, 1e30, -1e30, 0, 0, 0))
+    hb = _forged(3, M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_PX4, 0, 0, 0, 3))
+    for data in (future, huge, *[hb] * 10, b"\xfd" * 65_000):
+        m.receive_datagram(data, spy, pair.t_s, 0)
+    c = m.counters
+    assert c.samples_future == 1 and c.samples_invalid == 1 and c.oversize_datagrams == 1
+    assert m.outbox.routes[3] == route and c.routes_moved == 0
+    sent_before = pair.setpoints_to.get(2, 0)
+    pair.run_until(12.0)
+    assert pair.setpoints_to[2] - sent_before >= int(7.5 / DT)          # still every sample, to the real address
+    assert m.phase is Phase.RUN and m.formations == 1 and m.counters.errors == 0
+    assert not m.core.detector.detected.any() and len(m.core.funnels.violations) == 0
+    assert float(np.linalg.norm(m.last_result.h[:, :3], axis=1).max()) < 0.5
+
+
 def test_machine_has_no_clock_of_its_own():
     """Time only comes in: a machine given no datagrams and no timers does nothing and sends nothing."""
     m = SupervisorMachine(load_scenario(), GAINS)
