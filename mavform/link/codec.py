@@ -34,7 +34,7 @@ from typing import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavform.link import wire
+from mavform.link import signing, wire
 from mavform.link.wire import ACCEL_ONLY_TYPE_MASK, FRAME_LOCAL_NED
 
 __all__ = [
@@ -53,6 +53,11 @@ class MavCodec:
     ----------
     system_id, component_id:
         Our own identity, stamped into every encoded message header.
+    signer:
+        A :class:`~mavform.link.signing.SigningState` (shared by the codecs of one identity): every packet
+        encoded is signed with its own timestamp. None: unsigned, as before. Decoding never checks signatures
+        (pymavlink without a key parses signed packets); the caller verifies the raw packets
+        (:class:`~mavform.link.signing.Verifier`, ``msg.get_msgbuf()``).
 
     Attributes
     ----------
@@ -65,7 +70,7 @@ class MavCodec:
     whole packets (a packet split over two datagrams would be dropped, which is what UDP peers expect).
     """
 
-    def __init__(self, system_id: int, component_id: int = 1):
+    def __init__(self, system_id: int, component_id: int = 1, signer: signing.SigningState | None = None):
         if not (1 <= int(system_id) <= 255 and 0 <= int(component_id) <= 255):
             raise ValueError(f"MavCodec: expected 1 <= system_id <= 255 and 0 <= component_id <= 255, "
                              f"got {system_id}, {component_id}")
@@ -73,14 +78,23 @@ class MavCodec:
         self.component_id = int(component_id)
         self._mav = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=self.component_id)
         self._mav.robust_parsing = True
+        self.signer = signer
+        self._tx = self._mav          # the sequence number lives here
+        if signer is not None:          # a second parser-less MAVLink that signs (the decoder must not check)
+            self._tx = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=self.component_id)
+            sg = self._tx.signing
+            sg.secret_key, sg.link_id, sg.sign_outgoing = signer.key, signer.link_id, True
         self.bad_packets = 0
         self.received = 0
         self.sent = 0
 
     def encode(self, msg: mavlink.MAVLink_message) -> bytes:
         """Pack ``msg`` (a pymavlink message object, reusable) into MAVLink 2 bytes; advances the sequence."""
-        data = msg.pack(self._mav)
-        self._mav.seq = (self._mav.seq + 1) & 0xFF
+        tx = self._tx
+        if self.signer is not None:
+            tx.signing.timestamp = self.signer.next_timestamp()
+        data = msg.pack(tx)
+        tx.seq = (tx.seq + 1) & 0xFF
         self.sent += 1
         return data
 
@@ -116,19 +130,20 @@ class MavCodec:
 
     def encode_values(self, template: wire.PacketTemplate, values) -> bytes:
         """Fast :meth:`encode` (:class:`mavform.link.wire.PacketTemplate`): pack a ``template``'s message from its
-        field ``values`` (wire order), with this codec's sysid/compid and sequence number. The bytes are the ones
-        :meth:`encode` would give for the same message (unsigned MAVLink 2)."""
-        mav = self._mav
-        data = template.pack(mav.seq, self.system_id, self.component_id, values)
+        field ``values`` (wire order), with this codec's sysid/compid and sequence number (and signature). The bytes
+        are the ones :meth:`encode` would give for the same message."""
+        mav = self._tx
+        data = template.pack(mav.seq, self.system_id, self.component_id, values, self.signer)
         mav.seq = (mav.seq + 1) & 0xFF
         self.sent += 1
         return data
 
-    def decode_setpoint(self, data: bytes) -> wire.SetpointFields | None:
+    def decode_setpoint(self, data: bytes, signed: bool = False) -> wire.SetpointFields | None:
         """Fast path of :meth:`decode` for the hot message (:func:`mavform.link.wire.decode_setpoint`): the fields
-        of ``data`` if it is exactly one unsigned, full-length SET_POSITION_TARGET_LOCAL_NED with a good CRC
+        of ``data`` if it is exactly one unsigned (``signed``: signed, the signature not checked) full-length
+        SET_POSITION_TARGET_LOCAL_NED with a good CRC
         (counted as received); else None (nothing counted: use :meth:`decode`)."""
-        fields = wire.decode_setpoint(data)
+        fields = wire.decode_setpoint(data, signed)
         if fields is not None:
             self.received += 1
         return fields

@@ -31,8 +31,10 @@ attribute-by-attribute packing, ``parse_buffer``'s state machine. Rejected, and 
 tick), 2.7-4.3x faster by hand but 0.03-0.10 ms a tick, not worth a second packer. Every path here is checked
 byte for byte against pymavlink in ``tests/unit/test_wire.py``.
 
-Everything else (HEARTBEAT, COMMAND_ACK, STATUSTEXT, MAVLink 1, signed packets ...) is handed back as raw packets
-for pymavlink to decode (:class:`mavform.link.codec.MavCodec`).
+Everything else (HEARTBEAT, COMMAND_ACK, STATUSTEXT, MAVLink 1 ...) is handed back as raw packets for pymavlink
+to decode (:class:`mavform.link.codec.MavCodec`). Signed packets go through the same paths: the packers sign when
+given a :class:`~mavform.link.signing.SigningState`, the decoders return the whole packet for
+:class:`~mavform.link.signing.Verifier` (SHA-256, measured in ``docs/security.md``).
 """
 
 from __future__ import annotations
@@ -43,16 +45,17 @@ from typing import NamedTuple
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavform.link import signing
+from mavform.link.signing import IFLAG_SIGNED, SIGNATURE_LEN
+
 __all__ = [
     "ACCEL_ONLY_TYPE_MASK", "FRAME_LOCAL_NED", "ACCEL_IGNORED", "mavlink2_crc", "frame_v2", "PacketTemplate",
     "split", "unpack", "LOCAL_POSITION", "POSITION_TARGET", "SETPOINT", "SetpointFields", "decode_setpoint",
-    "SETPOINT_PACKET_LEN", "Framer",
+    "SETPOINT_PACKET_LEN", "SIGNED_SETPOINT_PACKET_LEN", "Framer",
 ]
 
 MAGIC_V2 = 0xFD
 HEADER_V2 = 10                      # magic, len, incompat, compat, seq, sysid, compid, msgid (3)
-IFLAG_SIGNED = 0x01
-SIGNATURE_LEN = 13
 _HEADER = struct.Struct("<BBBBBBBHB")     # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bits)
 
 #: ``type_mask`` of an acceleration-only setpoint (DESIGN §4): position (1|2|4), velocity (8|16|32), yaw (1024)
@@ -97,15 +100,20 @@ def mavlink2_crc(body, msg_id: int) -> int | None:
     return None if extra is None else mcrf4xx(extra, mcrf4xx(body))
 
 
-def frame_v2(seq: int, system_id: int, component_id: int, msg_id: int, payload: bytes) -> bytes:
-    """One unsigned MAVLink 2 packet around ``payload`` (trailing zero bytes stripped as the standard requires,
-    at least one kept); byte-identical to pymavlink's ``msg.pack``."""
+def frame_v2(seq: int, system_id: int, component_id: int, msg_id: int, payload: bytes,
+             signer: signing.SigningState | None = None, now_ts: int | None = None) -> bytes:
+    """One MAVLink 2 packet around ``payload`` (trailing zero bytes stripped as the standard requires, at least
+    one kept); byte-identical to pymavlink's ``msg.pack``. With a ``signer``: framed with the signed flag and
+    signed (:func:`mavform.link.signing.sign`, timestamp ``max(last + 1, now_ts)``), as pymavlink with
+    ``setup_signing``."""
     if payload and not payload[-1]:
         payload = payload.rstrip(b"\0") or b"\0"
-    header = _HEADER.pack(MAGIC_V2, len(payload), 0, 0, seq & 0xFF, system_id, component_id, msg_id & 0xFFFF,
+    flags = 0 if signer is None else IFLAG_SIGNED
+    header = _HEADER.pack(MAGIC_V2, len(payload), flags, 0, seq & 0xFF, system_id, component_id, msg_id & 0xFFFF,
                           msg_id >> 16)
     crc = mavlink2_crc(header[1:] + payload, msg_id)
-    return header + payload + bytes((crc & 0xFF, crc >> 8))
+    data = header + payload + bytes((crc & 0xFF, crc >> 8))
+    return data if signer is None else signing.sign(data, signer, now_ts)
 
 
 class PacketTemplate:
@@ -124,8 +132,10 @@ class PacketTemplate:
             raise ValueError(f"PacketTemplate: {msg_cls.__name__} has array fields (not supported)")
         self._struct = msg_cls.unpacker
 
-    def pack(self, seq: int, system_id: int, component_id: int, values) -> bytes:
-        return frame_v2(seq, system_id, component_id, self.msg_id, self._struct.pack(*values))
+    def pack(self, seq: int, system_id: int, component_id: int, values,
+             signer: signing.SigningState | None = None, now_ts: int | None = None) -> bytes:
+        """The packet (signed when given a ``signer``: :func:`frame_v2`)."""
+        return frame_v2(seq, system_id, component_id, self.msg_id, self._struct.pack(*values), signer, now_ts)
 
     def values_of(self, msg) -> tuple:
         """The field values of a message object in wire order."""
@@ -146,7 +156,9 @@ def split(data: bytes) -> tuple[list[tuple[int, int, bytes, bytes]], int]:
 
     Returns ``([(msgid, sysid, payload, packet), ...], bad)``; ``payload`` is as on the wire (MAVLink 2 drops
     trailing zero bytes: see :func:`unpack`). A packet with a bad CRC or an unknown msgid counts as bad and is
-    skipped; a signed packet is returned whole (signature included, not checked); a datagram that is not
+    skipped; a signed packet is returned whole, signature included and *not checked here*: the caller checks it
+    with :meth:`mavform.link.signing.Verifier.check` on ``packet`` (the CRC is checked first, so a corrupted
+    packet is never hashed); a datagram that is not
     MAVLink 2 from some point on (MAVLink 1, garbage, truncated) is returned as one pseudo-packet with msgid -1
     holding the rest, for pymavlink to sort out.
     """
@@ -202,22 +214,30 @@ class SetpointFields(NamedTuple):
     afz: float
 
 
-#: bytes of an unsigned SET_POSITION_TARGET_LOCAL_NED with its full 53-byte payload
+#: bytes of an unsigned SET_POSITION_TARGET_LOCAL_NED with its full 53-byte payload, and of a signed one
 SETPOINT_PACKET_LEN = HEADER_V2 + SETPOINT.size + 2                                  # 65
+SIGNED_SETPOINT_PACKET_LEN = SETPOINT_PACKET_LEN + SIGNATURE_LEN                     # 78
 _SP_MSGID_BYTES = ID_SET_POSITION_TARGET_LOCAL_NED.to_bytes(3, "little")
 assert mavlink.MAVLink_set_position_target_local_ned_message.ordered_fieldnames[12:16] == [
     "type_mask", "target_system", "target_component", "coordinate_frame"]
 
 
-def decode_setpoint(data: bytes) -> SetpointFields | None:
-    """If ``data`` is exactly one unsigned, full-length SET_POSITION_TARGET_LOCAL_NED with a good CRC, its fields;
-    else None (use pymavlink). Full length: MAVLink 2 strips trailing zero bytes, and a setpoint in frame 1 ends
-    with the non-zero frame byte, so every frame-1 setpoint has the full 53-byte payload."""
-    if (len(data) != SETPOINT_PACKET_LEN or data[0] != MAGIC_V2 or data[1] != SETPOINT.size or data[2] != 0
-            or data[7:10] != _SP_MSGID_BYTES):
+def decode_setpoint(data: bytes, signed: bool = False) -> SetpointFields | None:
+    """If ``data`` is exactly one unsigned (``signed``: one signed) full-length SET_POSITION_TARGET_LOCAL_NED with a
+    good CRC, its fields; else None (use pymavlink). A signature is *not* checked here (the caller's
+    :class:`mavform.link.signing.Verifier` does, on ``data``). Full length: MAVLink 2 strips trailing zero bytes,
+    and a setpoint in frame 1 ends with the non-zero frame byte, so every frame-1 setpoint has the full 53-byte
+    payload."""
+    if signed:
+        if len(data) != SIGNED_SETPOINT_PACKET_LEN or data[2] != IFLAG_SIGNED:
+            return None
+    elif len(data) != SETPOINT_PACKET_LEN or data[2] != 0:
         return None
-    crc = mavlink2_crc(data[1:SETPOINT_PACKET_LEN - 2], ID_SET_POSITION_TARGET_LOCAL_NED)
-    if crc != (data[-2] | data[-1] << 8):
+    if data[0] != MAGIC_V2 or data[1] != SETPOINT.size or data[7:10] != _SP_MSGID_BYTES:
+        return None
+    end = SETPOINT_PACKET_LEN - 2
+    crc = mavlink2_crc(data[1:end], ID_SET_POSITION_TARGET_LOCAL_NED)
+    if crc != (data[end] | data[end + 1] << 8):
         return None
     f = SETPOINT.unpack_from(data, HEADER_V2)
     return SetpointFields(data[5], data[6], f[0], f[13], f[14], f[15], f[12], f[7], f[8], f[9])
@@ -232,17 +252,27 @@ class Framer:
     Setpoints are packed by hand (:meth:`setpoint`); every other message (commands, STATUSTEXT, HEARTBEAT, the
     GCS's DEBUG_FLOAT_ARRAY / NAMED_VALUE_FLOAT) is a pymavlink message object packed by pymavlink with the same
     counter (:meth:`pack_msg`), so the sequence seen on the wire is continuous.
+
+    With a ``signer`` (:class:`mavform.link.signing.SigningState`) every packet is signed, each with its own
+    timestamp from that one state (pymavlink's signing is given the next timestamp before each ``pack``); the
+    edge keeps that state's clock with :meth:`~mavform.link.signing.SigningState.advance`.
     """
 
-    def __init__(self, system_id: int, component_id: int):
+    def __init__(self, system_id: int, component_id: int, signer: signing.SigningState | None = None):
         self.system_id, self.component_id = int(system_id), int(component_id)
         self._mav = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=self.component_id)
         self.seq = 0
         self.sent = 0
+        self.signer = signer
+        if signer is not None:
+            sg = self._mav.signing
+            sg.secret_key, sg.link_id, sg.sign_outgoing = signer.key, signer.link_id, True
 
     def pack_msg(self, msg) -> bytes:
         """``msg`` (a pymavlink message object, reusable) packed with our ids and the next sequence number."""
         self._mav.seq = self.seq
+        if self.signer is not None:
+            self._mav.signing.timestamp = self.signer.next_timestamp()
         data = msg.pack(self._mav)
         self.seq = (self.seq + 1) & 0xFF
         self.sent += 1
@@ -252,7 +282,8 @@ class Framer:
         """SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED, type_mask 3135, acceleration NED m/s²."""
         payload = SETPOINT.pack(time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, afx, afy, afz, 0.0, 0.0,
                                 ACCEL_ONLY_TYPE_MASK, target_system, 1, FRAME_LOCAL_NED)
-        data = frame_v2(self.seq, self.system_id, self.component_id, ID_SET_POSITION_TARGET_LOCAL_NED, payload)
+        data = frame_v2(self.seq, self.system_id, self.component_id, ID_SET_POSITION_TARGET_LOCAL_NED, payload,
+                        self.signer)
         self.seq = (self.seq + 1) & 0xFF
         self.sent += 1
         return data
