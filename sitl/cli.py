@@ -2,6 +2,10 @@
 
 SIGTERM (``kill``, ``docker stop``, systemd) is the same clean stop as SIGINT (Ctrl-C): the run is cancelled,
 the fleet's ``async with`` closes every socket, one line on stderr, exit status 0.
+
+Once every socket is bound, the second line of stdout is ``mavform-sitl: listening on udp HOST: GCS link ports
+P1,...; supervisor link ports Q1,...`` (vehicle k's ports, in sysid order): with base ports 0 (ephemeral) that is
+how a script or a test learns them.
 """
 
 from __future__ import annotations
@@ -60,9 +64,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs", metavar="HOST:PORT", type=_host_port, default=ports.DEFAULT_GCS,
                    help="where every vehicle sends its GCS-link telemetry (QGroundControl / MAVProxy)")
     p.add_argument("--gcs-base-port", metavar="PORT", type=_port, default=ports.VEHICLE_GCS_BASE,
-                   help="vehicle k binds its GCS link to PORT+k (0: ephemeral ports)")
+                   help="vehicle k binds its GCS link to PORT+k (0: ephemeral ports; the start-up line "
+                        "'listening on udp HOST: GCS link ports ...; supervisor link ports ...' lists every port)")
     p.add_argument("--sup-base-port", metavar="PORT", type=_port, default=ports.VEHICLE_SUP_BASE,
-                   help="vehicle k binds its supervisor link to PORT+k (0: ephemeral ports)")
+                   help="vehicle k binds its supervisor link to PORT+k (0: ephemeral ports, listed as for "
+                        "--gcs-base-port)")
     p.add_argument("--sup-target", metavar="HOST:PORT", type=_host_port, default=ports.DEFAULT_SUP_TARGET,
                    help="supervisor address base: vehicle k sends to HOST:PORT+k; above "
                         f"{ports.MAX_PER_VEHICLE_PORTS} vehicles (or with "
@@ -93,6 +99,9 @@ async def _run(scn, options, duration) -> None:
               f"{fleet.sup_targets[0][0]}:{fleet.sup_targets[0][1]}"
               f"{'' if fleet.single_sup_port else '+k'} from ports {fleet.sup_ports[0]}..{fleet.sup_ports[-1]}"
               f"; speedup {options.speedup:g}{', lockstep' if options.lockstep else ''}", flush=True)
+        print(f"mavform-sitl: listening on udp {options.bind_host}: GCS link ports "
+              f"{','.join(map(str, fleet.gcs_ports))}; supervisor link ports {','.join(map(str, fleet.sup_ports))}",
+              flush=True)
         await fleet.run_until(duration)
         s = fleet.stats
         print(f"mavform-sitl: stopped at t={fleet.t_s:.2f} s ({s.steps} steps, {s.lockstep_timeouts} lockstep "

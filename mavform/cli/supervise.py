@@ -18,13 +18,21 @@ from pathlib import Path
 from mavform.cli.live import (StatusDisplay, is_tty, print_summary, routed_logs, run_with_status,
                               supervisor_run_folder)
 from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_run_folder_options,
-                                 add_scenario_options, load_inputs, port, positive_float, sysid)
+                                 add_scenario_options, load_inputs, positive_float, sysid)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, new_run_dir
 from mavform.errors import MavformError
 from mavform.link import ports
 from mavform.supervisor import SUPERVISOR_SYSID, Supervisor, SupervisorOptions
 
 EXIT_INTERRUPTED = 130
+
+
+def _port_or_zero(text: str) -> int:
+    """argparse type of --base-port: a port, or 0 (a free port; the printed 'listening on' line names it)."""
+    try:
+        return ports.parse_port(text, allow_zero=True)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_parser(sub) -> None:
@@ -37,8 +45,10 @@ def add_parser(sub) -> None:
                            duration_help="formation time to fly, s (default: until Ctrl-C)")
     p.add_argument("--bind", metavar="HOST", default=ports.DEFAULT_HOST,
                    help="address to listen on for the vehicles (0.0.0.0 for other hosts)")
-    p.add_argument("--base-port", type=port, default=ports.SUP_BASE, metavar="PORT",
-                   help="supervisor port of vehicle 0 (the leader); vehicle k sends to PORT+k")
+    p.add_argument("--base-port", type=_port_or_zero, default=ports.SUP_BASE, metavar="PORT",
+                   help="supervisor port of vehicle 0 (the leader); vehicle k sends to PORT+k. 0 with "
+                        "--single-port: one free port, named on the line 'listening on udp HOST:PORT' printed "
+                        "once it is bound")
     p.add_argument("--single-port", action="store_true",
                    help=f"listen on PORT only and demultiplex by sysid (automatic above "
                         f"{ports.MAX_PER_VEHICLE_PORTS} vehicles)")
@@ -50,7 +60,7 @@ def add_parser(sub) -> None:
                    help="wall time to wait for the leader and every follower, s")
     p.add_argument("--no-hold-on-exit", action="store_true",
                    help="on exit, do not command the followers to AUTO.LOITER (they fail safe after 1 s)")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, parser_error=p.error)
 
 
 class _CtrlC:
@@ -104,6 +114,8 @@ class _CtrlC:
 
 
 def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
+    if ns.base_port == 0 and not ns.single_port:        # one port per vehicle needs a block, not a free port
+        ns.parser_error("argument --base-port: 0 (a free port) needs --single-port")
     inputs = load_inputs(ns)
     scn, gains = inputs.scn, inputs.gains()
     out = Path(ns.out) if ns.out else new_run_dir("supervise")

@@ -2,26 +2,31 @@
 supervisor fly across a link between two network namespaces (multi-host).
 
 The process-level tests run exactly the ``command`` of the compose services, with the ``${VAR:-default}``
-variables set to loopback (or namespace) addresses and free ports instead of service names and the defaults;
+variables set to loopback (or namespace) addresses and to ports the processes bound (0, read back from their
+output; the supervisor's per-vehicle block: see :func:`_start_supervisor`) instead of service names and the defaults;
 ``localhost`` stands for the supervisor's service name, so the fleet resolves a name as it does in compose.
-The supervisor is stopped with SIGINT (compose's ``stop_signal``) and writes its run folder, which is checked.
+``gcs_scripts/monitor`` is the GCS. Once the formation flies (a monitor table) and the supervisor's tlog shows
+6 s of formation time, the supervisor is stopped with SIGINT (compose's ``stop_signal``) and writes its run
+folder, which is checked.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import random
 import re
 import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
-from conftest import free_udp_port, free_udp_ports, stop_process
+from conftest import ProcessOutput, stop_process, wait_monitor_table, wait_until
+from mavform.cli.runfolder import SUPERVISOR_TLOG
 
 ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = ROOT / "docker-compose.yml"
@@ -55,12 +60,16 @@ def _check_run_folder(run_dir: Path, min_time_s: float) -> dict:
     return doc
 
 
-def _monitor(prefix: list[str], listen: str, seconds: float) -> dict[int, str]:
-    """gcs_scripts/monitor --once as the GCS for ``seconds``: its rows by sysid."""
-    res = subprocess.run([*prefix, sys.executable, str(ROOT / "gcs_scripts" / "monitor"), "--listen", listen, "--once",
-                          "--duration", str(seconds)], capture_output=True, text=True, timeout=seconds + 30)
-    assert "Traceback" not in res.stderr, res.stderr
-    return {int(line.split()[0]): line for line in res.stdout.splitlines() if re.match(r"\s*\d+\s", line)}
+def _start_monitor(prefix: list[str], host: str, procs: list) -> tuple[ProcessOutput, int]:
+    """gcs_scripts/monitor as the GCS, listening on ``host`` port 0 for the whole test: its output and its port."""
+    mon = subprocess.Popen([*prefix, "timeout", "-s", "INT", "150", sys.executable,
+                            str(ROOT / "gcs_scripts" / "monitor"), "--listen", f"{host}:0", "--interval", "0.5"],
+                           stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    procs.append(mon)
+    out = ProcessOutput(mon, "monitor")
+    port = int(out.wait_line(rf"listening on udp {re.escape(host)}:(\d+)", 30, "the monitor's port").group(1))
+    return out, port
 
 
 def _formation_flies(rows: dict[int, str]) -> bool:
@@ -74,17 +83,84 @@ def _formation_flies(rows: dict[int, str]) -> bool:
     return True
 
 
-def _wait_formation(prefix: list[str], listen: str, procs, timeout: float = 60) -> dict[int, str]:
-    """Watch as a GCS until the formation flies (start-up, discovery and warm-up take a few seconds)."""
-    deadline = time.monotonic() + timeout
-    rows: dict[int, str] = {}
-    while time.monotonic() < deadline:
-        for p in procs:
-            assert p.poll() is None, f"{p.args[:6]} exited with {p.returncode}: {p.stderr.read()[-2000:]}"
-        rows = _monitor(prefix, listen, 2.5)
-        if _formation_flies(rows):
-            return rows
-    pytest.fail(f"the formation did not fly within {timeout} s; last table: {rows}")
+class FormationClock:
+    """The formation time t reached by a running supervisor, read from its tlog as it grows (the supervisor
+    flushes as it goes): the last DEBUG_FLOAT_ARRAY ``mf_state``, whose ``time_usec`` is t. Only the bytes
+    appended since the last look are parsed (records as in :func:`mavform.supervisor.tlog.iter_tlog`)."""
+
+    def __init__(self, path: Path):
+        self.path, self.offset, self.t_s = path, 0, 0.0
+        self.mav = mavlink.MAVLink(None)
+        self.mav.robust_parsing = True
+
+    def read(self) -> float:
+        if not self.path.exists():
+            return self.t_s
+        with open(self.path, "rb") as f:
+            f.seek(self.offset)
+            data = f.read()
+        i, n = 0, len(data)
+        while i + 8 + 10 <= n:
+            j = i + 8
+            if data[j] != mavlink.PROTOCOL_MARKER_V2:
+                raise AssertionError(f"{self.path}: not a MAVLink 2 record at byte {self.offset + j}")
+            length = 12 + data[j + 1] + (13 if data[j + 2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+            if j + length > n:
+                break                                   # the record is still being written
+            msgid = int.from_bytes(data[j + 7:j + 10], "little")
+            if msgid == mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
+                msg = self.mav.decode(bytearray(data[j:j + length]))
+                if msg.name.rstrip("\x00") == "mf_state":
+                    self.t_s = max(self.t_s, msg.time_usec / 1e6)
+            i = j + length
+        self.offset += i
+        return self.t_s
+
+
+def _fly_until(mon: ProcessOutput, tlog: Path, procs, t_min_s: float) -> dict[int, str]:
+    """Watch as a GCS until the formation flies (start-up, discovery and warm-up take a few seconds), then until
+    the supervisor's formation time reaches ``t_min_s`` (so that the run folder has errors after 5 s)."""
+    rows = wait_monitor_table(mon, _formation_flies, 60, "every follower armed in OFFBOARD with err < 1 m",
+                              procs)
+    clock = FormationClock(tlog)
+    wait_until(lambda: clock.read() >= t_min_s, 60, f"formation time {t_min_s:g} s in {tlog}", procs=procs,
+               poll_s=0.25)
+    return rows
+
+
+def _start_supervisor(prefix: list[str], env: dict[str, str], penv, procs: list, *, fixed_port: bool = False):
+    """The compose supervisor command, started with SUPERVISOR_PORT from ``env``; waits for its line
+    ``listening on udp HOST:P,P+1,...`` and returns (process, ports).
+
+    The compose command listens on one port per vehicle, base..base+4 (the default port plan, no
+    --single-port), and the fleet's command sends to base+k: a block of consecutive ports, which binding port 0
+    cannot give. So the supervisor binds the block itself: a port someone holds makes its bind fail at once
+    (exit 2, "cannot bind"), and another block is tried. Bases are drawn below the kernel's ephemeral range, where
+    no bind to port 0 (any other test's) lands. Never a port reserved by the test, released and rebound."""
+    low, high = map(int, Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+    below, above = (low - 12000, low - 8), (high + 1, 65530)
+    span = below if below[0] >= 19000 else above                # never the 14540+ / 18570+ plan
+    rng = random.Random()
+    for _attempt in range(1 if fixed_port else 20):
+        if not fixed_port:
+            env["SUPERVISOR_PORT"] = str(rng.randrange(span[0], span[1], 8))
+        cmds = compose_commands(env)
+        sup = subprocess.Popen([*prefix, "timeout", "-s", "INT", "120", *cmds["supervisor"]],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=penv)
+        out = ProcessOutput(sup, "mavform supervise")
+        try:
+            m = out.wait_line(r"listening on udp (\S+):([\d,]+) ", 60, "the supervisor's ports")
+        except AssertionError as exc:
+            err = sup.stderr.read() if sup.poll() is not None else ""
+            if sup.returncode == 2 and "cannot bind" in err and not fixed_port:
+                continue                                  # a port of that block is taken: another block
+            _stop(sup)
+            raise AssertionError(f"{exc}\nstderr: {err[-2000:]}") from None
+        procs.append(sup)
+        ports = [int(p) for p in m.group(2).split(",")]
+        assert ports == [int(env["SUPERVISOR_PORT"]) + k for k in range(5)], m.group(0)
+        return sup, out, cmds
+    pytest.fail("no block of 5 consecutive free UDP ports for the supervisor in 20 attempts")
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -119,31 +195,26 @@ def test_compose_file_uses_service_names_and_variables():
     assert (ROOT / "Dockerfile").read_text().startswith("# ") and "python:3.11-slim" in (ROOT / "Dockerfile").read_text()
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(150)
 def test_compose_command_lines_fly_as_processes(tmp_path):
-    gcs_port = free_udp_port()
-    sup_base = free_udp_ports(5, consecutive=True)[0]
-    gcs_base = free_udp_ports(5, consecutive=True)[0]
-    sitl_sup_base = free_udp_ports(5, consecutive=True)[0]
-    env = {"SUPERVISOR_BIND": "127.0.0.1", "SITL_BIND": "127.0.0.1", "SUPERVISOR_HOST": "localhost",
-           "SUPERVISOR_PORT": str(sup_base), "GCS_HOST": "127.0.0.1", "GCS_PORT": str(gcs_port),
-           "SITL_GCS_BASE_PORT": str(gcs_base), "SITL_SUP_BASE_PORT": str(sitl_sup_base), "SPEEDUP": "2",
-           "DISCOVER_TIMEOUT_S": "40", "RUN_DIR": str(tmp_path / "run")}
-    cmds = compose_commands(env)
     penv = {**os.environ, "PYTHONUNBUFFERED": "1"}
     procs = []
     try:
-        sup = subprocess.Popen(["timeout", "-s", "INT", "100", *cmds["supervisor"]], stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True, env=penv)
-        procs.append(sup)
-        fleet = subprocess.Popen(["timeout", "-s", "INT", "100", *cmds["sitl"]], stdout=subprocess.DEVNULL,
+        mon, gcs_port = _start_monitor([], "127.0.0.1", procs)
+        # the fleet binds ephemeral ports (base 0) and sends to the supervisor's block and to the monitor
+        env = {"SUPERVISOR_BIND": "127.0.0.1", "SITL_BIND": "127.0.0.1", "SUPERVISOR_HOST": "localhost",
+               "GCS_HOST": "127.0.0.1", "GCS_PORT": str(gcs_port), "SITL_GCS_BASE_PORT": "0",
+               "SITL_SUP_BASE_PORT": "0", "SPEEDUP": "2", "DISCOVER_TIMEOUT_S": "40",
+               "RUN_DIR": str(tmp_path / "run")}
+        sup, sup_out, cmds = _start_supervisor([], env, penv, procs)
+        fleet = subprocess.Popen(["timeout", "-s", "INT", "120", *cmds["sitl"]], stdout=subprocess.DEVNULL,
                                  stderr=subprocess.PIPE, text=True, env=penv)
         procs.append(fleet)
-        _wait_formation([], f"127.0.0.1:{gcs_port}", procs)
-        time.sleep(3.0)            # > 5 s of formation time at speedup 2, for the errors after 5 s
+        _fly_until(mon, tmp_path / "run" / SUPERVISOR_TLOG, procs, 6.0)
         assert sup.poll() is None and fleet.poll() is None
         _stop(sup)
-        out, err = sup.communicate(timeout=30)
+        sup_out.wait_eof()
+        err = sup.stderr.read()
         assert sup.returncode == 130 and "Traceback" not in err, err
         _check_run_folder(tmp_path / "run", 6.0)
     finally:
@@ -195,29 +266,28 @@ def two_namespaces():
 @pytest.mark.timeout(150)
 def test_formation_converges_across_two_namespaces(two_namespaces, tmp_path):
     (ns_fleet, fleet_addr), (ns_sup, sup_addr) = two_namespaces
-    # fresh namespaces: no port can be taken, but stay off the defaults anyway
-    env = {"SITL_BIND": fleet_addr, "SUPERVISOR_BIND": sup_addr, "SUPERVISOR_HOST": sup_addr,
-           "SUPERVISOR_PORT": "24540", "GCS_HOST": sup_addr, "GCS_PORT": "24550", "SITL_GCS_BASE_PORT": "28570",
-           "SITL_SUP_BASE_PORT": "24580", "SPEEDUP": "2", "DISCOVER_TIMEOUT_S": "40",
-           "RUN_DIR": str(tmp_path / "run")}
-    cmds = compose_commands(env)
     penv = {**os.environ, "PYTHONUNBUFFERED": "1"}
     procs = []
     try:
-        sup = subprocess.Popen(["ip", "netns", "exec", ns_sup, "timeout", "-s", "INT", "120", *cmds["supervisor"]],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=penv)
-        procs.append(sup)
+        # the GCS sits with the supervisor: the vehicles' GCS link crosses the veth too
+        mon, gcs_port = _start_monitor(["ip", "netns", "exec", ns_sup], sup_addr, procs)
+        # fresh namespaces: nothing else can hold a port there, so the supervisor's block is fixed (off the
+        # defaults anyway); the fleet binds ephemeral ports
+        env = {"SITL_BIND": fleet_addr, "SUPERVISOR_BIND": sup_addr, "SUPERVISOR_HOST": sup_addr,
+               "SUPERVISOR_PORT": "24540", "GCS_HOST": sup_addr, "GCS_PORT": str(gcs_port),
+               "SITL_GCS_BASE_PORT": "0", "SITL_SUP_BASE_PORT": "0", "SPEEDUP": "2", "DISCOVER_TIMEOUT_S": "40",
+               "RUN_DIR": str(tmp_path / "run")}
+        sup, sup_out, cmds = _start_supervisor(["ip", "netns", "exec", ns_sup], env, penv, procs, fixed_port=True)
         fleet = subprocess.Popen(["ip", "netns", "exec", ns_fleet, "timeout", "-s", "INT", "120", *cmds["sitl"]],
                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=penv)
         procs.append(fleet)
-        # the GCS sits with the supervisor: the vehicles' GCS link crosses the veth too
-        _wait_formation(["ip", "netns", "exec", ns_sup], f"{sup_addr}:24550", procs)
-        time.sleep(3.0)
+        _fly_until(mon, tmp_path / "run" / SUPERVISOR_TLOG, procs, 6.0)
         assert sup.poll() is None and fleet.poll() is None
         _stop(sup)
-        out, err = sup.communicate(timeout=30)
+        sup_out.wait_eof()
+        err = sup.stderr.read()
         assert sup.returncode == 130 and "Traceback" not in err, err
-        assert f"listening on udp {sup_addr}:24540" in out
+        assert any(f"listening on udp {sup_addr}:24540" in line for line in sup_out.lines)
         doc = _check_run_folder(tmp_path / "run", 6.0)
         assert doc["link"]["samples_missing"] < 0.05 * doc["link"]["ticks"] * 4
     finally:

@@ -7,11 +7,13 @@
 * ``plot_tlog`` turns the tlog of ``mavform demo`` into non-trivial PNGs.
 * Bad input: one line, exit 2, no traceback.
 
-Every process runs under a wall-clock bound and is killed in ``finally``; ports are free ephemeral ports.
+Every process runs under a wall-clock bound and is killed in ``finally``; every socket binds port 0 and the port
+comes back from its owner (see ``tests/conftest.py``); waits are for a message, a line or a table, bounded.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import select
@@ -27,7 +29,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from conftest import free_udp_port, free_udp_ports, stop_process
+from conftest import ProcessOutput, stop_process, udp_port_bound_by, wait_monitor_table
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = ROOT / "gcs_scripts"
@@ -47,45 +49,86 @@ def run_script(name: str, *args: str, timeout: float = 60) -> subprocess.Complet
 
 
 class Listener:
-    """A raw pymavlink UDP listener on 127.0.0.1 (the test's own eyes, independent of the scripts)."""
+    """A raw pymavlink UDP listener on 127.0.0.1 port 0 (the test's own eyes, independent of the scripts).
 
-    def __init__(self, port: int):
+    A thread reads the socket all the time, so nothing is dropped while the test is blocked (MAVProxy forwards
+    some 500 datagrams/s: a socket left unread for a second, during ``inject_fault``, overflowed and lost the very
+    STATUSTEXT awaited). :meth:`close` reads what is still queued before closing.
+    """
+
+    def __init__(self, port: int = 0):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        with contextlib.suppress(OSError):
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         self.sock.bind(("127.0.0.1", port))
+        self.sock.setblocking(False)
+        self.port = self.sock.getsockname()[1]
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
-        self.messages: list = []
+        self.messages: list = []                  # (arrival time.time(), message)
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"listener :{self.port}", daemon=True)
+        self._thread.start()
 
-    def pump(self, timeout: float) -> None:
-        ready, _, _ = select.select([self.sock], [], [], timeout)
-        while ready:
-            data, _ = self.sock.recvfrom(65535)
-            for m in self.parser.parse_buffer(data) or []:
-                if m.get_type() != "BAD_DATA":
-                    self.messages.append((time.time(), m))
-            ready, _, _ = select.select([self.sock], [], [], 0)
+    def _drain(self) -> None:
+        while True:
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            now = time.time()
+            msgs = [m for m in self.parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+            with self._cond:
+                self.messages.extend((now, m) for m in msgs)
+                self._cond.notify_all()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.sock], [], [], 0.1)
+            if ready:
+                self._drain()
+        self._drain()
+
+    def texts(self) -> list[str]:
+        with self._cond:
+            return [_text(m.text) for _, m in self.messages if m.get_type() == "STATUSTEXT"]
 
     def wait(self, predicate, timeout: float, what: str, procs=()):
         deadline = time.monotonic() + timeout
         i = 0
-        while time.monotonic() < deadline:
-            self.pump(0.1)
-            while i < len(self.messages):
-                if predicate(self.messages[i][1]):
-                    return self.messages[i]
-                i += 1
-            for p in procs:
-                if p.poll() is not None:
-                    err = p.stderr.read()[-1500:] if p.stderr is not None else ""
-                    pytest.fail(f"{what}: {' '.join(map(str, p.args[3:6]))} exited early with {p.returncode}: {err}")
-        modes = {m.get_srcSystem(): (m.custom_mode, m.base_mode) for _, m in self.messages
-                 if m.get_type() == "HEARTBEAT"}
-        texts = [_text(m.text) for _, m in self.messages if m.get_type() == "STATUSTEXT"][-8:]
+        with self._cond:
+            while True:
+                while i < len(self.messages):
+                    if predicate(self.messages[i][1]):
+                        return self.messages[i]
+                    i += 1
+                for p in procs:
+                    if p.poll() is not None:
+                        err = p.stderr.read()[-1500:] if p.stderr is not None else ""
+                        pytest.fail(f"{what}: {' '.join(map(str, p.args[3:6]))} exited early with {p.returncode}: "
+                                    f"{err}")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._cond.wait(min(left, 0.5))
+            modes = {m.get_srcSystem(): (m.custom_mode, m.base_mode) for _, m in self.messages
+                     if m.get_type() == "HEARTBEAT"}
+            texts = [_text(m.text) for _, m in self.messages if m.get_type() == "STATUSTEXT"][-8:]
         pytest.fail(f"timed out after {timeout} s waiting for {what}; heartbeats (custom_mode, base_mode) {modes}; "
                     f"last texts {texts}")
 
     def close(self):
-        self.sock.close()
+        if not self._stop.is_set():
+            self._stop.set()
+            self._thread.join(5)
+            self.sock.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def _stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 10) -> None:
@@ -115,47 +158,58 @@ def assert_good_png(path: Path) -> None:
 @pytest.mark.timeout(120)
 @pytest.mark.skipif(MAVPROXY is None, reason="mavproxy.py is not installed (pip install mavproxy)")
 def test_mavproxy_fleet_sees_every_vehicle_and_the_supervisor_fault_text(tmp_path):
-    gcs_port, mon_port = free_udp_ports(2)
-    gcs_base = free_udp_ports(5, consecutive=True)[0]
-    sup_port = free_udp_port()
+    """Every process binds port 0 where it listens and the port comes back from it: ``monitor`` and
+    ``mavform supervise`` print theirs, ``mavform-sitl`` lists its vehicles' ports, MAVProxy's is read from the
+    kernel's socket table (it prints none); MAVProxy's outputs go to sockets the test holds or monitor bound."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     procs: list[subprocess.Popen] = []
-    mp_lines: list[str] = []
-    listener = Listener(mon_port)
+    listener = Listener(0)                       # the test's own eyes on MAVProxy's --monitor-port output
     try:
-        # MAVProxy first (it owns the GCS port), forwarding everything to the test's listener (--monitor-port)
+        # monitor first (MAVProxy forwards to it with --out), then MAVProxy, which owns the GCS port
+        mon = subprocess.Popen(["timeout", "-s", "INT", "100", *script(
+            "monitor", "--listen", "127.0.0.1:0", "--interval", "0.5")],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
+        procs.append(mon)
+        mon_out = ProcessOutput(mon, "monitor")
+        mon_port = int(mon_out.wait_line(r"listening on udp 127\.0\.0\.1:(\d+)", 30, "monitor's port").group(1))
         mp = subprocess.Popen(["timeout", "-s", "INT", "100", *script(
-            "mavproxy_fleet", "--master", f"udpin:127.0.0.1:{gcs_port}", "--log-dir", str(tmp_path / "mavproxy"),
-            "--monitor-port", str(mon_port), "--headless")],
+            "mavproxy_fleet", "--master", "udpin:127.0.0.1:0", "--log-dir", str(tmp_path / "mavproxy"),
+            "--monitor-port", str(listener.port), "--out", f"udp:127.0.0.1:{mon_port}", "--headless")],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=env)
         procs.append(mp)
-        threading.Thread(target=lambda: mp_lines.extend(iter(mp.stdout.readline, "")), daemon=True).start()
-        sup = subprocess.Popen(["timeout", "-s", "INT", "100", "mavform", "supervise", "--base-port", str(sup_port),
+        mp_out = ProcessOutput(mp, "MAVProxy")
+        gcs_port = udp_port_bound_by(mp, "127.0.0.1", 30, "MAVProxy --master udpin:127.0.0.1:0")
+        sup = subprocess.Popen(["timeout", "-s", "INT", "100", "mavform", "supervise", "--base-port", "0",
                                 "--single-port", "--gcs", f"127.0.0.1:{gcs_port}", "--out", str(tmp_path / "sup"),
                                 "--duration", "25", "--no-figures", "--discover-timeout", "30"],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         procs.append(sup)
+        sup_port = int(ProcessOutput(sup, "mavform supervise").wait_line(
+            r"listening on udp 127\.0\.0\.1:(\d+)", 30, "the supervisor's port").group(1))
         fleet = subprocess.Popen(["timeout", "-s", "INT", "100", "mavform-sitl", "--gcs", f"127.0.0.1:{gcs_port}",
-                                  "--gcs-base-port", str(gcs_base), "--sup-base-port", "0", "--sup-target",
+                                  "--gcs-base-port", "0", "--sup-base-port", "0", "--sup-target",
                                   f"127.0.0.1:{sup_port}", "--sup-single-port", "--duration", "60"],
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         procs.append(fleet)
+        m = ProcessOutput(fleet, "mavform-sitl").wait_line(r"listening on udp .*GCS link ports ([\d,]+);", 30,
+                                                           "the vehicles' GCS-link ports")
+        vehicle_gcs_ports = [int(p) for p in m.group(1).split(",")]          # in sysid order
+        assert len(vehicle_gcs_ports) == 5
 
         # the formation runs: the followers are in OFFBOARD and the supervisor publishes their errors
         listener.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 5
                       and m.custom_mode == OFFBOARD, 40, "sysid 5 in OFFBOARD", procs)
         listener.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and m.get_srcSystem() == SUPERVISOR_SYSID
                       and _text(m.name) == "err4", 10, "the supervisor's err4", procs)
-        listener.pump(0.5)
         # inject into a follower the supervisor has not reported yet (it reports a detection once per follower);
         # UAV 4 (sysid 5) has no scheduled fault in the paper scenario, so prefer it
-        early = [_text(m.text) for _, m in listener.messages if m.get_type() == "STATUSTEXT"]
+        early = listener.texts()
         healthy = [u for u in (4, 3, 2, 1) if not any(f"UAV {u}: fault" in t for t in early)]
         assert healthy, f"the supervisor reported every follower faulty before any injection: {early}"
         uav = healthy[0]
 
         t_inject = time.time()
-        res = run_script("inject_fault", "--sysid", str(uav + 1), "--gcs-base-port", str(gcs_base),
+        res = run_script("inject_fault", "--sysid", str(uav + 1), "--port", str(vehicle_gcs_ports[uav]),
                          "--accel", "3", "0", "0", timeout=30)
         assert res.returncode == 0, res.stdout + res.stderr
         assert "confirmed" in res.stdout and re.search(r"SIM_FLT_AX\s+=\s+3\s+ok", res.stdout), res.stdout
@@ -165,18 +219,21 @@ def test_mavproxy_fleet_sees_every_vehicle_and_the_supervisor_fault_text(tmp_pat
                                      "the supervisor's STATUSTEXT through MAVProxy", procs)
         assert t_seen >= t_inject
 
-        listener.close()                  # monitor takes over MAVProxy's output port
-        mon = run_script("monitor", "--listen", f"127.0.0.1:{mon_port}", "--once", "--expect", "5",
-                         "--duration", "10", timeout=30)
-        assert mon.returncode == 0, mon.stdout + mon.stderr
-        rows = {int(line.split()[0]): line for line in mon.stdout.splitlines() if re.match(r"\s*\d+\s", line)}
-        assert set(rows) == {1, 2, 3, 4, 5}, mon.stdout
-        assert "OFFBOARD" in rows[uav + 1] and "DETECTED" in rows[uav + 1], mon.stdout
-        assert "MISSION" in rows[1], mon.stdout
+        # monitor, on MAVProxy's other output, shows it too (a table printed after the detection)
+        rows = wait_monitor_table(mon_out, lambda rows: "DETECTED" in rows.get(uav + 1, ""), 15,
+                                  f"a monitor table with UAV {uav} (sysid {uav + 1}) DETECTED")
+        assert set(rows) == {1, 2, 3, 4, 5}, mon_out.text(20)
+        assert "OFFBOARD" in rows[uav + 1] and "DETECTED" in rows[uav + 1], mon_out.text(20)
+        assert "MISSION" in rows[1], mon_out.text(20)
+        _stop(mon)
+        mon_out.wait_eof()
+        assert "Traceback" not in mon.stderr.read()
 
         _stop(mp)
-        detected = {int(s) for s, c in re.findall(r"Detected vehicle (\d+):(\d+)", "".join(mp_lines)) if c == "1"}
-        assert {1, 2, 3, 4, 5} <= detected, "".join(mp_lines[-30:])
+        mp_out.wait_eof()
+        mp_lines = mp_out.lines
+        detected = {int(s) for s, c in re.findall(r"Detected vehicle (\d+):(\d+)", "\n".join(mp_lines)) if c == "1"}
+        assert {1, 2, 3, 4, 5} <= detected, mp_out.text(30)
         assert "mavproxy.py" in mp_lines[0] and "--source-system=250" in mp_lines[0]   # the printed command
 
         # MAVProxy's own tlog holds the supervisor's STATUSTEXT, and plot_tlog draws it
@@ -200,10 +257,13 @@ def test_mavproxy_fleet_sees_every_vehicle_and_the_supervisor_fault_text(tmp_pat
 @pytest.mark.timeout(90)
 def test_plot_tlog_draws_the_figures_of_a_demo_run(tmp_path):
     run_dir = tmp_path / "demo"
-    demo = subprocess.run(["mavform", "demo", "--duration", "6", "--lockstep", "--no-figures", "--out", str(run_dir),
-                           "--gcs", f"127.0.0.1:{free_udp_port()}"], capture_output=True, text=True, timeout=60)
+    with Listener(0) as gcs:                     # the demo only sends to its GCS: a socket held here
+        demo = subprocess.run(["mavform", "demo", "--duration", "6", "--lockstep", "--no-figures", "--out",
+                               str(run_dir), "--gcs", f"127.0.0.1:{gcs.port}"], capture_output=True, text=True,
+                              timeout=60)
     assert demo.returncode == 0, demo.stdout[-2000:] + demo.stderr
     assert not list(run_dir.glob("*.png"))
+    assert {m.get_srcSystem() for _, m in gcs.messages} >= {1, 2, 3, 4, 5, SUPERVISOR_SYSID}
     res = run_script("plot_tlog", str(run_dir / "supervisor.tlog"), "--out", str(tmp_path / "figs"))
     assert res.returncode == 0, res.stdout + res.stderr
     for name in FIGURES:
@@ -231,11 +291,14 @@ def test_bad_input_is_one_line_and_exit_2(name, args, word):
 
 
 def test_inject_fault_without_a_vehicle_says_so_and_does_not_hang():
-    t0 = time.monotonic()
-    res = run_script("inject_fault", "--sysid", "2", "--port", str(free_udp_port()), "--delta", "0.3",
-                     "--timeout", "0.2", "--retries", "2", timeout=30)
+    with Listener(0) as silent:                  # a "vehicle" that hears and never answers
+        t0 = time.monotonic()
+        res = run_script("inject_fault", "--sysid", "2", "--port", str(silent.port), "--delta", "0.3",
+                         "--timeout", "0.2", "--retries", "2", timeout=30)
     assert res.returncode == 1 and "no PARAM_VALUE" in res.stderr and "Traceback" not in res.stderr, res.stderr
     assert time.monotonic() - t0 < 15
+    sets = [m for _, m in silent.messages if m.get_type() == "PARAM_SET"]
+    assert len(sets) == 2 and all(m.target_system == 2 for m in sets), sets       # --retries 2, then gave up
 
 
 def test_plot_tlog_rejects_a_file_that_is_not_a_tlog(tmp_path):

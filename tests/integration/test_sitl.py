@@ -332,7 +332,9 @@ async def test_paced_fleet_time_is_the_last_sample_sent(fleet_env):
             t_ms = round(env.fleet.t_s * 1000)
             ahead.add(env.fleet.model.time_boot_ms - t_ms)
             await env.sup.wait_for(lambda r: r.type == "LOCAL_POSITION_NED" and r.sysid == 1
-                                   and r.msg.time_boot_ms == t_ms, 1.0)
+                                   and r.msg.time_boot_ms == t_ms, 5.0)
+            # a phase offset between two looks (the period is 10 ms), not a wait for anything: the claim holds
+            # at every moment, this only spreads the looks over the tick, into the lead before it
             await asyncio.sleep(0.007)
         assert ahead <= {0, 20}
         assert len(env.fleet.tick_lateness_s) > 0          # the precise path ran

@@ -4,6 +4,7 @@ plan, and ``mavform-sitl`` itself."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import re
 import shutil
@@ -14,28 +15,28 @@ import sys
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.fleet import Fleet, FleetOptions
+from conftest import LOCALHOST, MavClient, udp_port_bound_by
+from sitl.fleet import Fleet, FleetError, FleetOptions
 
 MAVPROXY = shutil.which("mavproxy.py")
 
 
 @pytest.mark.skipif(MAVPROXY is None, reason="mavproxy.py is not installed (pip install mavproxy)")
 async def test_mavproxy_detects_every_vehicle(scenario, tmp_path):
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        gcs_port = s.getsockname()[1]
-    opts = FleetOptions(gcs_addr=("127.0.0.1", gcs_port), gcs_base_port=0, sup_base_port=0,
-                        sup_target_base_port=gcs_port + 1 if gcs_port < 65000 else 1024, sup_single_port=True)
+    # MAVProxy binds its own --master socket: on port 0, read back from the kernel's table (it does not print it);
+    # the supervisor link goes to a socket this test keeps open (nobody answers: the vehicles stay DISARMED)
     proc = await asyncio.create_subprocess_exec(
-        "timeout", "-s", "INT", "40", MAVPROXY, f"--master=udpin:127.0.0.1:{gcs_port}", "--daemon",
+        "timeout", "-s", "INT", "40", MAVPROXY, "--master=udpin:127.0.0.1:0", "--daemon",
         "--non-interactive", "--source-system=250", "--cmd=set param_ftp False", "--state-basedir", str(tmp_path),
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT, cwd=tmp_path,
         env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    sup_sink = await MavClient.open(1)
     detected: set[int] = set()
     lines = []
     try:
+        gcs_port = await asyncio.to_thread(udp_port_bound_by, proc, LOCALHOST, 30.0, "MAVProxy --master")
+        opts = FleetOptions(gcs_addr=(LOCALHOST, gcs_port), gcs_base_port=0, sup_base_port=0,
+                            sup_target_base_port=sup_sink.ports[0], sup_single_port=True)
         async with asyncio.timeout(35), Fleet(scenario, opts) as fleet:
             n = len(fleet.model)
             while detected != set(range(1, n + 1)):
@@ -47,6 +48,7 @@ async def test_mavproxy_detects_every_vehicle(scenario, tmp_path):
                 if m and m.group(2) == "1":
                     detected.add(int(m.group(1)))
     finally:
+        sup_sink.close()
         if proc.returncode is None:
             proc.send_signal(signal.SIGINT)
             try:
@@ -56,30 +58,30 @@ async def test_mavproxy_detects_every_vehicle(scenario, tmp_path):
                 proc.kill()
                 await proc.wait()
     assert detected == set(range(1, 6)), "".join(lines[-30:])
+    assert sup_sink.sysids() == set(range(1, 6))       # and the supervisor link reached the test's socket
 
 
-def _free_block(n):
-    import socket
-
-    for _ in range(100):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + 2 * n > 65000 or 14500 <= base <= 18700:
-            continue
-        socks = []
+async def _open_consecutive(n: int, protocol_factory, attempts: int = 50):
+    """``n`` UDP endpoints on 127.0.0.1 ports base..base+n-1, kept open: base is a port the kernel gave (bound to
+    0), the next ones are bound directly; if one is taken, everything is closed and another base is tried."""
+    loop = asyncio.get_running_loop()
+    for _ in range(attempts):
+        first = await loop.create_datagram_endpoint(protocol_factory, local_addr=(LOCALHOST, 0))
+        base = first[0].get_extra_info("sockname")[1]
+        opened = [first]
         try:
-            for p in range(base, base + 2 * n):
-                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(sock)
-                sock.bind(("127.0.0.1", p))
-            return base
+            if base + n - 1 > 65535:
+                continue
+            for p in range(base + 1, base + n):
+                opened.append(await loop.create_datagram_endpoint(protocol_factory, local_addr=(LOCALHOST, p)))
+            return base, opened
         except OSError:
             continue
         finally:
-            for sock in socks:
-                sock.close()
-    pytest.skip("no block of free consecutive UDP ports")
+            if len(opened) < n:
+                for t, _ in opened:
+                    t.close()
+    raise AssertionError(f"no block of {n} consecutive free UDP ports on {LOCALHOST} in {attempts} attempts")
 
 
 class _Collect(asyncio.DatagramProtocol):
@@ -87,31 +89,51 @@ class _Collect(asyncio.DatagramProtocol):
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
         self.sysids = set()
+        self.changed = asyncio.Event()
 
     def datagram_received(self, data, addr):
         for m in self.parser.parse_buffer(data) or []:
-            if m.get_type() != "BAD_DATA":
+            if m.get_type() != "BAD_DATA" and m.get_srcSystem() not in self.sysids:
                 self.sysids.add(m.get_srcSystem())
+                self.changed.set()
 
 
 async def test_port_plan_per_vehicle(scenario):
+    """Vehicle k sends to target+k and binds base+k. The targets are a block this test holds; the fleet's own
+    block cannot be held for it (it binds the ports itself), so the fleet's bind is the check: a base where some
+    port is taken fails with FleetError at once and the next block is tried, never a port released and hoped."""
     n = 5
-    base = _free_block(n)
-    loop = asyncio.get_running_loop()
-    receivers = []
+    target_base, receivers = await _open_consecutive(n, _Collect)
     try:
-        for k in range(n):
-            t, p = await loop.create_datagram_endpoint(_Collect, local_addr=("127.0.0.1", base + k))
-            receivers.append((t, p))
-        opts = FleetOptions(gcs_addr=("127.0.0.1", base), gcs_base_port=0, sup_base_port=base + n,
-                            sup_target_base_port=base, speedup=4.0)
-        async with asyncio.timeout(20), Fleet(scenario, opts) as fleet:
-            assert fleet.sup_ports == [base + n + k for k in range(n)]
+        fleet = None
+        async with contextlib.AsyncExitStack() as stack:
+            for attempt in range(50):
+                # a base the kernel just handed out (held while the fleet binds the n ports above it)
+                probe, _ = await asyncio.get_running_loop().create_datagram_endpoint(
+                    asyncio.DatagramProtocol, local_addr=(LOCALHOST, 0))
+                base = probe.get_extra_info("sockname")[1] + 1
+                try:
+                    if base + n - 1 > 65535:
+                        continue
+                    opts = FleetOptions(gcs_addr=(LOCALHOST, target_base), gcs_base_port=0, sup_base_port=base,
+                                        sup_target_base_port=target_base, speedup=4.0)
+                    fleet = await stack.enter_async_context(Fleet(scenario, opts))
+                    break
+                except FleetError:
+                    continue
+                finally:
+                    probe.close()
+            assert fleet is not None, "no block of 5 free consecutive UDP ports for the fleet in 50 attempts"
+            assert fleet.sup_ports == [base + k for k in range(n)]
             assert not fleet.single_sup_port
-            await fleet.wait_time(1.0)
-            await asyncio.sleep(0.05)
+            async with asyncio.timeout(20):
+                await fleet.wait_time(1.0)
+                for k, (_, p) in enumerate(receivers):      # every target port hears its vehicle
+                    while k + 1 not in p.sysids:
+                        p.changed.clear()
+                        await p.changed.wait()
         for k, (_, p) in enumerate(receivers):
-            # port base+k hears vehicle k on the supervisor link (port base also gets the GCS link of all)
+            # port target+k hears vehicle k on the supervisor link (port target also gets the GCS link of all)
             assert k + 1 in p.sysids
             if k > 0:
                 assert p.sysids == {k + 1}

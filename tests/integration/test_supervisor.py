@@ -18,7 +18,7 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
-from conftest import LOCALHOST, MavClient, free_udp_port
+from conftest import LOCALHOST, MavClient
 from mavform.core.gains import hand_gains
 from mavform.metrics import controller_metrics
 from mavform.reproduce import simulate
@@ -37,7 +37,7 @@ def short(scn, duration_s: float, *, faults=None):
 
 
 @contextlib.asynccontextmanager
-async def flying(scn, tmp_path, *, duration_s=None, sup_port=0, target_port=None, gcs=None, name="sup",
+async def flying(scn, tmp_path, *, duration_s=None, target_port=None, gcs=None, name="sup",
                  fleet=None, lockstep_timeout_s=0.25, **sup_kw):
     """A supervisor (shared ephemeral port) and, unless given, a lockstep fleet aimed at it (or at target_port).
 
@@ -46,7 +46,7 @@ async def flying(scn, tmp_path, *, duration_s=None, sup_port=0, target_port=None
     """
     gcs_addr = (LOCALHOST, gcs.ports[0]) if gcs is not None else (LOCALHOST, 9)
     sup_kw.setdefault("set_timeout_s", 0.1)
-    opts = SupervisorOptions(base_port=sup_port, shared_port=True, gcs_addr=gcs_addr, **sup_kw)
+    opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=gcs_addr, **sup_kw)
     duration_s = scn.duration_s if duration_s is None else duration_s
     async with Supervisor(scn, GAINS, opts, tlog_path=tmp_path / f"{name}.tlog", duration_s=duration_s) as sup:
         if fleet is not None:
@@ -101,8 +101,10 @@ async def test_param_set_fault_is_detected_and_announced(tmp_path):
     try:
         async with asyncio.timeout(60):
             async with flying(scn, tmp_path, gcs=gcs) as (sup, fleet):
-                while sup.t_s is None or sup.t_s < 4.0:
-                    await asyncio.sleep(0.005)
+                # formation time t >= 4 s, as the supervisor publishes it (mf_state's time_usec is t in µs)
+                await gcs.wait_for(lambda r: r.type == "DEBUG_FLOAT_ARRAY" and r.sysid == SUPERVISOR_SYSID
+                                   and r.msg.time_usec >= 4_000_000, timeout=30)
+                assert sup.t_s >= 4.0
                 # a third MAVLink client (a GCS) injects an additive fault on UAV 1 (sysid 2): 2 m/s² north
                 injector.send(M.MAVLink_param_set_message(2, 1, b"SIM_FLT_AX", 2.0, M.MAV_PARAM_TYPE_REAL32),
                               (LOCALHOST, fleet.gcs_ports[1]))
@@ -123,26 +125,38 @@ async def test_param_set_fault_is_detected_and_announced(tmp_path):
 
 
 async def test_stopped_supervisor_followers_loiter_then_restart_recovers(tmp_path):
+    """The fleet keeps sending to one supervisor address; a first supervisor dies there, a second one starts
+    there. That address is a relay socket this test holds for the whole run (each supervisor binds port 0 and the
+    relay forwards to the one alive), so no port is released by one and bound again by the other."""
     scn = short(load_scenario(), 40.0, faults=())
-    port = free_udp_port()
-    async with asyncio.timeout(90):
-        fopts = FleetOptions(gcs_addr=(LOCALHOST, 9), gcs_base_port=0, sup_base_port=0, sup_target_base_port=port,
-                             sup_single_port=True, speedup=20.0, lockstep=True, lockstep_timeout_s=0.02)
-        async with Fleet(scn, fopts) as fleet:
-            # 1. fly 5 s, then the supervisor dies without a word (no hold-on-exit): the fleet's failsafe acts
-            async with flying(scn, tmp_path, duration_s=5.0, sup_port=port, fleet=fleet, name="first",
-                              hold_on_exit=False) as (sup, _):
-                await sup.run()
-            # (the failsafe's timing, 1.0 s of simulation time, is checked exactly without sockets in
-            # tests/unit/test_supervisor_machine.py; here: it happens, and a new supervisor takes over)
-            followers = fleet.model.vehicles[1:]
-            await fleet.wait_time(fleet.t_s + 1.5)
-            assert all(v.mode is Mode.LOITER for v in followers), [v.mode for v in followers]
-            # 2. a new supervisor takes over the flying fleet: no arming, OFFBOARD again, back into the funnel
-            async with flying(scn, tmp_path, duration_s=12.0, sup_port=port, fleet=fleet, name="second") as (sup2, _):
-                await sup2.run()
-                assert all(v.mode is Mode.OFFBOARD for v in followers)     # before its hold-on-exit
-            assert sup2.machine.takeover and not sup2.machine.armed_by_us
+    relay = LossyRelay(0.0)
+    relay_port = await relay.open()
+    try:
+        async with asyncio.timeout(90):
+            fopts = FleetOptions(gcs_addr=(LOCALHOST, 9), gcs_base_port=0, sup_base_port=0,
+                                 sup_target_base_port=relay_port, sup_single_port=True, speedup=20.0, lockstep=True,
+                                 lockstep_timeout_s=0.02)
+            async with Fleet(scn, fopts) as fleet:
+                # 1. fly 5 s, then the supervisor dies without a word (no hold-on-exit): the fleet's failsafe acts
+                async with flying(scn, tmp_path, duration_s=5.0, fleet=fleet, name="first",
+                                  hold_on_exit=False) as (sup, _):
+                    await relay.connect(fleet.sup_ports, (LOCALHOST, sup.ports[0]))
+                    await sup.run()
+                relay.sup_addr = None                   # nobody there: the fleet's datagrams go nowhere
+                # (the failsafe's timing, 1.0 s of simulation time, is checked exactly without sockets in
+                # tests/unit/test_supervisor_machine.py; here: it happens, and a new supervisor takes over)
+                followers = fleet.model.vehicles[1:]
+                await fleet.wait_time(fleet.t_s + 1.5)
+                assert all(v.mode is Mode.LOITER for v in followers), [v.mode for v in followers]
+                # 2. a new supervisor at the same address takes over the flying fleet: no arming, OFFBOARD again,
+                # back into the funnel
+                async with flying(scn, tmp_path, duration_s=12.0, fleet=fleet, name="second") as (sup2, _):
+                    relay.sup_addr = (LOCALHOST, sup2.ports[0])
+                    await sup2.run()
+                    assert all(v.mode is Mode.OFFBOARD for v in followers)     # before its hold-on-exit
+                assert sup2.machine.takeover and not sup2.machine.armed_by_us
+    finally:
+        relay.close()
     log = read_runlog(tmp_path / "second.tlog", scn)
     assert log.f_true is None                       # no truth replay for a take-over (documented)
     m = controller_metrics(log, scn)
