@@ -47,8 +47,10 @@ import select
 import time
 from dataclasses import dataclass, field
 
+from mavform import keyfile
 from mavform.errors import MavformError
 from mavform.link import ports
+from mavform.link.signing import GcsPolicy, timestamp_of_unix_s
 from sitl.fleet_model import FleetConfig, FleetModel, Link
 
 log = logging.getLogger(__name__)
@@ -81,6 +83,8 @@ class FleetOptions:
     rate_hz: float = 50.0                  # LOCAL_POSITION_NED on the supervisor link
     gcs_rate_hz: float = 10.0              # LOCAL_POSITION_NED on the GCS link
     rt_priority: int = 0                   # > 0: run the fleet's thread SCHED_FIFO at this priority (Linux)
+    signing_key: str | None = None         # a key file (mavform keygen): sign everything, refuse the unsigned
+    gcs_signing: str = GcsPolicy.WATCH.value    # what the GCS link takes unsigned: strict | watch | open
 
     def check(self) -> None:
         if not (self.speedup > 0 and math.isfinite(self.speedup)):
@@ -95,6 +99,9 @@ class FleetOptions:
                 raise FleetError(f"--{name.replace('_', '-')}: expected a port 0..65535, got {port}")
         if not 0 <= self.rt_priority <= 99:
             raise FleetError(f"--rt-priority: expected 0 (off) .. 99, got {self.rt_priority}")
+        if self.gcs_signing not in {p.value for p in GcsPolicy}:
+            raise FleetError(f"--gcs-signing: expected one of {', '.join(p.value for p in GcsPolicy)}, "
+                             f"got {self.gcs_signing!r}")
         if self.followers is not None and self.followers < 1:
             raise FleetError(f"--followers: expected at least 1, got {self.followers}")
 
@@ -147,7 +154,14 @@ class Fleet:
     def __init__(self, scenario, options: FleetOptions = FleetOptions()):
         options.check()
         self.options = options
-        self.model = FleetModel(scenario, FleetConfig(options.followers, options.rate_hz, options.gcs_rate_hz))
+        key = ts0 = None
+        if options.signing_key is not None:
+            key = keyfile.load_key(options.signing_key)
+            ts0 = keyfile.start_timestamp(options.signing_key)
+        self.signing = key is not None
+        self.model = FleetModel(scenario, FleetConfig(options.followers, options.rate_hz, options.gcs_rate_hz, key,
+                                                      GcsPolicy(options.gcs_signing), ts0 or 0))
+        self._ts_saved_at = -math.inf        # wall time of the last save of the signing timestamp
         n = len(self.model)
         self.single_sup_port = ports.is_shared(n, True if options.sup_single_port else None)
         host, base = options.sup_target_host, options.sup_target_base_port
@@ -210,6 +224,7 @@ class Fleet:
         finally:
             self._close_sockets()
             self._restore_sched()
+            self._save_timestamp()
             for _, fut in self._waiters:
                 if not fut.done():
                     fut.cancel()
@@ -311,6 +326,20 @@ class Fleet:
                 keep.append((t, fut))
         self._waiters = keep
 
+    # -- signing ----------------------------------------------------------------------------------------
+    def _now_ts(self) -> int | None:
+        """The wall clock in signing units (None without signing: the model then needs no clock)."""
+        return timestamp_of_unix_s(time.time()) if self.signing else None
+
+    def _save_timestamp(self, every_s: float = 0.0) -> None:
+        """Persist the vehicles' latest signing timestamp (``KEY.ts``), at most every ``every_s`` wall seconds."""
+        if not self.signing:
+            return
+        now = time.monotonic()
+        if now - self._ts_saved_at >= every_s:
+            self._ts_saved_at = now
+            keyfile.save_timestamp(self.options.signing_key, self.model.signing_timestamp())
+
     # -- datagrams ---------------------------------------------------------------------------------------
     def _send(self, out) -> None:
         transports, targets = self._transports, self._targets
@@ -324,7 +353,7 @@ class Fleet:
     def _on_datagram(self, index: int, link: Link, data: bytes, addr) -> None:
         self.stats.datagrams_in += 1
         try:
-            self._send(self.model.receive(index, link, data, addr))
+            self._send(self.model.receive(index, link, data, addr, self._now_ts()))
         except Exception as exc:  # noqa: BLE001 - one bad datagram must not stop the fleet; counted and logged
             self.stats.handler_errors += 1
             self.stats.last_error = f"{type(exc).__name__}: {exc}"
@@ -362,7 +391,8 @@ class Fleet:
         await self._drain()
         self.model.advance()
         self.stats.steps += 1
-        return self.model.begin_sample()
+        self._save_timestamp(keyfile.SAVE_PERIOD_S)
+        return self.model.begin_sample(self._now_ts())
 
     def _lead(self, period: float) -> float:
         if period < PRECISE_PERIOD_S:
@@ -386,7 +416,7 @@ class Fleet:
         opts, model, stats = self.options, self.model, self.stats
         period = model.dt / opts.speedup
         next_wall = loop.time()
-        out = model.begin_sample()
+        out = model.begin_sample(self._now_ts())
         while True:
             self._publish(out)
             if model.t_s >= self._stop_at - 1e-9:

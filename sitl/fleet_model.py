@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mavform.link.signing import GcsPolicy
 from mavform.plant import physics
 from mavform.plant.world import fleet_faults, fleet_state, fleet_wind
 from sitl.autopilot import Mode
@@ -37,11 +38,14 @@ __all__ = ["FleetConfig", "FleetModel", "Link", "Outgoing"]
 
 @dataclass(frozen=True)
 class FleetConfig:
-    """What the fleet model needs beyond the scenario."""
+    """What the fleet model needs beyond the scenario (signing: :class:`sitl.vehicle.VehicleConfig`)."""
 
     followers: int | None = None               # None: the scenario's N
     position_rate_supervisor_hz: float = 50.0
     position_rate_gcs_hz: float = 10.0
+    signing_key: bytes | None = None           # 32 bytes: every vehicle signs and refuses unsigned commands
+    gcs_policy: GcsPolicy = GcsPolicy.WATCH
+    signing_timestamp: int = 0                 # the first signing timestamp (10 µs units since 2015)
 
 
 class FleetModel:
@@ -61,7 +65,8 @@ class FleetModel:
         self.faults = fleet_faults(scn)
         self.wind = fleet_wind(scn)
         n = len(self.state)
-        vcfg = VehicleConfig(self.dt, config.position_rate_supervisor_hz, config.position_rate_gcs_hz)
+        vcfg = VehicleConfig(self.dt, config.position_rate_supervisor_hz, config.position_rate_gcs_hz,
+                             config.signing_key, config.gcs_policy, config.signing_timestamp)
         self.vehicles = [Vehicle(k, scn, self.faults, self.wind, vcfg) for k in range(n)]
         self.step_index = 0
         self.released_steps = np.zeros(n, dtype=np.int64)
@@ -85,9 +90,15 @@ class FleetModel:
         return self.released_steps * self.dt
 
     # -- the loop ----------------------------------------------------------------------------------------
-    def receive(self, index: int, link: Link, data: bytes, addr=None) -> list[tuple[int, Outgoing]]:
-        """A datagram for vehicle ``index`` on ``link``; returns (index, :class:`Outgoing`) pairs."""
-        return [(index, o) for o in self.vehicles[index].receive(data, link, addr, self.t_s)]
+    def receive(self, index: int, link: Link, data: bytes, addr=None, now_ts: int | None = None
+                ) -> list[tuple[int, Outgoing]]:
+        """A datagram for vehicle ``index`` on ``link``; returns (index, :class:`Outgoing`) pairs. ``now_ts``: the
+        edge's wall clock in signing units (with signing)."""
+        return [(index, o) for o in self.vehicles[index].receive(data, link, addr, self.t_s, now_ts)]
+
+    def signing_timestamp(self) -> int:
+        """The latest signing timestamp any vehicle used (what the edge persists); 0 without signing."""
+        return max((v.signer.timestamp for v in self.vehicles if v.signer is not None), default=0)
 
     def _commands(self, only_dirty: bool) -> None:
         pos, vel = self.state.position, self.state.velocity
@@ -97,8 +108,13 @@ class FleetModel:
             elif not only_dirty or v.command_dirty:
                 self.u[i] = v.own_command(pos[i], vel[i])
 
-    def begin_sample(self) -> list[tuple[int, Outgoing]]:
-        """Timers, commands and the telemetry of the current sample k (call once per sample)."""
+    def begin_sample(self, now_ts: int | None = None) -> list[tuple[int, Outgoing]]:
+        """Timers, commands and the telemetry of the current sample k (call once per sample); ``now_ts``: the
+        edge's wall clock in signing units (the signed telemetry's timestamps are at least that)."""
+        if now_ts is not None:
+            for v in self.vehicles:
+                if v.signer is not None:
+                    v.signer.advance(now_ts)
         now = self.t_s
         t_ms = self.time_boot_ms
         out: list[tuple[int, Outgoing]] = []

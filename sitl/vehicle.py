@@ -23,6 +23,7 @@ import numpy as np
 from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.link import wire
 from mavform.link.codec import AccelSetpoint, MavCodec, RefusalReason, mavlink, parse_accel_setpoint, statustext
+from mavform.link.signing import GcsPolicy, Reason, SigningState, Verifier, exempt_msgids
 from mavform.plant import physics
 from mavform.plant.trajectory import Reference
 from sitl.autopilot import SET_EVENT, Autopilot, Event, Guards, Mode, Result, mode_from_custom_mode, mode_from_px4
@@ -35,16 +36,26 @@ _CLAMP_MARGIN = 1.0 - 1e-9         # below this fraction of SIM_ACC_MAX² a setp
 STREAM_MAX_GAP_S = 0.5          # >= 2 Hz: a gap longer than this restarts the stream
 OFFBOARD_STREAM_MIN_S = 1.0     # the stream must have lasted this long before OFFBOARD is accepted
 REFUSAL_TEXT_INTERVAL_S = 1.0   # STATUSTEXT about refused setpoints at most once per second per reason
+SIGNING_TEXT_INTERVAL_S = 1.0   # STATUSTEXT about refused (unsigned, badly signed ...) packets at most this often
 FORCE_ARM_MAGIC = 21196
 
 
 @dataclass(frozen=True)
 class VehicleConfig:
-    """Per-link telemetry rates (Hz) of LOCAL_POSITION_NED and the simulation step."""
+    """Per-link telemetry rates (Hz) of LOCAL_POSITION_NED and the simulation step; MAVLink 2 signing.
+
+    ``signing_key`` (32 bytes; None: no signing, everything as before): everything sent is signed, and what comes
+    in unsigned, badly signed, replayed or stale is refused (but for the exempt messages of ``gcs_policy`` on
+    the GCS link, :func:`mavform.link.signing.exempt_msgids`). ``signing_timestamp``: the first timestamp
+    (the edge's ``max(saved + margin, wall clock)``).
+    """
 
     dt_s: float = 0.02
     position_rate_supervisor_hz: float = 50.0
     position_rate_gcs_hz: float = 10.0
+    signing_key: bytes | None = None
+    gcs_policy: GcsPolicy = GcsPolicy.WATCH
+    signing_timestamp: int = 0
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -92,6 +103,8 @@ class Counters:
     params_refused: int = 0
     params_unknown: int = 0
     lockstep_timeouts: int = 0
+    #: packets refused by signing, per :class:`~mavform.link.signing.Reason` (only with a key)
+    signing_refused: dict = field(default_factory=lambda: {r: 0 for r in Reason})
 
     def refused_total(self) -> int:
         return sum(self.refused.values())
@@ -129,7 +142,18 @@ class Vehicle:
         self.events: collections.deque = collections.deque(maxlen=1000)
         self.parameters = Parameters(param_specs(self.index, scn))
         self.params = self.parameters.values            # name -> value in force
-        self._enc = {link: MavCodec(self.sysid, 1) for link in Link}
+        #: one signer for both links (one timestamp sequence: a packet of one link replayed on the other is a
+        #: replay), one table of the streams seen for both links (a command replayed on the other link too)
+        self.signer = self.verifier = None
+        self._exempt = {}
+        if config.signing_key is not None:
+            self.signer = SigningState(config.signing_key, 0, config.signing_timestamp)
+            self.verifier = Verifier(self.signer, refused=self.counters.signing_refused)
+            self._exempt = {Link.GCS: exempt_msgids(config.gcs_policy, True),
+                            Link.SUPERVISOR: exempt_msgids(config.gcs_policy, False)}
+        self._sig_text_at = -math.inf
+        self._sig_reported = 0
+        self._enc = {link: MavCodec(self.sysid, 1, self.signer) for link in Link}
         self._dec = {link: MavCodec(self.sysid, 1) for link in Link}
         self.tele = Telemetry(self.sysid, self.autopilot, self._enc, config.position_rate_supervisor_hz,
                               config.position_rate_gcs_hz)
@@ -177,15 +201,37 @@ class Vehicle:
         return self.setpoint_time_boot_ms == sample_ms
 
     # -- receive -----------------------------------------------------------------------------------------
-    def receive(self, data: bytes, link: Link, addr, now: float) -> list[Outgoing]:
-        """Process one datagram received on ``link`` from ``addr`` at sample time ``now``; the datagrams to send."""
+    def receive(self, data: bytes, link: Link, addr, now: float, now_ts: int | None = None) -> list[Outgoing]:
+        """Process one datagram received on ``link`` from ``addr`` at sample time ``now``; the datagrams to send.
+
+        With signing, ``now_ts`` is the edge's wall clock in signing units (:mod:`mavform.link.signing`): every
+        packet is checked before it is handled, and a refused one is counted
+        (:attr:`Counters.signing_refused`), never answered."""
         out: list[Outgoing] = []
-        if len(data) == wire.SETPOINT_PACKET_LEN:  # the hot path: one setpoint, decoded without pymavlink
-            fields = self._dec[link].decode_setpoint(data)
+        verifier = self.verifier
+        if verifier is None:
+            if len(data) == wire.SETPOINT_PACKET_LEN:  # the hot path: one setpoint, decoded without pymavlink
+                fields = self._dec[link].decode_setpoint(data)
+                if fields is not None:
+                    self._on_setpoint(fields, link, addr, now, out)
+                    return out
+            for msg in self._dec[link].decode(data):
+                handler = self._HANDLERS.get(msg.get_type())
+                if handler is not None:
+                    handler(self, msg, link, addr, now, out)
+            return out
+        if now_ts is not None:
+            self.signer.advance(now_ts)
+        exempt = self._exempt[link]
+        if len(data) == wire.SIGNED_SETPOINT_PACKET_LEN:   # the hot path, signed
+            fields = self._dec[link].decode_setpoint(data, signed=True)
             if fields is not None:
-                self._on_setpoint(fields, link, addr, now, out)
+                if verifier.check(data, wire.ID_SET_POSITION_TARGET_LOCAL_NED, exempt) is None:
+                    self._on_setpoint(fields, link, addr, now, out)
                 return out
         for msg in self._dec[link].decode(data):
+            if verifier.check(msg.get_msgbuf(), msg.get_msgId(), exempt) is not None:
+                continue
             handler = self._HANDLERS.get(msg.get_type())
             if handler is not None:
                 handler(self, msg, link, addr, now, out)
@@ -405,7 +451,21 @@ class Vehicle:
             self.params.update(params_of_fault(self.faults, self.index))   # mirrored where expressible
             self.events.append(FaultActivated(now, self.flight_time_s))
             self._text(out, mavlink.MAV_SEVERITY_NOTICE, f"scheduled fault active at {self.flight_time_s:.2f} s")
+        if self.verifier is not None:
+            self._report_signing(now, out)
         return out
+
+    def _report_signing(self, now: float, out) -> None:
+        """At most one STATUSTEXT per :data:`SIGNING_TEXT_INTERVAL_S` (simulation time), on both links, when
+        packets were refused since the last one: the totals per reason."""
+        total = self.verifier.refused_total()
+        if total == self._sig_reported or now - self._sig_text_at < SIGNING_TEXT_INTERVAL_S - 1e-9:
+            return
+        self._sig_reported, self._sig_text_at = total, now
+        r = self.verifier.refused
+        self._text(out, mavlink.MAV_SEVERITY_WARNING,
+                   f"unsigned/badsig/replay/stale: {r[Reason.UNSIGNED]}/{r[Reason.BAD_SIGNATURE]}/"
+                   f"{r[Reason.REPLAY]}/{r[Reason.STALE]}")
 
     # -- guidance ----------------------------------------------------------------------------------------
     def own_command(self, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:

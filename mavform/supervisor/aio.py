@@ -14,12 +14,15 @@ import asyncio
 import contextlib
 import logging
 import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from mavform import keyfile
 from mavform.gains_default import default_gains
+from mavform.link.signing import SigningState, timestamp_of_unix_s
 from mavform.link.ports import Address, PortPlan
 from mavform.supervisor.machine import SupervisorMachine
 from mavform.supervisor.state import GCS_LINK, Discovered, Finished, SupervisorError, SupervisorOptions
@@ -129,7 +132,10 @@ class Supervisor:
     """The formation supervisor on UDP, as an ``async with`` object.
 
     Parameters are those of :class:`~mavform.supervisor.machine.SupervisorMachine` (``gains`` None: the
-    scenario's default gains, :func:`mavform.gains_default.default_gains`), plus ``tlog_path`` (None: no log).
+    scenario's default gains, :func:`mavform.gains_default.default_gains`), plus ``tlog_path`` (None: no log)
+    and ``signing_key`` (a key file, :mod:`mavform.keyfile`; None: no signing): everything sent is signed,
+    everything from the vehicles must be signed, and the timestamp is kept in ``KEY.ts`` (saved every
+    :data:`~mavform.keyfile.SAVE_PERIOD_S` and on exit).
 
     Example::
 
@@ -138,10 +144,16 @@ class Supervisor:
     """
 
     def __init__(self, scn, gains=None, options: SupervisorOptions = SupervisorOptions(), *,
-                 tlog_path=None, duration_s: float | None = None, variant: str = "proposed"):
+                 tlog_path=None, duration_s: float | None = None, variant: str = "proposed", signing_key=None):
         options.check()
         gains = gains if gains is not None else default_gains(scn)
-        self.machine = SupervisorMachine(scn, gains, options, duration_s=duration_s, variant=variant)
+        self.signing_key = signing_key
+        signer = None
+        if signing_key is not None:
+            signer = SigningState(keyfile.load_key(signing_key), 0, keyfile.start_timestamp(signing_key))
+        self._ts_saved_at = -float("inf")
+        self.machine = SupervisorMachine(scn, gains, options, duration_s=duration_s, variant=variant,
+                                         signer=signer)
         self.scn, self.options, self.gains = scn, options, gains
         self.plan = PortPlan(options.bind_host, options.base_port, self.machine.v, options.shared_port)
         self.tlog_path = Path(tlog_path) if tlog_path is not None else None
@@ -208,7 +220,20 @@ class Supervisor:
             self._pump()
         finally:
             self._close()
+            self._save_timestamp()
         return False
+
+    def _now_ts(self) -> int | None:
+        return timestamp_of_unix_s(time.time()) if self.signing_key is not None else None
+
+    def _save_timestamp(self, every_s: float = 0.0) -> None:
+        """Persist the signing timestamp next to the key (at most every ``every_s`` wall seconds)."""
+        if self.signing_key is None:
+            return
+        now = time.monotonic()
+        if now - self._ts_saved_at >= every_s:
+            self._ts_saved_at = now
+            keyfile.save_timestamp(self.signing_key, self.machine.signer.timestamp)
 
     def _close(self) -> None:
         if self._timer is not None:
@@ -244,18 +269,19 @@ class Supervisor:
     # -- driving the machine -----------------------------------------------------------------------------
     def _on_datagram(self, data: bytes, addr: Address, ep: DatagramEndpoint) -> None:
         now_s = self._loop.time()
-        self.machine.receive_datagram(data, addr, now_s, ep.index)
+        self.machine.receive_datagram(data, addr, now_s, ep.index, self._now_ts())
         self._pump(now_s)
 
     def _on_timer(self) -> None:
         self._timer, self._timer_at = None, float("inf")
         now_s = self._loop.time()
-        self.machine.handle_timer(now_s)
+        self.machine.handle_timer(now_s, self._now_ts())
         self._pump(now_s)
 
     def _pump(self, rx_s: float | None = None) -> None:
         """Send what the machine queued, log it, react to its events, re-arm the timer."""
         m = self.machine
+        self._save_timestamp(keyfile.SAVE_PERIOD_S)
         out = m.datagrams_to_send()
         if out:
             self._send(out, rx_s)

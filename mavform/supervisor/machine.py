@@ -42,6 +42,12 @@ Phases (a table, STYLE 3)::
 Followers, in RUN: ACTIVE (in the graph and its funnel), JOIN (flown into its slot first), OUT (the operator's or a
 failsafe's: not in OFFBOARD or disarmed), LOST (silent); the table is in :mod:`mavform.supervisor.followers`.
 
+Signing. Given a :class:`~mavform.link.signing.SigningState` (``signer``), every packet the machine frames is
+signed (to the vehicles and to the GCS), and every packet from the vehicles' side must carry a good, fresh
+signature (only RADIO_STATUS / RADIO are exempt): an unsigned, badly signed, replayed or stale packet is counted
+(``refused_*``), never logged, never a sample, an ACK or a HEARTBEAT, and never teaches a route. The totals are
+announced by STATUSTEXT at most once per HEARTBEAT (1 Hz wall) when they changed.
+
 Wire order within one tick (lockstep relies on it): the leader's commands, then per follower one datagram with its
 commands before its setpoint; every setpoint's ``time_boot_ms`` is T, the sample it answers. Then the per-tick
 GCS packets (:mod:`mavform.supervisor.publish`).
@@ -58,6 +64,7 @@ from mavform.link import wire
 from mavform.link.codec import MavCodec, mavlink, statustext
 from mavform.link.modes import PX4_MODES, mode_name
 from mavform.link.ports import Address
+from mavform.link.signing import ALWAYS_EXEMPT, Reason, SigningState, Verifier
 from mavform.supervisor.outbox import CommandQueue, Outbox
 from mavform.supervisor.publish import Publisher
 from mavform.supervisor.run import RunPhase
@@ -96,7 +103,7 @@ class SupervisorMachine(RunPhase):
     """
 
     def __init__(self, scn, gains, options: SupervisorOptions = SupervisorOptions(), *,
-                 duration_s: float | None = None, variant: str = "proposed"):
+                 duration_s: float | None = None, variant: str = "proposed", signer: SigningState | None = None):
         options.check()
         self.scn, self.gains, self.options, self.variant = scn, gains, options, variant
         self.n = n = scn.n_followers
@@ -107,7 +114,10 @@ class SupervisorMachine(RunPhase):
         self.duration_s = duration_s
         self.counters = SupervisorCounters()
         self.table = SampleTable(v)
-        self.outbox = Outbox(options.sysid, options.compid, options.gcs_addr)
+        self.signer = signer
+        self.verifier = Verifier(signer) if signer is not None else None
+        self._sig_reported = 0
+        self.outbox = Outbox(options.sysid, options.compid, options.gcs_addr, signer)
         self.commands = CommandQueue()
         self.publisher = Publisher(n, scn.dt_s, options.gcs_rate_hz)
         self.statustexts: list[StatusText] = []         # every event announced, in order
@@ -150,9 +160,13 @@ class SupervisorMachine(RunPhase):
 
     # ====================================================================================================
     # the edge's interface
-    def receive_datagram(self, data: bytes, addr: Address, now_s: float, via: int = 0) -> None:
+    def receive_datagram(self, data: bytes, addr: Address, now_s: float, via: int = 0,
+                         now_ts: int | None = None) -> None:
         """One datagram from ``addr`` on local endpoint ``via`` (:data:`~.state.GCS_LINK` for the GCS link), at
-        wall time ``now_s``. Never raises for what is in ``data``."""
+        wall time ``now_s`` (monotonic) and, with signing, ``now_ts`` (the wall clock in signing units,
+        :func:`mavform.link.signing.timestamp_of_unix_s`). Never raises for what is in ``data``."""
+        if now_ts is not None and self.signer is not None:
+            self.signer.advance(now_ts)
         self._last_rx_s = now_s
         if via == GCS_LINK:
             self.counters.gcs_datagrams += 1      # nothing is expected from the GCS
@@ -176,9 +190,12 @@ class SupervisorMachine(RunPhase):
             return min(self._deadline_s, self._next_hb_s)
         return self._next_hb_s
 
-    def handle_timer(self, now_s: float) -> None:
+    def handle_timer(self, now_s: float, now_ts: int | None = None) -> None:
         """Wall-clock duties due at ``now_s``: an incomplete sample set past its deadline, the 1 Hz HEARTBEAT
-        (and guard counters) to the GCS, the silent-link announcement."""
+        (and guard counters) to the GCS, the silent-link announcement, the signing refusals (``now_ts``: as in
+        :meth:`receive_datagram`)."""
+        if now_ts is not None and self.signer is not None:
+            self.signer.advance(now_ts)
         if self._deadline_s is not None and now_s >= self._deadline_s:
             if self.table.pending_T == self._deadline_T:
                 self._tick_pending()
@@ -285,6 +302,11 @@ class SupervisorMachine(RunPhase):
             f = self.core.funnels
             self._send_gcs(mavlink.MAVLink_named_value_int_message(T, b"mf_guard", len(f.guard_events)))
             self._send_gcs(mavlink.MAVLink_named_value_int_message(T, b"mf_reinit", len(f.violations)))
+        if self.verifier is not None and self.verifier.refused_total() != self._sig_reported:
+            self._sig_reported = self.verifier.refused_total()
+            c = self.counters
+            self.event(mavlink.MAV_SEVERITY_WARNING, f"unsigned/badsig/replay/stale: {c.refused_unsigned}/"
+                       f"{c.refused_bad_signature}/{c.refused_replay}/{c.refused_stale}")
         silent = now_s - self._last_rx_s if self._last_rx_s is not None else 0.0
         if silent > SILENCE_WARNING_S and self.phase in (Phase.RUN, Phase.HOLD) and not self._silence_warned:
             self.event(mavlink.MAV_SEVERITY_CRITICAL, f"no telemetry for {silent:.0f} s (wall)")
@@ -300,6 +322,8 @@ class SupervisorMachine(RunPhase):
         packets, bad = wire.split(data)
         if bad:
             self.counters.bad_packets += bad
+        if self.verifier is not None:
+            packets = self._verified(packets)
         out = self.outbox
         out.log_many([p[3] for p in packets if p[0] >= 0])
         v = self.v
@@ -324,6 +348,22 @@ class SupervisorMachine(RunPhase):
         if slow is not None:
             self._on_slow(b"".join(slow), via, addr, logged=all(p[0] >= 0 for p in packets))
         return sampled
+
+    _REFUSED = {Reason.UNSIGNED: "refused_unsigned", Reason.BAD_SIGNATURE: "refused_bad_signature",
+                Reason.REPLAY: "refused_replay", Reason.STALE: "refused_stale"}
+
+    def _verified(self, packets: list) -> list:
+        """The packets with a good, fresh signature (or exempt: RADIO_STATUS / RADIO); the others counted."""
+        check, c = self.verifier.check, self.counters
+        good = []
+        for p in packets:
+            why = check(p[3], p[0], ALWAYS_EXEMPT)
+            if why is None:
+                good.append(p)
+            else:
+                name = self._REFUSED[why]
+                setattr(c, name, getattr(c, name) + 1)
+        return good
 
     def _on_slow(self, data: bytes, via: int, addr: Address, *, logged: bool) -> None:
         decoder = self._decoders.get(via)

@@ -28,8 +28,9 @@ CMD_ACK_TIMEOUT_MS = 1000
 class Outbox:
     """Framed packets queued for sending (:meth:`take`) and for the tlog (:meth:`take_log`), in wire order."""
 
-    def __init__(self, sysid: int, compid: int, gcs_addr: Address):
-        self.framer = wire.Framer(sysid, compid)
+    def __init__(self, sysid: int, compid: int, gcs_addr: Address, signer=None):
+        #: every packet framed here is signed when given a signer (mavform.link.signing.SigningState)
+        self.framer = wire.Framer(sysid, compid, signer)
         self.gcs_addr = gcs_addr
         self.routes: dict[int, tuple[int, Address]] = {}      # sysid -> (via, address)
         self.routes_moved = 0

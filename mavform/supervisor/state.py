@@ -105,6 +105,11 @@ class SupervisorCounters:
     echo_mismatch: int = 0            # echoes that differ from the command computed for that step (it was late)
     gcs_datagrams: int = 0            # received on the GCS link (nothing is expected there)
     routes_moved: int = 0             # a vehicle's source address changed (restart on a new port, NAT)
+    # signing (with a key; mavform.link.signing.Reason): packets from the vehicles' side refused, never used
+    refused_unsigned: int = 0
+    refused_bad_signature: int = 0
+    refused_replay: int = 0
+    refused_stale: int = 0
 
 
 @dataclass
