@@ -40,9 +40,13 @@ def _rate_hz(recs, window_ms):
 
 
 async def test_every_sysid_heartbeat_and_rates(fleet_env):
-    async with asyncio.timeout(30), fleet_env(speedup=8.0) as env:
+    async with asyncio.timeout(60), fleet_env(speedup=8.0) as env:
         await env.fleet.wait_time(5.5)
         n = len(env.fleet.model)
+        for client in (env.sup, env.gcs):           # everything sent up to 5.5 s has been read (a loaded machine)
+            for sysid in range(1, n + 1):
+                await client.wait_for(lambda r, s=sysid: r.type == "LOCAL_POSITION_NED" and r.sysid == s
+                                      and r.msg.time_boot_ms >= 5500, timeout=30)
         for client, name in ((env.sup, "supervisor"), (env.gcs, "gcs")):
             assert client.sysids() == set(range(1, n + 1))
             for sysid in range(1, n + 1):

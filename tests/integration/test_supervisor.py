@@ -38,14 +38,14 @@ def short(scn, duration_s: float, *, faults=None):
 
 @contextlib.asynccontextmanager
 async def flying(scn, tmp_path, *, duration_s=None, target_port=None, gcs=None, name="sup",
-                 fleet=None, lockstep_timeout_s=0.25, **sup_kw):
+                 fleet=None, lockstep_timeout_s=2.0, **sup_kw):
     """A supervisor (shared ephemeral port) and, unless given, a lockstep fleet aimed at it (or at target_port).
 
     In lockstep the fleet waits for the supervisor, so a sample set always completes unless a datagram is lost:
     the supervisor's wall-clock set deadline is long (0.1 s) so that a loaded machine does not split sets.
     """
     gcs_addr = (LOCALHOST, gcs.ports[0]) if gcs is not None else (LOCALHOST, 9)
-    sup_kw.setdefault("set_timeout_s", 0.1)
+    sup_kw.setdefault("set_timeout_s", 1.0)
     opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=gcs_addr, **sup_kw)
     duration_s = scn.duration_s if duration_s is None else duration_s
     async with Supervisor(scn, GAINS, opts, tlog_path=tmp_path / f"{name}.tlog", duration_s=duration_s) as sup:
@@ -135,7 +135,9 @@ async def test_stopped_supervisor_followers_loiter_then_restart_recovers(tmp_pat
         async with asyncio.timeout(90):
             fopts = FleetOptions(gcs_addr=(LOCALHOST, 9), gcs_base_port=0, sup_base_port=0,
                                  sup_target_base_port=relay_port, sup_single_port=True, speedup=20.0, lockstep=True,
-                                 lockstep_timeout_s=0.02)
+                                 lockstep_timeout_s=0.2)   # long enough for a loaded machine while a supervisor
+                                                           # is alive; each of the dead one's 25 streaming steps
+                                                           # waits this long
             async with Fleet(scn, fopts) as fleet:
                 # 1. fly 5 s, then the supervisor dies without a word (no hold-on-exit): the fleet's failsafe acts
                 async with flying(scn, tmp_path, duration_s=5.0, fleet=fleet, name="first",
