@@ -81,6 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the fleet SCHED_FIFO at priority P (1-99, Linux, needs the privilege) so that a loaded "
                         "machine does not delay the telemetry tick; 0: normal scheduling. For real-time pacing: "
                         "a busy --lockstep run would hold a whole core")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing key (mavform keygen): sign everything, refuse unsigned commands")
+    p.add_argument("--gcs-signing", choices=("strict", "watch", "open"), default="watch",
+                   help="with a key, what the GCS link takes unsigned: watch = HEARTBEAT and read-only requests "
+                        "(default), strict = nothing, open = everything (docs/security.md)")
     p.add_argument("--duration", metavar="S", type=float, default=None,
                    help="stop after S seconds of simulation time (default: run until Ctrl-C or SIGTERM)")
     p.add_argument("--seed", type=int, default=None,
@@ -140,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
             sup_target_base_port=args.sup_target[1], sup_single_port=args.sup_single_port,
             speedup=args.speedup, lockstep=args.lockstep, lockstep_timeout_s=args.lockstep_timeout,
             lockstep_wait_all=args.lockstep_wait_all, followers=args.followers, rate_hz=args.rate_hz,
-            rt_priority=args.rt_priority)
+            rt_priority=args.rt_priority, signing_key=args.signing_key, gcs_signing=args.gcs_signing)
         options.check()
         if args.followers is not None:
             scn.with_followers(args.followers)

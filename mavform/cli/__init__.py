@@ -29,7 +29,7 @@ _single_threaded_blas()      # here, before the subcommands below import numpy (
 
 import asyncio  # noqa: E402
 
-from mavform.cli import demo, reproduce, supervise, synthesize  # noqa: E402
+from mavform.cli import demo, keygen, reproduce, supervise, synthesize  # noqa: E402
 from mavform.cli.options import OneLineParser  # noqa: E402
 from mavform.errors import MavformError  # noqa: E402
 
@@ -44,7 +44,7 @@ def build_parser() -> OneLineParser:
                     "scheme flying a fixed-wing MAVLink fleet.",
         epilog="Start with `mavform demo`. The fleet alone is `mavform-sitl`.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for command in (demo, supervise, reproduce, synthesize):
+    for command in (demo, supervise, reproduce, synthesize, keygen):
         command.add_parser(sub)
     return parser
 

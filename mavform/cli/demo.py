@@ -45,22 +45,26 @@ def add_parser(sub) -> None:
                    help="advance the fleet only when the supervisor has answered each sample "
                         "(deterministic; as fast as the machine allows)")
     add_gcs_option(p, help="GCS address the fleet and the supervisor also send to")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing key (mavform keygen) for the fleet and the supervisor (docs/security.md)")
     p.set_defaults(func=run)
 
 
 async def fly(scn, gains, out_dir: Path, *, speedup: float = 1.0, lockstep: bool = False,
               duration_s: float | None = None, gcs_addr: Address = DEFAULT_GCS, stream=sys.stdout,
-              quiet: bool = False) -> Supervisor:
+              quiet: bool = False, signing_key=None) -> Supervisor:
     """Fly the scenario over MAVLink on loopback; returns the supervisor (its tlog is in ``out_dir``)."""
     duration = scn.duration_s if duration_s is None else duration_s
     set_timeout_s = 0.010 if lockstep else min(0.010, 0.5 * scn.dt_s / speedup)
     opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=gcs_addr, sysid=SUPERVISOR_SYSID,
                              hold_on_exit=True, set_timeout_s=set_timeout_s)
     out_dir.mkdir(parents=True, exist_ok=True)
-    async with Supervisor(scn, gains, opts, tlog_path=out_dir / SUPERVISOR_TLOG, duration_s=duration) as sup:
+    async with Supervisor(scn, gains, opts, tlog_path=out_dir / SUPERVISOR_TLOG, duration_s=duration,
+                          signing_key=signing_key) as sup:
         fopts = FleetOptions(gcs_addr=gcs_addr, gcs_base_port=0, sup_base_port=0,
                              sup_target_base_port=sup.ports[0], sup_single_port=True, speedup=speedup,
-                             lockstep=lockstep, lockstep_timeout_s=0.25)
+                             lockstep=lockstep, lockstep_timeout_s=0.25,
+                             signing_key=None if signing_key is None else str(signing_key))
         with routed_logs(not quiet and is_tty(stream)) as logs:
             display = None if quiet else StatusDisplay(stream, logs)
             async with Fleet(scn, fopts) as fleet:
@@ -78,7 +82,7 @@ def run(ns: argparse.Namespace) -> int:
           f"run folder {out}")
     t0 = time.perf_counter()
     try:
-        sup = asyncio.run(fly(scn, gains, out, speedup=ns.speedup, lockstep=ns.lockstep,
+        sup = asyncio.run(fly(scn, gains, out, speedup=ns.speedup, lockstep=ns.lockstep, signing_key=ns.signing_key,
                               duration_s=scn.duration_s, gcs_addr=ns.gcs))
     except KeyboardInterrupt:
         print("mavform demo: interrupted (the tlog is in the run folder)", file=sys.stderr)

@@ -60,6 +60,8 @@ def add_parser(sub) -> None:
                    help="wall time to wait for the leader and every follower, s")
     p.add_argument("--no-hold-on-exit", action="store_true",
                    help="on exit, do not command the followers to AUTO.LOITER (they fail safe after 1 s)")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing key (mavform keygen): sign everything, refuse unsigned (docs/security.md)")
     p.set_defaults(func=run, parser_error=p.error)
 
 
@@ -124,7 +126,8 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
         opts = SupervisorOptions(bind_host=ns.bind, base_port=ns.base_port,
                                  shared_port=True if ns.single_port else None, gcs_addr=ns.gcs, sysid=ns.sysid,
                                  discover_timeout_s=ns.discover_timeout, hold_on_exit=not ns.no_hold_on_exit)
-        sup = Supervisor(scn, gains, opts, tlog_path=out / SUPERVISOR_TLOG, duration_s=ns.duration)
+        sup = Supervisor(scn, gains, opts, tlog_path=out / SUPERVISOR_TLOG, duration_s=ns.duration,
+                         signing_key=ns.signing_key)
     except ValueError as exc:            # an option the supervisor refuses (the port plan, ...)
         raise MavformError(str(exc)) from None
 

@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from mavform.link import signing, wire
 from mavform.link.codec import MavCodec, accel_setpoint
 from mavform.link.signing import (
-    STALE_AFTER, GcsPolicy, Reason, SigningError, SigningState, Verifier, exempt_msgids, resign, sign, verify,
+    STALE_AFTER, GcsPolicy, Reason, SigningError, SigningState, Verifier, exempt_msgids, resign, verify,
 )
 
 KEY = bytes(range(32))
