@@ -156,3 +156,28 @@ def test_verifier_counts_and_applies_the_policy():
     assert v.check(signed, mavlink.MAVLINK_MSG_ID_COMMAND_LONG, watch) is Reason.REPLAY
     assert v.refused == {Reason.UNSIGNED: 2, Reason.BAD_SIGNATURE: 0, Reason.REPLAY: 1, Reason.STALE: 0}
     assert v.state.timestamp == T0 + 6           # the receiver's clock follows what it accepted (as pymavlink)
+
+
+def test_vehicle_refuses_unsigned_and_reports_at_a_bounded_rate():
+    from mavform.scenario import load_scenario
+    from sitl.fleet_model import FleetConfig, FleetModel
+    from sitl.telemetry import Link
+
+    model = FleetModel(load_scenario(), FleetConfig(signing_key=KEY, signing_timestamp=T0))
+    v = model.vehicles[1]
+    disarm = mavlink.MAVLink_command_long_message(2, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0)
+    texts = 0
+    for step in range(150):                                   # 3 s of samples, 4 forged commands each
+        for _ in range(4):
+            assert model.receive(1, Link.SUPERVISOR, disarm.pack(mavlink.MAVLink(None, 200, 191)),
+                                 now_ts=T0 + step) == []        # never answered
+        out = model.begin_sample(now_ts=T0 + step)
+        texts += sum(1 for i, o in out if i == 1 and o.data[7] == mavlink.MAVLINK_MSG_ID_STATUSTEXT)
+        model.advance()
+    assert v.counters.signing_refused[Reason.UNSIGNED] == 600
+    assert 2 * 2 <= texts <= 2 * 4                            # about once a second, on both links
+    # a signed disarm from the key holder is obeyed (the vehicle is not armed: acknowledged)
+    signed = resign(disarm.pack(mavlink.MAVLink(None, 200, 191)), disarm.crc_extra, SigningState(KEY, 0, T0))
+    (reply,) = model.receive(1, Link.SUPERVISOR, signed)
+    (ack,) = mavlink.MAVLink(None).parse_buffer(reply[1].data)
+    assert ack.get_type() == "COMMAND_ACK" and reply[1].data[2] & signing.IFLAG_SIGNED
