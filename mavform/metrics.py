@@ -77,8 +77,23 @@ def controller_metrics(log: RunLog, scn) -> dict:
     }
 
 
+class _Fault:
+    """A fault the metrics judge detection against: a scheduled one, or one injected live (by PARAM_SET)."""
+
+    def __init__(self, uav: int, onset_s: float, kind: str):
+        self.uav, self.onset_s, self.kind = uav, onset_s, kind
+
+
+def _faults(log: RunLog, scn) -> list:
+    faults = [_Fault(f.uav, f.onset_s, f.kind) for f in scn.faults]
+    for lf in log.meta.get("live_faults", ()):
+        kind = "live loss" if lf["param"] == "SIM_FLT_DELTA" else "live step"
+        faults.append(_Fault(int(lf["uav"]), float(lf["onset_s"]), kind))
+    return faults
+
+
 def fault_metrics(log: RunLog, scn) -> dict:
-    """False alarms and one event per scheduled fault (DESIGN §7).
+    """False alarms and one event per scheduled or live-injected fault (DESIGN §7).
 
     The detector latches per UAV (``detect_time`` is its first detection), so an event's detection window is from
     its onset to the onset of the UAV's next fault: a detection in it gives ``detect_delay_s`` from this fault's
@@ -88,16 +103,18 @@ def fault_metrics(log: RunLog, scn) -> dict:
     """
     t = log.t
     detect = log.detect_time if log.detect_time is not None else np.full(log.n, np.nan)
+    faults = _faults(log, scn)
     first_onset: dict[int, float] = {}
-    for f in scn.faults:
-        first_onset.setdefault(f.uav, f.onset_s)
+    for f in faults:
+        first_onset[f.uav] = min(first_onset.get(f.uav, np.inf), f.onset_s)
     false_alarms = sum(1 for i in range(log.n)
                        if np.isfinite(detect[i]) and detect[i] < first_onset.get(i + 1, np.inf))
     events = []
-    for k, spec in enumerate(scn.faults):
+    for spec in faults:
         i = spec.uav - 1
         after = t >= spec.onset_s
-        next_onset = next((f.onset_s for f in scn.faults[k + 1:] if f.uav == spec.uav), np.inf)
+        next_onset = min((f.onset_s for f in faults if f.uav == spec.uav and f.onset_s > spec.onset_s),
+                         default=np.inf)
         ev = {"uav": spec.uav, "kind": spec.kind, "onset_s": spec.onset_s, "magnitude": None,
               "detection": "after_end", "detect_delay_s": None, "estimate_rms_after_detect": None,
               "estimate_rms_vs_fault": None}

@@ -21,7 +21,10 @@ as it goes, so a run killed by Ctrl-C still leaves a readable log.
   with the commands that were sent. Faults injected live by PARAM_SET (``SIM_FLT_*``) are NOT in that
   reconstruction, nor is anything when the supervisor took over a fleet already flying (``mf_armed`` = 0):
   ``f_true``/``d_true`` are then None.
-* guard counters from the last NAMED_VALUE_INT ``mf_guard`` / ``mf_reinit``.
+* guard counters from the last NAMED_VALUE_INT ``mf_guard`` / ``mf_reinit``;
+* faults injected live: a vehicle broadcasts PARAM_VALUE on every link when a parameter changes (as ArduPilot
+  does), so a non-zero ``SIM_FLT_AX/AY/AZ/DELTA`` in the tlog is a live fault whose onset is the vehicle's next
+  step (``meta["live_faults"]``); the metrics count its detection as a detection, not a false alarm.
 
 Only the first formation segment (from the first ``mf_t0`` to the next) is read.
 """
@@ -113,6 +116,17 @@ def iter_tlog(path):
         yield ts, msg
 
 
+#: the fault parameters whose PARAM_VALUE (broadcast by a vehicle when set) marks a live fault's onset
+LIVE_FAULT_PARAMS = ("SIM_FLT_AX", "SIM_FLT_AY", "SIM_FLT_AZ", "SIM_FLT_DELTA")
+
+
+def _name_id(msg) -> str:
+    name = msg.param_id
+    if isinstance(name, bytes):
+        name = name.decode("ascii", "replace")
+    return name.rstrip("\x00")
+
+
 def _name(msg) -> str:
     name = msg.name
     if isinstance(name, bytes):
@@ -134,6 +148,9 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     leader_acc: dict[int, np.ndarray] = {}
     setpoints: list[dict[int, np.ndarray]] = [dict() for _ in range(n)]
     guard = reinit = 0
+    last_tb = [-1] * (n + 1)
+    param_seen: dict[tuple[int, str], float] = {}
+    live: list[dict] = []                      # faults injected by PARAM_SET during the run (SIM_FLT_*)
     for _, msg in iter_tlog(path):
         mtype = msg.get_type()
         src = msg.get_srcSystem()
@@ -163,6 +180,14 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
             if mtype == "LOCAL_POSITION_NED":
                 samples[src - 1].setdefault(int(msg.time_boot_ms),
                                             np.array([msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz]))
+                last_tb[src - 1] = max(last_tb[src - 1], int(msg.time_boot_ms))
+            elif mtype == "PARAM_VALUE" and src >= 2 and t0_ms is not None and _name_id(msg) in LIVE_FAULT_PARAMS:
+                name, value = _name_id(msg), float(msg.param_value)
+                if value != param_seen.get((src, name), 0.0):
+                    param_seen[(src, name)] = value
+                    if value != 0.0:            # a live fault's onset: it acts from the vehicle's next step
+                        live.append({"uav": src - 1, "param": name, "value": value,
+                                     "onset_s": round((last_tb[src - 1] - t0_ms) / 1000.0 + scn.dt_s, 6)})
             elif mtype == "POSITION_TARGET_LOCAL_NED" and src == 1:
                 leader_acc.setdefault(int(msg.time_boot_ms), np.array([msg.afx, msg.afy, msg.afz]))
     if t0_ms is None or not ticks:
@@ -253,4 +278,4 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     gamma = threshold(scn.gamma_gain, scn.disturbance.d_bar_mps2, scn.dt_s, scn.control.threshold)
     return RunLog(t, leader, xi, u, h, f_hat, residual, triggers, f_true, d_true, detect_time, gamma,
                   guard, reinit, None, meta={"variant": "proposed", "source": str(path), "t0_ms": t0_ms,
-                                          "armed_by_supervisor": armed})
+                                          "armed_by_supervisor": armed, "live_faults": live})
