@@ -216,7 +216,9 @@ class SupervisorMachine(RunPhase):
         return out
 
     def close(self) -> None:
-        """A clean stop: the followers are commanded to hold (if ``hold_on_exit`` and flying the formation)."""
+        """A clean stop: the followers are commanded to hold (if ``hold_on_exit`` and flying the formation); the
+        signing refusals not yet announced are."""
+        self._report_signing()
         if self.options.hold_on_exit and self.phase is Phase.RUN:
             self.hold_followers("supervisor stopping: followers hold (LOITER)")
 
@@ -295,6 +297,14 @@ class SupervisorMachine(RunPhase):
             if self.fstate[i] not in (FState.LOST, FState.OUT):       # an out follower is the operator's
                 self.set_mode(i + 2, "LOITER")
 
+    def _report_signing(self) -> None:
+        """The signing refusals, if they changed since the last report (called at 1 Hz and on close)."""
+        if self.verifier is not None and self.verifier.refused_total() != self._sig_reported:
+            self._sig_reported = self.verifier.refused_total()
+            c = self.counters
+            self.event(mavlink.MAV_SEVERITY_WARNING, f"unsigned/badsig/replay/stale: {c.refused_unsigned}/"
+                       f"{c.refused_bad_signature}/{c.refused_replay}/{c.refused_stale}")
+
     def _heartbeat(self, now_s: float) -> None:
         self._send_gcs(self._hb)
         if self.phase is Phase.RUN and self.core is not None:
@@ -302,11 +312,7 @@ class SupervisorMachine(RunPhase):
             f = self.core.funnels
             self._send_gcs(mavlink.MAVLink_named_value_int_message(T, b"mf_guard", len(f.guard_events)))
             self._send_gcs(mavlink.MAVLink_named_value_int_message(T, b"mf_reinit", len(f.violations)))
-        if self.verifier is not None and self.verifier.refused_total() != self._sig_reported:
-            self._sig_reported = self.verifier.refused_total()
-            c = self.counters
-            self.event(mavlink.MAV_SEVERITY_WARNING, f"unsigned/badsig/replay/stale: {c.refused_unsigned}/"
-                       f"{c.refused_bad_signature}/{c.refused_replay}/{c.refused_stale}")
+        self._report_signing()
         silent = now_s - self._last_rx_s if self._last_rx_s is not None else 0.0
         if silent > SILENCE_WARNING_S and self.phase in (Phase.RUN, Phase.HOLD) and not self._silence_warned:
             self.event(mavlink.MAV_SEVERITY_CRITICAL, f"no telemetry for {silent:.0f} s (wall)")

@@ -189,7 +189,7 @@ async def test_forged_packets_take_no_effect_and_the_signed_formation_flies(tmp_
     # the supervisor refused the forged telemetry and said so
     assert sup_counters.refused_unsigned + sup_counters.refused_bad_signature == FORGED_AT_SUPERVISOR
     assert sup_counters.samples_invalid == 0 and sup_counters.errors == 0
-    assert any("unsigned/badsig/replay/stale" in text for _, text in sup.events)
+    assert any("unsigned/badsig/replay/stale" in text for _, text in sup.events)      # at 1 Hz, or at close
     # the signed formation meets the Section 5 numbers
     metrics = controller_metrics(read_runlog(tmp_path / "sup.tlog", scn), scn)
     assert all(u["max_abs_err_after_5s_m"] < 0.5 for u in metrics["per_uav"]), metrics["per_uav"]
