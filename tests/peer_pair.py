@@ -40,6 +40,7 @@ class PeerPair:
     duration_s: float | None = None
     drop: object = None              # (k, t_s) -> bool: the vehicle's telemetry datagram is lost
     delay: object = None             # (k, t_s) -> int: steps the machine's datagrams to vehicle k are late
+    telemetry_delay: object = None   # (k, t_s) -> int: steps vehicle k's telemetry to the machine is late
     followers: int | None = None
 
     def __post_init__(self):
@@ -53,6 +54,7 @@ class PeerPair:
         self.reset_separation()
         self._last = [(v.mode, v.autopilot.armed) for v in self.fleet.vehicles]
         self._late: list[tuple[int, int, object]] = []     # (due step, vehicle, datagram)
+        self._late_up: list[tuple[int, int, bytes]] = []   # (due step, vehicle, telemetry)
 
     # -- the peers ---------------------------------------------------------------------------------------
     def start_supervisor(self, machine: SupervisorMachine | None = None) -> SupervisorMachine:
@@ -112,7 +114,16 @@ class PeerPair:
         for k, o in fleet.begin_sample():
             if o.link is not Link.SUPERVISOR or (self.drop is not None and self.drop(k, now_s)):
                 continue
+            late = self.telemetry_delay(k, now_s) if self.telemetry_delay is not None else 0
+            if late > 0:
+                self._late_up.append((fleet.step_index + late, k, o.data))
+                continue
             self._to_machine(k, o.data, now_s)
+        if self._late_up:
+            due = [x for x in self._late_up if x[0] <= fleet.step_index]
+            self._late_up = [x for x in self._late_up if x[0] > fleet.step_index]
+            for _, k, data in due:
+                self._to_machine(k, data, now_s)
         self._pump()
         if self._late:
             due = [x for x in self._late if x[0] <= fleet.step_index]
