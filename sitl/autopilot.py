@@ -6,7 +6,10 @@ As on PX4, *armed* and the *flight mode* are separate: a mode can be selected wh
 vehicle flies when released) and the HEARTBEAT reports both (base_mode armed flag, custom_mode).
 
 * Every vehicle starts DISARMED, "on the launch rail": airborne at its scenario initial state with its physics
-  frozen. ARM releases it; DISARM freezes it again.
+  frozen. ARM releases it; DISARM freezes it again. As on PX4, a vehicle *in flight* (armed and released from the
+  rail, which the caller knows: :class:`Guards`) is disarmed only with the force code (MAV_CMD_COMPONENT_ARM_DISARM
+  param2 = 21196, :data:`FORCE_DISARM_MAGIC`); without it the DISARM is DENIED (a fixed-wing disarmed in the air
+  falls, and here would freeze in mid-air).
 * The leader's default mode is MISSION (PX4 AUTO.MISSION): it flies the scenario's reference trajectory
   (``mavform/plant/trajectory.py``), so arming the leader is enough to start the formation's reference.
 * A follower's default mode is POSCTL (PX4 POSCTL, fixed-wing "position" flight): straight and level along its
@@ -62,6 +65,7 @@ class Guard(enum.Enum):
     OFFBOARD_READY = "setpoints streaming >= 2 Hz for >= 1 s"
     MODE_READY = "the selected mode can be entered"   # for ARM: the guard of the selected mode
     ARMED_IN_OFFBOARD = "armed and in OFFBOARD"
+    NOT_IN_FLIGHT_OR_FORCED = "on rail or force 21196"
 
 
 class Result(enum.Enum):
@@ -70,6 +74,9 @@ class Result(enum.Enum):
     TEMPORARILY_REJECTED = "rejected"    # the guard may pass later (e.g. setpoints not streaming yet)
     IGNORED = "ignored"                  # nothing to do (event does not apply)
 
+
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces an arm/disarm (PX4's and ArduPilot's magic number).
+FORCE_DISARM_MAGIC = 21196
 
 #: HEARTBEAT custom_mode of each mode (PX4 encoding, from :data:`~mavform.link.modes.PX4_MODES`).
 CUSTOM_MODE = {mode: custom_mode_of(mode.value) for mode in Mode}
@@ -92,7 +99,7 @@ class Rule:
 #: The transition table. Mode requests are accepted armed or disarmed; the guard decides.
 TABLE: dict[Event, Rule] = {
     Event.ARM: Rule(Guard.MODE_READY, armed=True, failsafe=False),
-    Event.DISARM: Rule(Guard.NONE, armed=False, failsafe=False),
+    Event.DISARM: Rule(Guard.NOT_IN_FLIGHT_OR_FORCED, armed=False, failsafe=False),
     Event.SET_POSCTL: Rule(Guard.NONE, mode=Mode.POSCTL, failsafe=False),
     Event.SET_MISSION: Rule(Guard.HAS_MISSION, mode=Mode.MISSION, failsafe=False),
     Event.SET_LOITER: Rule(Guard.NONE, mode=Mode.LOITER, failsafe=False),
@@ -106,14 +113,17 @@ ENTRY_GUARD = {Mode.POSCTL: Guard.NONE, Mode.MISSION: Guard.HAS_MISSION, Mode.LO
 
 #: What a failing guard answers.
 GUARD_FAILURE = {Guard.HAS_MISSION: Result.DENIED, Guard.OFFBOARD_READY: Result.TEMPORARILY_REJECTED,
-                 Guard.ARMED_IN_OFFBOARD: Result.IGNORED}
+                 Guard.ARMED_IN_OFFBOARD: Result.IGNORED, Guard.NOT_IN_FLIGHT_OR_FORCED: Result.DENIED}
 
 
 @dataclass(frozen=True)
 class Guards:
-    """The facts the guards need, evaluated by the caller at the time of the event."""
+    """The facts the guards need, evaluated by the caller at the time of the event: the setpoint stream is ready;
+    the vehicle is in flight (armed and released from the rail); the request carries the force code."""
 
     offboard_ready: bool = False
+    in_flight: bool = False
+    forced: bool = False
 
 
 @dataclass(frozen=True)
@@ -142,6 +152,8 @@ class Autopilot:
             return guards.offboard_ready
         if guard is Guard.ARMED_IN_OFFBOARD:
             return self.armed and self.mode is Mode.OFFBOARD
+        if guard is Guard.NOT_IN_FLIGHT_OR_FORCED:
+            return not guards.in_flight or guards.forced
         if guard is Guard.MODE_READY:
             return self._guard_ok(ENTRY_GUARD[self.mode], guards)
         raise AssertionError(guard)

@@ -26,7 +26,7 @@ from mavform.link.codec import AccelSetpoint, MavCodec, RefusalReason, mavlink, 
 from mavform.link.signing import GcsPolicy, Reason, SigningState, Verifier, exempt_msgids
 from mavform.plant import physics
 from mavform.plant.trajectory import Reference
-from sitl.autopilot import SET_EVENT, Autopilot, Event, Guards, Mode, Result, mode_from_custom_mode, mode_from_px4
+from sitl.autopilot import FORCE_DISARM_MAGIC, SET_EVENT, Autopilot, Event, Guards, Mode, Result, mode_from_custom_mode, mode_from_px4
 from sitl.guidance import Guidance
 from sitl.params import FAULT_PARAM_NAMES, Parameters, fault_of_params, param_specs, params_of_fault
 from sitl.telemetry import MSG, Link, Outgoing, Telemetry
@@ -37,7 +37,40 @@ STREAM_MAX_GAP_S = 0.5          # >= 2 Hz: a gap longer than this restarts the s
 OFFBOARD_STREAM_MIN_S = 1.0     # the stream must have lasted this long before OFFBOARD is accepted
 REFUSAL_TEXT_INTERVAL_S = 1.0   # STATUSTEXT about refused setpoints at most once per second per reason
 SIGNING_TEXT_INTERVAL_S = 1.0   # STATUSTEXT about refused (unsigned, badly signed ...) packets at most this often
-FORCE_ARM_MAGIC = 21196
+
+
+def _finite(v: float) -> bool:
+    return math.isfinite(v)
+
+
+def _uint_upto(top: int):
+    def check(v: float) -> bool:
+        return math.isfinite(v) and v == int(v) and 0 <= v <= top
+    return check
+
+
+def _zero_or_one(v: float) -> bool:
+    return v == 0.0 or v == 1.0
+
+
+#: The parameters each served command reads, with what they must be (the others are ignored, as MAVLink says of
+#: unused parameters): NaN, ±Inf or out of range is MAV_RESULT_DENIED before the command runs.
+COMMAND_PARAMS = {
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: ((1, _zero_or_one, "0/1"), (2, _finite, "finite")),
+    mavlink.MAV_CMD_DO_SET_MODE: ((1, _uint_upto(255), "0..255"), (2, _uint_upto(255), "0..255"),
+                                  (3, _uint_upto(255), "0..255")),
+    mavlink.MAV_CMD_REQUEST_MESSAGE: ((1, _uint_upto(0xFFFFFF), "a message id"),),
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: ((1, _uint_upto(0xFFFFFF), "a message id"), (2, _finite, "finite")),
+}
+
+
+def _bad_command_param(command: int, msg) -> str | None:
+    """What is wrong with the parameters ``command`` reads (``param1 nan not 0/1``), None if nothing."""
+    for k, ok, what in COMMAND_PARAMS.get(command, ()):
+        v = getattr(msg, f"param{k}")
+        if not ok(v):
+            return f"param{k} {v:g} not {what}"
+    return None
 
 
 @dataclass(frozen=True)
@@ -69,6 +102,7 @@ class ModeChanged:
     armed: bool
     mode: Mode
     failsafe: bool
+    by: tuple[int, int] | None = None      # (sysid, compid) of the requester; None: the vehicle itself
 
 
 @dataclass(frozen=True)
@@ -100,6 +134,7 @@ class Counters:
     setpoints_wrong_target: int = 0
     refused: dict = field(default_factory=lambda: {r: 0 for r in RefusalReason})
     commands_unsupported: int = 0
+    commands_bad_params: int = 0      # a parameter the command uses was NaN, infinite or out of range: DENIED
     params_refused: int = 0
     params_unknown: int = 0
     lockstep_timeouts: int = 0
@@ -165,6 +200,8 @@ class Vehicle:
         self._sp_last = None
         self._sp_stream_start = None
         self._refusal_text_at = {r: -math.inf for r in RefusalReason}
+        self._text_at: dict = {}          # refusal kind -> simulation time of its last STATUSTEXT
+        self._armed_at_flight_s = 0.0     # flight time τ at the last arm (τ beyond it: off the rail, in flight)
         self.command_dirty = True         # mode changed: the fleet must recompute the own command
         # the scenario's fault schedule for this vehicle (already in the Faults row; reflected in params)
         onset = float(faults.onset[self.index])
@@ -292,19 +329,28 @@ class Vehicle:
             command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
 
     def _on_command(self, msg, link, addr, now, out):
+        """COMMAND_LONG and COMMAND_INT (the same handler: only param1..3 are read). A parameter the command uses
+        that is NaN, infinite or out of its range (:data:`COMMAND_PARAMS`) is DENIED before anything runs."""
         if not self._for_me(msg):
             return
         cmd = msg.command
+        bad = _bad_command_param(cmd, msg)
+        if bad is not None:
+            self.counters.commands_bad_params += 1
+            self._refusal(out, now, ("command params", cmd), f"cmd {cmd} refused: {bad}", link, addr)
+            self._ack(out, link, addr, msg, cmd, mavlink.MAV_RESULT_DENIED)
+            return
+        who = (msg.get_srcSystem(), msg.get_srcComponent())
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            event = Event.ARM if msg.param1 >= 0.5 else Event.DISARM
-            result = self._apply(event, now, out, link, addr)
+            event = Event.ARM if msg.param1 == 1.0 else Event.DISARM
+            result = self._apply(event, now, out, link, addr, who, forced=msg.param2 == FORCE_DISARM_MAGIC)
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             if not int(msg.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 result = mavlink.MAV_RESULT_DENIED
-                self._text(out, mavlink.MAV_SEVERITY_WARNING, "mode: only custom modes (PX4 encoding)", link, addr)
+                self._refusal(out, now, "mode not custom", "mode: only custom modes (PX4 encoding)", link, addr)
             else:
                 result = self._set_mode(mode_from_px4(msg.param2, msg.param3), now, out, link, addr,
-                                        f"{int(msg.param2)}/{int(msg.param3)}")
+                                        f"{int(msg.param2)}/{int(msg.param3)}", who)
         elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                      mavlink.MAV_CMD_GET_HOME_POSITION):
             mid = {mavlink.MAV_CMD_REQUEST_MESSAGE: None,
@@ -329,9 +375,10 @@ class Vehicle:
             return
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             result = mavlink.MAV_RESULT_DENIED
+            self._refusal(out, now, "mode not custom", "mode: only custom modes (PX4 encoding)", link, addr)
         else:
             result = self._set_mode(mode_from_custom_mode(msg.custom_mode), now, out, link, addr,
-                                    f"custom_mode {msg.custom_mode}")
+                                    f"custom_mode {msg.custom_mode}", (msg.get_srcSystem(), msg.get_srcComponent()))
         # SET_MODE has no reply of its own; acknowledged as DO_SET_MODE (as ArduPilot does)
         self._ack(out, link, addr, msg, mavlink.MAV_CMD_DO_SET_MODE, result)
 
@@ -339,32 +386,50 @@ class Vehicle:
                Result.TEMPORARILY_REJECTED: mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
                Result.IGNORED: mavlink.MAV_RESULT_ACCEPTED}
 
-    def _set_mode(self, mode, now, out, link, addr, what) -> int:
+    def _set_mode(self, mode, now, out, link, addr, what, who) -> int:
         if mode is None:
-            self._text(out, mavlink.MAV_SEVERITY_WARNING, f"mode {what}: not supported", link, addr)
+            self._refusal(out, now, "mode unsupported", f"mode {what}: not supported", link, addr)
             return mavlink.MAV_RESULT_DENIED
-        return self._apply(SET_EVENT[mode], now, out, link, addr)
+        return self._apply(SET_EVENT[mode], now, out, link, addr, who)
 
-    def _apply(self, event: Event, now: float, out, link=None, addr=None) -> int:
-        """Run an event through the mode machine; STATUSTEXT on refusal and on change; MAV_RESULT."""
+    @property
+    def in_flight(self) -> bool:
+        """Armed and released from the launch rail (at least one physics step flown since the last arm)."""
+        return self.autopilot.armed and self.flight_time_s > self._armed_at_flight_s
+
+    def _apply(self, event: Event, now: float, out, link=None, addr=None, who=None, *, forced=False) -> int:
+        """Run an event through the mode machine; a STATUSTEXT on refusal (to the requester, at most one per
+        :data:`REFUSAL_TEXT_INTERVAL_S` per kind) and on every change (on both links: who changed it — the
+        requester's sysid/compid — and the simulation time); the MAV_RESULT."""
         ap = self.autopilot
-        mode_before = ap.mode
-        outcome = ap.handle(event, Guards(offboard_ready=self.offboard_ready(now)))
+        mode_before, armed_before = ap.mode, ap.armed
+        outcome = ap.handle(event, Guards(offboard_ready=self.offboard_ready(now), in_flight=self.in_flight,
+                                          forced=forced))
         if outcome.result in (Result.DENIED, Result.TEMPORARILY_REJECTED):
-            self._text(out, mavlink.MAV_SEVERITY_WARNING, f"{event.value} refused: {outcome.reason}", link, addr)
+            self._refusal(out, now, ("event", event), f"{event.value} refused: {outcome.reason}", link, addr)
         elif outcome.changed:
             if ap.mode is not mode_before or event is Event.ARM:
                 self.guidance.relatch()
+            if ap.armed and not armed_before:
+                self._armed_at_flight_s = self.flight_time_s
             self.command_dirty = True
             self.tele.heartbeat_now = True
-            self.events.append(ModeChanged(now, ap.armed, ap.mode, ap.failsafe))
+            self.events.append(ModeChanged(now, ap.armed, ap.mode, ap.failsafe, who))
             if event is Event.SETPOINT_LOSS:
                 self._text(out, mavlink.MAV_SEVERITY_CRITICAL, "offboard setpoints lost: failsafe LOITER")
             else:
-                state = "ARMED" if ap.armed else "DISARMED"
-                self._text(out, mavlink.MAV_SEVERITY_INFO, f"{state} {ap.mode.value}")
+                state = "ARMED" if ap.armed else ("DISARMED (forced)" if forced else "DISARMED")
+                by = f" by {who[0]}/{who[1]}" if who is not None else ""
+                self._text(out, mavlink.MAV_SEVERITY_NOTICE if forced else mavlink.MAV_SEVERITY_INFO,
+                           f"{state} {ap.mode.value}{by} at {now:.2f} s")
         return self._RESULT[outcome.result]
 
+    def _refusal(self, out, now, kind, text, link, addr) -> None:
+        """A refusal's STATUSTEXT to the requester, at most one per :data:`REFUSAL_TEXT_INTERVAL_S` of simulation
+        time per ``kind`` (a flood of bad requests is answered by its ACKs, not by a flood of texts)."""
+        if now - self._text_at.get(kind, -math.inf) >= REFUSAL_TEXT_INTERVAL_S - 1e-9:
+            self._text_at[kind] = now
+            self._text(out, mavlink.MAV_SEVERITY_WARNING, text, link, addr)
 
     # -- parameters --------------------------------------------------------------------------------------
     def _on_param_list(self, msg, link, addr, now, out):
@@ -388,14 +453,18 @@ class Vehicle:
         name = msg.param_id
         if name not in self.parameters:
             self.counters.params_unknown += 1
-            self._text(out, mavlink.MAV_SEVERITY_WARNING, f"unknown parameter {name}", link, addr)
+            self._refusal(out, now, "unknown parameter", f"unknown parameter {name}", link, addr)
             return
         ok = self.set_param(name, float(msg.param_value), now)
         if not ok:
             spec = self.parameters.spec(name)
-            self._text(out, mavlink.MAV_SEVERITY_WARNING,
-                       f"{name}: {msg.param_value:g} refused [{spec.minimum:g}, {spec.maximum:g}]", link, addr)
-        self._send(out, link, self.parameters.value_message(name), addr)
+            self._refusal(out, now, ("param refused", name),
+                          f"{name}: {msg.param_value:g} refused [{spec.minimum:g}, {spec.maximum:g}]", link, addr)
+        value = self.parameters.value_message(name)
+        self._send(out, link, value, addr)           # the answer, to the requester
+        if ok:                                        # a change: on every link, as ArduPilot broadcasts it
+            for lk in Link:
+                self._send(out, lk, value)
 
     def set_param(self, name: str, value: float, now: float) -> bool:
         """Set a parameter (takes effect at once); False (and nothing changed) if the value is refused."""

@@ -7,7 +7,7 @@ import pytest
 from mavform.link.codec import mavlink
 from mavform.link.modes import PX4_MODES, px4_custom_mode
 from sitl.autopilot import (
-    CUSTOM_MODE, TABLE, Autopilot, Event, Guards, Mode, Result, mode_from_custom_mode, mode_from_px4,
+    CUSTOM_MODE, FORCE_DISARM_MAGIC, TABLE, Autopilot, Event, Guards, Mode, Result, mode_from_custom_mode, mode_from_px4,
 )
 
 READY = Guards(offboard_ready=True)
@@ -81,3 +81,13 @@ def test_idempotent_arming(event):
     else:
         ap.handle(event)
         assert ap.handle(event).changed is False and ap.armed
+
+
+def test_disarm_in_flight_only_with_the_force_code():
+    ap = Autopilot(has_mission=False)
+    ap.handle(Event.ARM)
+    out = ap.handle(Event.DISARM, Guards(in_flight=True))
+    assert out.result is Result.DENIED and ap.armed and str(FORCE_DISARM_MAGIC) in out.reason
+    assert ap.handle(Event.DISARM, Guards(in_flight=True, forced=True)).changed and not ap.armed
+    ap.handle(Event.ARM)
+    assert ap.handle(Event.DISARM, Guards(in_flight=False)).changed and not ap.armed    # on the rail

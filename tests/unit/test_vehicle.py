@@ -215,6 +215,127 @@ def test_bad_bytes_never_raise(model):
     assert v.bad_packets >= 1
 
 
+# -- disarm in flight, announcements, hostile command parameters ---------------------------------------
+
+def _texts(out, link=None):
+    codec = MavCodec(250, 190)
+    return [(o.link, o.addr, m.text) for _, o in out for m in codec.decode(o.data)
+            if m.get_type() == "STATUSTEXT" and (link is None or o.link is link)]
+
+
+def _receive(model, sysid, msg, link=Link.SUPERVISOR, src=(255, 190)):
+    codec = MavCodec(*src)
+    out = model.receive(sysid - 1, link, codec.encode(msg), ("peer", 1))
+    decoded = MavCodec(250, 190)
+    return out, [m for _, o in out for m in decoded.decode(o.data)]
+
+
+def _command(sysid, command, *params):
+    p = list(params) + [0.0] * (7 - len(params))
+    return M.MAVLink_command_long_message(sysid, 1, command, 0, *p)
+
+
+def test_disarm_in_flight_needs_the_force_code_and_is_announced_on_both_links(model):
+    peer = Peer(model)
+    v = model.vehicles[1]
+    assert peer.command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+    peer.step(5)
+    assert v.in_flight
+    out, msgs = _receive(model, 2, _command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, 0), Link.GCS)
+    ack = next(m for m in msgs if m.get_type() == "COMMAND_ACK")
+    assert ack.result == M.MAV_RESULT_DENIED and v.autopilot.armed
+    assert any("disarm refused" in t and "21196" in t for _, _, t in _texts(out))
+    out, msgs = _receive(model, 2, _command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196), Link.GCS)
+    assert next(m for m in msgs if m.get_type() == "COMMAND_ACK").result == M.MAV_RESULT_ACCEPTED
+    assert not v.autopilot.armed
+    texts = _texts(out)
+    # announced on both links' configured targets (addr None), naming the sender (sysid/compid 255/190)
+    assert {lk for lk, addr, t in texts if "DISARMED (forced)" in t and "by 255/190" in t and addr is None} \
+        == {Link.GCS, Link.SUPERVISOR}
+    changed = [e for e in v.events if type(e).__name__ == "ModeChanged"]
+    assert changed[-1].by == (255, 190) and not changed[-1].armed
+
+
+def test_disarm_on_the_rail_needs_no_force(model):
+    peer = Peer(model)
+    v = model.vehicles[2]
+    assert peer.command(3, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+    assert not v.in_flight                                   # armed, not yet released by a physics step
+    assert peer.command(3, M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_ACCEPTED
+    assert not v.autopilot.armed
+
+
+def test_mode_change_is_announced_with_who_and_when(model):
+    peer = Peer(model)
+    peer.step(3)
+    out, msgs = _receive(model, 4, _command(4, M.MAV_CMD_DO_SET_MODE, 1, 4, 3), src=(200, 191))
+    assert next(m for m in msgs if m.get_type() == "COMMAND_ACK").result == M.MAV_RESULT_ACCEPTED
+    texts = [t for lk, addr, t in _texts(out) if addr is None]
+    assert len(texts) == 2 and all(t == f"DISARMED LOITER by 200/191 at {model.t_s:.2f} s" for t in texts)
+    out, _ = _receive(model, 4, M.MAVLink_set_mode_message(4, 1, CUSTOM_MODE[Mode.POSCTL]), src=(7, 8))
+    assert any("POSCTL by 7/8" in t for _, _, t in _texts(out))
+
+
+NAN, INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize("command, params", [
+    (M.MAV_CMD_COMPONENT_ARM_DISARM, (NAN,)), (M.MAV_CMD_COMPONENT_ARM_DISARM, (0.5,)),
+    (M.MAV_CMD_COMPONENT_ARM_DISARM, (0, NAN)), (M.MAV_CMD_COMPONENT_ARM_DISARM, (INF,)),
+    (M.MAV_CMD_DO_SET_MODE, (NAN, 4, 3)), (M.MAV_CMD_DO_SET_MODE, (1, 1e30, 3)),
+    (M.MAV_CMD_DO_SET_MODE, (1, 4, -INF)), (M.MAV_CMD_DO_SET_MODE, (1, 4.5, 3)),
+    (M.MAV_CMD_REQUEST_MESSAGE, (NAN,)), (M.MAV_CMD_REQUEST_MESSAGE, (1e30,)),
+    (M.MAV_CMD_REQUEST_MESSAGE, (-1,)), (M.MAV_CMD_SET_MESSAGE_INTERVAL, (NAN, 1000)),
+    (M.MAV_CMD_SET_MESSAGE_INTERVAL, (32, NAN)), (M.MAV_CMD_SET_MESSAGE_INTERVAL, (32, INF)),
+])
+def test_nan_or_out_of_range_command_parameters_are_denied(model, command, params):
+    peer = Peer(model)
+    peer.command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    peer.step(2)
+    v = model.vehicles[1]
+    before = (v.autopilot.armed, v.mode, {lk: dict((m, s.interval_ms) for m, s in v.streams[lk].items())
+                                          for lk in Link})
+    for msg in (_command(2, command, *params),
+                M.MAVLink_command_int_message(2, 1, 0, command, 0, 0, *(list(params) + [0.0] * 4)[:4], 0, 0, 0.0)):
+        _, msgs = _receive(model, 2, msg)
+        acks = [m for m in msgs if m.get_type() == "COMMAND_ACK"]
+        assert len(acks) == 1 and acks[0].result == M.MAV_RESULT_DENIED and acks[0].command == command
+    after = (v.autopilot.armed, v.mode, {lk: dict((m, s.interval_ms) for m, s in v.streams[lk].items())
+                                         for lk in Link})
+    assert after == before                                   # nothing changed: NaN never disarms
+    assert v.counters.commands_bad_params == 2
+
+
+def test_a_flood_of_bad_requests_gets_one_text_per_kind_per_second(model):
+    out_all = []
+    for k in range(200):
+        out_all += _receive(model, 2, _command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, NAN))[0]
+        out_all += _receive(model, 2, M.MAVLink_param_set_message(2, 1, f"NOPE{k}".encode(), 1.0,
+                                                                  M.MAV_PARAM_TYPE_REAL32))[0]
+        out_all += _receive(model, 2, M.MAVLink_param_set_message(2, 1, b"SIM_FLT_AX", NAN,
+                                                                  M.MAV_PARAM_TYPE_REAL32))[0]
+        out_all += _receive(model, 2, _command(2, M.MAV_CMD_DO_SET_MODE, 1, 77, 0))[0]
+    texts = [t for _, _, t in _texts(out_all)]
+    assert len(texts) == 4, texts                            # one per kind: same simulation second
+    Peer(model).step(50)                                     # 1 s later: one more each
+    out = _receive(model, 2, _command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, NAN))[0]
+    assert len(_texts(out)) == 1
+
+
+def test_an_accepted_parameter_change_is_sent_on_every_link(model):
+    out, msgs = _receive(model, 3, M.MAVLink_param_set_message(3, 1, b"SIM_FLT_AX", 1.5, M.MAV_PARAM_TYPE_REAL32),
+                         Link.GCS, src=(252, 1))
+    pv = [(o.link, o.addr) for _, o in out
+          for m in MavCodec(250, 190).decode(o.data) if m.get_type() == "PARAM_VALUE"]
+    assert pv == [(Link.GCS, ("peer", 1)), (Link.GCS, None), (Link.SUPERVISOR, None)]
+    # refused: answered to the requester only, with the value in force
+    out, msgs = _receive(model, 3, M.MAVLink_param_set_message(3, 1, b"SIM_FLT_AX", NAN, M.MAV_PARAM_TYPE_REAL32),
+                         Link.GCS)
+    pv = [(o.link, o.addr, m.param_value) for _, o in out
+          for m in MavCodec(250, 190).decode(o.data) if m.get_type() == "PARAM_VALUE"]
+    assert pv == [(Link.GCS, ("peer", 1), 1.5)]
+
+
 # -- fast paths (byte-identical to pymavlink) ------------------------------------------------------------
 
 def test_streamed_telemetry_bytes_equal_pymavlink_packing(model):
