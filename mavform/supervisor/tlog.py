@@ -2,7 +2,8 @@
 
 Each record is an 8-byte big-endian timestamp (µs since the Unix epoch, wall clock) followed by ONE raw MAVLink
 packet. The supervisor writes everything it receives (split into packets) and everything it sends, and flushes
-as it goes, so a run killed by Ctrl-C still leaves a readable log.
+whole records every tick (:class:`TlogWriter`), so a run killed by a signal — even ``kill -9`` — leaves a log that
+parses to its last record.
 
 :func:`read_runlog` rebuilds a :class:`~mavform.runlog.RunLog` from a supervisor tlog, for the metrics
 (DESIGN §7) and the figures, from what is on the wire only:
@@ -31,6 +32,7 @@ Only the first formation segment (from the first ``mf_t0`` to the next) is read.
 
 from __future__ import annotations
 
+import os
 import struct
 import time
 from pathlib import Path
@@ -48,41 +50,65 @@ _TS = struct.Struct(">Q")
 
 
 class TlogWriter:
-    """Append-only tlog writer; ``write`` stamps a packet with the wall clock (µs) unless told otherwise."""
+    """Append-only tlog writer, in whole records; ``write`` stamps a packet with the wall clock (µs) unless told.
+
+    Records are collected in memory and written by :meth:`flush` with one ``os.write`` of whole records (the
+    shell flushes every tick), never through a buffered file that empties itself when *its* buffer is full — that
+    cut records in two, so a ``kill -9`` left half a record at the end of the file. A kill now loses at most the
+    records not yet flushed (the current tick) and the file always ends on a record boundary. Between flushes the
+    buffer is written by itself when it holds :data:`AUTO_FLUSH_BYTES` or its oldest record is
+    :data:`AUTO_FLUSH_AGE_US` old (before the formation starts nobody flushes per tick).
+    """
+
+    AUTO_FLUSH_BYTES = 1 << 16
+    AUTO_FLUSH_AGE_US = 500_000
 
     def __init__(self, path, *, clock_us=None):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "wb")
+        self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_BINARY", 0),
+                                       0o644)
         self._clock_us = clock_us or (lambda: time.time_ns() // 1000)
+        self._buf = bytearray()
+        self._first_us: int | None = None      # stamp of the oldest record not yet written
         self.records = 0
 
     def write(self, packet: bytes, t_us: int | None = None) -> None:
-        if self._f is None:
-            return
-        self._f.write(_TS.pack(self._clock_us() if t_us is None else t_us))
-        self._f.write(packet)
-        self.records += 1
+        self.write_many((packet,), t_us)
 
     def write_many(self, packets, t_us: int | None = None) -> None:
-        if self._f is None:
+        if self._fd is None:
             return
-        stamp = _TS.pack(self._clock_us() if t_us is None else t_us)
-        f = self._f
+        t = self._clock_us() if t_us is None else t_us
+        stamp = _TS.pack(t)
+        buf = self._buf
         for p in packets:
-            f.write(stamp)
-            f.write(p)
+            buf += stamp
+            buf += p
             self.records += 1
+        if self._first_us is None:
+            self._first_us = t
+        if len(buf) >= self.AUTO_FLUSH_BYTES or t - self._first_us >= self.AUTO_FLUSH_AGE_US:
+            self.flush()
 
     def flush(self) -> None:
-        if self._f is not None:
-            self._f.flush()
+        """Write every whole record collected so far (one ``os.write``, repeated only for a short write)."""
+        if self._fd is None or not self._buf:
+            return
+        done, n = 0, len(self._buf)
+        with memoryview(self._buf) as view:
+            while done < n:
+                done += os.write(self._fd, view[done:])
+        self._buf.clear()
+        self._first_us = None
 
     def close(self) -> None:
-        if self._f is not None:
-            self._f.flush()
-            self._f.close()
-            self._f = None
+        if self._fd is not None:
+            try:
+                self.flush()
+            finally:
+                os.close(self._fd)
+                self._fd = None
 
     def __enter__(self):
         return self

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 from pymavlink.dialects.v20 import common as M
 
@@ -35,3 +37,27 @@ def test_tlog_records_round_trip(tmp_path):
     got = list(iter_tlog(tmp_path / "x.tlog"))
     assert [t for t, _ in got] == [1_000_000, 1_000_001, 1_000_002]
     assert [m.get_type() for _, m in got] == ["HEARTBEAT", "NAMED_VALUE_INT", "STATUSTEXT"]
+
+
+def test_tlog_writer_writes_whole_records_in_one_write_per_flush(tmp_path, monkeypatch):
+    """A kill -9 can only land between two os.write calls: each one must end on a record boundary."""
+    writes = []
+    real_write = os.write
+    monkeypatch.setattr(os, "write", lambda fd, data: writes.append(len(data)) or real_write(fd, data))
+    mav = M.MAVLink(None, 200, 191)
+    packet = M.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3).pack(mav)
+    path = tmp_path / "w.tlog"
+    clock = iter(range(0, 10**9, 1000))
+    w = TlogWriter(path, clock_us=lambda: next(clock))
+    for tick in range(3):
+        w.write_many([packet] * 5)
+        assert path.stat().st_size == tick * 5 * (8 + len(packet))      # nothing written before the flush
+        w.flush()
+    assert writes == [5 * (8 + len(packet))] * 3
+    # with nobody flushing (before the formation starts), the buffer is written by itself when 0.5 s old
+    for _ in range(600):
+        w.write(packet)
+    assert len(writes) > 3 and all(n % (8 + len(packet)) == 0 for n in writes)
+    w.close()
+    assert path.stat().st_size == (15 + 600) * (8 + len(packet)) == w.records * (8 + len(packet))
+    assert len(list(iter_tlog(path))) == w.records
