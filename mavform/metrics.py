@@ -46,7 +46,13 @@ def min_separation(log: RunLog) -> float:
 
 
 def funnel_violations(log: RunLog, spec: FunnelSpec) -> int:
-    """Follower-samples with any component outside the nominal funnel M ρ(t) of (9)."""
+    """Follower-samples with any component outside its funnel M ρ(t) of (9): the funnels the supervisor flew when
+    the log has them (``log.bound``, counted only while the follower was in its funnel), else the nominal one."""
+    if log.bound is not None:
+        outside = np.any(np.abs(log.h) >= log.bound, axis=2)
+        if log.in_funnel is not None:
+            outside &= log.in_funnel
+        return int(outside.sum())
     bound = spec.M * spec.rho(log.t)                      # (K, 6)
     outside = np.abs(log.h) >= bound[:, None, :]
     return int(np.any(outside, axis=2).sum())

@@ -30,6 +30,8 @@ class RunLog:
     funnel_reinits: int = 0
     envelope_saturations: int = 0
     meta: dict = field(default_factory=dict)
+    bound: np.ndarray | None = None        # (K, N, 6) each follower's funnel M ρ_i(t) flown (None: the nominal)
+    in_funnel: np.ndarray | None = None    # (K, N) bool: the follower was in its funnel (not joining / out / lost)
 
     @property
     def n(self) -> int:

@@ -1,9 +1,13 @@
 """What the supervisor publishes to the GCS every tick, as data (the GCS link of DESIGN §4). Pure.
 
-* DEBUG_FLOAT_ARRAY ``mf_state`` every tick: per follower [f̂ ENU x, y, z, ‖z‖, trigger fired, detected],
+* DEBUG_FLOAT_ARRAY ``mf_state`` every tick: per follower [f̂ ENU x, y, z, ‖z‖, trigger fired, detected,
+  in its funnel (ACTIVE: not joining, out or lost)],
   :data:`STATE_FIELDS` floats each, :data:`FOLLOWERS_PER_CHUNK` followers per message (``array_id`` = chunk),
   ``time_usec`` = formation time t in µs. The tlog reader (:func:`mavform.supervisor.tlog.read_runlog`) rebuilds f̂,
   residuals and trigger instants from it.
+* DEBUG_FLOAT_ARRAY ``mf_funnel`` when a follower's funnel changes (opened at the start or an entry, restarted by
+  the guard, its decay frozen while saturated): ``array_id`` = follower index (0-based), ``data`` = [t0, ρ0 (6)],
+  ``time_usec`` = t. With the scenario's ρ∞, l and M the reader rebuilds every follower's bound M ρ_i(t).
 * NAMED_VALUE_FLOAT ``err<i>``, ``fhat<i>``, ``trig<i>`` per follower i at ``gcs_rate_hz``, spread over the ticks.
 
 Both are packed by pymavlink (:meth:`mavform.link.wire.Framer.pack_msg`) from message objects made once and
@@ -19,9 +23,10 @@ import numpy as np
 from mavform.link.codec import mavlink
 
 STATE_NAME = "mf_state"
-STATE_FIELDS = 6                       # f̂ (3), residual, trigger, detected
+FUNNEL_NAME = "mf_funnel"
+STATE_FIELDS = 7                       # f̂ (3), residual, trigger, detected, in its funnel
 CHUNK_FLOATS = 58                      # DEBUG_FLOAT_ARRAY.data holds 58 floats
-FOLLOWERS_PER_CHUNK = CHUNK_FLOATS // STATE_FIELDS   # 9
+FOLLOWERS_PER_CHUNK = CHUNK_FLOATS // STATE_FIELDS   # 8
 
 
 class Publisher:
@@ -41,17 +46,20 @@ class Publisher:
         # per follower (time_boot_ms, value set per tick)
         self._state_msg = mavlink.MAVLink_debug_float_array_message(0, STATE_NAME.encode(), 0,
                                                                     [0.0] * CHUNK_FLOATS)
+        self._funnel_msg = mavlink.MAVLink_debug_float_array_message(0, FUNNEL_NAME.encode(), 0,
+                                                                     [0.0] * CHUNK_FLOATS)
+        self._funnel_sent: tuple[np.ndarray, np.ndarray] | None = None       # (t0, ρ0) last published
         self._value_msgs = [tuple(mavlink.MAVLink_named_value_float_message(0, f"{key}{i + 1}".encode(), 0.0)
                                   for key in ("err", "fhat", "trig"))
                             for i in range(n)]
 
-    def state(self, outbox, t_s: float, res, detected: np.ndarray) -> None:
+    def state(self, outbox, t_s: float, res, detected: np.ndarray, in_funnel: np.ndarray) -> None:
         """The ``mf_state`` chunks of one core tick at formation time ``t_s``."""
         n = self.n
         trig = np.zeros(n)
         for ev in res.triggers:
             trig[ev.uav - 1] = 1.0
-        block = np.column_stack([res.f_hat, res.residual, trig, detected.astype(float)])
+        block = np.column_stack([res.f_hat, res.residual, trig, detected.astype(float), in_funnel.astype(float)])
         per = FOLLOWERS_PER_CHUNK * STATE_FIELDS
         flat = np.zeros(self.chunks * per)
         flat[:block.size] = block.ravel()
@@ -64,6 +72,23 @@ class Publisher:
             msg.array_id, msg.data = c, row
             outbox.queue_gcs(pack(msg))
         self._trig_window += trig
+
+    def funnels(self, outbox, t_s: float, funnels) -> None:
+        """``mf_funnel`` for every follower whose funnel (t0, ρ0) changed since the last call."""
+        t0, rho0 = funnels.t0, funnels.rho0
+        sent = self._funnel_sent
+        changed = (np.ones(self.n, dtype=bool) if sent is None
+                   else (t0 != sent[0]).any(axis=1) | (rho0 != sent[1]).any(axis=1))
+        if not changed.any():
+            return
+        msg = self._funnel_msg
+        msg.time_usec = int(round(t_s * 1e6))
+        pack = outbox.framer.pack_msg
+        for i in np.flatnonzero(changed).tolist():
+            msg.array_id = i
+            msg.data = [float(t0[i, 0])] + rho0[i].tolist() + [0.0] * (CHUNK_FLOATS - 7)
+            outbox.queue_gcs(pack(msg))
+        self._funnel_sent = (t0.copy(), rho0.copy())
 
     def summarise(self, res) -> None:
         """Errors and estimate norms of the tick just computed."""

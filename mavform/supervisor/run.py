@@ -167,7 +167,8 @@ class RunPhase:
         self._prev_u = res.u
         self._last_tick_T = T
         self.last_result = res
-        self.publisher.state(self.outbox, t, res, core.detector.detected)
+        self.publisher.state(self.outbox, t, res, core.detector.detected, self.fstate == FState.ACTIVE)
+        self.publisher.funnels(self.outbox, t, core.funnels)
         return res
 
     def _check_release(self, T: int, prev_dr: np.ndarray, fresh: np.ndarray) -> np.ndarray:

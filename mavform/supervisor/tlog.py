@@ -11,7 +11,9 @@ parses to its last record.
 * the formation clock: NAMED_VALUE_INT ``mf_t0`` (value = the telemetry ``time_boot_ms`` T_r that is t = 0;
   ``mf_armed`` = 1 if this supervisor armed the fleet itself, so the vehicles' flight time τ equals t);
 * one tick per DEBUG_FLOAT_ARRAY ``mf_state`` (time_usec = t in µs; per follower [f̂ ENU x, y, z, ‖z‖, trigger
-  fired, detected], :data:`STATE_FIELDS` floats each, chunked by ``array_id``);
+  fired, detected, in its funnel], :data:`STATE_FIELDS` floats each, chunked by ``array_id``) and the funnels
+  from ``mf_funnel`` (each follower's t0, ρ0 when they change), so the funnel violations are counted against the
+  funnels the supervisor flew (reopened at entries, not at all while joining or out), not a nominal one;
 * Ξ from the LOCAL_POSITION_NED received (a sample missing at a tick is the carried state moved on one step with
   the acceleration in force over that step, :func:`propagate_samples`, exactly as the supervisor did), the
   leader's acceleration from
@@ -43,7 +45,7 @@ from mavform.frames import ned_to_enu
 from mavform.link.codec import mavlink
 from mavform.core.detection import threshold
 from mavform.runlog import RunLog
-from mavform.supervisor.publish import FOLLOWERS_PER_CHUNK, STATE_FIELDS, STATE_NAME
+from mavform.supervisor.publish import FOLLOWERS_PER_CHUNK, FUNNEL_NAME, STATE_FIELDS, STATE_NAME
 from mavform.supervisor.samples import propagate_samples
 
 _TS = struct.Struct(">Q")
@@ -177,6 +179,7 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     last_tb = [-1] * (n + 1)
     param_seen: dict[tuple[int, str], float] = {}
     live: list[dict] = []                      # faults injected by PARAM_SET during the run (SIM_FLT_*)
+    funnel_events: list[tuple] = []            # (t_us, follower, t0, ρ0 (6)): a follower's funnel changed
     for _, msg in iter_tlog(path):
         mtype = msg.get_type()
         src = msg.get_srcSystem()
@@ -193,6 +196,10 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
                     guard = int(msg.value)
                 elif name == "mf_reinit":
                     reinit = int(msg.value)
+            elif mtype == "DEBUG_FLOAT_ARRAY" and t0_ms is not None and _name(msg) == FUNNEL_NAME:
+                if 0 <= msg.array_id < n:
+                    funnel_events.append((int(msg.time_usec), int(msg.array_id), float(msg.data[0]),
+                                          np.asarray(msg.data[1:7], dtype=float)))
             elif mtype == "DEBUG_FLOAT_ARRAY" and t0_ms is not None and _name(msg) == STATE_NAME:
                 row = ticks.setdefault(int(msg.time_usec), np.zeros((n, STATE_FIELDS)))
                 lo = msg.array_id * FOLLOWERS_PER_CHUNK
@@ -278,6 +285,8 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     residual = state[:, :, 3]
     triggers = state[:, :, 4] > 0.5
     detected = state[:, :, 5] > 0.5
+    in_funnel = state[:, :, 6] > 0.5
+    bound = _funnel_bounds(t_us, n, funnel_events, scn)
     detect_time = np.full(n, np.nan)
     for i in range(n):
         hit = np.flatnonzero(detected[:, i])
@@ -304,4 +313,27 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     gamma = threshold(scn.gamma_gain, scn.disturbance.d_bar_mps2, scn.dt_s, scn.control.threshold)
     return RunLog(t, leader, xi, u, h, f_hat, residual, triggers, f_true, d_true, detect_time, gamma,
                   guard, reinit, None, meta={"variant": "proposed", "source": str(path), "t0_ms": t0_ms,
-                                          "armed_by_supervisor": armed, "live_faults": live})
+                                          "armed_by_supervisor": armed, "live_faults": live},
+                  bound=bound, in_funnel=in_funnel)
+
+
+def _funnel_bounds(t_us: np.ndarray, n: int, events: list[tuple], scn) -> np.ndarray | None:
+    """Every follower's funnel bound M ρ_i(t) (K, N, 6) at the ticks ``t_us``, from its ``mf_funnel`` events: an
+    event published at tick t applies from the next tick on (the first, at t = 0, from t = 0). None without any."""
+    if not events:
+        return None
+    from mavform.core.ppc import FunnelSpec
+
+    spec = FunnelSpec.from_scenario(scn.funnel)
+    K = len(t_us)
+    t0 = np.full((K, n, 6), np.nan)
+    rho0 = np.full((K, n, 6), np.nan)
+    events = sorted(events, key=lambda e: e[0])
+    first = events[0][0]
+    for t_ev, i, t0_i, rho0_i in events:
+        lo = int(np.searchsorted(t_us, t_ev, side="left" if t_ev == first else "right"))
+        t0[lo:, i] = t0_i
+        rho0[lo:, i] = rho0_i
+    t = (t_us / 1e6)[:, None, None]
+    rho = (rho0 - spec.rho_inf) * np.exp(-spec.decay * (t - t0)) + spec.rho_inf
+    return np.where(np.isnan(rho), np.inf, spec.M * rho)

@@ -243,12 +243,12 @@ class HandGcsFramer(wire.Framer):
                            self.NAMED_VALUE_FLOAT.pack(time_boot_ms & 0xFFFFFFFF, value, name))
 
 
-def hand_state(pub: Publisher, framer: HandGcsFramer, t_s, res, detected) -> list[bytes]:
+def hand_state(pub: Publisher, framer: HandGcsFramer, t_s, res, detected, in_funnel) -> list[bytes]:
     """``Publisher.state`` as it was (the hand packer)."""
     trig = np.zeros(pub.n)
     for ev in res.triggers:
         trig[ev.uav - 1] = 1.0
-    block = np.column_stack([res.f_hat, res.residual, trig, detected.astype(float)])
+    block = np.column_stack([res.f_hat, res.residual, trig, detected.astype(float), in_funnel.astype(float)])
     per = FOLLOWERS_PER_CHUNK * STATE_FIELDS
     flat = np.zeros(pub.chunks * per)
     flat[:block.size] = block.ravel()
@@ -283,9 +283,10 @@ def test_publisher_packets_equal_the_hand_packers():
         res = SimpleNamespace(f_hat=f_hat, residual=np.abs(rng.normal(size=n)), h=rng.normal(size=(n, 6)),
                               triggers=[SimpleNamespace(uav=int(u)) for u in rng.choice(n, 4, replace=False) + 1])
         detected = rng.random(n) < 0.1
+        in_funnel = rng.random(n) < 0.8
         T, t_s = 1000 + 20 * tick, 0.02 * tick + 1e-7
-        expected = hand_state(pub, hand, t_s, res, detected)
-        pub.state(outbox, t_s, res, detected)
+        expected = hand_state(pub, hand, t_s, res, detected, in_funnel)
+        pub.state(outbox, t_s, res, detected, in_funnel)
         pub.summarise(res)
         expected += hand_values(pub, hand, 2**32 + T, tick)
         pub.values(outbox, 2**32 + T, tick)
