@@ -36,6 +36,11 @@ def _plain(x):
     return x
 
 
+def gains_document(gains: GainSet) -> dict:
+    """The gains.json document of ``gains`` (DESIGN §9) as plain JSON values (non-finite floats as null)."""
+    return _plain(gains.to_json())
+
+
 def write_gains(gains: GainSet, path: str | Path) -> None:
     """Write ``gains`` to ``path`` as gains.json (DESIGN §9): indented JSON and a final newline."""
-    Path(path).write_text(json.dumps(_plain(gains.to_json()), indent=2) + "\n")
+    Path(path).write_text(json.dumps(gains_document(gains), indent=2) + "\n")

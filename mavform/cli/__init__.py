@@ -4,6 +4,7 @@
     mavform supervise   the supervisor alone, against a running fleet (``mavform-sitl``)       (supervise.py)
     mavform reproduce   the paper's Section 5 offline (no sockets): proposed and both baselines (reproduce.py)
     mavform synthesize  the gains (LMIs with Clarabel) and their independent verification      (synthesize.py)
+    mavform cache       the gains cache: ``path`` prints its folder, ``clear`` empties it         (here)
 
 The option sets and the one scenario loader are in ``options.py``, the run folder in ``runfolder.py``, the live
 status block in ``live.py``. Every user error — a bad option, a bad scenario, a port in use, a supervisor that
@@ -29,8 +30,9 @@ _single_threaded_blas()      # here, before the subcommands below import numpy (
 
 import asyncio  # noqa: E402
 
+from mavform import gaincache  # noqa: E402
 from mavform.cli import demo, keygen, reproduce, supervise, synthesize  # noqa: E402
-from mavform.cli.options import OneLineParser  # noqa: E402
+from mavform.cli.options import CACHE_HELP, OneLineParser, add_command  # noqa: E402
 from mavform.errors import MavformError  # noqa: E402
 
 EXIT_USAGE = 2
@@ -42,11 +44,31 @@ def build_parser() -> OneLineParser:
         prog="mavform",
         description="MAVLink SITL-in-the-loop formation control: the DET fault-tolerant prescribed-performance "
                     "scheme flying a fixed-wing MAVLink fleet.",
-        epilog="Start with `mavform demo`. The fleet alone is `mavform-sitl`.")
+        epilog=f"Start with `mavform demo`. The fleet alone is `mavform-sitl`. The {CACHE_HELP}.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for command in (demo, supervise, reproduce, synthesize, keygen):
         command.add_parser(sub)
+    _add_cache_parser(sub)
     return parser
+
+
+def _add_cache_parser(sub) -> None:
+    p = add_command(sub, "cache", help="the gains cache: print its folder, or clear it",
+                    description=f"The {CACHE_HELP}. An entry is one file gains-<sha256>.json; a corrupt one is "
+                                "solved again and overwritten. --no-cache on reproduce, supervise and demo solves "
+                                "without the cache.")
+    p.add_argument("action", choices=("path", "clear"),
+                   help="path: print the cache folder; clear: remove every entry")
+    p.set_defaults(func=_cache)
+
+
+def _cache(ns) -> int:
+    if ns.action == "path":
+        print(gaincache.cache_dir())
+        return 0
+    removed = gaincache.clear()
+    print(f"mavform cache: removed {removed} entr{'y' if removed == 1 else 'ies'} from {gaincache.cache_dir()}")
+    return 0
 
 
 def _leaves(group: BaseExceptionGroup) -> list[BaseException]:

@@ -174,10 +174,19 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
                    help="override the scenario's seed (initial errors, wind phases and noise)")
 
 
+#: what --help says about the gains cache (``mavform.gaincache``)
+CACHE_HELP = ("synthesized gains are cached on disk, keyed by a hash of the scenario's synthesis inputs, the "
+              "synthesis options and the code version, in $MAVFORM_CACHE_DIR, else $XDG_CACHE_HOME/mavform, else "
+              "~/.cache/mavform (`mavform cache path`); `mavform cache clear` empties it")
+
+
 def add_gains_option(p: argparse.ArgumentParser) -> None:
+    """``--gains`` and ``--no-cache``."""
     p.add_argument("--gains", default=None, metavar="SOURCE",
                    help="'synthesized' (LMI synthesis), 'hand' (documented pole placement) or a gains.json path "
-                        "(default: the scenario's control.gains, 'synthesized')")
+                        "(default: the scenario's control.gains, 'synthesized'); " + CACHE_HELP)
+    p.add_argument("--no-cache", action="store_true",
+                   help="solve the synthesis again instead of reading the gains cache (which is left as it is)")
 
 
 def add_run_folder_options(p: argparse.ArgumentParser, *, contents: str,
@@ -208,14 +217,15 @@ class RunInputs:
     scn: Scenario
     departures: dict
     gains_file: str | None = None       # a gains.json given with --gains; None: the scenario's control.gains
+    use_cache: bool = True              # False (--no-cache): synthesized gains are solved, the cache is not used
 
     def gains(self) -> GainSet:
-        return default_gains(self.scn, self.gains_file)
+        return default_gains(self.scn, self.gains_file, use_cache=self.use_cache)
 
 
 def load_inputs(ns: argparse.Namespace) -> RunInputs:
-    """The scenario of ``--scenario`` with ``--seed``, ``--duration`` and ``--gains`` applied (those a
-    subcommand has). A design name (``hand``, ``synthesized``) becomes the scenario's ``control.gains``;
+    """The scenario of ``--scenario`` with ``--seed``, ``--duration``, ``--gains`` and ``--no-cache`` applied
+    (those a subcommand has). A design name (``hand``, ``synthesized``) becomes the scenario's ``control.gains``;
     anything else is a gains.json path."""
     scn = load_scenario(ns.scenario)
     seed, duration, gains = (getattr(ns, k, None) for k in ("seed", "duration", "gains"))
@@ -230,7 +240,7 @@ def load_inputs(ns: argparse.Namespace) -> RunInputs:
         if not gains.strip():
             raise MavformError("--gains: expected 'synthesized', 'hand' or a gains.json path, got ''")
         gains_file = gains
-    return RunInputs(scn, departures(scn, gains_file), gains_file)
+    return RunInputs(scn, departures(scn, gains_file), gains_file, use_cache=not getattr(ns, "no_cache", False))
 
 
 def departures(scn: Scenario, gains_file: str | None = None) -> dict:
