@@ -60,13 +60,13 @@ import logging
 import numpy as np
 
 from mavform.core.formation import FormationCore
-from mavform.link import wire
 from mavform.link.codec import MavCodec, mavlink, statustext
 from mavform.link.modes import PX4_MODES, mode_name
 from mavform.link.ports import Address
-from mavform.link.signing import ALWAYS_EXEMPT, Reason, SigningState, Verifier
+from mavform.link.signing import SigningState, Verifier
 from mavform.supervisor.outbox import CommandQueue, Outbox
 from mavform.supervisor.publish import Publisher
+from mavform.supervisor.receive import Receiving
 from mavform.supervisor.run import RunPhase
 from mavform.supervisor.samples import SampleTable
 from mavform.supervisor.state import (
@@ -76,18 +76,14 @@ from mavform.supervisor.state import (
 
 log = logging.getLogger(__name__)
 
-#: decoded by pymavlink: HEARTBEAT, COMMAND_ACK, STATUSTEXT, and -1 (not MAVLink 2: MAVLink 1, garbage)
-SLOW_MSGIDS = frozenset({-1, mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
-                         mavlink.MAVLINK_MSG_ID_STATUSTEXT})
 #: a datagram longer than one Ethernet MTU's UDP payload is dropped before any parsing. (A MAVLink 2 frame is at
 #: most 280 bytes, but autopilots bundle several frames in one datagram, as the fleet and PX4 do.)
 MAX_DATAGRAM_BYTES = 1472
-ROUTE_CONFIRM = 3                  # accepted samples from a new address before a vehicle's route moves there
 HEARTBEAT_PERIOD_S = 1.0           # wall
 SILENCE_WARNING_S = 2.0            # wall time without any datagram before the GCS is told
 
 
-class SupervisorMachine(RunPhase):
+class SupervisorMachine(Receiving, RunPhase):
     """The formation supervisor without I/O (see the module docstring).
 
     Parameters
@@ -319,167 +315,6 @@ class SupervisorMachine(RunPhase):
             self._silence_warned = True
         elif silent < SILENCE_WARNING_S:
             self._silence_warned = False
-
-    # ====================================================================================================
-    # receiving (telemetry time only)
-    def _on_datagram(self, data: bytes, addr: Address, via: int) -> list[int]:
-        """The two 50 Hz messages are unpacked with ``struct`` (:mod:`mavform.link.wire`), the rest by pymavlink.
-        Returns the vehicles whose sample it carried."""
-        packets, bad = wire.split(data)
-        if bad:
-            self.counters.bad_packets += bad
-        if self.verifier is not None:
-            packets = self._verified(packets)
-        out = self.outbox
-        out.log_many([p[3] for p in packets if p[0] >= 0])
-        v = self.v
-        slow = None
-        sampled = []
-        for msgid, src, payload, raw in packets:
-            if not (msgid == wire.ID_LOCAL_POSITION_NED or msgid == wire.ID_POSITION_TARGET_LOCAL_NED):
-                if msgid in SLOW_MSGIDS:                # the rest (GLOBAL_POSITION_INT, ATTITUDE ...) is only logged
-                    if slow is None:
-                        slow = []
-                    slow.append(raw)
-                continue
-            if not 1 <= src <= v:
-                self.counters.unknown_sysid += 1
-                continue
-            if msgid == wire.ID_LOCAL_POSITION_NED:
-                if self._on_sample(src - 1, wire.unpack(wire.LOCAL_POSITION, payload)):
-                    sampled.append(src - 1)
-                    self._learn(src, via, addr)
-            else:
-                self._on_target(src - 1, wire.unpack(wire.POSITION_TARGET, payload))
-        if slow is not None:
-            self._on_slow(b"".join(slow), via, addr, logged=all(p[0] >= 0 for p in packets))
-        return sampled
-
-    _REFUSED = {Reason.UNSIGNED: "refused_unsigned", Reason.BAD_SIGNATURE: "refused_bad_signature",
-                Reason.REPLAY: "refused_replay", Reason.STALE: "refused_stale"}
-
-    def _verified(self, packets: list) -> list:
-        """The packets with a good, fresh signature (or exempt: RADIO_STATUS / RADIO); the others counted."""
-        check, c = self.verifier.check, self.counters
-        good = []
-        for p in packets:
-            why = check(p[3], p[0], ALWAYS_EXEMPT)
-            if why is None:
-                good.append(p)
-            else:
-                name = self._REFUSED[why]
-                setattr(c, name, getattr(c, name) + 1)
-        return good
-
-    def _on_slow(self, data: bytes, via: int, addr: Address, *, logged: bool) -> None:
-        decoder = self._decoders.get(via)
-        if decoder is None:
-            decoder = self._decoders[via] = MavCodec(self.options.sysid, self.options.compid)
-        msgs = decoder.decode(data)
-        if not logged:
-            self.outbox.log_many([m.get_msgbuf() for m in msgs])
-        v = self.v
-        for msg in msgs:
-            src = msg.get_srcSystem()
-            if not 1 <= src <= v:
-                self.counters.unknown_sysid += 1
-                continue
-            mtype = msg.get_type()
-            k = src - 1
-            if mtype == "HEARTBEAT":
-                self._on_heartbeat(k, msg)
-            elif mtype == "COMMAND_ACK":
-                self._on_ack(src, msg)
-            elif mtype == "STATUSTEXT":
-                log.info("sysid %d: %s", src, msg.text)
-            elif mtype == "LOCAL_POSITION_NED":          # MAVLink 1 from some other autopilot
-                if self._on_sample(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)):
-                    self._learn(src, via, addr)
-            elif mtype == "POSITION_TARGET_LOCAL_NED":
-                self._on_target(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx,
-                                    msg.afy, msg.afz, msg.yaw, msg.yaw_rate, msg.type_mask, msg.coordinate_frame))
-
-    def _learn(self, sysid: int, via: int, addr: Address) -> None:
-        """A vehicle's route is where its accepted samples come from; it moves to a new address only after
-        :data:`ROUTE_CONFIRM` accepted samples from there (a restart on a new port, a NAT rebinding), never on one
-        packet that names its sysid."""
-        route = self.outbox.routes.get(sysid)
-        if route is None:
-            self.outbox.learn(sysid, via, addr)
-            return
-        if route == (via, addr):
-            self._route_candidate.pop(sysid, None)
-            return
-        cand = self._route_candidate.get(sysid)
-        count = cand[2] + 1 if cand is not None and cand[:2] == (via, addr) else 1
-        if count >= ROUTE_CONFIRM:
-            self._route_candidate.pop(sysid, None)
-            self.outbox.learn(sysid, via, addr)
-            self.counters.routes_moved += 1
-        else:
-            self._route_candidate[sysid] = (via, addr, count)
-
-    def _on_heartbeat(self, k: int, msg) -> None:
-        if msg.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
-            return
-        self.hb_seen[k] = True
-        self.hb_T[k] = self.table.last_tb[k]
-        self.armed[k] = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        self.custom_mode[k] = int(msg.custom_mode)
-
-    def _on_ack(self, sysid: int, msg) -> None:
-        pc = self.commands.acked(sysid, msg.command, msg.result, self._done_T)
-        if pc is None:
-            return
-        self.counters.commands_refused += 1
-        result = mavlink.enums["MAV_RESULT"].get(msg.result)
-        self.event(mavlink.MAV_SEVERITY_WARNING, f"sysid {sysid}: {pc.what} refused "
-                   f"({result.name.replace('MAV_RESULT_', '') if result else msg.result}), retrying")
-
-    def _on_sample(self, k: int, vals: tuple) -> bool:
-        """LOCAL_POSITION_NED ``vals`` = (time_boot_ms, x, y, z, vx, vy, vz) NED of vehicle k; True if taken."""
-        table = self.table
-        why = table.refusal(k, vals, self.future_tol_ms)
-        if why is not None:
-            c = self.counters
-            if why == "dropped":
-                c.samples_dropped += 1
-            elif why == "time":
-                c.samples_future += 1
-            else:
-                c.samples_invalid += 1
-            return False
-        tb = vals[0]
-        if tb > self._done_T:
-            pending = table.pending_T
-            if pending is None:
-                self._open_set(tb)
-            elif tb > pending:
-                self._tick_pending()            # the set of the earlier T is incomplete: tick it now
-                self._open_set(tb)
-        self.counters.samples += 1
-        table.add_sample(k, vals)
-        return True
-
-    def _on_target(self, k: int, vals: tuple) -> None:
-        """POSITION_TARGET_LOCAL_NED of vehicle k (an acceleration target; others are ignored)."""
-        if not vals[12] & wire.ACCEL_IGNORED:
-            self.table.add_target(k, vals[0], vals[7:10])
-
-    def _open_set(self, T: int) -> None:
-        """Sample set T opens: it waits for the leader unless HOLD, every follower not lost, and the leader's
-        target once it has been seen in RUN."""
-        self.table.open_set(T, wait_leader=self.phase is not Phase.HOLD,
-                            wait_followers=self.fstate != FState.LOST, wait_target=self.phase is Phase.RUN)
-
-    def _complete(self, T: int) -> bool:
-        lt, table = self.table.last_tb, self.table
-        if self.phase is not Phase.HOLD and lt[0] < T:
-            return False
-        if self.phase is Phase.RUN and 0 <= table.echo_tb[0] < T:
-            return False
-        waiting = self.fstate != FState.LOST
-        return bool(np.all(lt[1:][waiting] >= T))
 
     def _tick_pending(self) -> None:
         missing = self.table.missing

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-SUPERVISOR_MACHINE = ["machine", "run", "followers", "samples", "outbox", "publish", "state"]
+SUPERVISOR_MACHINE = ["machine", "receive", "run", "followers", "samples", "outbox", "publish", "state"]
 PURE = sorted({*ROOT.glob("mavform/core/**/*.py"), *ROOT.glob("mavform/link/*.py"), *ROOT.glob("mavform/plant/*.py"),
                *(ROOT / f"mavform/supervisor/{m}.py" for m in SUPERVISOR_MACHINE),
                *(ROOT / f"sitl/{m}.py" for m in ("autopilot", "vehicle", "fleet_model", "params", "telemetry",
