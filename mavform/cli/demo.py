@@ -4,7 +4,9 @@ The fleet (``sitl.fleet.Fleet``) sends its supervisor link to one ephemeral supe
 sysid) and its GCS link to the GCS address (default 127.0.0.1:14550, so QGroundControl or MAVProxy can watch);
 the supervisor sends its STATUSTEXT / NAMED_VALUE_FLOAT there too. While it flies, the status block of
 :mod:`mavform.cli.live` is refreshed in place on a terminal, printed every few seconds otherwise. After
-``duration_s`` of formation time the run folder gets ``supervisor.tlog``, ``metrics.json`` (DESIGN §7, computed
+``duration_s`` of formation time — or at Ctrl-C / SIGTERM, the same clean stop (followers hold, exit 130 after
+Ctrl-C, 0 after SIGTERM: :class:`mavform.cli.live.StopSignals`) — a fresh run folder (a non-empty ``--out`` is
+never overwritten) gets ``supervisor.tlog``, ``metrics.json`` (DESIGN §7, computed
 from the tlog) and the figures of ``mavform.report``.
 """
 
@@ -12,17 +14,19 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import sys
 import time
 from pathlib import Path
 
-from mavform.cli.live import (StatusDisplay, is_tty, print_summary, routed_logs, run_with_status,
+from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary, routed_logs, run_with_status,
                               supervisor_run_folder)
 from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_run_folder_options,
                                  add_scenario_options, load_inputs, positive_float)
-from mavform.cli.runfolder import SUPERVISOR_TLOG, new_run_dir
+from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.link.ports import DEFAULT_GCS, Address, format_host_port
 from mavform.supervisor import SUPERVISOR_SYSID, Supervisor, SupervisorOptions
+from sitl.autopilot import Mode
 from sitl.fleet import Fleet, FleetOptions
 
 
@@ -33,10 +37,11 @@ def add_parser(sub) -> None:
                         f"Start the SITL fleet of scenario {scn.name!r} (leader + {scn.n_followers} followers) and "
                         f"the supervisor on loopback, fly the scenario for {scn.duration_s:g} s with a live status "
                         "line per vehicle, then write the run folder (tlog, metrics.json, figures). Finishes by "
-                        "itself."))
+                        "itself; Ctrl-C or SIGTERM stops it cleanly (followers hold, the run folder is written; "
+                        "exit 130 after Ctrl-C, 0 after SIGTERM)."))
     add_scenario_options(p)
     add_gains_option(p)
-    add_run_folder_options(p, contents="the tlog, metrics.json and the figures",
+    add_run_folder_options(p, contents="the tlog, metrics.json and the figures", never_overwrite=True,
                            duration_help=lambda scn: f"formation time to fly, s (default: the scenario's, "
                                                      f"{scn.duration_s:g} s)")
     p.add_argument("--speedup", type=positive_float, default="1", metavar="K",
@@ -52,45 +57,82 @@ def add_parser(sub) -> None:
 
 async def fly(scn, gains, out_dir: Path, *, speedup: float = 1.0, lockstep: bool = False,
               duration_s: float | None = None, gcs_addr: Address = DEFAULT_GCS, stream=sys.stdout,
-              quiet: bool = False, signing_key=None) -> Supervisor:
-    """Fly the scenario over MAVLink on loopback; returns the supervisor (its tlog is in ``out_dir``)."""
+              quiet: bool = False, signing_key=None, stop: StopSignals | None = None) -> Supervisor:
+    """Fly the scenario over MAVLink on loopback; returns the supervisor (its tlog is in ``out_dir``).
+
+    ``stop``: the stop signals to install in the loop (Ctrl-C / SIGTERM end the flight cleanly). However the
+    flight ends, the supervisor is closed BEFORE the fleet — its hold command (LOITER) reaches followers that are
+    still simulated, and the fleet runs until they have taken it (at most :data:`HOLD_WAIT_S` wall seconds)."""
     duration = scn.duration_s if duration_s is None else duration_s
     set_timeout_s = 0.010 if lockstep else min(0.010, 0.5 * scn.dt_s / speedup)
     opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=gcs_addr, sysid=SUPERVISOR_SYSID,
                              hold_on_exit=True, set_timeout_s=set_timeout_s)
     out_dir.mkdir(parents=True, exist_ok=True)
-    async with Supervisor(scn, gains, opts, tlog_path=out_dir / SUPERVISOR_TLOG, duration_s=duration,
-                          signing_key=signing_key) as sup:
-        fopts = FleetOptions(gcs_addr=gcs_addr, gcs_base_port=0, sup_base_port=0,
-                             sup_target_base_port=sup.ports[0], sup_single_port=True, speedup=speedup,
-                             lockstep=lockstep, lockstep_timeout_s=0.25,
-                             signing_key=None if signing_key is None else str(signing_key))
-        with routed_logs(not quiet and is_tty(stream)) as logs:
-            display = None if quiet else StatusDisplay(stream, logs)
-            async with Fleet(scn, fopts) as fleet:
+    sup = Supervisor(scn, gains, opts, tlog_path=out_dir / SUPERVISOR_TLOG, duration_s=duration,
+                     signing_key=signing_key)
+    async with contextlib.AsyncExitStack() as fleet_stack:
+        async with sup:
+            if stop is not None:
+                stop.install(asyncio.get_running_loop(), sup)
+            fopts = FleetOptions(gcs_addr=gcs_addr, gcs_base_port=0, sup_base_port=0,
+                                 sup_target_base_port=sup.ports[0], sup_single_port=True, speedup=speedup,
+                                 lockstep=lockstep, lockstep_timeout_s=0.25,
+                                 signing_key=None if signing_key is None else str(signing_key))
+            fleet = await fleet_stack.enter_async_context(Fleet(scn, fopts))
+            with routed_logs(not quiet and is_tty(stream)) as logs:
+                display = None if quiet else StatusDisplay(stream, logs)
                 await run_with_status(sup, display, fleet)
+        # the supervisor is closed (holds sent, tlog closed); the fleet is still running: let the holds land
+        await _followers_took_the_hold(sup, fleet)
     return sup
 
 
+HOLD_WAIT_S = 1.0
+
+
+async def _followers_took_the_hold(sup: Supervisor, fleet: Fleet) -> None:
+    """Wait (bounded) until no follower the supervisor flew is still in OFFBOARD in the fleet."""
+    if sup.t_s is None or not sup.options.hold_on_exit:
+        return
+    with contextlib.suppress(TimeoutError):
+        async with asyncio.timeout(HOLD_WAIT_S):
+            while any(v.mode is Mode.OFFBOARD for v in fleet.model.vehicles[1:]):
+                await asyncio.sleep(0.005)
+
+
 def run(ns: argparse.Namespace) -> int:
-    inputs = load_inputs(ns)
-    scn, gains = inputs.scn, inputs.gains()
-    out = Path(ns.out) if ns.out else new_run_dir("demo")
-    out.mkdir(parents=True, exist_ok=True)
+    stop = StopSignals("demo")
+    try:
+        with stop.outside_loop():
+            inputs = load_inputs(ns)
+            scn, gains = inputs.scn, inputs.gains()
+    except KeyboardInterrupt:
+        print("mavform demo: stopped before the run started", file=sys.stderr)
+        return stop.exit_status()
+    out, note = claim_run_dir(ns.out, "demo")
+    if note:
+        print(f"mavform demo: {note}", file=sys.stderr, flush=True)
     print(f"mavform demo: {scn.name}, {scn.n_followers} followers, {scn.duration_s:g} s, "
           f"{'lockstep' if ns.lockstep else f'speedup {ns.speedup:g}'}; GCS {format_host_port(ns.gcs)}; "
-          f"run folder {out}")
+          f"run folder {out}", flush=True)
     t0 = time.perf_counter()
-    try:
-        sup = asyncio.run(fly(scn, gains, out, speedup=ns.speedup, lockstep=ns.lockstep, signing_key=ns.signing_key,
-                              duration_s=scn.duration_s, gcs_addr=ns.gcs))
-    except KeyboardInterrupt:
-        print("mavform demo: interrupted (the tlog is in the run folder)", file=sys.stderr)
-        return 130
-    wall = time.perf_counter() - t0
-    doc = supervisor_run_folder(out, scn, sup=sup, sysid=SUPERVISOR_SYSID, gains_source=gains.source,
-                                extra={"departures": inputs.departures, "wall_time_s": wall,
-                                       "speedup": ns.speedup, "lockstep": ns.lockstep},
-                                figures=not ns.no_figures)
+    sup = None
+    with stop.outside_loop():
+        try:
+            sup = asyncio.run(fly(scn, gains, out, speedup=ns.speedup, lockstep=ns.lockstep,
+                                  signing_key=ns.signing_key, duration_s=scn.duration_s, gcs_addr=ns.gcs,
+                                  stop=stop))
+        except (KeyboardInterrupt, asyncio.CancelledError):
+            if not stop.stopped:
+                raise
+        if sup is None or sup.t_s is None:
+            print(f"mavform demo: stopped before the formation started; tlog in {out}", file=sys.stderr)
+            return stop.exit_status()
+        wall = time.perf_counter() - t0
+        doc = supervisor_run_folder(out, scn, sup=sup, sysid=SUPERVISOR_SYSID, gains_source=gains.source,
+                                    extra={"departures": inputs.departures, "wall_time_s": wall,
+                                           "speedup": ns.speedup, "lockstep": ns.lockstep,
+                                           "interrupted": stop.stopped},
+                                    figures=not ns.no_figures)
     print_summary(doc, out, wall)
-    return 0
+    return stop.exit_status()

@@ -7,6 +7,11 @@ vehicles found, take-over, formation start, faults — and the vehicles' STATUST
 block apart if they went to stderr as they happen; while the block is on screen they are buffered
 (:class:`LogBuffer`) and printed above it at the next refresh, where they scroll like a log. Plain output (a pipe,
 a file) is unchanged: records go to stderr as usual.
+
+Stopping (:class:`StopSignals`): Ctrl-C (SIGINT) and SIGTERM (``kill``, ``docker stop``, systemd, ``timeout``)
+stop a live run the same clean way — the followers are commanded to hold (LOITER), the tlog is closed, the run
+folder (metrics.json, figures) is written from it; the exit status is 0 after SIGTERM (a requested stop, as
+``mavform-sitl``) and 130 after Ctrl-C (the shell's convention for an interrupted command).
 """
 
 from __future__ import annotations
@@ -14,12 +19,93 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import signal
 import sys
+import time
 from pathlib import Path
 
 from mavform.cli.runfolder import METRICS_JSON, SUPERVISOR_TLOG, summary_table, write_run_folder
 from mavform.plant.world import fleet_faults, fleet_wind
 from mavform.supervisor import Supervisor, read_runlog
+
+
+EXIT_INTERRUPTED = 130        # after Ctrl-C (SIGINT); after SIGTERM the exit status is 0
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopSignals:
+    """SIGINT and SIGTERM for a live run (``supervise``, ``demo``): the first one stops it cleanly, in the event
+    loop (:meth:`install`: the followers hold, the tlog is closed) or outside it (:meth:`outside_loop`: a
+    KeyboardInterrupt before the loop, ignored while the run folder is written); repeats within ``grace_s`` — a
+    double tap, or a wrapper such as ``timeout`` that signals the whole process group — are ignored with a note,
+    so nothing is lost; a later one aborts.
+    """
+
+    def __init__(self, cmd: str, grace_s: float = 3.0):
+        self.cmd, self.grace_s = cmd, grace_s
+        self.signum: int | None = None       # the first stop signal received
+        self.first: float | None = None      # its monotonic time
+        self._task: asyncio.Task | None = None
+        self._sup: Supervisor | None = None
+
+    @property
+    def stopped(self) -> bool:
+        return self.signum is not None
+
+    def exit_status(self, otherwise: int = 0) -> int:
+        """0 after SIGTERM, 130 after SIGINT, ``otherwise`` without a stop signal."""
+        if self.signum is None:
+            return otherwise
+        return EXIT_INTERRUPTED if self.signum == signal.SIGINT else 0
+
+    def _note_first(self, signum: int) -> None:
+        self.signum, self.first = signum, time.monotonic()
+
+    def _repeat_within_grace(self) -> bool:
+        if time.monotonic() - self.first < self.grace_s:
+            print(f"mavform {self.cmd}: still stopping (writing the run folder); a signal again after "
+                  f"{self.grace_s:g} s aborts", file=sys.stderr, flush=True)
+            return True
+        return False
+
+    # -- in the event loop -------------------------------------------------------------------------------
+    def install(self, loop: asyncio.AbstractEventLoop, sup: Supervisor) -> None:
+        """From inside the run's task: a stop signal makes ``sup`` stop (its ``run()`` returns, and its
+        ``async with`` commands the hold) once the formation has started; before that it cancels the task."""
+        self._task, self._sup = asyncio.current_task(), sup
+        for sig in STOP_SIGNALS:
+            with contextlib.suppress(NotImplementedError, RuntimeError):    # Windows: the default actions
+                loop.add_signal_handler(sig, self._in_loop, sig)
+
+    def _in_loop(self, signum: int) -> None:
+        if self.signum is None:
+            self._note_first(signum)
+            if self._sup is not None and self._sup.t_s is not None:
+                print(f"mavform {self.cmd}: {signal.Signals(signum).name}: stopping: followers hold (LOITER), "
+                      f"writing the run folder", file=sys.stderr, flush=True)
+                self._sup.stop()
+            elif self._task is not None:
+                self._task.cancel()
+        elif not self._repeat_within_grace() and self._task is not None:
+            self._task.cancel()
+
+    # -- outside it --------------------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def outside_loop(self):
+        """Before the loop (loading, synthesis) and after it (the run folder): the first stop signal raises
+        KeyboardInterrupt; repeats within the grace period are ignored."""
+        def handler(signum, frame):
+            if self.signum is None:
+                self._note_first(signum)
+                raise KeyboardInterrupt
+            if not self._repeat_within_grace():
+                raise KeyboardInterrupt
+        previous = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
+        try:
+            yield
+        finally:
+            for sig, h in previous.items():
+                signal.signal(sig, h)
 
 
 def status_lines(sup: Supervisor, fleet=None) -> list[str]:

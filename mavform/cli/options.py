@@ -190,11 +190,14 @@ def add_gains_option(p: argparse.ArgumentParser) -> None:
 
 
 def add_run_folder_options(p: argparse.ArgumentParser, *, contents: str,
-                           duration_help: str | Callable[[Scenario], str]) -> None:
+                           duration_help: str | Callable[[Scenario], str], never_overwrite: bool = False) -> None:
     """``--out``, ``--duration`` (its help may be a function of the scenario in use, as in :func:`add_command`)
-    and ``--no-figures``."""
+    and ``--no-figures``. ``never_overwrite``: the command keeps a non-empty ``--out``
+    (:func:`mavform.cli.runfolder.claim_run_dir`), and its help says so."""
+    keep = ("; if DIR exists and is not empty it is never overwritten: the run goes to DIR-2 (DIR-3, ...), "
+            "named on stderr" if never_overwrite else "")
     p.add_argument("--out", metavar="DIR", default=None,
-                   help=f"run folder for {contents} (default: a new folder under runs/)")
+                   help=f"run folder for {contents} (default: a new folder under runs/){keep}")
     if callable(duration_help):
         p.scenario_texts = {**(p.scenario_texts or {}), "duration": duration_help}
         p.add_argument("--duration", type=positive_float, default=None, metavar="S")

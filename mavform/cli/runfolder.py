@@ -33,6 +33,34 @@ def new_run_dir(kind: str, root: Path = Path("runs")) -> Path:
     return path
 
 
+def claim_run_dir(out: str | Path | None, kind: str) -> tuple[Path, str | None]:
+    """The folder of a new run, created: ``out`` if it does not exist or is empty, else — a run folder is never
+    overwritten — ``out-2``, ``out-3`` … (the first that does not exist yet); without ``out``
+    :func:`new_run_dir`. Returns the folder and, when it is not ``out``, a note saying why."""
+    if out is None:
+        path = new_run_dir(kind)
+        path.mkdir(parents=True, exist_ok=True)
+        return path, None
+    out = Path(out)
+    if out.is_dir() and not any(out.iterdir()):
+        return out, None
+    if not out.exists():
+        try:
+            out.mkdir(parents=True)
+            return out, None
+        except FileExistsError:         # another run took it meanwhile
+            pass
+    k = 2
+    while True:
+        path = out.with_name(f"{out.name}-{k}")
+        try:
+            path.mkdir(parents=True)
+        except FileExistsError:
+            k += 1
+            continue
+        return path, f"--out {out} is not empty (a run folder is never overwritten): this run is in {path}"
+
+
 def write_run_folder(out_dir: Path, scn, logs: dict[str, RunLog], *, gains_source: str, extra: dict,
                      figures: bool = True) -> dict:
     """metrics.json for the controllers in ``logs`` (name → RunLog; ``"proposed"`` gives ``t_final_s``), then

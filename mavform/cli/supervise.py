@@ -1,7 +1,8 @@
 """``mavform supervise``: the formation supervisor alone, against a running fleet (``mavform-sitl``).
 
-Discover, arm, OFFBOARD, fly the formation until ``--duration`` or Ctrl-C; then the followers hold (LOITER) and
-the run folder is written from the tlog. On a terminal the status block of :mod:`mavform.cli.live` is refreshed
+Discover, arm, OFFBOARD, fly the formation until ``--duration``, Ctrl-C or SIGTERM (the same clean stop:
+:class:`mavform.cli.live.StopSignals`); then the followers hold (LOITER) and the run folder is written from the
+tlog — a fresh one: a non-empty ``--out`` is never overwritten (:func:`mavform.cli.runfolder.claim_run_dir`). On a terminal the status block of :mod:`mavform.cli.live` is refreshed
 in place, with the supervisor's events (vehicles found, take-over, formation start, faults) scrolling above it.
 """
 
@@ -9,22 +10,18 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
-import signal
 import sys
 import time
-from pathlib import Path
 
-from mavform.cli.live import (StatusDisplay, is_tty, print_summary, routed_logs, run_with_status,
+from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary, routed_logs, run_with_status,
                               supervisor_run_folder)
 from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_run_folder_options,
                                  add_scenario_options, load_inputs, positive_float, sysid)
-from mavform.cli.runfolder import SUPERVISOR_TLOG, new_run_dir
+from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.errors import MavformError
 from mavform.link import ports
 from mavform.supervisor import SUPERVISOR_SYSID, Supervisor, SupervisorOptions
 
-EXIT_INTERRUPTED = 130
 
 
 def _port_or_zero(text: str) -> int:
@@ -38,10 +35,12 @@ def _port_or_zero(text: str) -> int:
 def add_parser(sub) -> None:
     p = add_command(sub, "supervise", help="the formation supervisor against a running fleet",
                     description="Run the formation supervisor against a running fleet (mavform-sitl): "
-                                "discover, arm, OFFBOARD, fly the formation; Ctrl-C to stop.")
+                                "discover, arm, OFFBOARD, fly the formation; Ctrl-C or SIGTERM stops it cleanly "
+                                "(followers hold, the run folder is written; exit 130 after Ctrl-C, 0 after "
+                                "SIGTERM).")
     add_scenario_options(p)
     add_gains_option(p)
-    add_run_folder_options(p, contents="the tlog, metrics.json and the figures",
+    add_run_folder_options(p, contents="the tlog, metrics.json and the figures", never_overwrite=True,
                            duration_help="formation time to fly, s (default: until Ctrl-C)")
     p.add_argument("--bind", metavar="HOST", default=ports.DEFAULT_HOST,
                    help="address to listen on for the vehicles (0.0.0.0 for other hosts)")
@@ -65,96 +64,55 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run, parser_error=p.error)
 
 
-class _CtrlC:
-    """Ctrl-C for a supervisor run: the first one stops it cleanly (followers hold, the tlog is closed and the run
-    folder written); repeats within ``grace_s`` — a double tap, or a wrapper such as ``timeout`` that signals the
-    process group — are ignored with a note, so nothing is lost; a later one aborts."""
-
-    def __init__(self, cmd: str, grace_s: float = 3.0):
-        self.cmd, self.grace_s = cmd, grace_s
-        self.first: float | None = None
-        self._task: asyncio.Task | None = None
-        self._sup: Supervisor | None = None
-
-    def install(self, loop: asyncio.AbstractEventLoop, sup: Supervisor) -> None:
-        self._task, self._sup = asyncio.current_task(), sup
-        loop.add_signal_handler(signal.SIGINT, self._on_sigint)
-
-    def _repeat_within_grace(self) -> bool:
-        if time.monotonic() - self.first < self.grace_s:
-            print(f"mavform {self.cmd}: still stopping (writing the run folder); Ctrl-C again after "
-                  f"{self.grace_s:g} s aborts", file=sys.stderr, flush=True)
-            return True
-        return False
-
-    def _on_sigint(self) -> None:
-        if self.first is None:
-            self.first = time.monotonic()
-            if self._sup is not None and self._sup.t_s is not None:
-                print(f"mavform {self.cmd}: stopping: followers hold (LOITER), writing the run folder",
-                      file=sys.stderr, flush=True)
-                self._sup.stop()
-            elif self._task is not None:
-                self._task.cancel()
-        elif not self._repeat_within_grace() and self._task is not None:
-            self._task.cancel()
-
-    @contextlib.contextmanager
-    def grace(self):
-        """While the run folder is written: repeated Ctrl-C within the grace period is ignored."""
-        def handler(signum, frame):
-            if self.first is None:
-                self.first = time.monotonic()
-                raise KeyboardInterrupt
-            if not self._repeat_within_grace():
-                raise KeyboardInterrupt
-        previous = signal.signal(signal.SIGINT, handler)
-        try:
-            yield
-        finally:
-            signal.signal(signal.SIGINT, previous)
-
-
 def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
     if ns.base_port == 0 and not ns.single_port:        # one port per vehicle needs a block, not a free port
         ns.parser_error("argument --base-port: 0 (a free port) needs --single-port")
-    inputs = load_inputs(ns)
-    scn, gains = inputs.scn, inputs.gains()
-    out = Path(ns.out) if ns.out else new_run_dir("supervise")
-    out.mkdir(parents=True, exist_ok=True)
+    stop = StopSignals("supervise")
+    try:
+        with stop.outside_loop():
+            inputs = load_inputs(ns)
+            scn, gains = inputs.scn, inputs.gains()
+    except KeyboardInterrupt:
+        print("mavform supervise: stopped before the run started", file=sys.stderr)
+        return stop.exit_status()
     try:
         opts = SupervisorOptions(bind_host=ns.bind, base_port=ns.base_port,
                                  shared_port=True if ns.single_port else None, gcs_addr=ns.gcs, sysid=ns.sysid,
                                  discover_timeout_s=ns.discover_timeout, hold_on_exit=not ns.no_hold_on_exit)
-        sup = Supervisor(scn, gains, opts, tlog_path=out / SUPERVISOR_TLOG, duration_s=ns.duration,
-                         signing_key=ns.signing_key)
+        opts.check()
     except ValueError as exc:            # an option the supervisor refuses (the port plan, ...)
         raise MavformError(str(exc)) from None
-
-    ctrl_c = _CtrlC("supervise")
+    out, note = claim_run_dir(ns.out, "supervise")
+    if note:
+        print(f"mavform supervise: {note}", file=sys.stderr, flush=True)
+    try:
+        sup = Supervisor(scn, gains, opts, tlog_path=out / SUPERVISOR_TLOG, duration_s=ns.duration,
+                         signing_key=ns.signing_key)
+    except ValueError as exc:
+        raise MavformError(str(exc)) from None
     tty = is_tty(stream)
 
     async def main():
         async with sup:
-            ctrl_c.install(asyncio.get_running_loop(), sup)
+            stop.install(asyncio.get_running_loop(), sup)
             print(f"mavform supervise: listening on udp {ns.bind}:{','.join(map(str, sup.ports))} for "
-                  f"{scn.n_followers + 1} vehicles; GCS {ports.format_host_port(ns.gcs)}; Ctrl-C to stop",
-                  file=stream, flush=True)
+                  f"{scn.n_followers + 1} vehicles; GCS {ports.format_host_port(ns.gcs)}; run folder {out}; "
+                  f"Ctrl-C to stop", file=stream, flush=True)
             with routed_logs(tty) as logs:
                 await run_with_status(sup, StatusDisplay(stream, logs, period_plain=None))
 
     t0 = time.perf_counter()
-    try:
-        asyncio.run(main())
-    except (KeyboardInterrupt, asyncio.CancelledError):
-        ctrl_c.first = ctrl_c.first or time.monotonic()
-    interrupted = ctrl_c.first is not None
-    if sup.t_s is None:
-        print(f"mavform supervise: stopped before the formation started; tlog in {out}", file=sys.stderr)
-        return EXIT_INTERRUPTED if interrupted else 1
-    with ctrl_c.grace():
+    with stop.outside_loop():
+        try:
+            asyncio.run(main())
+        except (KeyboardInterrupt, asyncio.CancelledError):
+            if not stop.stopped:                     # cancelled by something else than our signals
+                raise
+        if sup.t_s is None:
+            print(f"mavform supervise: stopped before the formation started; tlog in {out}", file=sys.stderr)
+            return stop.exit_status(otherwise=1)
         doc = supervisor_run_folder(out, scn, sup=sup, sysid=ns.sysid, gains_source=gains.source,
-                                    extra={"departures": inputs.departures, "interrupted": interrupted},
+                                    extra={"departures": inputs.departures, "interrupted": stop.stopped},
                                     figures=not ns.no_figures)
     print_summary(doc, out, time.perf_counter() - t0)
-    return EXIT_INTERRUPTED if interrupted else 0
+    return stop.exit_status()
