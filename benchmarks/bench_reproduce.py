@@ -1,11 +1,14 @@
 #!/usr/bin/env python3
 """Benchmark the offline path (issue 2): run by hand, prints figures; never a timed test.
 
-* the whole `mavform reproduce` job: the 40 s scenario, all three controllers and all figures (target < 10 s);
+* the whole `mavform reproduce` job: the 40 s scenario, all three controllers and all figures, with the gains in
+  the gains cache (target ≤ 3 s) and with an empty cache (the synthesis included);
 * the closed loop alone, one controller, no figures (target: faster than 100x real time, i.e. < 0.4 s);
 * one FormationCore.tick for 100 followers (target < 1 ms).
 
     python benchmarks/bench_reproduce.py [--repeat 5]
+
+The gains cache is a temporary folder ($MAVFORM_CACHE_DIR), never the user's.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeat", type=int, default=5)
     args = parser.parse_args()
+    cache = tempfile.TemporaryDirectory(prefix="mavform-bench-cache-")
+    os.environ["MAVFORM_CACHE_DIR"] = cache.name        # before any gains are asked for; the children inherit it
 
     from mavform.core.formation import FormationCore
     from mavform.gains_default import default_gains
@@ -65,15 +70,18 @@ def main() -> int:
         print(f"one tick, {n:3d} followers: median {np.median(samples):.0f} us, p99 {np.percentile(samples, 99):.0f} us"
               f" (target < 1000 us)")
 
-    walls = []
-    for _ in range(min(args.repeat, 3)):
-        with tempfile.TemporaryDirectory() as out:
-            t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "mavform.cli", "reproduce", "--out", out], check=True,
-                           stdout=subprocess.DEVNULL)
-            walls.append(time.perf_counter() - t0)
-    print(f"`mavform reproduce` (3 controllers x 40 s + synthesis + 8 figures, new process): best {min(walls):.2f} s,"
-          f" median {statistics.median(walls):.2f} s (target < 10 s)")
+    for label, cold in (("gains cached", False), ("empty cache: + synthesis", True)):
+        walls = []
+        for _ in range(min(args.repeat, 3)):
+            with tempfile.TemporaryDirectory() as out, tempfile.TemporaryDirectory() as empty:
+                env = {**os.environ, **({"MAVFORM_CACHE_DIR": empty} if cold else {})}
+                t0 = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "mavform.cli", "reproduce", "--out", out], check=True,
+                               stdout=subprocess.DEVNULL, env=env)
+                walls.append(time.perf_counter() - t0)
+        print(f"`mavform reproduce` (3 controllers x 40 s + 8 figures, new process, {label}): best {min(walls):.2f} s,"
+              f" median {statistics.median(walls):.2f} s (target <= 3 s with the gains cached)")
+    cache.cleanup()
     return 0
 
 

@@ -1,13 +1,23 @@
-"""``mavform reproduce``: the paper's Section 5 offline (no sockets), the proposed law and both H∞ baselines."""
+"""``mavform reproduce``: the paper's Section 5 offline (no sockets), the proposed law and both H∞ baselines.
+
+The gains come from the gains cache unless it has none for the scenario (:mod:`mavform.gaincache`). On a machine
+with two cores the two baselines fly in forked worker processes while this one flies the proposed law and loads
+matplotlib for the figures (the closed loops are independent, deterministic functions of the scenario and the
+gains: the logs are the same as in one process).
+"""
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import os
+import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from mavform.cli.options import (add_command, add_gains_option, add_run_folder_options, add_scenario_options,
-                                 load_inputs)
+from mavform.cli.options import (CACHE_HELP, add_command, add_gains_option, add_run_folder_options,
+                                 add_scenario_options, load_inputs)
 from mavform.cli.runfolder import GAINS_JSON, METRICS_JSON, new_run_dir, summary_table, write_run_folder
 from mavform.gainsfile import write_gains
 from mavform.reproduce import simulate
@@ -18,12 +28,37 @@ VARIANTS = ("proposed", "baseline_hinf", "baseline_hinf_matched")
 def add_parser(sub) -> None:
     p = add_command(sub, "reproduce", help="the paper's Section 5 offline: proposed vs traditional H∞",
                     description="Fly the scenario with no network for the proposed law (26) and the traditional "
-                                "H∞ law (50) (paper gains and matched gains); write metrics.json and figures.")
+                                "H∞ law (50) (paper gains and matched gains); write metrics.json and figures. The "
+                                f"{CACHE_HELP}.")
     add_scenario_options(p)
     add_gains_option(p)
     add_run_folder_options(p, contents="metrics.json, gains.json and the figures",
                            duration_help="time to simulate, s (default: the scenario's, 40 s)")
     p.set_defaults(func=run)
+
+
+def _can_fork() -> bool:
+    """Fork only a single-threaded process (a thread holding a lock at the fork leaves the child stuck on it)."""
+    return "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+
+
+def simulate_variants(scn, gains, *, figures: bool = False, workers: int | None = None) -> dict:
+    """variant → RunLog for :data:`VARIANTS`. ``workers`` (default: 2 on two cores or more, if this process may
+    fork) > 1: the baselines in that many forked processes, the proposed law here; ``figures``: meanwhile, load
+    the figure module (matplotlib) here."""
+    if workers is None:
+        workers = 2 if (os.cpu_count() or 1) >= 2 else 1
+    if workers < 2 or not _can_fork():
+        return {variant: simulate(scn, gains, variant) for variant in VARIANTS}
+    others = VARIANTS[1:]
+    with ProcessPoolExecutor(max_workers=min(workers, len(others)),
+                             mp_context=multiprocessing.get_context("fork")) as pool:
+        futures = {variant: pool.submit(simulate, scn, gains, variant) for variant in others}
+        logs = {VARIANTS[0]: simulate(scn, gains, VARIANTS[0])}
+        if figures:
+            import mavform.report  # noqa: F401  (matplotlib loaded while the baselines fly)
+        logs.update((variant, future.result()) for variant, future in futures.items())
+    return logs
 
 
 def run(ns: argparse.Namespace) -> int:
@@ -32,7 +67,7 @@ def run(ns: argparse.Namespace) -> int:
     out = Path(ns.out) if ns.out else new_run_dir("reproduce")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    logs = {variant: simulate(scn, gains, variant) for variant in VARIANTS}
+    logs = simulate_variants(scn, gains, figures=not ns.no_figures)
     t_sim = time.perf_counter() - t0
     doc = write_run_folder(out, scn, logs, gains_source=gains.source, extra={"departures": inputs.departures},
                            figures=not ns.no_figures)

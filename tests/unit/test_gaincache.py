@@ -248,3 +248,23 @@ def test_no_cache_option():
         assert load_inputs(build_parser().parse_args([cmd, "--no-cache"])).use_cache is False
         assert load_inputs(build_parser().parse_args([cmd])).use_cache is True
     assert "mavform cache clear" in build_parser().format_help()
+
+
+def test_a_cached_run_imports_no_solver(cache_dir, tmp_path):
+    """`mavform reproduce` with the gains in the cache, in a new process: the entry is read, cvxpy, Clarabel and
+    (no figures) matplotlib are never imported."""
+    import os
+    import subprocess
+    import sys
+
+    solve = CountingSolver()
+    gaincache.cached(SCN, OPTIONS, solve)                   # the entry a previous run would have left
+    code = ("import sys; from mavform.cli import main; "
+            f"rc = main(['reproduce', '--duration', '1', '--no-figures', '--out', {str(tmp_path / 'run')!r}]); "
+            "print(sorted(m for m in ('cvxpy', 'clarabel', 'matplotlib') if m in sys.modules)); sys.exit(rc)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, gaincache.CACHE_DIR_ENV: str(cache_dir)})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "[]"
+    written = json.loads((tmp_path / "run" / "gains.json").read_text())
+    assert written["rho"] == solve.gains.rho and written["spectrum"] == [[1.0, 0.0]]     # the cached entry's
