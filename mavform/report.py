@@ -2,10 +2,31 @@
 
 ``write_figures({"proposed": log, "baseline_hinf": log2, ...}, scn, out_dir)`` writes PNGs and returns their paths.
 Only the controllers present are drawn. Matplotlib runs headless (Agg).
+
+Theory of operation (what keeps the figures readable and cheap from 4 to 100 followers):
+
+* Followers are told apart by tab10 up to :data:`MAX_LEGEND_FOLLOWERS` (one legend entry each), above by a colour
+  map with a colour bar (a legend of 100 entries is unreadable, a 7-colour cycle repeats).
+* Legends and colour bars sit in margins outside the axes, never over the data. The layout is fixed in inches
+  (:class:`_Frame`), not ``layout="constrained"``: that one measures every tick label several times and makes
+  ``savefig`` draw the figure twice, 35-45 % of the drawing time.
+* The per-follower lines of a panel are one rasterized :class:`~matplotlib.collections.LineCollection` with at most
+  :data:`DISPLAY_POINTS` points per line; time series keep each bucket's minimum and maximum, so a spike survives.
+  One artist per panel instead of N Line2D objects is what makes 100 followers cost about what 4 did.
+* Figure 6 is one grid whose axes share a single y scale; Figure 8 keeps one row per follower only up to
+  :data:`MAX_FAULT_ROWS` and shows the whole fleet as a map of ‖f̂ᵢ(t)‖ beyond.
+* Log axes label ``10⁻³`` in plain text and tick minors at 2 and 5 only; axis titles sit at a fixed height. The
+  defaults (mathtext labels, eight minor ticks per decade, a title placed after measuring the tick labels) were
+  a third of the remaining time.
+* Two processes draw when the machine has two cores: every other figure in a forked child, which inherits the
+  logs instead of receiving them pickled.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+import threading
 from pathlib import Path
 
 import matplotlib
@@ -13,94 +34,305 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.colors import BoundaryNorm, ListedColormap  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter  # noqa: E402
+from mpl_toolkits.mplot3d.art3d import Line3DCollection  # noqa: E402
 
 from mavform.core.ppc import FunnelSpec  # noqa: E402
+from mavform.errors import MavformError  # noqa: E402
 from mavform.runlog import RunLog  # noqa: E402
 
 LABELS = {"proposed": "proposed (26)", "baseline_hinf": "traditional H∞ (50)",
           "baseline_hinf_matched": "H∞ (50), matched gains"}
-COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink"]
+CONTROLLER_COLORS = {"proposed": "tab:blue", "baseline_hinf": "tab:orange", "baseline_hinf_matched": "tab:green"}
 AXES = "xyz"
+#: up to this many followers each gets a legend entry and a tab10 colour; above, a colour map and a colour bar
+MAX_LEGEND_FOLLOWERS = 10
+#: followers drawn one row each in Figure 8; above, the rows are the faulty ones plus a map of the whole fleet
+MAX_FAULT_ROWS = 6
+#: points per drawn line at most (a panel is < 1000 px wide)
+DISPLAY_POINTS = 1000
+DPI = 110
 
 
-def _color(i: int) -> str:
-    return COLORS[i % len(COLORS)]
+def follower_colors(n: int) -> np.ndarray:
+    """(n, 4) RGBA colours of followers 1..n: tab10 up to :data:`MAX_LEGEND_FOLLOWERS`, else viridis (no yellow end)."""
+    if n <= MAX_LEGEND_FOLLOWERS:
+        return plt.get_cmap("tab10")(np.arange(n))
+    return plt.get_cmap("viridis")(np.linspace(0.0, 0.9, n))
 
 
-def _thin(n: int, target: int = 1500) -> slice:
-    return slice(None, None, max(1, n // target))
+def _stride(k: int, target: int = DISPLAY_POINTS) -> slice:
+    """Every m-th sample so that a smooth path keeps at most ``target`` points (the last one is appended by callers
+    that need it exactly)."""
+    return slice(None, None, max(1, -(-k // target)))
+
+
+def _path_vertices(points: np.ndarray, target: int = DISPLAY_POINTS) -> np.ndarray:
+    """(N, M, d) vertices of N smooth paths from ``points`` (K, N, d), strided to ≤ ``target`` points, end kept."""
+    k = points.shape[0]
+    idx = np.r_[np.arange(k)[_stride(k, target)], k - 1] if k > target else np.arange(k)
+    return np.ascontiguousarray(points[idx].transpose(1, 0, 2))
+
+
+def _series_vertices(t: np.ndarray, y: np.ndarray, target: int = DISPLAY_POINTS) -> np.ndarray:
+    """(N, M, 2) vertices of the N columns of ``y`` (K, N) against ``t`` (K,), M ≤ ``target`` + 1: per bucket of
+    samples its minimum and its maximum in time order (a spike between two kept samples is not lost)."""
+    k, n = y.shape
+    bucket = -(-2 * k // target)
+    if bucket <= 2:
+        return np.stack(np.broadcast_arrays(t[:, None], y), axis=-1).transpose(1, 0, 2)
+    nb = k // bucket
+    blocks = np.nan_to_num(y[: nb * bucket], nan=0.0).reshape(nb, bucket, n)
+    start = (np.arange(nb) * bucket)[:, None]
+    idx = np.sort(np.stack([blocks.argmin(axis=1) + start, blocks.argmax(axis=1) + start], axis=1), axis=1)
+    idx = np.concatenate([idx.reshape(2 * nb, n), np.full((1, n), k - 1)])
+    return np.stack([t[idx], np.take_along_axis(y, idx, axis=0)], axis=-1).transpose(1, 0, 2)
+
+
+def _add_lines(ax, vertices: np.ndarray, colors, lw: float = 1.0, **kw) -> LineCollection:
+    lc = LineCollection(vertices, colors=colors, linewidths=lw, rasterized=True, **kw)
+    ax.add_collection(lc)
+    ax.autoscale_view()
+    return lc
+
+
+def _title(ax, text: str, **kw) -> None:
+    """An axes title at a fixed height: the automatic one measures every tick label of the axes again (none of
+    these axes has labels on top)."""
+    ax.set_title(text, y=1.0, pad=5, **kw)
+
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def _power_of_ten(value: float, _pos=None) -> str:
+    """``10⁻³`` as plain text (the default ``$10^{-3}$`` goes through mathtext, a tenth of the drawing time)."""
+    if value <= 0:
+        return ""
+    exponent = np.log10(value)
+    if abs(exponent - round(exponent)) > 1e-9:
+        return f"{value:g}"
+    return "10" + str(round(exponent)).translate(_SUPERSCRIPT)
+
+
+def _log_y(ax) -> None:
+    """A log y axis with minor ticks at 2 and 5 only (the eight per decade made a Tick object each, the costliest
+    part of drawing the bar grid, and a grid too dense to read) and plain-text labels."""
+    ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(FuncFormatter(_power_of_ten))
+    ax.yaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
+    ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+def _log_limits(ax, values: np.ndarray, floor_decades: float = 5.0) -> None:
+    """y limits of a log axis from the positive ``values`` (collections do not autoscale well on log axes)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size == 0:
+        return
+    top = v.max()
+    bottom = max(v.min(), top * 10.0 ** -floor_decades)
+    ax.set_ylim(bottom / 1.5, top * 1.5)
+
+
+class _Frame:
+    """A figure laid out once, in inches: margins around a grid of axes and a strip on the right for the keys.
+
+    The layout is fixed instead of ``layout="constrained"``: the constrained layout measures every tick label
+    twice and makes ``savefig`` draw the figure twice, which was 35-45 % of the drawing time; the labels of
+    these figures are known, so fixed margins fit them (checked by eye at 4, 20 and 100 followers)."""
+
+    def __init__(self, width_in: float, height_in: float, *, left: float = 0.8, right: float = 0.3,
+                 top: float = 0.5, bottom: float = 0.6, key_in: float = 0.0, **fig_kw):
+        self.fig = plt.figure(figsize=(width_in, height_in), **fig_kw)
+        self.w, self.h = width_in, height_in
+        self.left, self.top, self.bottom = left, top, bottom
+        self.right = right + key_in
+        self.key_in = key_in
+
+    def gridspec(self, nrows: int, ncols: int, *, wgap: float = 0.6, hgap: float = 0.5, **kw) -> dict:
+        """``gridspec_kw`` for the axes area, gaps in inches."""
+        aw = (self.w - self.left - self.right - (ncols - 1) * wgap) / ncols
+        ah = (self.h - self.top - self.bottom - (nrows - 1) * hgap) / nrows
+        return dict(left=self.left / self.w, right=1 - self.right / self.w, top=1 - self.top / self.h,
+                    bottom=self.bottom / self.h, wspace=wgap / aw, hspace=hgap / ah, **kw)
+
+    def key_strip(self, y0_in: float | None = None, y1_in: float | None = None) -> tuple[float, float, float]:
+        """(x0, y0, y1) in figure fractions of the key strip (right of the axes), from y0_in to y1_in above the
+        bottom edge (default: the height of the axes area)."""
+        y0 = self.bottom if y0_in is None else y0_in
+        y1 = self.h - self.top if y1_in is None else y1_in
+        return (1 - (self.key_in - 0.15) / self.w, y0 / self.h, y1 / self.h)
+
+    def follower_key(self, n: int, extra: list | None = None, strip: tuple | None = None) -> None:
+        """Which colour is which follower, in the key strip: a legend (with the ``extra`` handles) for a few
+        followers; for many, a legend of the ``extra`` handles only and a colour bar over the follower number."""
+        x0, y0, y1 = self.key_strip() if strip is None else strip
+        handles = list(extra or [])
+        if n <= MAX_LEGEND_FOLLOWERS:
+            colors = follower_colors(n)
+            handles += [Line2D([], [], color=colors[i], lw=1.5, label=f"UAV{i + 1}") for i in range(n)]
+        top = y1
+        if handles:
+            self.fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(x0, y1), borderaxespad=0, fontsize=8)
+            top = y1 - (0.2 + 0.17 * len(handles)) / self.h
+        if n > MAX_LEGEND_FOLLOWERS:
+            cax = self.fig.add_axes((x0 + 0.05 / self.w, y0, 0.18 / self.w, max(top - 0.1 / self.h - y0, 0.05)))
+            cmap = ListedColormap(follower_colors(n))
+            norm = BoundaryNorm(np.arange(0.5, n + 1.0), n)
+            bar = self.fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), cax=cax)
+            bar.set_label("follower UAV i")
+            step = max(1, int(np.ceil(n / 10 / 5)) * 5)
+            bar.set_ticks([1, *range(step, n + 1, step)] if step < n else [1, n])
+
+    def save(self, path: Path, dpi: int = DPI) -> Path:
+        self.fig.savefig(path, dpi=dpi)
+        plt.close(self.fig)
+        return path
+
+
+def _equal_limits(ax, a: np.ndarray, b: np.ndarray, margin: float = 0.05) -> None:
+    """Limits of the same span on both axes around ``a`` and ``b`` (for an equal-aspect plan view)."""
+    lo = np.array([np.nanmin(a), np.nanmin(b)])
+    hi = np.array([np.nanmax(a), np.nanmax(b)])
+    half = 0.5 * (hi - lo).max() * (1 + margin) + 1e-9
+    mid = 0.5 * (hi + lo)
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+
+
+LEADER = Line2D([], [], color="k", lw=2, label="UAV0 (leader)")
 
 
 def figure_trajectories_3d(log: RunLog, path: Path, title: str) -> Path:
-    """Figure 3: the 3-D trajectories of the leader and the followers."""
-    fig = plt.figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
-    s = _thin(len(log.t))
-    ax.plot(*log.leader[s, :3].T, color="k", lw=2, label="UAV0 (leader)")
-    for i in range(log.n):
-        ax.plot(*log.xi[s, i, :3].T, color=_color(i), lw=1, label=f"UAV{i + 1}")
+    """Figure 3: the 3-D trajectories of the leader and the followers (x and y to one scale, z exaggerated)."""
+    frame = _Frame(8.5, 6.5, key_in=1.5)
+    ax = frame.fig.add_axes((0.0, 0.02, 1 - frame.right / frame.w, 0.9), projection="3d")
+    s = _stride(len(log.t))
+    leader = log.leader[s, :3]
+    ax.plot(*leader.T, color="k", lw=2)
+    vertices = _path_vertices(log.xi[:, :, :3])
+    ax.add_collection3d(Line3DCollection(vertices, colors=follower_colors(log.n), linewidths=1, rasterized=True))
+    allp = np.concatenate([vertices.reshape(-1, 3), leader])
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    half = 0.5 * (hi[:2] - lo[:2]).max() * 1.05 + 1e-9
+    mid = 0.5 * (hi + lo)
+    pad_z = 0.05 * (hi[2] - lo[2]) + 1e-9
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(lo[2] - pad_z, hi[2] + pad_z)
+    ax.set_box_aspect((1, 1, 0.45), zoom=0.88)
     ax.set_xlabel("x (east) [m]")
     ax.set_ylabel("y (north) [m]")
-    ax.set_zlabel("z (up) [m]")
-    ax.set_title(title)
-    ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    ax.set_zlabel("z (up) [m], exaggerated")
+    frame.fig.suptitle(title)
+    frame.follower_key(log.n, [LEADER])
+    return frame.save(path)
 
 
 def figure_planes(log: RunLog, path: Path, title: str) -> Path:
-    """Figures 4/5: x-y, y-z, x-z views and the position error of every follower."""
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
-    s = _thin(len(log.t))
-    for ax, (a, b) in zip(axes.flat[:3], ((0, 1), (1, 2), (0, 2))):
-        ax.plot(log.leader[s, a], log.leader[s, b], "k", lw=2, label="UAV0")
-        for i in range(log.n):
-            ax.plot(log.xi[s, i, a], log.xi[s, i, b], color=_color(i), lw=1, label=f"UAV{i + 1}")
+    """Figures 4/5: the x-y plan view (equal aspect), the y-z and x-z side views (z exaggerated) and the position
+    error of every follower."""
+    frame = _Frame(12.5, 8.5, left=0.8, top=0.75, key_in=1.6)
+    axd = frame.fig.subplot_mosaic([["xy", "err"], ["yz", "xz"]],
+                                   gridspec_kw=frame.gridspec(2, 2, wgap=0.9, hgap=0.75))
+    colors = follower_colors(log.n)
+    s = _stride(len(log.t))
+    for key, (a, b) in (("xy", (0, 1)), ("yz", (1, 2)), ("xz", (0, 2))):
+        ax = axd[key]
+        _add_lines(ax, _path_vertices(log.xi[:, :, [a, b]]), colors)
+        ax.plot(log.leader[s, a], log.leader[s, b], "k", lw=2)
         ax.set_xlabel(f"{AXES[a]} [m]")
         ax.set_ylabel(f"{AXES[b]} [m]")
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
-    ax = axes[1, 1]
+    _equal_limits(axd["xy"], np.r_[log.xi[:, :, 0].ravel(), log.leader[:, 0]],
+                  np.r_[log.xi[:, :, 1].ravel(), log.leader[:, 1]])
+    axd["xy"].set_aspect("equal", adjustable="box")
+    _title(axd["xy"], "plan view (x and y to one scale)", fontsize=10)
+    _title(axd["yz"], "side view (z exaggerated)", fontsize=10)
+    _title(axd["xz"], "side view (z exaggerated)", fontsize=10)
+    ax = axd["err"]
     err = log.position_error
-    for i in range(log.n):
-        ax.plot(log.t[s], err[s, i], color=_color(i), label=f"UAV{i + 1}")
+    _add_lines(ax, _series_vertices(log.t, err), colors)
+    extra = [LEADER]
+    if log.n > MAX_LEGEND_FOLLOWERS:
+        ax.plot(log.t[s], err[s].max(axis=1), color="k", lw=1, ls="--")
+        extra.append(Line2D([], [], color="k", lw=1, ls="--", label="max over\nfollowers"))
+    _log_y(ax)
+    _log_limits(ax, err)
+    ax.set_xlim(log.t[0], log.t[-1])
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖ϖᵢ − ϖ₀ − νᵢ‖ [m]")
-    ax.set_yscale("log")
+    _title(ax, "position error", fontsize=10)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    frame.follower_key(log.n, extra)
+    frame.fig.suptitle(title)
+    return frame.save(path)
+
+
+def _error_windows(metrics_by_ctl: dict[str, dict]) -> tuple[bool, str, str]:
+    short = any(p["mean_abs_err_after_5s_m"] is None for m in metrics_by_ctl.values() for p in m["per_uav"])
+    return (short, "mean_abs_err_m", "max_abs_err_m") if short else (short, "mean_abs_err_after_5s_m",
+                                                                      "max_abs_err_after_5s_m")
+
+
+def error_bars_figure(metrics_by_ctl: dict[str, dict]):
+    """Figure 6 as a :class:`~matplotlib.figure.Figure`: mean (top) and max (bottom) absolute error per UAV, one
+    bar per controller, every axis on one shared log y scale; from 8 followers on, a box plot of the distribution
+    over the followers beside each row. The caller closes it (``plt.close(fig)``)."""
+    names = list(metrics_by_ctl)
+    short, mean_key, max_key = _error_windows(metrics_by_ctl)
+    n = len(metrics_by_ctl[names[0]]["per_uav"])
+    with_dist = n >= 8
+    bars_in = min(2.5 + 0.16 * n * len(names), 11.0)
+    frame = _Frame(bars_in + 1.3 + 2.2 * with_dist, 6.5, left=1.0, top=0.8, bottom=0.65)
+    ncols = 2 if with_dist else 1
+    axes = frame.fig.subplots(2, ncols, sharey=True, squeeze=False,
+                              gridspec_kw=frame.gridspec(2, ncols, wgap=0.3, hgap=0.5,
+                                                         width_ratios=[bars_in, 1.9] if with_dist else None))
+    width = 0.8 / len(names)
+    x = np.arange(1, n + 1)
+    values = []
+    for row, (key, what) in enumerate(((mean_key, "mean"), (max_key, "max"))):
+        ax = axes[row, 0]
+        data = [np.array([p[key] for p in metrics_by_ctl[name]["per_uav"]], dtype=float) for name in names]
+        values += data
+        for j, (name, v) in enumerate(zip(names, data)):
+            ax.bar(x + (j - (len(names) - 1) / 2) * width, v, width, color=CONTROLLER_COLORS.get(name, f"C{j + 3}"),
+                   label=LABELS.get(name, name), rasterized=n > 40)
+        _log_y(ax)
+        ax.set_xlim(0.4, n + 0.6)
+        step = 1 if n <= 20 else 5 if n <= 60 else 10
+        ax.set_xticks([1, *range(step, n + 1, step)] if step > 1 else x)
+        ax.set_ylabel(f"{what} |error|{'' if short else ' after 5 s'} [m]")
+        ax.grid(alpha=0.3, axis="y", which="both")
+        if with_dist:
+            dist = axes[row, 1]
+            box = dist.boxplot(data, widths=0.6, patch_artist=True, medianprops={"color": "k"},
+                               flierprops={"markersize": 3})
+            for patch, name in zip(box["boxes"], names):
+                patch.set_facecolor(CONTROLLER_COLORS.get(name, "0.7"))
+            dist.set_xticks(range(1, len(names) + 1), [str(j + 1) for j in range(len(names))])
+            dist.grid(alpha=0.3, axis="y", which="both")
+    axes[-1, 0].set_xlabel("follower UAV i")
+    _title(axes[0, 0], "per follower", fontsize=10)
+    if with_dist:
+        _title(axes[0, 1], f"over the {n} followers", fontsize=10)
+        axes[-1, 1].set_xlabel("controller")
+    _log_limits(axes[0, 0], np.concatenate(values), floor_decades=8)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    frame.fig.legend(handles, [f"{j + 1}: {lab}" if with_dist else lab for j, lab in enumerate(labels)],
+                     loc="upper center", bbox_to_anchor=(0.5, 1 - 0.08 / frame.h), ncol=len(names), fontsize=9)
+    return frame.fig
 
 
 def figure_error_bars(metrics_by_ctl: dict[str, dict], path: Path) -> Path:
     """Figure 6: mean and max absolute error per UAV (after 5 s; the whole run if it is shorter), per controller."""
-    names = list(metrics_by_ctl)
-    short = any(p["mean_abs_err_after_5s_m"] is None for m in metrics_by_ctl.values() for p in m["per_uav"])
-    mean_key, max_key = ("mean_abs_err_m", "max_abs_err_m") if short else ("mean_abs_err_after_5s_m",
-                                                                          "max_abs_err_after_5s_m")
-    n = len(metrics_by_ctl[names[0]]["per_uav"])
-    fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 4), squeeze=False)
-    width = 0.8 / len(names)
-    for i in range(n):
-        ax = axes[0, i]
-        for j, name in enumerate(names):
-            p = metrics_by_ctl[name]["per_uav"][i]
-            ax.bar([0 + j * width, 1 + j * width], [p[mean_key], p[max_key]],
-                   width, color=_color(j), label=LABELS.get(name, name))
-        ax.set_xticks([width * (len(names) - 1) / 2, 1 + width * (len(names) - 1) / 2], ["mean", "max"])
-        ax.set_yscale("log")
-        ax.set_title(f"UAV{i + 1}")
-        ax.set_ylabel("|error| [m]" if short else "|error| after 5 s [m]")
-        ax.grid(alpha=0.3, axis="y", which="both")
-    axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig = error_bars_figure(metrics_by_ctl)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
 
@@ -109,95 +341,228 @@ def figure_funnel(log: RunLog, scn, path: Path) -> Path:
     """Figure 7: every position-error component inside its funnel ±Mρ(t)."""
     spec = FunnelSpec.from_scenario(scn.funnel)
     bound = spec.M * spec.rho(log.t)
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6), sharex=True)
-    s = _thin(len(log.t))
+    frame = _Frame(13.5, 6.5, left=0.75, top=0.4, key_in=1.5)
+    axes = frame.fig.subplots(2, 3, sharex=True, gridspec_kw=frame.gridspec(2, 3, wgap=0.7, hgap=0.45))
+    colors = follower_colors(log.n)
+    s = _stride(len(log.t))
     for c in range(6):
         ax = axes.flat[c]
-        ax.fill_between(log.t[s], -bound[s, c], bound[s, c], color="0.9", label="±Mρ(t)")
+        ax.fill_between(log.t[s], -bound[s, c], bound[s, c], color="0.9", lw=0)
         ax.plot(log.t[s], bound[s, c], "k--", lw=0.8)
         ax.plot(log.t[s], -bound[s, c], "k--", lw=0.8)
-        for i in range(log.n):
-            ax.plot(log.t[s], log.h[s, i, c], color=_color(i), lw=1, label=f"UAV{i + 1}")
+        _add_lines(ax, _series_vertices(log.t, log.h[:, :, c]), colors)
         kind = "position [m]" if c < 3 else "velocity [m/s]"
-        ax.set_title(f"h_{AXES[c % 3]} {kind}")
+        _title(ax, f"h_{AXES[c % 3]} {kind}", fontsize=10)
+        ax.set_xlim(log.t[0], log.t[-1])
         ax.grid(alpha=0.3)
     for ax in axes[1]:
         ax.set_xlabel("t [s]")
-    axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    funnel = [plt.Rectangle((0, 0), 1, 1, facecolor="0.9", edgecolor="k", ls="--", lw=0.8, label="±Mρ(t)")]
+    frame.follower_key(log.n, funnel)
+    return frame.save(path)
+
+
+def _fault_rows(log: RunLog) -> list[int]:
+    """Followers (0-based) that get a row in Figure 8: all up to :data:`MAX_FAULT_ROWS`, else the faulty or
+    detected ones (the first :data:`MAX_FAULT_ROWS` - 1 of them; the first three if there are none)."""
+    if log.n <= MAX_FAULT_ROWS:
+        return list(range(log.n))
+    flagged = np.zeros(log.n, dtype=bool)
+    if log.f_true is not None:
+        flagged |= np.abs(log.f_true).max(axis=(0, 2)) > 0
+    if log.detect_time is not None:
+        flagged |= np.isfinite(log.detect_time)
+    rows = list(np.flatnonzero(flagged)[: MAX_FAULT_ROWS - 1]) or list(range(3))
+    return [int(i) for i in rows]
 
 
 def figure_faults(log: RunLog, path: Path) -> Path:
-    """Figure 8: the DET observer's estimate f̂ against f + d (what it can see) and f, per follower."""
-    fig, axes = plt.subplots(log.n, 3, figsize=(12, 2.2 * log.n), sharex=True, squeeze=False)
-    s = _thin(len(log.t))
-    for i in range(log.n):
+    """Figure 8: the DET observer's estimate f̂ against f + d (what it can see) and f, per follower; beyond
+    :data:`MAX_FAULT_ROWS` followers the faulty ones, and ‖f̂ᵢ(t)‖ of the whole fleet as a map."""
+    rows = _fault_rows(log)
+    fleet_map = log.n > MAX_FAULT_ROWS
+    map_in = min(4.5, 1.2 + 0.035 * log.n) if fleet_map else 0.0
+    frame = _Frame(12.5, 2.0 * len(rows) + map_in + 1.1 + 0.6 * fleet_map, left=0.9, top=0.5, bottom=0.55,
+                   right=1.2 if fleet_map else 0.3)
+    mosaic = [[f"{i}.{c}" for c in range(3)] for i in rows] + ([["map"] * 3] if fleet_map else [])
+    heights = [1.55] * len(rows) + ([map_in] if fleet_map else [])
+    axd = frame.fig.subplot_mosaic(mosaic, gridspec_kw=frame.gridspec(len(mosaic), 3, wgap=0.75, hgap=0.45,
+                                                                      height_ratios=heights))
+    s = _stride(len(log.t))
+    for i in rows:
         for c in range(3):
-            ax = axes[i, c]
+            ax = axd[f"{i}.{c}"]
             if log.f_true is not None:
                 lumped = log.f_true[:, i, c] + (log.d_true[:, i, c] if log.d_true is not None else 0)
-                ax.plot(log.t[s], lumped[s], color="0.6", lw=1.5, label="f + d")
-                ax.plot(log.t[s], log.f_true[s, i, c], "k--", lw=1, label="f")
-            ax.plot(log.t[s], log.f_hat[s, i, c], color=_color(i), lw=1, label=r"$\hat{f}$")
+                ax.plot(log.t[s], lumped[s], color="0.6", lw=1.5)
+                ax.plot(log.t[s], log.f_true[s, i, c], "k--", lw=1)
+            _add_lines(ax, _series_vertices(log.t, log.f_hat[:, i, c][:, None]), "tab:blue")
             if log.detect_time is not None and np.isfinite(log.detect_time[i]):
                 ax.axvline(log.detect_time[i], color="r", lw=0.8, ls=":")
+            ax.set_xlim(log.t[0], log.t[-1])
             ax.set_ylabel(f"UAV{i + 1} {AXES[c]} [m/s²]", fontsize=8)
             ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7, loc="upper left")
-    for ax in axes[-1]:
+            if i != rows[-1] or fleet_map:
+                ax.tick_params(labelbottom=False)
+    handles = [Line2D([], [], color="tab:blue", lw=1, label="f̂"),
+               Line2D([], [], color="r", lw=0.8, ls=":", label="detected")]
+    if log.f_true is not None:
+        handles = [Line2D([], [], color="0.6", lw=1.5, label="f + d"),
+                   Line2D([], [], color="k", lw=1, ls="--", label="f"), *handles]
+    if fleet_map:
+        for c in range(3):
+            axd[f"{rows[-1]}.{c}"].sharex(axd["map"])
+        ax = axd["map"]
+        k = len(log.t)
+        bucket = max(1, -(-k // DISPLAY_POINTS))
+        nb = k // bucket
+        norm_f = np.linalg.norm(log.f_hat[: nb * bucket], axis=2).reshape(nb, bucket, log.n).max(axis=1)
+        image = ax.imshow(norm_f.T, aspect="auto", origin="lower", interpolation="nearest", cmap="magma_r",
+                          extent=(log.t[0], log.t[nb * bucket - 1], 0.5, log.n + 0.5))
+        if log.detect_time is not None:
+            hit = np.flatnonzero(np.isfinite(log.detect_time))
+            ax.plot(log.detect_time[hit], hit + 1, "x", color="tab:cyan", ms=7, mew=1.8)
+            handles.append(Line2D([], [], color="tab:cyan", marker="x", ls="", mew=1.8, label="detected (map)"))
+        ax.set_xlim(log.t[0], log.t[-1])
+        ax.set_ylabel("follower UAV i")
         ax.set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+        _title(ax, f"‖f̂ᵢ(t)‖ of all {log.n} followers (the rows above: UAV "
+                     + ", ".join(str(i + 1) for i in rows) + ")", fontsize=10)
+        box = ax.get_position()
+        cax = frame.fig.add_axes((box.x1 + 0.15 / frame.w, box.y0, 0.18 / frame.w, box.height))
+        frame.fig.colorbar(image, cax=cax, label="‖f̂ᵢ‖ [m/s²]")
+    else:
+        for c in range(3):
+            axd[f"{rows[-1]}.{c}"].set_xlabel("t [s]")
+    frame.fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 1 - 0.05 / frame.h),
+                     ncol=len(handles), fontsize=9)
+    return frame.save(path, dpi=100)
 
 
 def figure_triggers(log: RunLog, path: Path) -> Path:
-    """Event-trigger instants per follower, and the detection residual against γ."""
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
-    for i in range(log.n):
-        times = log.t[log.triggers[:, i]]
-        ax1.plot(times, np.full(times.shape, i + 1), "|", color=_color(i), ms=8)
-        ax2.plot(log.t, log.residual[:, i], color=_color(i), lw=1, label=f"UAV{i + 1}")
-    ax1.set_yticks(range(1, log.n + 1))
-    ax1.set_ylabel("UAV")
-    fractions = ", ".join(f"{f:.0%}" for f in log.triggers.mean(axis=0))
-    ax1.set_title(f"observer events (23); fraction of samples: {fractions}")
+    """Event-trigger instants per follower and the fraction of samples, and the detection residual against γ."""
+    frame = _Frame(12.5, 6.8, left=0.9, top=0.45, key_in=1.5)
+    axd = frame.fig.subplot_mosaic([["events", "fraction"], ["residual", "."]],
+                                   gridspec_kw=frame.gridspec(2, 2, wgap=0.2, hgap=0.35, width_ratios=[5, 1],
+                                                              height_ratios=[1, 1.2]))
+    colors = follower_colors(log.n)
+    ax = axd["events"]
+    share_image = None
+    if log.n <= 20:
+        ax.eventplot([log.t[log.triggers[:, i]] for i in range(log.n)], lineoffsets=np.arange(1, log.n + 1),
+                     linelengths=0.8, linewidths=0.6, colors=colors, rasterized=True)
+    else:
+        k = len(log.t)
+        bucket = max(1, -(-k // 400))
+        nb = k // bucket
+        share = log.triggers[: nb * bucket].reshape(nb, bucket, log.n).mean(axis=1)
+        share_image = ax.imshow(share.T, aspect="auto", origin="lower", interpolation="nearest", cmap="Greys",
+                                vmin=0, vmax=1, extent=(log.t[0], log.t[nb * bucket - 1], 0.5, log.n + 0.5))
+    ax.set_ylim(0.5, log.n + 0.5)
+    ax.set_xlim(log.t[0], log.t[-1])
+    ax.set_ylabel("follower UAV i")
+    fraction = log.triggers.mean(axis=0)
+    _title(ax, f"observer events (23): {fraction.mean():.0%} of samples on average "
+                 f"({fraction.min():.0%}-{fraction.max():.0%} per follower)", fontsize=10)
+    ax.tick_params(labelbottom=False)
+    bar = axd["fraction"]
+    bar.barh(np.arange(1, log.n + 1), 100 * fraction, height=0.8, color=colors)
+    bar.set_ylim(0.5, log.n + 0.5)
+    _title(bar, "% of samples", fontsize=10)
+    bar.tick_params(labelleft=False)
+    bar.grid(alpha=0.3, axis="x")
+    if log.n <= 20:
+        ax.set_yticks(range(1, log.n + 1))
+        bar.set_yticks(range(1, log.n + 1))
+    ax = axd["residual"]
+    _add_lines(ax, _series_vertices(log.t, log.residual), colors)
+    extra = []
     if np.isfinite(log.gamma):
-        ax2.axhline(log.gamma, color="k", ls="--", lw=1, label="γ")
-    ax2.set_yscale("log")
-    ax2.set_ylabel("‖z‖ (15)")
-    ax2.set_xlabel("t [s]")
-    ax2.legend(fontsize=7, ncol=5)
-    ax2.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+        ax.axhline(log.gamma, color="k", ls="--", lw=1)
+        extra.append(Line2D([], [], color="k", ls="--", lw=1, label="γ"))
+    _log_y(ax)
+    _log_limits(ax, np.r_[log.residual.ravel(), log.gamma], floor_decades=3)
+    ax.set_xlim(log.t[0], log.t[-1])
+    ax.set_ylabel("‖z‖ (15)")
+    ax.set_xlabel("t [s]")
+    ax.grid(alpha=0.3, which="both")
+    x0, y0, y1 = frame.key_strip()
+    res_top = ax.get_position().y1
+    if share_image is not None:
+        top = axd["events"].get_position()
+        cax = frame.fig.add_axes((x0 + 0.05 / frame.w, top.y0, 0.18 / frame.w, top.height))
+        frame.fig.colorbar(share_image, cax=cax, label=f"events per sample, over {bucket} samples")
+    frame.follower_key(log.n, extra, (x0, y0, res_top if share_image is not None else y1))
+    return frame.save(path)
 
 
-def write_figures(run_logs: dict[str, RunLog], scn, out_dir, metrics: dict | None = None) -> list[Path]:
-    """All figures for the controllers in ``run_logs``; ``metrics`` (controller → DESIGN §7 dict) for Figure 6."""
+def _figure_jobs(run_logs: dict[str, RunLog], scn, out: Path, metrics: dict) -> list[tuple]:
+    """(path, function, arguments) of every figure to draw, in the order of :func:`write_figures`' paths."""
+    jobs = []
+    if "proposed" in run_logs:
+        log = run_logs["proposed"]
+        p3, p4, p7, p8, pt = (out / f for f in ("fig3_trajectories_3d.png", "fig4_proposed.png", "fig7_funnel.png",
+                                                "fig8_faults.png", "fig_triggers.png"))
+        jobs += [(p3, figure_trajectories_3d, (log, p3, "proposed (26): 3-D trajectories")),
+                 (p4, figure_planes, (log, p4, LABELS["proposed"])),
+                 (p7, figure_funnel, (log, scn, p7)),
+                 (p8, figure_faults, (log, p8)),
+                 (pt, figure_triggers, (log, pt))]
+    for name in ("baseline_hinf", "baseline_hinf_matched"):
+        if name in run_logs:
+            path = out / ("fig5_baseline.png" if name == "baseline_hinf" else "fig5b_baseline_matched.png")
+            jobs.append((path, figure_planes, (run_logs[name], path, LABELS[name])))
+    path = out / "fig6_error_bars.png"
+    jobs.append((path, figure_error_bars, (metrics, path)))
+    return jobs
+
+
+class FigureError(MavformError, RuntimeError):
+    """A figure could not be drawn (in the second process: its traceback is on stderr)."""
+
+
+def _draw(jobs: list[tuple]) -> None:
+    for _path, fn, args in jobs:
+        fn(*args)
+
+
+def _draw_in_two(jobs: list[tuple]) -> None:
+    """Every other figure in a forked child, the rest here. The child inherits the logs with the address space:
+    nothing is pickled (a ProcessPoolExecutor pickles each job's arguments: the proposed RunLog, 40 MB at 100
+    followers, five times)."""
+    child = multiprocessing.get_context("fork").Process(target=_draw, args=(jobs[0::2],), name="mavform-figures")
+    child.start()
+    try:
+        _draw(jobs[1::2])
+    finally:
+        child.join()
+    if child.exitcode != 0:
+        raise FigureError(f"the figure process exited with code {child.exitcode}; "
+                          f"its figures: {', '.join(path.name for path, _, _ in jobs[0::2])}")
+
+
+def _can_fork() -> bool:
+    """Fork only a single-threaded process (a thread holding a lock at the fork leaves the child stuck on it)."""
+    return "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+
+
+def write_figures(run_logs: dict[str, RunLog], scn, out_dir, metrics: dict | None = None, *,
+                  workers: int | None = None) -> list[Path]:
+    """All figures for the controllers in ``run_logs``; ``metrics`` (controller → DESIGN §7 dict) for Figure 6.
+
+    ``workers``: processes that draw (1 or 2; default 2 when the machine has two cores and this process may
+    fork). Measured at 20 followers on 2 cores: 2.3-2.5 s in one process, 1.5-1.7 s in two."""
     from mavform.metrics import controller_metrics
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    if "proposed" in run_logs:
-        log = run_logs["proposed"]
-        paths.append(figure_trajectories_3d(log, out / "fig3_trajectories_3d.png", "proposed (26): 3-D trajectories"))
-        paths.append(figure_planes(log, out / "fig4_proposed.png", LABELS["proposed"]))
-        paths.append(figure_funnel(log, scn, out / "fig7_funnel.png"))
-        paths.append(figure_faults(log, out / "fig8_faults.png"))
-        paths.append(figure_triggers(log, out / "fig_triggers.png"))
-    for name in ("baseline_hinf", "baseline_hinf_matched"):
-        if name in run_logs:
-            tag = "fig5_baseline.png" if name == "baseline_hinf" else "fig5b_baseline_matched.png"
-            paths.append(figure_planes(run_logs[name], out / tag, LABELS[name]))
     if metrics is None:
         metrics = {name: controller_metrics(log, scn) for name, log in run_logs.items()}
-    paths.append(figure_error_bars(metrics, out / "fig6_error_bars.png"))
-    return paths
+    jobs = _figure_jobs(run_logs, scn, out, metrics)
+    if workers is None:
+        workers = 2 if (os.cpu_count() or 1) >= 2 else 1
+    if workers >= 2 and len(jobs) >= 2 and _can_fork():
+        _draw_in_two(jobs)
+    else:
+        _draw(jobs)
+    return [path for path, _, _ in jobs]
