@@ -49,6 +49,16 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavform.scenario import load_scenario
 
+CACHE_ENV = "MAVFORM_CACHE_DIR"
+
+
+def pytest_configure(config):
+    """One gains cache per test session, in a temporary folder (inherited by every subprocess): the tests never
+    read or fill the user's cache, and within a session a scenario is solved once."""
+    if not os.environ.get(CACHE_ENV):
+        import tempfile
+        os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix="mavform-test-cache-")
+
 LOCALHOST = "127.0.0.1"
 
 
