@@ -56,7 +56,7 @@ class Receiving:
                 if self._on_sample(src - 1, wire.unpack(wire.LOCAL_POSITION, payload)):
                     sampled.append(src - 1)
                     self._learn(src, via, addr)
-            else:
+            elif self._from_route(src, via, addr):
                 self._on_target(src - 1, wire.unpack(wire.POSITION_TARGET, payload))
         if slow is not None:
             self._on_slow(b"".join(slow), via, addr, logged=all(p[0] >= 0 for p in packets))
@@ -93,6 +93,8 @@ class Receiving:
                 continue
             mtype = msg.get_type()
             k = src - 1
+            if mtype != "LOCAL_POSITION_NED" and not self._from_route(src, via, addr):
+                continue
             if mtype == "HEARTBEAT":
                 self._on_heartbeat(k, msg)
             elif mtype == "COMMAND_ACK":
@@ -105,6 +107,17 @@ class Receiving:
             elif mtype == "POSITION_TARGET_LOCAL_NED":
                 self._on_target(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx,
                                     msg.afy, msg.afz, msg.yaw, msg.yaw_rate, msg.type_mask, msg.coordinate_frame))
+
+    def _from_route(self, sysid: int, via: int, addr: Address) -> bool:
+        """Whether a HEARTBEAT, an ACK or an echo of ``sysid`` comes from where its samples come from (any address
+        until a route is known). Samples themselves are judged on their values and times, and move the route only
+        after ROUTE_CONFIRM of them; everything else from another address is counted and ignored, so one packet
+        naming a follower cannot take it out of the formation or change what it is said to have flown."""
+        route = self.outbox.routes.get(sysid)
+        if route is None or route == (via, addr):
+            return True
+        self.counters.foreign_source += 1
+        return False
 
     def _learn(self, sysid: int, via: int, addr: Address) -> None:
         """A vehicle's route is where its accepted samples come from; it moves to a new address only after

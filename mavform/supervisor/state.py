@@ -104,6 +104,7 @@ class SupervisorCounters:
     late_releases: int = 0            # followers whose ARM took effect after the first formation step
     echo_mismatch: int = 0            # echoes that differ from the command computed for that step (it was late)
     gcs_datagrams: int = 0            # received on the GCS link (nothing is expected there)
+    foreign_source: int = 0           # a HEARTBEAT / ACK / echo naming a vehicle from another address: ignored
     routes_moved: int = 0             # a vehicle's source address changed (restart on a new port, NAT)
     # signing (with a key; mavform.link.signing.Reason): packets from the vehicles' side refused, never used
     refused_unsigned: int = 0

@@ -300,5 +300,5 @@ async def test_hostile_storm_during_a_flight(tmp_path):
     assert result["sent"]["sent"] + result["sent"]["send_errors"] == 5000
     check(result)
     verdict = error_verdict(result)
-    if verdict is not None:
-        pytest.xfail(verdict)              # the bound is not loosened: reported until the supervisor is fixed
+    assert verdict is None, verdict
+    assert result["counters"]["out_events"] == 0         # a spoofed HEARTBEAT takes nobody out

@@ -322,6 +322,7 @@ def test_one_forged_packet_moves_nothing():
     c = m.counters
     assert c.samples_future == 1 and c.samples_invalid == 1 and c.oversize_datagrams == 1
     assert m.outbox.routes[3] == route and c.routes_moved == 0
+    assert c.foreign_source == 10 and c.out_events == 0 and m.fstate[1] == FState.ACTIVE
     sent_before = pair.setpoints_to.get(2, 0)
     pair.run_until(12.0)
     assert pair.setpoints_to[2] - sent_before >= int(7.5 / DT)          # still every sample, to the real address
