@@ -34,7 +34,6 @@ import socket
 import struct
 
 import numpy as np
-import pytest
 from pymavlink.dialects.v10 import common as M1
 from pymavlink.dialects.v20 import common as M
 
