@@ -16,20 +16,22 @@ from __future__ import annotations
 
 import collections
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.link import wire
 from mavform.link.codec import AccelSetpoint, MavCodec, RefusalReason, mavlink, parse_accel_setpoint, statustext
-from mavform.link.signing import GcsPolicy, Reason, SigningState, Verifier, exempt_msgids
+from mavform.link.signing import Reason, SigningState, Verifier, exempt_msgids
 from mavform.plant import physics
 from mavform.plant.trajectory import Reference
 from sitl.autopilot import FORCE_DISARM_MAGIC, SET_EVENT, Autopilot, Event, Guards, Mode, Result, mode_from_custom_mode, mode_from_px4
 from sitl.guidance import Guidance
 from sitl.params import FAULT_PARAM_NAMES, Parameters, fault_of_params, param_specs, params_of_fault
 from sitl.telemetry import MSG, Link, Outgoing, Telemetry
+from sitl.vehicle_data import (  # noqa: F401  (re-exported: the vehicle's data types)
+    Counters, FaultActivated, ModeChanged, ParamChanged, SetpointRejected, VehicleConfig, _bad_command_param,
+)
 
 _CLAMP_MARGIN = 1.0 - 1e-9         # below this fraction of SIM_ACC_MAX² a setpoint is surely not clamped
 
@@ -38,114 +40,6 @@ OFFBOARD_STREAM_MIN_S = 1.0     # the stream must have lasted this long before O
 REFUSAL_TEXT_INTERVAL_S = 1.0   # STATUSTEXT about refused setpoints at most once per second per reason
 SIGNING_TEXT_INTERVAL_S = 1.0   # STATUSTEXT about refused (unsigned, badly signed ...) packets at most this often
 
-
-def _finite(v: float) -> bool:
-    return math.isfinite(v)
-
-
-def _uint_upto(top: int):
-    def check(v: float) -> bool:
-        return math.isfinite(v) and v == int(v) and 0 <= v <= top
-    return check
-
-
-def _zero_or_one(v: float) -> bool:
-    return v == 0.0 or v == 1.0
-
-
-#: The parameters each served command reads, with what they must be (the others are ignored, as MAVLink says of
-#: unused parameters): NaN, ±Inf or out of range is MAV_RESULT_DENIED before the command runs.
-COMMAND_PARAMS = {
-    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: ((1, _zero_or_one, "0/1"), (2, _finite, "finite")),
-    mavlink.MAV_CMD_DO_SET_MODE: ((1, _uint_upto(255), "0..255"), (2, _uint_upto(255), "0..255"),
-                                  (3, _uint_upto(255), "0..255")),
-    mavlink.MAV_CMD_REQUEST_MESSAGE: ((1, _uint_upto(0xFFFFFF), "a message id"),),
-    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: ((1, _uint_upto(0xFFFFFF), "a message id"), (2, _finite, "finite")),
-}
-
-
-def _bad_command_param(command: int, msg) -> str | None:
-    """What is wrong with the parameters ``command`` reads (``param1 nan not 0/1``), None if nothing."""
-    for k, ok, what in COMMAND_PARAMS.get(command, ()):
-        v = getattr(msg, f"param{k}")
-        if not ok(v):
-            return f"param{k} {v:g} not {what}"
-    return None
-
-
-@dataclass(frozen=True)
-class VehicleConfig:
-    """Per-link telemetry rates (Hz) of LOCAL_POSITION_NED and the simulation step; MAVLink 2 signing.
-
-    ``signing_key`` (32 bytes; None: no signing, everything as before): everything sent is signed, and what comes
-    in unsigned, badly signed, replayed or stale is refused (but for the exempt messages of ``gcs_policy`` on
-    the GCS link, :func:`mavform.link.signing.exempt_msgids`). ``signing_timestamp``: the first timestamp
-    (the edge's ``max(saved + margin, wall clock)``).
-    """
-
-    dt_s: float = 0.02
-    position_rate_supervisor_hz: float = 50.0
-    position_rate_gcs_hz: float = 10.0
-    signing_key: bytes | None = None
-    gcs_policy: GcsPolicy = GcsPolicy.WATCH
-    signing_timestamp: int = 0
-
-
-# ----------------------------------------------------------------------------------------------------------
-# events (for logs and tests; the datagrams are what goes on the wire)
-
-# events (for logs and tests; the datagrams are what goes on the wire)
-
-@dataclass(frozen=True)
-class ModeChanged:
-    t_s: float
-    armed: bool
-    mode: Mode
-    failsafe: bool
-    by: tuple[int, int] | None = None      # (sysid, compid) of the requester; None: the vehicle itself
-
-
-@dataclass(frozen=True)
-class SetpointRejected:
-    t_s: float
-    reason: RefusalReason
-    detail: str
-
-
-@dataclass(frozen=True)
-class ParamChanged:
-    t_s: float
-    name: str
-    value: float
-
-
-@dataclass(frozen=True)
-class FaultActivated:
-    t_s: float
-    flight_time_s: float
-
-
-@dataclass
-class Counters:
-    """What a vehicle counts (never raises for): refused and clamped setpoints, bad packets, lockstep timeouts."""
-
-    setpoints_accepted: int = 0
-    setpoints_clamped: int = 0
-    setpoints_wrong_target: int = 0
-    refused: dict = field(default_factory=lambda: {r: 0 for r in RefusalReason})
-    commands_unsupported: int = 0
-    commands_bad_params: int = 0      # a parameter the command uses was NaN, infinite or out of range: DENIED
-    params_refused: int = 0
-    params_unknown: int = 0
-    lockstep_timeouts: int = 0
-    #: packets refused by signing, per :class:`~mavform.link.signing.Reason` (only with a key)
-    signing_refused: dict = field(default_factory=lambda: {r: 0 for r in Reason})
-
-    def refused_total(self) -> int:
-        return sum(self.refused.values())
-
-
-# ----------------------------------------------------------------------------------------------------------
 
 class Vehicle:
     """One vehicle's MAVLink endpoint and autopilot (pure).

@@ -11,8 +11,8 @@ ROOT = Path(__file__).resolve().parents[2]
 SUPERVISOR_MACHINE = ["machine", "receive", "run", "followers", "samples", "outbox", "publish", "state"]
 PURE = sorted({*ROOT.glob("mavform/core/**/*.py"), *ROOT.glob("mavform/link/*.py"), *ROOT.glob("mavform/plant/*.py"),
                *(ROOT / f"mavform/supervisor/{m}.py" for m in SUPERVISOR_MACHINE),
-               *(ROOT / f"sitl/{m}.py" for m in ("autopilot", "vehicle", "fleet_model", "params", "telemetry",
-                                                 "guidance")),
+               *(ROOT / f"sitl/{m}.py" for m in ("autopilot", "vehicle", "vehicle_data", "fleet_model", "params",
+                                                 "telemetry", "guidance")),
                ROOT / "mavform/frames.py", ROOT / "mavform/metrics.py", ROOT / "mavform/reproduce.py"})
 IO = {"asyncio", "socket", "time", "threading", "selectors", "subprocess", "datetime", "os", "pathlib", "shutil",
       "tempfile", "io", "signal"}
