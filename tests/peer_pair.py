@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mavform.link.codec import MavCodec, mavlink
+from mavform.link.modes import PX4_MODES
 from mavform.supervisor.machine import SupervisorMachine
 from mavform.supervisor.state import GCS_LINK, StatusText, SupervisorOptions
 from sitl.autopilot import Mode
@@ -155,7 +157,6 @@ class PeerPair:
 
     def gcs_command(self, k: int, command: int, *params) -> list[int]:
         """A COMMAND_LONG from a ground station (sysid 255) to vehicle k on its GCS link; the ACK results."""
-        from mavform.link.codec import MavCodec, mavlink
         codec = MavCodec(255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
         p = list(params) + [0.0] * (7 - len(params))
         data = codec.encode(mavlink.MAVLink_command_long_message(k + 1, 1, command, 0, *p))
@@ -167,21 +168,17 @@ class PeerPair:
         return results
 
     def gcs_param_set(self, k: int, name: str, value: float) -> None:
-        from mavform.link.codec import MavCodec, mavlink
         codec = MavCodec(255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
         data = codec.encode(mavlink.MAVLink_param_set_message(k + 1, 1, name.encode(), float(value),
                                                               mavlink.MAV_PARAM_TYPE_REAL32))
         self.fleet.receive(k, Link.GCS, data, ("127.0.0.1", 14550))
 
     def gcs_set_mode(self, k: int, name: str) -> list[int]:
-        from mavform.link.codec import mavlink
-        from mavform.link.modes import PX4_MODES
         main, sub = PX4_MODES[name]
         return self.gcs_command(k, mavlink.MAV_CMD_DO_SET_MODE, float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
                                 float(main), float(sub))
 
     def gcs_arm(self, k: int, arm: bool = True, force: bool = False) -> list[int]:
-        from mavform.link.codec import mavlink
         return self.gcs_command(k, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0,
                                 21196.0 if force else 0.0)
 

@@ -22,7 +22,7 @@ from pathlib import Path
 from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary, routed_logs, run_with_status,
                               supervisor_run_folder)
 from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_run_folder_options,
-                                 add_scenario_options, load_inputs, positive_float)
+                                 add_scenario_options, positive_float)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.link.ports import DEFAULT_GCS, Address, format_host_port
 from mavform.supervisor import SUPERVISOR_SYSID, Supervisor, SupervisorOptions
@@ -102,13 +102,11 @@ async def _followers_took_the_hold(sup: Supervisor, fleet: Fleet) -> None:
 
 def run(ns: argparse.Namespace) -> int:
     stop = StopSignals("demo")
-    try:
-        with stop.outside_loop():
-            inputs = load_inputs(ns)
-            scn, gains = inputs.scn, inputs.gains()
-    except KeyboardInterrupt:
-        print("mavform demo: stopped before the run started", file=sys.stderr)
+    loaded = stop.load(ns)
+    if loaded is None:
         return stop.exit_status()
+    inputs, gains = loaded
+    scn = inputs.scn
     out, note = claim_run_dir(ns.out, "demo")
     if note:
         print(f"mavform demo: {note}", file=sys.stderr, flush=True)

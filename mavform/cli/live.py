@@ -89,6 +89,19 @@ class StopSignals:
         elif not self._repeat_within_grace() and self._task is not None:
             self._task.cancel()
 
+    def load(self, ns):
+        """The run's inputs (:class:`~mavform.cli.options.RunInputs`) and gains, loaded (and synthesized on a cache
+        miss) outside the loop; None if a stop signal came first (the caller returns :meth:`exit_status`)."""
+        from mavform.cli.options import load_inputs
+
+        try:
+            with self.outside_loop():
+                inputs = load_inputs(ns)
+                return inputs, inputs.gains()
+        except KeyboardInterrupt:
+            print(f"mavform {self.cmd}: stopped before the run started", file=sys.stderr)
+            return None
+
     # -- outside it --------------------------------------------------------------------------------------
     @contextlib.contextmanager
     def outside_loop(self):

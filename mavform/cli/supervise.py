@@ -16,7 +16,7 @@ import time
 from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary, routed_logs, run_with_status,
                               supervisor_run_folder)
 from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_run_folder_options,
-                                 add_scenario_options, load_inputs, positive_float, sysid)
+                                 add_scenario_options, positive_float, sysid)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.errors import MavformError
 from mavform.link import ports
@@ -68,13 +68,11 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
     if ns.base_port == 0 and not ns.single_port:        # one port per vehicle needs a block, not a free port
         ns.parser_error("argument --base-port: 0 (a free port) needs --single-port")
     stop = StopSignals("supervise")
-    try:
-        with stop.outside_loop():
-            inputs = load_inputs(ns)
-            scn, gains = inputs.scn, inputs.gains()
-    except KeyboardInterrupt:
-        print("mavform supervise: stopped before the run started", file=sys.stderr)
+    loaded = stop.load(ns)
+    if loaded is None:
         return stop.exit_status()
+    inputs, gains = loaded
+    scn = inputs.scn
     try:
         opts = SupervisorOptions(bind_host=ns.bind, base_port=ns.base_port,
                                  shared_port=True if ns.single_port else None, gcs_addr=ns.gcs, sysid=ns.sysid,

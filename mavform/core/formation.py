@@ -142,6 +142,10 @@ class FormationCore:
         caller removes them with :meth:`set_active`) and the funnel, until inside the join box."""
         self.joining |= np.asarray(rows, dtype=bool)
 
+    def end_join(self, i: int) -> None:
+        """Follower i (0-based) stops joining without entering the graph (it is out or lost)."""
+        self.joining[i] = False
+
     def needs_join(self, h: np.ndarray) -> np.ndarray:
         """Followers (N,) whose error h (N, 6) is outside the nominal funnel start (they must join first)."""
         return needs_join(h, self.funnels.spec.M * self.funnels.spec.rho0, self.join_spec)

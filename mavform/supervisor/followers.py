@@ -96,7 +96,7 @@ def _mode(m, i: int) -> str:
 def leave(m, i: int, state: FState) -> None:
     """Follower i out of the graph and the join (into ``state``)."""
     m.fstate[i] = state
-    m.core.joining[i] = False
+    m.core.end_join(i)
     m.engaged[i] = False
 
 
