@@ -135,6 +135,11 @@ class FwAttitudeLoop:
         self.integrator = np.zeros((n, 3))
         self.last_output = np.zeros((n, 3))
         self.rate_setpoint = np.zeros((n, 3))
+        g = gains
+        self._k_p = np.array([g.roll_rate_p, g.pitch_rate_p, g.yaw_rate_p])
+        self._k_i = np.array([g.roll_rate_i, g.pitch_rate_i, g.yaw_rate_i])
+        self._k_ff = np.array([g.roll_rate_ff, g.pitch_rate_ff, g.yaw_rate_ff])
+        self._i_max = np.array([g.roll_rate_imax, g.pitch_rate_imax, g.yaw_rate_imax])
 
     def reset(self) -> None:
         self.integrator[:] = 0.0
@@ -145,13 +150,15 @@ class FwAttitudeLoop:
         """The commands within the profile's limits (non-finite values become level flight / idle)."""
         g = self.gains
         n = self.n
-        roll = np.nan_to_num(_as_vector("roll_cmd", roll_cmd, n), nan=0.0, posinf=0.0, neginf=0.0)
-        pitch = np.nan_to_num(_as_vector("pitch_cmd", pitch_cmd, n), nan=0.0, posinf=0.0, neginf=0.0)
-        thr = np.nan_to_num(_as_vector("throttle", throttle, n), nan=g.throttle_min, posinf=g.throttle_min,
-                            neginf=g.throttle_min)
-        return (np.clip(roll, -g.roll_limit_rad, g.roll_limit_rad),
-                np.clip(pitch, g.pitch_min_rad, g.pitch_max_rad),
-                np.clip(thr, g.throttle_min, g.throttle_max))
+        roll = _as_vector("roll_cmd", roll_cmd, n)
+        pitch = _as_vector("pitch_cmd", pitch_cmd, n)
+        thr = _as_vector("throttle", throttle, n)
+        roll = np.where(np.isfinite(roll), roll, 0.0)
+        pitch = np.where(np.isfinite(pitch), pitch, 0.0)
+        thr = np.where(np.isfinite(thr), thr, g.throttle_min)
+        return (np.minimum(np.maximum(roll, -g.roll_limit_rad), g.roll_limit_rad),
+                np.minimum(np.maximum(pitch, g.pitch_min_rad), g.pitch_max_rad),
+                np.minimum(np.maximum(thr, g.throttle_min), g.throttle_max))
 
     def update(self, roll_cmd, pitch_cmd, roll: np.ndarray, pitch: np.ndarray, body_rates: np.ndarray,
                airspeed_mps: np.ndarray, dt: float) -> np.ndarray:
@@ -160,17 +167,24 @@ class FwAttitudeLoop:
         ``roll_cmd``, ``pitch_cmd`` (n,) rad (clamped here); ``roll``, ``pitch`` (n,) rad; ``body_rates`` (n, 3)
         p, q, r rad/s; ``airspeed_mps`` (n,) true airspeed; ``dt`` s.
         """
-        g = self.gains
         roll_cmd, pitch_cmd, _ = self.clamp_setpoints(roll_cmd, pitch_cmd, 0.0)
-        speed = np.maximum(airspeed_mps, g.airspeed_min_mps)
+        return self.update_clamped(roll_cmd, pitch_cmd, roll, pitch, body_rates, airspeed_mps, dt)
+
+    def update_clamped(self, roll_cmd: np.ndarray, pitch_cmd: np.ndarray, roll: np.ndarray, pitch: np.ndarray,
+                       body_rates: np.ndarray, airspeed_mps: np.ndarray, dt: float) -> np.ndarray:
+        """:meth:`update` for setpoints already through :meth:`clamp_setpoints` (the physics sub-steps)."""
+        g = self.gains
+        minimum, maximum = np.minimum, np.maximum
+        speed = maximum(airspeed_mps, g.airspeed_min_mps)
         scaler = g.airspeed_trim_mps / speed
         # 1. attitude error / time constant -> Euler rates, clamped to the maximum rates
-        roll_rate_sp = np.clip((roll_cmd - roll) / g.roll_tc_s, -g.roll_rate_max_radps, g.roll_rate_max_radps)
-        pitch_rate_sp = np.clip((pitch_cmd - pitch) / g.pitch_tc_s, -g.pitch_rate_max_down_radps,
+        roll_rate_sp = minimum(maximum((roll_cmd - roll) * (1.0 / g.roll_tc_s), -g.roll_rate_max_radps),
+                               g.roll_rate_max_radps)
+        pitch_rate_sp = minimum(maximum((pitch_cmd - pitch) * (1.0 / g.pitch_tc_s), -g.pitch_rate_max_down_radps),
                                 g.pitch_rate_max_up_radps)
         # 2. coordinated turn: the yaw rate of a level turn at this bank (bounded by the commanded bank)
-        bound = np.minimum(np.abs(roll_cmd), _COORDINATION_ROLL_MAX_RAD)
-        roll_c = np.clip(roll, -bound, bound)
+        bound = minimum(np.abs(roll_cmd), _COORDINATION_ROLL_MAX_RAD)
+        roll_c = minimum(maximum(roll, -bound), bound)
         cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
         yaw_rate_sp = np.tan(roll_c) * cp * G_MPS2 / speed
         # 3. Euler rates -> body rates
@@ -179,20 +193,19 @@ class FwAttitudeLoop:
         sp_body[:, 1] = cr * pitch_rate_sp + cp * sr * yaw_rate_sp
         sp_body[:, 2] = -sr * pitch_rate_sp + cr * cp * yaw_rate_sp
         # 4. PI + feed-forward rate loops, P and I scaled by s², FF by s
-        k_p = np.array([g.roll_rate_p, g.pitch_rate_p, g.yaw_rate_p])
-        k_i = np.array([g.roll_rate_i, g.pitch_rate_i, g.yaw_rate_i])
-        k_ff = np.array([g.roll_rate_ff, g.pitch_rate_ff, g.yaw_rate_ff])
-        i_max = np.array([g.roll_rate_imax, g.pitch_rate_imax, g.yaw_rate_imax])
         s = scaler[:, None]
+        s2 = s * s
         error = sp_body - body_rates
-        increment = error * (dt * k_i) * (s * s)
+        increment = error * (dt * self._k_i) * s2
         last = self.last_output
-        increment = np.where(last < -1.0, np.maximum(increment, 0.0),
-                             np.where(last > 1.0, np.minimum(increment, 0.0), increment))
-        np.clip(self.integrator + increment, -i_max, i_max, out=self.integrator)
-        out = sp_body * k_ff * s + error * k_p * (s * s) + self.integrator
+        # anti-windup: beyond ±1 the integrator may only move toward the centre
+        increment = np.where(last < -1.0, maximum(increment, 0.0),
+                             np.where(last > 1.0, minimum(increment, 0.0), increment))
+        i_max = self._i_max
+        self.integrator = minimum(maximum(self.integrator + increment, -i_max), i_max)
+        out = sp_body * self._k_ff * s + error * self._k_p * s2 + self.integrator
         self.last_output = out
-        return np.clip(out, -1.0, 1.0)
+        return minimum(maximum(out, -1.0), 1.0)
 
 
 @dataclass(frozen=True)
@@ -211,4 +224,4 @@ JSBSIM_SIGNS = SurfaceSigns()
 def surfaces(torque: np.ndarray, trim: np.ndarray, signs: SurfaceSigns = JSBSIM_SIGNS) -> np.ndarray:
     """Normalised surface commands (n, 3) aileron, elevator, rudder = trim + sign · torque, clamped to ±1."""
     sign = np.array([signs.aileron, signs.elevator, signs.rudder])
-    return np.clip(trim + sign * torque, -1.0, 1.0)
+    return np.minimum(np.maximum(trim + sign * torque, -1.0), 1.0)

@@ -273,7 +273,9 @@ class JsbsimAirframe:
             if ((v < 0) | (v > 1)).any():
                 raise ValueError(f"{name}: expected values in [0, 1], got {v}")
         self.thrust_loss, self.roll_effectiveness, self.pitch_effectiveness = loss, roll_e, pitch_e
-        self._efficiency_scale = (1.0 - loss) ** THRUST_EXPONENT
+        # JSBSim's piston engine returns NaN at zero efficiency: a total loss keeps 1e-3 of it (no power)
+        self._efficiency_scale = np.maximum((1.0 - loss) ** THRUST_EXPONENT, 1e-3)
+        self._loe_faulty = bool((roll_e != 1).any() or (pitch_e != 1).any())
 
     def set_surface_faults(self, aileron_stuck=np.nan, elevator_stuck=np.nan, aileron_bias=0.0,
                            elevator_bias=0.0) -> None:
@@ -287,6 +289,9 @@ class JsbsimAirframe:
         for name, v in (("aileron_stuck", self.aileron_stuck), ("elevator_stuck", self.elevator_stuck)):
             if (np.abs(v[~np.isnan(v)]) > 1).any() or np.isinf(v).any():
                 raise ValueError(f"{name}: expected NaN (free) or a value in [-1, 1], got {v}")
+        self._surface_faulty = bool((self.aileron_bias != 0).any() or (self.elevator_bias != 0).any()
+                                    or (~np.isnan(self.aileron_stuck)).any()
+                                    or (~np.isnan(self.elevator_stuck)).any())
 
     # -- stepping ----------------------------------------------------------------------------------------
 
@@ -297,14 +302,17 @@ class JsbsimAirframe:
 
     def _surfaces(self, torque: np.ndarray) -> np.ndarray:
         """Surface commands (n, 3) with the faults: effectiveness about the trim, bias, stuck surfaces."""
-        healthy = surfaces(torque, self._surface_trim)
-        delta = healthy - self._surface_trim
-        delta[:, 0] = delta[:, 0] * self.roll_effectiveness + self.aileron_bias
-        delta[:, 1] = delta[:, 1] * self.pitch_effectiveness + self.elevator_bias
-        out = np.clip(self._surface_trim + delta, -1.0, 1.0)
-        out[:, 0] = np.where(np.isnan(self.aileron_stuck), out[:, 0], self.aileron_stuck)
-        out[:, 1] = np.where(np.isnan(self.elevator_stuck), out[:, 1], self.elevator_stuck)
+        out = surfaces(torque, self._surface_trim)
+        if self._surface_faulty or self._loe_faulty:
+            delta = out - self._surface_trim
+            delta[:, 0] = delta[:, 0] * self.roll_effectiveness + self.aileron_bias
+            delta[:, 1] = delta[:, 1] * self.pitch_effectiveness + self.elevator_bias
+            out = np.minimum(np.maximum(self._surface_trim + delta, -1.0), 1.0)
+            out[:, 0] = np.where(np.isnan(self.aileron_stuck), out[:, 0], self.aileron_stuck)
+            out[:, 1] = np.where(np.isnan(self.elevator_stuck), out[:, 1], self.elevator_stuck)
         return out
+
+
 
     def step(self, roll_cmd, pitch_cmd, throttle, dt: float, wind_ned) -> None:
         """Advance every aircraft by ``dt`` (an integer number of physics steps) holding the commands and wind."""
@@ -317,25 +325,24 @@ class JsbsimAirframe:
             raise ValueError(f"wind_ned: expected a finite ({n}, 3) array, got shape {wind.shape}")
         roll_sp, pitch_sp, thr = self.loop.clamp_setpoints(roll_cmd, pitch_cmd, throttle)
         self._throttle = thr
-        wind_fps = wind / FT
-        efficiency = self._volumetric_efficiency * self._efficiency_scale
+        # what is held over the step, as Python floats (numpy scalar indexing costs more than the writes)
+        held = np.column_stack([thr, wind / FT, self._volumetric_efficiency * self._efficiency_scale]).tolist()
         state = self.state
         for _ in range(steps):
-            torque = self.loop.update(roll_sp, pitch_sp, state[:, _PHI], state[:, _THETA], state[:, _P:_R + 1],
-                                      state[:, _VT] * FT, self.physics_dt_s)
+            torque = self.loop.update_clamped(roll_sp, pitch_sp, state[:, _PHI], state[:, _THETA],
+                                              state[:, _P:_R + 1], state[:, _VT] * FT, self.physics_dt_s)
             command = self._surfaces(torque)
             self.surface_command = command
-            for i in range(n):
-                write = self._write[i]
-                write[0](command[i, 0])
-                write[1](command[i, 1])
-                write[2](command[i, 2])
-                write[3](thr[i])
-                write[4](wind_fps[i, 0])
-                write[5](wind_fps[i, 1])
-                write[6](wind_fps[i, 2])
-                write[7](efficiency[i])
-                self._fdm[i].run()
+            for write, surface, h, fdm in zip(self._write, command.tolist(), held, self._fdm):
+                write[0](surface[0])
+                write[1](surface[1])
+                write[2](surface[2])
+                write[3](h[0])
+                write[4](h[1])
+                write[5](h[2])
+                write[6](h[3])
+                write[7](h[4])
+                fdm.run()
             self._read_state()
             self._count_events()
         self.t_s += steps * self.physics_dt_s
