@@ -22,6 +22,12 @@ vehicle flies when released) and the HEARTBEAT reports both (base_mode armed fla
   >= 1 s (PX4's rule); the caller evaluates that guard (:class:`Guards`). While armed in OFFBOARD, a silence
   of COM_OF_LOSS_T seconds is the event SETPOINT_LOSS: the vehicle falls back to LOITER in *failsafe*
   (system_status CRITICAL) until a new mode is accepted or it is disarmed.
+* RTL (PX4 AUTO.RTL, ArduPlane RTL; MAV_CMD_NAV_RETURN_TO_LAUNCH too): a circle of radius NAV_LOITER_RAD about
+  home (the local origin) at the altitude of entry, as a fixed-wing RTL ends in a loiter above home.
+
+The autopilot profile (:mod:`sitl.profiles`) changes two rules: with ``offboard_needs_stream`` False (ArduPlane)
+OFFBOARD — ArduPlane's GUIDED — is entered at any time, without a setpoint stream (ArduPlane accepts GUIDED at once
+and loiters about the guided point until it is told otherwise); and the profile says how modes are numbered.
 
 The machine itself only decides; it does not know about time, MAVLink or physics. :meth:`Autopilot.handle`
 applies one :class:`Event` and returns an :class:`Outcome`. The mode names and their PX4 encoding are those of
@@ -44,6 +50,7 @@ class Mode(enum.Enum):
     MISSION = "MISSION"
     LOITER = "LOITER"
     OFFBOARD = "OFFBOARD"
+    RTL = "RTL"
 
 
 assert {m.value for m in Mode} == set(PX4_MODES), "Mode and mavform.link.modes.PX4_MODES must name the same modes"
@@ -56,6 +63,7 @@ class Event(enum.Enum):
     SET_MISSION = "set MISSION"
     SET_LOITER = "set LOITER"
     SET_OFFBOARD = "set OFFBOARD"
+    SET_RTL = "set RTL"
     SETPOINT_LOSS = "setpoint loss"
 
 
@@ -83,7 +91,7 @@ CUSTOM_MODE = {mode: custom_mode_of(mode.value) for mode in Mode}
 
 #: The event that requests each mode.
 SET_EVENT = {Mode.POSCTL: Event.SET_POSCTL, Mode.MISSION: Event.SET_MISSION, Mode.LOITER: Event.SET_LOITER,
-             Mode.OFFBOARD: Event.SET_OFFBOARD}
+             Mode.OFFBOARD: Event.SET_OFFBOARD, Mode.RTL: Event.SET_RTL}
 
 
 @dataclass(frozen=True)
@@ -104,12 +112,13 @@ TABLE: dict[Event, Rule] = {
     Event.SET_MISSION: Rule(Guard.HAS_MISSION, mode=Mode.MISSION, failsafe=False),
     Event.SET_LOITER: Rule(Guard.NONE, mode=Mode.LOITER, failsafe=False),
     Event.SET_OFFBOARD: Rule(Guard.OFFBOARD_READY, mode=Mode.OFFBOARD, failsafe=False),
+    Event.SET_RTL: Rule(Guard.NONE, mode=Mode.RTL, failsafe=False),
     Event.SETPOINT_LOSS: Rule(Guard.ARMED_IN_OFFBOARD, mode=Mode.LOITER, failsafe=True),
 }
 
 #: The guard of entering each mode (used by ARM's MODE_READY).
 ENTRY_GUARD = {Mode.POSCTL: Guard.NONE, Mode.MISSION: Guard.HAS_MISSION, Mode.LOITER: Guard.NONE,
-               Mode.OFFBOARD: Guard.OFFBOARD_READY}
+               Mode.OFFBOARD: Guard.OFFBOARD_READY, Mode.RTL: Guard.NONE}
 
 #: What a failing guard answers.
 GUARD_FAILURE = {Guard.HAS_MISSION: Result.DENIED, Guard.OFFBOARD_READY: Result.TEMPORARILY_REJECTED,
@@ -137,8 +146,9 @@ class Outcome:
 class Autopilot:
     """Mode machine of one vehicle (see the module's theory of operation)."""
 
-    def __init__(self, *, has_mission: bool):
+    def __init__(self, *, has_mission: bool, offboard_needs_stream: bool = True):
         self.has_mission = bool(has_mission)
+        self.offboard_needs_stream = bool(offboard_needs_stream)
         self.armed = False
         self.mode = Mode.MISSION if has_mission else Mode.POSCTL
         self.failsafe = False
@@ -149,7 +159,7 @@ class Autopilot:
         if guard is Guard.HAS_MISSION:
             return self.has_mission
         if guard is Guard.OFFBOARD_READY:
-            return guards.offboard_ready
+            return guards.offboard_ready or not self.offboard_needs_stream
         if guard is Guard.ARMED_IN_OFFBOARD:
             return self.armed and self.mode is Mode.OFFBOARD
         if guard is Guard.NOT_IN_FLIGHT_OR_FORCED:
@@ -188,7 +198,7 @@ class Autopilot:
     @property
     def base_mode(self) -> int:
         flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if self.mode is Mode.MISSION or self.mode is Mode.LOITER:
+        if self.mode is Mode.MISSION or self.mode is Mode.LOITER or self.mode is Mode.RTL:
             flags |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         elif self.mode is Mode.OFFBOARD:
             flags |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED

@@ -86,6 +86,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs-signing", choices=("strict", "watch", "open"), default="watch",
                    help="with a key, what the GCS link takes unsigned: watch = HEARTBEAT and read-only requests "
                         "(default), strict = nothing, open = everything (docs/security.md)")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                   help="how the vehicles present themselves to ground stations (docs/sitl.md 'Autopilot "
+                        "profiles'): px4 = HEARTBEAT MAV_AUTOPILOT_PX4, PX4 modes (POSCTL, MISSION, LOITER, "
+                        "OFFBOARD, RTL), PX4 parameter names and bytewise integer parameters; ardupilot = "
+                        "MAV_AUTOPILOT_ARDUPILOTMEGA, ArduPlane mode numbers (CRUISE, AUTO, LOITER, GUIDED, RTL), "
+                        "ArduPlane parameter names, C-cast parameters")
     p.add_argument("--duration", metavar="S", type=float, default=None,
                    help="stop after S seconds of simulation time (default: run until Ctrl-C or SIGTERM)")
     p.add_argument("--seed", type=int, default=None,
@@ -99,7 +105,7 @@ async def _run(scn, options, duration) -> None:
     async with Fleet(scn, options) as fleet:
         _terminate_like_ctrl_c()
         n = len(fleet.model)
-        print(f"mavform-sitl: {n} vehicles (sysid 1..{n}); GCS link -> {options.gcs_addr[0]}:{options.gcs_addr[1]} "
+        print(f"mavform-sitl: {n} vehicles (sysid 1..{n}, autopilot {options.autopilot}); GCS link -> {options.gcs_addr[0]}:{options.gcs_addr[1]} "
               f"from ports {fleet.gcs_ports[0]}..{fleet.gcs_ports[-1]}; supervisor link -> "
               f"{fleet.sup_targets[0][0]}:{fleet.sup_targets[0][1]}"
               f"{'' if fleet.single_sup_port else '+k'} from ports {fleet.sup_ports[0]}..{fleet.sup_ports[-1]}"
@@ -145,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
             sup_target_base_port=args.sup_target[1], sup_single_port=args.sup_single_port,
             speedup=args.speedup, lockstep=args.lockstep, lockstep_timeout_s=args.lockstep_timeout,
             lockstep_wait_all=args.lockstep_wait_all, followers=args.followers, rate_hz=args.rate_hz,
-            rt_priority=args.rt_priority, signing_key=args.signing_key, gcs_signing=args.gcs_signing)
+            rt_priority=args.rt_priority, signing_key=args.signing_key, gcs_signing=args.gcs_signing,
+            autopilot=args.autopilot)
         options.check()
         if args.followers is not None:
             scn.with_followers(args.followers)

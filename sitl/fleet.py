@@ -52,6 +52,7 @@ from mavform.errors import MavformError
 from mavform.link import ports
 from mavform.link.signing import GcsPolicy, timestamp_of_unix_s
 from sitl.fleet_model import FleetConfig, FleetModel, Link
+from sitl.profiles import PROFILES
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +86,7 @@ class FleetOptions:
     rt_priority: int = 0                   # > 0: run the fleet's thread SCHED_FIFO at this priority (Linux)
     signing_key: str | None = None         # a key file (mavform keygen): sign everything, refuse the unsigned
     gcs_signing: str = GcsPolicy.WATCH.value    # what the GCS link takes unsigned: strict | watch | open
+    autopilot: str = "px4"                 # the autopilot profile the vehicles present (sitl.profiles): px4 | ardupilot
 
     def check(self) -> None:
         if not (self.speedup > 0 and math.isfinite(self.speedup)):
@@ -102,6 +104,8 @@ class FleetOptions:
         if self.gcs_signing not in {p.value for p in GcsPolicy}:
             raise FleetError(f"--gcs-signing: expected one of {', '.join(p.value for p in GcsPolicy)}, "
                              f"got {self.gcs_signing!r}")
+        if self.autopilot not in PROFILES:
+            raise FleetError(f"--autopilot: expected one of {', '.join(PROFILES)}, got {self.autopilot!r}")
         if self.followers is not None and self.followers < 1:
             raise FleetError(f"--followers: expected at least 1, got {self.followers}")
 
@@ -160,7 +164,8 @@ class Fleet:
             ts0 = keyfile.start_timestamp(options.signing_key)
         self.signing = key is not None
         self.model = FleetModel(scenario, FleetConfig(options.followers, options.rate_hz, options.gcs_rate_hz, key,
-                                                      GcsPolicy(options.gcs_signing), ts0 or 0))
+                                                      GcsPolicy(options.gcs_signing), ts0 or 0,
+                                                      options.autopilot))
         self._ts_saved_at = -math.inf        # wall time of the last save of the signing timestamp
         n = len(self.model)
         self.single_sup_port = ports.is_shared(n, True if options.sup_single_port else None)

@@ -46,6 +46,7 @@ class FleetConfig:
     signing_key: bytes | None = None           # 32 bytes: every vehicle signs and refuses unsigned commands
     gcs_policy: GcsPolicy = GcsPolicy.WATCH
     signing_timestamp: int = 0                 # the first signing timestamp (10 µs units since 2015)
+    autopilot: str = "px4"                     # the autopilot profile (sitl.profiles): px4 | ardupilot
 
 
 class FleetModel:
@@ -66,7 +67,7 @@ class FleetModel:
         self.wind = fleet_wind(scn)
         n = len(self.state)
         vcfg = VehicleConfig(self.dt, config.position_rate_supervisor_hz, config.position_rate_gcs_hz,
-                             config.signing_key, config.gcs_policy, config.signing_timestamp)
+                             config.signing_key, config.gcs_policy, config.signing_timestamp, config.autopilot)
         self.vehicles = [Vehicle(k, scn, self.faults, self.wind, vcfg) for k in range(n)]
         self.step_index = 0
         self.released_steps = np.zeros(n, dtype=np.int64)
@@ -102,8 +103,9 @@ class FleetModel:
 
     def _commands(self, only_dirty: bool) -> None:
         pos, vel = self.state.position, self.state.velocity
+        now = self.t_s
         for i, v in enumerate(self.vehicles):
-            if v.autopilot.mode is Mode.OFFBOARD and v.setpoint_time_boot_ms >= 0:
+            if v.flies_setpoint(now):
                 self.u[i] = v.setpoint_enu
             elif not only_dirty or v.command_dirty:
                 self.u[i] = v.own_command(pos[i], vel[i])

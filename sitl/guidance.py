@@ -7,6 +7,8 @@ flying offboard setpoints; pure.
   latched; a velocity loop holds the first two, an altitude loop the third.
 * LOITER: a counter-clockwise circle of radius NAV_LOITER_RAD through the point of mode entry (its centre is to
   the left of the velocity at entry): centripetal acceleration plus a radial correction and the velocity loop.
+* RTL: the same circle about home (:data:`HOME_ENU`, the local origin) at the altitude of entry; from afar the
+  radial correction (at most half the speed) brings the vehicle in on a spiral.
 
 Gains (documented in docs/sitl.md): a horizontal velocity loop K_VEL_PER_S, an altitude loop (K_ALT_PER_S2,
 K_VZ_PER_S: ω_n ≈ 0.45 rad/s, ζ ≈ 0.9) and a loiter radial loop K_RADIAL_PER_S.
@@ -25,6 +27,7 @@ K_VEL_PER_S = 0.5               # horizontal velocity loop
 K_ALT_PER_S2 = 0.2              # altitude loop (ω_n ≈ 0.45 rad/s, ζ ≈ 0.9 with K_VZ)
 K_VZ_PER_S = 0.8
 K_RADIAL_PER_S = 0.3            # loiter: radial error -> radial velocity
+HOME_ENU = (0.0, 0.0)           # RTL: home, the local frame's origin (HOME_POSITION)
 
 
 class Guidance:
@@ -59,9 +62,10 @@ class Guidance:
             radius = loiter_radius_m
             self.loiter_centre = (px - radius * vy / speed_h, py + radius * vx / speed_h)   # left: CCW
         uz = K_ALT_PER_S2 * (self.hold_alt - pz) - K_VZ_PER_S * vz
-        if mode is Mode.LOITER:
+        if mode is Mode.LOITER or mode is Mode.RTL:
             radius = loiter_radius_m
-            rx, ry = px - self.loiter_centre[0], py - self.loiter_centre[1]
+            cx, cy = HOME_ENU if mode is Mode.RTL else self.loiter_centre
+            rx, ry = px - cx, py - cy
             dist = math.hypot(rx, ry) or 1e-6
             ex, ey = rx / dist, ry / dist
             speed = self.hold_speed

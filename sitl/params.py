@@ -2,8 +2,11 @@
 :mod:`mavform.link.params`), the values in force, their PARAM_VALUE encoding, and the mapping between the
 ``SIM_FLT_*`` parameters and the vehicle's row of :class:`~mavform.plant.physics.Faults`; pure.
 
-The order of :func:`param_specs` is the PARAM_VALUE index (docs/sitl.md "Parameters"). Values are REAL32, or INT32
-for the integer parameters, C-cast encoded (capability PARAM_ENCODE_C_CAST). Every value is validated by
+The order of :func:`param_specs` is the PARAM_VALUE index (docs/sitl.md "Parameters"): the autopilot profile's own
+parameters (:meth:`sitl.profiles.Profile.own_params`), then the ``SIM_*`` ones. Values are REAL32, or INT32 for
+the integer parameters, encoded as the profile says (PX4 bytewise, ArduPilot C cast:
+:func:`sitl.profiles.encode_param`; a PARAM_SET is decoded by the vehicle's own type of the parameter, as PX4 does).
+Every value is validated by
 :meth:`mavform.link.params.ParamSpec.check`, the same check ``gcs_scripts/inject_fault`` makes before it sends.
 """
 
@@ -18,23 +21,17 @@ from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.link.codec import mavlink
 from mavform.link.params import FAULT_PARAM_NAMES, SIM_PARAMS, ParamSpec, ParamValueError
 from mavform.plant.world import wind_seed
+from sitl.profiles import PX4, ParamEncoding, Profile, decode_param, encode_param
 
 __all__ = ["FAULT_PARAM_NAMES", "ParamSpec", "Parameters", "fault_of_params", "param_specs", "params_of_fault"]
 
 
-def param_specs(index: int, scn) -> tuple[ParamSpec, ...]:
+def param_specs(index: int, scn, profile: Profile = PX4) -> tuple[ParamSpec, ...]:
     """The parameter table of vehicle ``index`` (0 = leader); the order is the PARAM_VALUE index.
 
     The ``SIM_*`` rows are :data:`~mavform.link.params.SIM_PARAMS` with the scenario's defaults: SIM_ACC_MAX the
     command limit, SIM_DIST_MAX the disturbance bound d̄ (0 for the leader), SIM_DIST_SEED the wind seed."""
-    sysid = index + 1
-    fixed_wing = mavlink.MAV_TYPE_FIXED_WING
-    own = (
-        ParamSpec("MAV_SYS_ID", sysid, sysid, sysid, True, "system id (read-only: the port plan fixes it)"),
-        ParamSpec("MAV_TYPE", fixed_wing, fixed_wing, fixed_wing, True, "vehicle type (read-only)"),
-        ParamSpec("COM_OF_LOSS_T", 1.0, 0.02, 60.0, doc="offboard setpoint loss timeout, s"),
-        ParamSpec("NAV_LOITER_RAD", 80.0, 25.0, 1000.0, doc="loiter radius, m"),
-    )
+    own = profile.own_params(index + 1)
     from_scenario = {
         "SIM_ACC_MAX": float(scn.command_limit_mps2),
         "SIM_DIST_MAX": 0.0 if index == 0 else float(scn.disturbance.d_bar_mps2),
@@ -48,8 +45,9 @@ def param_specs(index: int, scn) -> tuple[ParamSpec, ...]:
 class Parameters:
     """The parameters of one vehicle: ``values`` (name -> float, in force), the table, the PARAM_VALUE encoding."""
 
-    def __init__(self, specs: tuple[ParamSpec, ...]):
+    def __init__(self, specs: tuple[ParamSpec, ...], encoding: ParamEncoding = ParamEncoding.BYTEWISE):
         self.specs = specs
+        self.encoding = encoding
         self._index = {s.name: (i, s) for i, s in enumerate(specs)}
         self.values = {s.name: float(s.default) for s in specs}
 
@@ -69,8 +67,13 @@ class Parameters:
     def value_message(self, name: str):
         """PARAM_VALUE of ``name`` with the value in force."""
         i, spec = self._index[name]
-        return mavlink.MAVLink_param_value_message(name.encode(), float(self.values[name]), spec.mav_type,
-                                                   len(self.specs), i)
+        return mavlink.MAVLink_param_value_message(
+            name.encode(), encode_param(self.values[name], spec.is_int, self.encoding), spec.mav_type,
+            len(self.specs), i)
+
+    def decode(self, name: str, raw: float) -> float:
+        """The value a PARAM_SET of ``name`` carries (``raw``: its param_value field)."""
+        return decode_param(raw, self.spec(name).is_int, self.encoding)
 
     def accept(self, name: str, value: float) -> bool:
         """Set ``name`` to ``value`` if its spec accepts it (read-only ones keep their value); False otherwise,

@@ -21,6 +21,7 @@ import numpy as np
 from mavform.frames import G_MPS2, enu_to_ned, rotation_D
 from mavform.link.codec import ACCEL_ONLY_TYPE_MASK, FRAME_LOCAL_NED, mavlink
 from mavform.link.wire import PacketTemplate
+from sitl.profiles import PX4, Profile
 
 
 class Link(enum.IntEnum):
@@ -44,15 +45,26 @@ ORIGIN_LON_DEG = 8.545594
 ORIGIN_ALT_M = 488.0
 EARTH_RADIUS_M = 6378137.0
 
-CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-)
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255   # 0.1.0, FIRMWARE_VERSION_TYPE_OFFICIAL
 
+#: SYS_STATUS: what the vehicle has (present), uses (enabled: all of it, the motor outputs only when armed, as
+#: ArduPilot reports them) and how it is (health: a bit is set unless that item has failed — present or not, as
+#: ArduPilot's ``GCS::update_sensor_status_flags`` sets MAV_SYS_STATUS_GEOFENCE healthy when no fence is breached).
+#: No fence, no RC receiver, no battery monitor: not present. The health of MAV_SYS_STATUS_GEOFENCE was 0 before,
+#: which MAVProxy's fence module (healthy until told otherwise) announced as "fence breach".
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-           | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
+           | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+           | mavlink.MAV_SYS_STATUS_AHRS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+           | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+           | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+SENSORS_HEALTH = SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
+
+
+def sensor_bits(armed: bool) -> tuple[int, int, int]:
+    """SYS_STATUS (present, enabled, health) of a vehicle (armed or not)."""
+    enabled = SENSORS if armed else SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    return SENSORS, enabled, SENSORS_HEALTH
 
 MSG = mavlink  # short alias for message ids
 #: Streamed messages and their default rates (Hz) per link; LOCAL_POSITION_NED's supervisor rate is configurable.
@@ -76,7 +88,7 @@ TEMPLATES = {mid: PacketTemplate(mavlink.mavlink_map[mid]) for mid in DEFAULT_RA
 _LPN, _PT = MSG.MAVLINK_MSG_ID_LOCAL_POSITION_NED, MSG.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
 _GPI, _ATT = MSG.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, MSG.MAVLINK_MSG_ID_ATTITUDE
 _GPS, _VFR = MSG.MAVLINK_MSG_ID_GPS_RAW_INT, MSG.MAVLINK_MSG_ID_VFR_HUD
-_HB = MSG.MAVLINK_MSG_ID_HEARTBEAT
+_HB, _SYS = MSG.MAVLINK_MSG_ID_HEARTBEAT, MSG.MAVLINK_MSG_ID_SYS_STATUS
 #: Messages filled from the basic row (NED position and velocity) alone.
 _CHEAP = {_HB, _LPN, _PT, MSG.MAVLINK_MSG_ID_SYS_STATUS}
 
@@ -117,7 +129,7 @@ def _initial_messages() -> dict:
             0, FRAME_LOCAL_NED, ACCEL_ONLY_TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         _GPI: m.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 0),
         _ATT: m.MAVLink_attitude_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-        MSG.MAVLINK_MSG_ID_SYS_STATUS: m.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 100, 12600, 500,
+        MSG.MAVLINK_MSG_ID_SYS_STATUS: m.MAVLink_sys_status_message(*sensor_bits(False), 100, 12600, 500,
                                                                     100, 0, 0, 0, 0, 0, 0),
         _GPS: m.MAVLink_gps_raw_int_message(0, m.GPS_FIX_TYPE_3D_FIX, 0, 0, 0, 80, 120, 0, 0, 14),
         _VFR: m.MAVLink_vfr_hud_message(0.0, 0.0, 0, 50, 0.0, 0.0),
@@ -127,14 +139,17 @@ def _initial_messages() -> dict:
 class Telemetry:
     """The telemetry of one vehicle: streams per link, the latest sample's field values, the packers.
 
-    ``autopilot`` is read for the HEARTBEAT (custom_mode, base_mode, system_status); ``encoders`` are the
-    vehicle's codecs per link (shared with its replies: one sequence number per link).
+    ``autopilot`` is read for the HEARTBEAT (mode, base_mode, system_status) and SYS_STATUS (armed);
+    ``profile`` (:class:`sitl.profiles.Profile`) gives the HEARTBEAT's autopilot and custom_mode and
+    AUTOPILOT_VERSION's capabilities; ``encoders`` are the vehicle's codecs per link (shared with its replies: one
+    sequence number per link).
     """
 
     def __init__(self, sysid: int, autopilot, encoders: dict, position_rate_supervisor_hz: float,
-                 position_rate_gcs_hz: float):
+                 position_rate_gcs_hz: float, profile: Profile = PX4):
         self.sysid = sysid
         self.autopilot = autopilot
+        self.profile = profile
         self._enc = encoders
         self.position_rate_hz = {Link.SUPERVISOR: position_rate_supervisor_hz, Link.GCS: position_rate_gcs_hz}
         self.heartbeat_now = False          # a mode change: send a HEARTBEAT with the next sample
@@ -178,6 +193,8 @@ class Telemetry:
         """The streamed message ``mid`` with the latest sample's values (a new pymavlink message object)."""
         if mid == _HB:
             self._fill_heartbeat()
+        elif mid == _SYS:
+            self._fill_sys_status()
         return TEMPLATES[mid].message(self.stream_values[mid])
 
     def one_off(self, mid: int, now: float):
@@ -185,7 +202,7 @@ class Telemetry:
         m = mavlink
         lat, lon, alt = int(ORIGIN_LAT_DEG * 1e7), int(ORIGIN_LON_DEG * 1e7), int(ORIGIN_ALT_M * 1000)
         if mid == MSG.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return m.MAVLink_autopilot_version_message(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 1, [0] * 8, [0] * 8,
+            return m.MAVLink_autopilot_version_message(self.profile.capabilities, FLIGHT_SW_VERSION, 0, 0, 1, [0] * 8, [0] * 8,
                                                        [0] * 8, 0, 0, self.sysid)
         if mid == MSG.MAVLINK_MSG_ID_HOME_POSITION:
             return m.MAVLink_home_position_message(lat, lon, alt, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
@@ -198,9 +215,13 @@ class Telemetry:
 
     # -- the sample --------------------------------------------------------------------------------------
     def _fill_heartbeat(self) -> None:
-        ap = self.autopilot
-        self.stream_values[_HB] = (ap.custom_mode, mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC,
+        ap, prof = self.autopilot, self.profile
+        self.stream_values[_HB] = (prof.custom_mode(ap.mode), prof.mav_type, prof.mav_autopilot,
                                    ap.base_mode, ap.system_status, 3)
+
+    def _fill_sys_status(self) -> None:
+        present, enabled, health = sensor_bits(self.autopilot.armed)
+        self.stream_values[_SYS] = (present, enabled, health) + self.stream_values[_SYS][3:]
 
     def _update_link_next(self, link) -> None:
         self._link_next[link] = min((st.next_ms for st in self.streams[link].values()
@@ -244,6 +265,8 @@ class Telemetry:
         self._fill(t_ms, row() if needs_row else row.basic, accel_ned, needs_row)
         if hb_now or any(_HB in due for _, due in dues):
             self._fill_heartbeat()
+        if any(_SYS in due for _, due in dues):
+            self._fill_sys_status()
         values = self.stream_values
         out = []
         for link, due in dues:

@@ -21,13 +21,15 @@ import numpy as np
 
 from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.link import wire
-from mavform.link.codec import AccelSetpoint, MavCodec, RefusalReason, mavlink, parse_accel_setpoint, statustext
+from mavform.link.codec import AccelSetpoint, MavCodec, RefusalReason, mavlink, parse_accel_setpoint
 from mavform.link.signing import Reason, SigningState, Verifier, exempt_msgids
 from mavform.plant import physics
 from mavform.plant.trajectory import Reference
-from sitl.autopilot import FORCE_DISARM_MAGIC, SET_EVENT, Autopilot, Event, Guards, Mode, Result, mode_from_custom_mode, mode_from_px4
+from sitl.autopilot import SET_EVENT, Autopilot, Event, Guards, Mode, Result
 from sitl.guidance import Guidance
 from sitl.params import FAULT_PARAM_NAMES, Parameters, fault_of_params, param_specs, params_of_fault
+from sitl.profiles import profile as profile_named
+from sitl.statustext import ChunkIds, statustext_chunks
 from sitl.telemetry import MSG, Link, Outgoing, Telemetry
 from sitl.vehicle_data import (  # noqa: F401  (re-exported: the vehicle's data types)
     Counters, FaultActivated, ModeChanged, ParamChanged, SetpointRejected, VehicleConfig, _bad_command_param,
@@ -63,13 +65,14 @@ class Vehicle:
         self.sysid = self.index + 1
         self.is_leader = self.index == 0
         self.config = config
-        self.autopilot = Autopilot(has_mission=self.is_leader)
+        self.profile = prof = profile_named(config.autopilot)
+        self.autopilot = Autopilot(has_mission=self.is_leader, offboard_needs_stream=prof.offboard_needs_stream)
         self.guidance = Guidance(Reference.from_leader(scn.leader))
         self.faults = faults
         self.wind = wind
         self.counters = Counters()
         self.events: collections.deque = collections.deque(maxlen=1000)
-        self.parameters = Parameters(param_specs(self.index, scn))
+        self.parameters = Parameters(param_specs(self.index, scn, prof), prof.param_encoding)
         self.params = self.parameters.values            # name -> value in force
         #: one signer for both links (one timestamp sequence: a packet of one link replayed on the other is a
         #: replay), one table of the streams seen for both links (a command replayed on the other link too)
@@ -85,7 +88,9 @@ class Vehicle:
         self._enc = {link: MavCodec(self.sysid, 1, self.signer) for link in Link}
         self._dec = {link: MavCodec(self.sysid, 1) for link in Link}
         self.tele = Telemetry(self.sysid, self.autopilot, self._enc, config.position_rate_supervisor_hz,
-                              config.position_rate_gcs_hz)
+                              config.position_rate_gcs_hz, prof)
+        self._text_ids = ChunkIds()
+        self._guided_fresh = False        # ArduPlane GUIDED: flying a fresh setpoint (else its own loiter)
         self.flight_time_s = 0.0
         # offboard setpoint stream
         self.setpoint_enu = np.zeros(3)
@@ -179,13 +184,11 @@ class Vehicle:
         out.append(Outgoing(link, self._enc[link].encode(msg), addr))
 
     def _text(self, out, severity, text, link=None, addr=None):
-        """STATUSTEXT to one requester, or (link None) on both links' targets."""
-        msg = statustext(severity, text)
-        if link is None:
-            for lk in Link:
-                self._send(out, lk, msg)
-        else:
-            self._send(out, link, msg, addr)
+        """STATUSTEXT to one requester, or (link None) on both links' targets; longer than 50 characters in
+        MAVLink 2 chunks (:func:`sitl.statustext.statustext_chunks`)."""
+        for msg in statustext_chunks(severity, text, self._text_ids):
+            for lk in (Link if link is None else (link,)):
+                self._send(out, lk, msg, addr if link is not None else None)
 
     def _on_setpoint(self, msg, link, addr, now, out):
         if msg.target_system != self.sysid:
@@ -237,14 +240,17 @@ class Vehicle:
         who = (msg.get_srcSystem(), msg.get_srcComponent())
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             event = Event.ARM if msg.param1 == 1.0 else Event.DISARM
-            result = self._apply(event, now, out, link, addr, who, forced=msg.param2 == FORCE_DISARM_MAGIC)
+            codes = self.profile.force_arm_codes if event is Event.ARM else self.profile.force_disarm_codes
+            result = self._apply(event, now, out, link, addr, who, forced=msg.param2 in codes)
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             if not int(msg.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 result = mavlink.MAV_RESULT_DENIED
-                self._refusal(out, now, "mode not custom", "mode: only custom modes (PX4 encoding)", link, addr)
+                self._refusal(out, now, "mode not custom", "mode: only custom modes", link, addr)
             else:
-                result = self._set_mode(mode_from_px4(msg.param2, msg.param3), now, out, link, addr,
+                result = self._set_mode(self.profile.mode_of_command(msg.param2, msg.param3), now, out, link, addr,
                                         f"{int(msg.param2)}/{int(msg.param3)}", who)
+        elif cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:      # MAVSDK's return_to_launch(), QGC's RTL
+            result = self._set_mode(Mode.RTL, now, out, link, addr, "RTL", who)
         elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                      mavlink.MAV_CMD_GET_HOME_POSITION):
             mid = {mavlink.MAV_CMD_REQUEST_MESSAGE: None,
@@ -269,10 +275,11 @@ class Vehicle:
             return
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             result = mavlink.MAV_RESULT_DENIED
-            self._refusal(out, now, "mode not custom", "mode: only custom modes (PX4 encoding)", link, addr)
+            self._refusal(out, now, "mode not custom", "mode: only custom modes", link, addr)
         else:
-            result = self._set_mode(mode_from_custom_mode(msg.custom_mode), now, out, link, addr,
-                                    f"custom_mode {msg.custom_mode}", (msg.get_srcSystem(), msg.get_srcComponent()))
+            result = self._set_mode(self.profile.mode_of_custom(msg.custom_mode), now, out, link, addr,
+                                    f"{self.profile.describe(msg.custom_mode)}",
+                                    (msg.get_srcSystem(), msg.get_srcComponent()))
         # SET_MODE has no reply of its own; acknowledged as DO_SET_MODE (as ArduPilot does)
         self._ack(out, link, addr, msg, mavlink.MAV_CMD_DO_SET_MODE, result)
 
@@ -315,7 +322,7 @@ class Vehicle:
                 state = "ARMED" if ap.armed else ("DISARMED (forced)" if forced else "DISARMED")
                 by = f" by {who[0]}/{who[1]}" if who is not None else ""
                 self._text(out, mavlink.MAV_SEVERITY_NOTICE if forced else mavlink.MAV_SEVERITY_INFO,
-                           f"{state} {ap.mode.value}{by} at {now:.2f} s")
+                           f"{state} {self.profile.mode_text(ap.mode)}{by} at {now:.2f} s")
         return self._RESULT[outcome.result]
 
     def _refusal(self, out, now, kind, text, link, addr) -> None:
@@ -349,7 +356,7 @@ class Vehicle:
             self.counters.params_unknown += 1
             self._refusal(out, now, "unknown parameter", f"unknown parameter {name}", link, addr)
             return
-        ok = self.set_param(name, float(msg.param_value), now)
+        ok = self.set_param(name, self.parameters.decode(name, float(msg.param_value)), now)
         if not ok:
             spec = self.parameters.spec(name)
             self._refusal(out, now, ("param refused", name),
@@ -374,7 +381,7 @@ class Vehicle:
             self.wind.d_bar[i] = value
         elif name == "SIM_DIST_SEED":
             self.wind.reseed(i, int(value))
-        elif name == "NAV_LOITER_RAD" and self.mode is Mode.LOITER:
+        elif name == self.profile.loiter_radius_param and self.mode in (Mode.LOITER, Mode.RTL):
             self.guidance.relatch()
             self.command_dirty = True
         return True
@@ -406,8 +413,8 @@ class Vehicle:
         """Setpoint-loss failsafe and scheduled fault activation at sample time ``now``."""
         out: list[Outgoing] = []
         ap = self.autopilot
-        if ap.armed and ap.mode is Mode.OFFBOARD:
-            if self._sp_last is None or now - self._sp_last > self.params["COM_OF_LOSS_T"] + 1e-9:
+        if ap.armed and ap.mode is Mode.OFFBOARD and self.profile.setpoint_loss_failsafe:
+            if self._sp_last is None or now - self._sp_last > self.params[self.profile.loss_timeout_param] + 1e-9:
                 self._apply(Event.SETPOINT_LOSS, now, out)
         if self._schedule_onset is not None and ap.armed and self.flight_time_s >= self._schedule_onset:
             self._schedule_onset = None
@@ -431,12 +438,31 @@ class Vehicle:
                    f"{r[Reason.REPLAY]}/{r[Reason.STALE]}")
 
     # -- guidance ----------------------------------------------------------------------------------------
+    def flies_setpoint(self, now: float) -> bool:
+        """Whether the offboard setpoint (``setpoint_enu``) flies the vehicle at sample ``now``; else
+        :meth:`own_command` does. The one place that decides (``FleetModel._commands``): PX4 OFFBOARD flies the
+        last setpoint (its loss is a mode change, :meth:`check_timers`); ArduPlane GUIDED flies a setpoint at
+        most ``GUIDED_TIMEOUT`` old and loiters about where it is otherwise, staying in GUIDED."""
+        if self.autopilot.mode is not Mode.OFFBOARD or self.setpoint_time_boot_ms < 0:
+            return False
+        if self.profile.setpoint_loss_failsafe:
+            return True
+        fresh = now - self._sp_last <= self.params[self.profile.loss_timeout_param] + 1e-9
+        if fresh != self._guided_fresh:
+            self._guided_fresh = fresh
+            self.guidance.relatch()           # the loiter starts where the setpoints stopped
+        return fresh
+
     def own_command(self, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
-        """The command u (ENU, m/s²) of the vehicle's own guidance in its mode (not OFFBOARD), from the state
-        of the current sample (:meth:`sitl.guidance.Guidance.command`)."""
+        """The command u (ENU, m/s²) of the vehicle's own guidance in its mode, from the state of the current
+        sample (:meth:`sitl.guidance.Guidance.command`); in OFFBOARD without a setpoint to fly, PX4's fallback
+        (straight and level, before the first setpoint) or ArduPlane GUIDED's loiter."""
         self.command_dirty = False
-        return self.guidance.command(self.autopilot.mode, self.flight_time_s, position, velocity,
-                                     self.params["NAV_LOITER_RAD"])
+        mode = self.autopilot.mode
+        if mode is Mode.OFFBOARD and not self.profile.setpoint_loss_failsafe:
+            mode = Mode.LOITER
+        return self.guidance.command(mode, self.flight_time_s, position, velocity,
+                                     self.params[self.profile.loiter_radius_param])
 
     # -- telemetry ---------------------------------------------------------------------------------------
     @property

@@ -32,6 +32,7 @@ COMMAND_PARAMS = {
                                   (3, _uint_upto(255), "0..255")),
     mavlink.MAV_CMD_REQUEST_MESSAGE: ((1, _uint_upto(0xFFFFFF), "a message id"),),
     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: ((1, _uint_upto(0xFFFFFF), "a message id"), (2, _finite, "finite")),
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: (),
 }
 
 
@@ -46,7 +47,8 @@ def _bad_command_param(command: int, msg) -> str | None:
 
 @dataclass(frozen=True)
 class VehicleConfig:
-    """Per-link telemetry rates (Hz) of LOCAL_POSITION_NED and the simulation step; MAVLink 2 signing.
+    """Per-link telemetry rates (Hz) of LOCAL_POSITION_NED and the simulation step; MAVLink 2 signing; the
+    autopilot profile (``autopilot``: how the vehicle presents itself, :mod:`sitl.profiles`).
 
     ``signing_key`` (32 bytes; None: no signing, everything as before): everything sent is signed, and what comes
     in unsigned, badly signed, replayed or stale is refused (but for the exempt messages of ``gcs_policy`` on
@@ -60,6 +62,7 @@ class VehicleConfig:
     signing_key: bytes | None = None
     gcs_policy: GcsPolicy = GcsPolicy.WATCH
     signing_timestamp: int = 0
+    autopilot: str = "px4"          # the autopilot profile, sitl.profiles.PROFILES: px4 | ardupilot
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -13,7 +13,14 @@ POSCTL      POSCTL                 straight and level (a follower's default)
 MISSION     AUTO.MISSION           the scenario's reference trajectory (leader only)
 LOITER      AUTO.LOITER            a circle through the point where it was entered
 OFFBOARD    OFFBOARD               the acceleration setpoints it receives
+RTL         AUTO.RTL               a loiter circle about home (the local origin)
 ==========  =====================  =====================================================
+
+ArduPlane (``MAV_AUTOPILOT_ARDUPILOTMEGA``) numbers its modes instead: HEARTBEAT.custom_mode is the plane mode
+number (``ArduPlane/mode.h`` ``enum class Number``; pymavlink ``mavutil.mode_mapping_apm``), set by
+MAV_CMD_DO_SET_MODE param2 or SET_MODE.custom_mode. :data:`ARDUPLANE_MODES` maps the same internal names to the
+Plane modes that behave alike: MISSION ≈ AUTO, LOITER = LOITER, OFFBOARD ≈ GUIDED (the mode in which a companion
+computer steers), RTL = RTL, POSCTL ≈ CRUISE (heading and altitude hold).
 """
 
 from __future__ import annotations
@@ -58,6 +65,7 @@ PX4_MODES: dict[str, tuple[Px4MainMode, Px4AutoSubMode]] = {
     "MISSION": (Px4MainMode.AUTO, Px4AutoSubMode.MISSION),
     "LOITER": (Px4MainMode.AUTO, Px4AutoSubMode.LOITER),
     "OFFBOARD": (Px4MainMode.OFFBOARD, Px4AutoSubMode.NONE),
+    "RTL": (Px4MainMode.AUTO, Px4AutoSubMode.RTL),
 }
 _NAME_OF = {(int(m), int(s)): name for name, (m, s) in PX4_MODES.items()}
 
@@ -86,3 +94,57 @@ def mode_name(custom_mode: int | None) -> str:
         except ValueError:
             return f"AUTO.{sub}"
     return main_name
+
+
+class PlaneMode(enum.IntEnum):
+    """ArduPlane's mode numbers (``ArduPlane/mode.h``, ``enum class Number``; the names MAVProxy shows)."""
+
+    MANUAL = 0
+    CIRCLE = 1
+    STABILIZE = 2
+    TRAINING = 3
+    ACRO = 4
+    FBWA = 5
+    FBWB = 6
+    CRUISE = 7
+    AUTOTUNE = 8
+    AUTO = 10
+    RTL = 11
+    LOITER = 12
+    TAKEOFF = 13
+    AVOID_ADSB = 14
+    GUIDED = 15
+    INITIALISING = 16
+    THERMAL = 24
+
+
+#: The modes the fleet flies, ArduPlane side: name of :data:`PX4_MODES` -> the Plane mode that behaves alike.
+ARDUPLANE_MODES: dict[str, PlaneMode] = {
+    "POSCTL": PlaneMode.CRUISE,
+    "MISSION": PlaneMode.AUTO,
+    "LOITER": PlaneMode.LOITER,
+    "OFFBOARD": PlaneMode.GUIDED,
+    "RTL": PlaneMode.RTL,
+}
+assert set(ARDUPLANE_MODES) == set(PX4_MODES), "ARDUPLANE_MODES and PX4_MODES must name the same modes"
+_PLANE_NAME_OF = {int(n): name for name, n in ARDUPLANE_MODES.items()}
+
+
+def plane_custom_mode_of(name: str) -> int:
+    """ArduPlane ``custom_mode`` (the mode number) of a mode name of :data:`ARDUPLANE_MODES`."""
+    return int(ARDUPLANE_MODES[name])
+
+
+def plane_mode_of(custom_mode: int) -> str | None:
+    """The internal name (:data:`ARDUPLANE_MODES`) of an ArduPlane mode number; None if the fleet does not fly it."""
+    return _PLANE_NAME_OF.get(int(custom_mode))
+
+
+def plane_mode_name(custom_mode: int | None) -> str:
+    """ArduPlane's own name of a mode number (``GUIDED``, ``FBWA``), else ``Mode(N)``; ``?`` when unknown (None)."""
+    if custom_mode is None:
+        return "?"
+    try:
+        return PlaneMode(int(custom_mode)).name
+    except ValueError:
+        return f"Mode({int(custom_mode)})"

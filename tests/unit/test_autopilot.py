@@ -28,11 +28,13 @@ def test_every_event_has_a_rule():
 
 def test_custom_mode_table_is_px4():
     assert CUSTOM_MODE == {Mode.POSCTL: px4_custom_mode(3), Mode.MISSION: px4_custom_mode(4, 4),
-                           Mode.LOITER: px4_custom_mode(4, 3), Mode.OFFBOARD: px4_custom_mode(6)}
+                           Mode.LOITER: px4_custom_mode(4, 3), Mode.OFFBOARD: px4_custom_mode(6),
+                           Mode.RTL: px4_custom_mode(4, 5)}
     for mode, cm in CUSTOM_MODE.items():
         assert mode_from_custom_mode(cm) is mode
     assert mode_from_px4(4, 0) is Mode.MISSION
-    assert mode_from_px4(1, 0) is None and mode_from_px4(4, 5) is None
+    assert mode_from_px4(1, 0) is None and mode_from_px4(4, 6) is None      # MANUAL, AUTO.LAND
+    assert mode_from_px4(4, 5) is Mode.RTL
 
 
 def test_modes_are_the_link_mode_table():

@@ -13,6 +13,9 @@ from mavform.plant.trajectory import Reference, tracking_accel
 from mavform.plant.world import fleet_faults, fleet_state, fleet_wind
 from sitl.autopilot import CUSTOM_MODE, Mode
 from sitl.fleet_model import FleetModel, Link
+from sitl.profiles import ParamEncoding, decode_param, encode_param
+
+BYTEWISE = ParamEncoding.BYTEWISE
 
 
 class Peer:
@@ -140,10 +143,13 @@ def test_param_protocol_consistent(model):
     count = replies[0].param_count
     assert len(replies) == count == model.vehicles[1].param_count()
     assert [m.param_index for m in replies] == list(range(count))
-    (pv,) = peer.send(2, M.MAVLink_param_set_message(2, 1, b"SIM_FLT_SHAPE", 4.0, M.MAV_PARAM_TYPE_INT32))[-1:]
+    # the default px4 profile: INT32 values bytewise in the float field (sitl.profiles)
+    (pv,) = peer.send(2, M.MAVLink_param_set_message(2, 1, b"SIM_FLT_SHAPE", encode_param(4, True, BYTEWISE),
+                                                     M.MAV_PARAM_TYPE_INT32))[-1:]
     assert pv.param_value == 0.0                               # refused: value in force
-    (pv,) = peer.send(2, M.MAVLink_param_set_message(2, 1, b"MAV_SYS_ID", 9.0, M.MAV_PARAM_TYPE_INT32))[-1:]
-    assert pv.param_value == 2.0
+    (pv,) = peer.send(2, M.MAVLink_param_set_message(2, 1, b"MAV_SYS_ID", encode_param(9, True, BYTEWISE),
+                                                     M.MAV_PARAM_TYPE_INT32))[-1:]
+    assert decode_param(pv.param_value, True, BYTEWISE) == 2.0
 
 
 def test_sim_fault_param_takes_effect_at_once(model):
