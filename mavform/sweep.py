@@ -4,7 +4,9 @@ Pure: every random draw comes from ``numpy.random.default_rng(seed)``; the clock
 parameter; no files are written (``benchmarks/bench_seed_sweep.py`` runs the sweep and writes the summary;
 docs/robustness.md has the measured numbers).
 
-What one draw varies (:func:`draw_scenario`; everything else is the base scenario, the paper's Section 5):
+What one draw varies (:func:`~mavform.campaign.draw.draw_scenario`, shared with ``mavform campaign`` and
+re-exported here with its ranges and :func:`wilson` / :func:`distribution`; everything else is the base scenario, the
+paper's Section 5):
 
 * **followers** N uniform in 3 … 12;
 * **graph** :func:`~mavform.core.graph.random_pinned_digraph` of kind ``tree``, ``chain`` or ``cross`` (cross
@@ -34,42 +36,25 @@ constant fault must exceed to be guaranteed seen), so that a miss can be told ap
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, fields, replace
 
 import numpy as np
 
+from mavform.campaign.draw import (  # noqa: F401  (the draw's ranges and helpers, re-exported for the sweep's users)
+    D_BAR_RANGE_MPS2, DELTA_RANGE, DURATION_S, FAULT_COUNT_RANGE, FAULT_KINDS, FAULT_MAGNITUDE_DBAR, GAMMA_RANGE,
+    GRAPH_CHOICES, MAX_LOSS_PER_UAV, MIN_SPACING_M, N_RANGE, OMEGA_RANGE_RADPS, ONSET_BEFORE_END_S, ONSET_FIRST_S,
+    PITCH_RANGE_M, RAMP_END_MPS2, RAMP_RATE_DBAR_PER_S, RATE_HZ_RANGE, WIND_LEVEL_RANGE, draw_offsets,
+    draw_scenario, graph_label, hop_depth, scenario_doc, wind_level,
+)
+from mavform.campaign.stats import Z_95, distribution, wilson  # noqa: F401  (re-exported)
 from mavform.core.detection import sampled_threshold
-from mavform.core.graph import random_pinned_digraph
-from mavform.core.ppc import FunnelSpec, check_separation
-from mavform.errors import FunnelError
-from mavform.scenario_model import Disturbance, Funnel, Scenario
-from mavform.scenario_schema import LEADER_KEYS, validate
+from mavform.core.ppc import FunnelSpec
+from mavform.scenario_model import Scenario
 
-N_RANGE = (3, 12)
-GRAPH_CHOICES = ("tree", "chain", "cross")
-RATE_HZ_RANGE = (40, 50)
-GAMMA_RANGE = (0.6, 20.0)
-D_BAR_RANGE_MPS2 = (0.3, 1.0)
-WIND_LEVEL_RANGE = (0.5, 2.0)
-PITCH_RANGE_M = (25.0, 70.0)
-MIN_SPACING_M = 25.0
-FAULT_COUNT_RANGE = (1, 4)
-FAULT_KINDS = ("step", "loss", "sine", "ramp", "loss+step", "loss+sine")
-FAULT_MAGNITUDE_DBAR = (2.5, 5.0)
-RAMP_RATE_DBAR_PER_S = (1.0, 3.0)
-RAMP_END_MPS2 = 10.0
-DELTA_RANGE = (0.2, 0.5)
-MAX_LOSS_PER_UAV = 0.9
-OMEGA_RANGE_RADPS = (0.5, 2.0)
-ONSET_FIRST_S = 6.0
-ONSET_BEFORE_END_S = 8.0
-DURATION_S = 40.0
 #: acceptance (the issue): detection delay of a step ≤ 0.5 s, of every other kind ≤ 1.5 s;
 #: max error after 5 s ≤ 0.5 m
 STEP_DELAY_S = 0.5
 OTHER_DELAY_S = 1.5
 ERROR_AFTER_5S_M = 0.5
-Z_95 = 1.959963984540054
 #: Γ bins of the summary's delay table (edges; the last bin includes GAMMA_RANGE[1])
 GAMMA_BINS = (0.6, 1.0, 2.0, 5.0, 20.0 + 1e-9)
 #: a funnel violation before this time is in the initial transient (every onset is ≥ ONSET_FIRST_S)
@@ -77,161 +62,7 @@ AFTER_FAULT_FREE_S = 5.0
 
 
 # ----------------------------------------------------------------------------------------------------------
-# drawing a scenario
-
-def _unit_vector(rng: np.random.Generator) -> np.ndarray:
-    v = rng.standard_normal(3)
-    return v / np.linalg.norm(v)
-
-
-def draw_offsets(rng: np.random.Generator, n: int, funnel: Funnel, safe_distance_m: float,
-                 max_tries: int = 10_000) -> np.ndarray:
-    """(n, 3) offsets on a jittered grid behind the leader that pass (10) and keep clear of the leader (m)."""
-    spec = FunnelSpec.from_scenario(funnel)
-    reach = 2.0 * float(np.linalg.norm(spec.M[:3] * spec.rho0[:3]))
-    cols = int(math.ceil(math.sqrt(n))) + 1
-    rows = int(math.ceil(n / cols)) + 1
-    cells = np.array([(r, c) for r in range(1, rows + 1) for c in range(cols)], dtype=float)
-    for _ in range(max_tries):
-        pitch = rng.uniform(*PITCH_RANGE_M)
-        pick = cells[rng.choice(len(cells), size=n, replace=False)]
-        offsets = np.column_stack([-pitch * pick[:, 0], pitch * (pick[:, 1] - (cols - 1) / 2), np.zeros(n)])
-        offsets[:, :2] += rng.uniform(-0.1, 0.1, (n, 2)) * pitch
-        offsets[:, 2] = rng.uniform(-5.0, 5.0, n)
-        pair = np.linalg.norm(offsets[:, None] - offsets[None], axis=2)[np.triu_indices(n, 1)]
-        leader_clearance = np.linalg.norm(offsets, axis=1).min() - 0.5 * reach - safe_distance_m
-        if pair.min() < MIN_SPACING_M or leader_clearance < 0:
-            continue
-        try:
-            check_separation(offsets, spec, safe_distance_m)
-        except FunnelError:
-            continue
-        return np.round(offsets, 2)
-    raise FunnelError(f"draw_offsets: no valid formation for {n} followers in {max_tries} draws")
-
-
-def _draw_faults(rng: np.random.Generator, n: int, d_bar: float, duration_s: float) -> list[dict]:
-    """1 … 4 faults as [[faults]] tables, in onset order (several on one follower add up)."""
-    count = int(rng.integers(FAULT_COUNT_RANGE[0], FAULT_COUNT_RANGE[1] + 1))
-    draws = sorted(((float(np.round(rng.uniform(ONSET_FIRST_S, duration_s - ONSET_BEFORE_END_S), 2)),
-                     int(rng.integers(1, n + 1)), str(rng.choice(FAULT_KINDS))) for _ in range(count)))
-    losses: dict[int, float] = {}
-    out = []
-    for onset, uav, kind in draws:
-        table: dict = {"uav": uav, "onset_s": onset}
-        parts = kind.split("+")
-        if "loss" in parts:
-            delta = float(np.round(rng.uniform(*DELTA_RANGE), 3))
-            if losses.get(uav, 0.0) + delta <= MAX_LOSS_PER_UAV:
-                losses[uav] = losses.get(uav, 0.0) + delta
-                table["delta"] = delta
-            parts = [p for p in parts if p != "loss"] or (["step"] if "delta" not in table else [])
-        magnitude = rng.uniform(*FAULT_MAGNITUDE_DBAR) * d_bar
-        direction = _unit_vector(rng)
-        if parts == ["step"]:
-            table["amplitude_mps2"] = (magnitude * direction).round(4).tolist()
-            table["shape"] = ["const"] * 3
-        elif parts == ["sine"]:
-            shape = str(rng.choice(["sin", "one_minus_cos"]))
-            scale = 1.0 if shape == "sin" else 0.5                      # 1 − cos peaks at 2
-            table["amplitude_mps2"] = (scale * magnitude * direction).round(4).tolist()
-            table["shape"] = [shape] * 3
-            table["omega_radps"] = [float(np.round(rng.uniform(*OMEGA_RANGE_RADPS), 3))] * 3
-        elif parts == ["ramp"]:
-            rate = min(rng.uniform(*RAMP_RATE_DBAR_PER_S) * d_bar, RAMP_END_MPS2 / (duration_s - onset))
-            table["amplitude_mps2"] = (rate * direction).round(4).tolist()
-            table["shape"] = ["ramp"] * 3
-        out.append(table)
-    return out
-
-
-def scenario_doc(scn: Scenario) -> dict:
-    """A complete scenario document (the tables of docs/scenarios.md, no ``base``) equal to ``scn``."""
-    leader = {"kind": scn.leader.kind, **{k: getattr(scn.leader, k) for k in LEADER_KEYS[scn.leader.kind]}}
-    faults = [{"uav": f.uav, "onset_s": f.onset_s, "amplitude_mps2": list(f.amplitude_mps2),
-               "shape": list(f.shape), "omega_radps": list(f.omega_radps), "delta": f.delta}
-              for f in scn.faults]
-    return {
-        "scenario": {"name": scn.name, "seed": scn.seed, "duration_s": scn.duration_s, "dt_s": scn.dt_s},
-        "graph": {"pinning": scn.pinning.tolist(), "adjacency": scn.adjacency.tolist()},
-        "leader": leader,
-        "formation": {"offsets_m": scn.offsets_m.tolist(), "safe_distance_m": scn.safe_distance_m},
-        "initial": {"position_error_m": scn.position_error_m, "velocity_error_mps": scn.velocity_error_mps},
-        "funnel": {f.name: getattr(scn.funnel, f.name) for f in fields(Funnel)},
-        "detection": {"gamma_gain": scn.gamma_gain},
-        "trigger": {"eta": scn.eta, "pi_gain": scn.pi_gain, "min_interval_s": scn.min_interval_s},
-        "perturbation": {"W": scn.W.tolist(), "M": scn.M.tolist(),
-                         "observer_amplitude": scn.observer_perturbation,
-                         "frequency_radps": scn.perturbation_omega_radps},
-        "disturbance": {k: (list(v) if isinstance(v, tuple) else v)
-                        for k, v in asdict(scn.disturbance).items()},
-        "limits": {"command_mps2": scn.command_limit_mps2},
-        "faults": faults,
-        "control": asdict(scn.control),
-    }
-
-
-def draw_scenario(rng: np.random.Generator, base: Scenario, *, seed: int = 0,
-                  duration_s: float = DURATION_S) -> Scenario:
-    """A random scenario (the table in the module docstring) over ``base``, validated like a scenario file.
-
-    ``seed`` becomes the scenario's seed (initial errors, wind phases and noise); every other draw comes from
-    ``rng``.
-    """
-    n = int(rng.integers(N_RANGE[0], N_RANGE[1] + 1))
-    kind = str(rng.choice(GRAPH_CHOICES))
-    unit = bool(rng.random() < 0.5)
-    top = random_pinned_digraph(rng, n, kind, unit_weights=unit)
-    rate_hz = int(rng.integers(RATE_HZ_RANGE[0], RATE_HZ_RANGE[1] + 1))
-    gamma_gain = float(np.round(math.exp(rng.uniform(math.log(GAMMA_RANGE[0]), math.log(GAMMA_RANGE[1]))), 3))
-    d_bar = float(np.round(rng.uniform(*D_BAR_RANGE_MPS2), 3))
-    level = float(rng.uniform(*WIND_LEVEL_RANGE))
-    paper = Disturbance()
-    dist = replace(base.disturbance, d_bar_mps2=d_bar,
-                   sine_amplitude_mps2=round(level * paper.sine_amplitude_mps2 / paper.d_bar_mps2 * d_bar, 4),
-                   fast_amplitude_mps2=round(level * paper.fast_amplitude_mps2 / paper.d_bar_mps2 * d_bar, 4),
-                   noise_std_mps2=round(level * paper.noise_std_mps2 / paper.d_bar_mps2 * d_bar, 4))
-    offsets = draw_offsets(rng, n, base.funnel, base.safe_distance_m)
-    observer_amplitude = float(np.round(rng.uniform(0.5, 1.0), 3))
-    omega = float(np.round(rng.uniform(0.5, 2.0), 3))
-    faults = _draw_faults(rng, n, d_bar, duration_s)
-    scn = replace(base, name=f"sweep-{seed}", seed=int(seed), duration_s=float(duration_s),
-                  dt_s=1.0 / rate_hz, pinning=top.pinning, adjacency=top.adjacency, offsets_m=offsets,
-                  gamma_gain=gamma_gain, disturbance=dist, observer_perturbation=observer_amplitude,
-                  perturbation_omega_radps=omega,
-                  faults=())
-    doc = scenario_doc(scn)
-    doc["faults"] = faults
-    drawn = validate(doc, f"<sweep seed {seed}>", scn.name)
-    return replace(drawn, source=f"sweep:{kind}:{'unit' if unit else 'random'}")
-
-
-# ----------------------------------------------------------------------------------------------------------
 # one run
-
-def wind_level(dist: Disturbance) -> float:
-    """The wind's sine level as a multiple of the paper's fraction of d̄ (what :func:`draw_scenario` drew)."""
-    paper = Disturbance()
-    return dist.sine_amplitude_mps2 / (paper.sine_amplitude_mps2 / paper.d_bar_mps2 * dist.d_bar_mps2)
-
-
-def graph_label(scn: Scenario) -> tuple[str, bool]:
-    """(graph kind, unit weights) recorded by :func:`draw_scenario` in ``scn.source``."""
-    _, kind, weights = scn.source.split(":")
-    return kind, weights == "unit"
-
-
-def hop_depth(scn: Scenario) -> list[int | None]:
-    """Each follower's distance in edges from the leader (1 = pinned), None if unreached."""
-    n = scn.n_followers
-    depth = [1 if scn.pinning[i] > 0 else None for i in range(n)]
-    for _ in range(n):
-        for i in range(n):
-            for j in np.flatnonzero(scn.adjacency[i]):
-                if depth[j] is not None and (depth[i] is None or depth[j] + 1 < depth[i]):
-                    depth[i] = depth[j] + 1
-    return depth
-
 
 def _violations(log, scn: Scenario) -> tuple[float | None, list[int]]:
     """(first time any follower leaves the nominal funnel M ρ(t), the followers that ever do)."""
@@ -345,29 +176,6 @@ def run_one(seed: int, base: Scenario | None = None, *, duration_s: float = DURA
 
 # ----------------------------------------------------------------------------------------------------------
 # summary
-
-def wilson(k: int, n: int, z: float = Z_95) -> dict:
-    """Wilson score interval of a rate k / n (95 % for the default z): {k, n, rate, lo, hi}; None if n = 0."""
-    if n == 0:
-        return {"k": k, "n": 0, "rate": None, "lo": None, "hi": None}
-    p = k / n
-    denom = 1.0 + z * z / n
-    center = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    lo = 0.0 if k == 0 else max(0.0, center - half)
-    hi = 1.0 if k == n else min(1.0, center + half)
-    return {"k": int(k), "n": int(n), "rate": p, "lo": lo, "hi": hi}
-
-
-def distribution(values) -> dict:
-    """{count, p50, p95, p99, max} of the finite values (None entries when there are none)."""
-    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
-    if v.size == 0:
-        return {"count": 0, "min": None, "p50": None, "p95": None, "p99": None, "max": None}
-    p50, p95, p99 = np.percentile(v, [50, 95, 99])
-    return {"count": int(v.size), "min": float(v.min()), "p50": float(p50), "p95": float(p95),
-            "p99": float(p99), "max": float(v.max())}
-
 
 def _delay_limit(kind: str) -> float:
     return STEP_DELAY_S if kind == "step" else OTHER_DELAY_S

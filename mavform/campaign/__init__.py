@@ -1,0 +1,1 @@
+"""``mavform campaign``: Monte Carlo evidence on Dask (issue 13)."""
