@@ -10,3 +10,19 @@
 
 This package imports nothing of itself eagerly (``mavform.plant.airframe`` uses the mapping alone).
 """
+
+#: output names (``--output``) → adapter classes, imported on first use
+OUTPUTS = {"accel": ("mavform.adapters.accel", "AccelAdapter"),
+           "px4-attitude": ("mavform.adapters.px4_attitude", "Px4AttitudeAdapter"),
+           "ardupilot-attitude": ("mavform.adapters.ardupilot_attitude", "ArdupilotAttitudeAdapter"),
+           "ardupilot-slew": ("mavform.adapters.ardupilot_slew", "ArdupilotSlewAdapter")}
+
+
+def make_adapter(name: str, framer, **options):
+    """The output adapter called ``name`` (one of :data:`OUTPUTS`), framing with ``framer``."""
+    import importlib
+
+    if name not in OUTPUTS:
+        raise ValueError(f"output: expected one of {', '.join(OUTPUTS)}, got {name!r}")
+    module, cls = OUTPUTS[name]
+    return getattr(importlib.import_module(module), cls)(framer, **options)
