@@ -7,6 +7,7 @@ import pytest
 
 from mavform.core import synthesis as sy
 from mavform.core.gains import LAMBDA, PFRAK, observer_error_matrix
+from mavform.core.graph import pinned_digraph_sample
 from mavform.errors import MavformError, SynthesisInfeasible
 from mavform.gainsfile import read_gains, write_gains
 from mavform.scenario import load_scenario
@@ -160,6 +161,64 @@ def test_resolvent_frobenius_matches_dense_inverse():
     mu = np.array([0.1 + 0.2j, -1.0, 2.0 - 1j])
     ref = [np.linalg.norm(np.linalg.inv(T - m * np.eye(7))) for m in mu]
     np.testing.assert_allclose(sy._resolvent_fro(T, mu), ref, rtol=1e-10)
+
+
+def test_comparison_bound_is_an_upper_bound_exact_for_diagonal():
+    rng = np.random.default_rng(1)
+    T = np.triu(rng.standard_normal((9, 9)) + 1j * rng.standard_normal((9, 9)), 1) + np.diag(rng.uniform(1, 4, 9))
+    mu = np.array([0.0, 0.3 + 0.1j, 2.0 - 0.5j, 5.0])
+    ref = np.array([np.linalg.norm(np.linalg.inv(T - m * np.eye(9)), 2) for m in mu])
+    assert np.all(sy.verify._comparison_bound(T, mu) >= ref * (1 - 1e-12))
+    D = np.diag(np.diagonal(T))
+    ref_d = [np.linalg.norm(np.linalg.inv(D - m * np.eye(9)), 2) for m in mu]
+    np.testing.assert_allclose(sy.verify._comparison_bound(D, mu), ref_d, rtol=1e-12)
+
+
+def test_pruned_sweep_equals_plain_grid_on_non_normal_graphs():
+    """The pruning (comparison bound, Frobenius bound, Weyl bounds from each exact point) never loses the grid
+    maximum: the sweep is at least the plain 162-point maximum on sample digraphs with cross edges and chains."""
+    sample = pinned_digraph_sample(40, seed=0)
+    for name, topo in [g for g in sample if "cross" in g[0]][:3] + [g for g in sample if "chain" in g[0]][:2]:
+        gs = sy.graph_spectrum(topo.adjacency, topo.pinning)
+        Lg = gs.H + gs.C
+        n = Lg.shape[0]
+        def plain(w):
+            Mx = Lg[None] * (a + 1j * w * b)[:, None, None] - (w**2)[:, None, None] * np.eye(n)[None]
+            return np.max(np.sqrt(1 + w**2) / np.linalg.svd(Mx, compute_uv=False)[:, -1])
+
+        for a, b in ((10.0, 5.0), (3.0, 8.0), (30.0, 2.0)):
+            got = sy.hinf_axis_network(Lg, a, b, schur=gs.T)
+            assert plain(sy._freqs()) <= got <= plain(np.logspace(-3, 3, 6000)) * 1.01, name   # the peak refined
+
+
+def test_modal_eigenvalues_reduced_to_2x2_equal_the_6x6_batch():
+    rng = np.random.default_rng(2)
+    lam = np.array([0.4, 1.3 + 0.2j, 1.3 - 0.2j, 4.5])
+    K = np.hstack([8.0 * np.eye(3), 5.0 * np.eye(3)])
+    Mp = np.hstack([np.diag([3.2, 2.4, 1.6]), np.zeros((3, 3))])
+    KS = []
+    for F in [np.eye(3), -np.eye(3), *sy._random_F(rng, 3, 3, 4)]:
+        for sp, sv in ((1.0, 1.0), (1.0, 1.6), (1.6, 1.2)):
+            KS.append((K + F @ Mp) @ np.diag([sp**2] * 3 + [sv**2] * 3))
+    KS = np.array(KS)
+    Phi, Gam = sy.zoh(LAMBDA, PFRAK, 0.02)
+    l4 = lam[None, :, None, None]
+    Ac = (LAMBDA[None, None] - l4 * np.einsum("ij,cjk->cik", PFRAK, KS)[:, None]).reshape(-1, 6, 6)
+    Ad = (Phi[None, None] - l4 * np.einsum("ij,cjk->cik", Gam, KS)[:, None]).reshape(-1, 6, 6)
+    re, rad = sy.verify._modal_extremes(lam, KS, 0.02)
+    assert re == pytest.approx(float(np.max(np.linalg.eigvals(Ac).real)), rel=1e-9)
+    assert rad == pytest.approx(float(np.max(np.abs(np.linalg.eigvals(Ad)))), rel=1e-12)
+    KS[:, 0, 4] = 0.1                                      # a coupled velocity block: the 6 × 6 path
+    re2, _ = sy.verify._modal_extremes(lam, KS, 0.02)
+    assert np.isfinite(re2)
+
+
+def test_sampled_radius_of_all_pairs_is_the_per_pair_batch():
+    lams = np.array([0.83, 1.7, 2.9 + 0.1j, 2.9 - 0.1j, 4.48])
+    diag = np.array([-3.2, -2.4, 0.0, 2.4, 3.2])
+    pairs = [(10.042, 5.021), (15.0, 5.0), (5.0, 2.5)]
+    got = sy.sampled._sampled_radius_pairs(lams, pairs, 1.0, 1.75, diag, 0.02, 1.25)
+    assert list(got) == [sy._sampled_radius_batch(lams, kp, kv, 1.0, 1.75, diag, 0.02, 1.25) for kp, kv in pairs]
 
 
 def test_composite_index_per_axis_equals_three_axis(scn, gains):

@@ -78,18 +78,26 @@ def _sampled_radius(A_unused, lam, Kb, sp, sv, T) -> float:
 
 def _sampled_radius_batch(lams, kp, kv, s_lo, s_hi, Mp_diag_pert, T, gain_margin, n=6) -> float:
     """:func:`discrete_radius` over the s-grid of :func:`sampled_ok`, every case in one batch (closed-form 2 × 2)."""
+    return float(_sampled_radius_pairs(lams, [(kp, kv)], s_lo, s_hi, Mp_diag_pert, T, gain_margin, n)[0])
+
+
+def _sampled_radius_pairs(lams, pairs, s_lo, s_hi, Mp_diag_pert, T, gain_margin, n=6) -> np.ndarray:
+    """:func:`_sampled_radius_batch` for every (kp, kv) of ``pairs`` at once: one radius per pair (the same
+    numbers, one numpy pass instead of one per candidate gain of the K search)."""
+    kp = np.array([p[0] for p in pairs], float)[:, None]
+    kv = np.array([p[1] for p in pairs], float)[:, None]
     grid = np.linspace(s_lo, s_hi * math.sqrt(gain_margin), n)
-    sp, sv, lam, m = np.meshgrid(grid, grid, np.asarray(lams), Mp_diag_pert, indexing="ij")
-    sp, sv, lam, m = (x.ravel() for x in (sp, sv, lam, m))
-    a = lam * (kp + m) * sp**2
+    sp, sv, lam, m = np.meshgrid(grid, grid, np.unique(np.asarray(lams)), Mp_diag_pert, indexing="ij")
+    sp, sv, lam, m = (x.ravel()[None, :] for x in (sp, sv, lam, m))
+    a = lam * (kp + m) * sp**2                                  # (pairs, cases)
     b = lam * kv * sv**2
     Phi, Gam = _ad_bd(T)
-    Ad = np.empty(sp.shape + (2, 2), dtype=complex)          # Φ − Γ [a, b], one row of cases per entry
-    Ad[:, 0, 0] = Phi[0, 0] - Gam[0] * a
-    Ad[:, 0, 1] = Phi[0, 1] - Gam[0] * b
-    Ad[:, 1, 0] = Phi[1, 0] - Gam[1] * a
-    Ad[:, 1, 1] = Phi[1, 1] - Gam[1] * b
-    return _max_abs_eig2(Ad)
+    a00, a01 = Phi[0, 0] - Gam[0] * a, Phi[0, 1] - Gam[0] * b   # Φ − Γ [a, b]
+    a10, a11 = Phi[1, 0] - Gam[1] * a, Phi[1, 1] - Gam[1] * b
+    tr = a00 + a11
+    det = a00 * a11 - a01 * a10
+    disc = np.sqrt(tr * tr / 4 - det + 0j)
+    return np.maximum(np.max(np.abs(tr / 2 + disc), axis=1), np.max(np.abs(tr / 2 - disc), axis=1))
 
 
 def _max_abs_eig2(A: np.ndarray) -> float:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
-from mavform.core.synthesis.sampled import _diag_perturbations, _sampled_radius_batch, sampled_ok
+from mavform.core.synthesis.sampled import _diag_perturbations, _sampled_radius_pairs, sampled_ok
 from mavform.core.synthesis.solver import _EPS, _solve, _solve_time
 from mavform.core.synthesis.spectrum import GraphSpectrum
 from mavform.errors import SynthesisInfeasible
@@ -362,14 +362,14 @@ def _search(gs: GraphSpectrum, W, Mp, T: float, rho_target: float, s_lo: float, 
         if s_hi < s_lo:
             continue
         ok = []
-        for kp, kv in pairs:
-            if diag is not None:
-                rad = _sampled_radius_batch(gs.eigenvalues, kp, kv, s_lo, s_hi, diag, T, GAIN_MARGIN)
-                passed = rad < 1.0
-            else:
+        if diag is not None:                               # every candidate pair in one batch
+            radii = _sampled_radius_pairs(gs.eigenvalues, pairs, s_lo, s_hi, diag, T, GAIN_MARGIN)
+            ok = [(kp, kv, float(rad)) for (kp, kv), rad in zip(pairs, radii) if rad < 1.0]
+        else:
+            for kp, kv in pairs:
                 passed, rad = sampled_ok(gs.eigenvalues, kp, kv, s_lo, s_hi, W, Mp, T, GAIN_MARGIN)
-            if passed:
-                ok.append((kp, kv, rad))
+                if passed:
+                    ok.append((kp, kv, rad))
         if not ok:
             continue
         ok.sort(key=lambda x: (-x[1], -x[0]))              # strongest damping first

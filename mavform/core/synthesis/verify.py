@@ -14,10 +14,12 @@ import numpy as np
 import scipy.linalg
 
 from mavform.core.model import LAMBDA, PFRAK, zoh
-from mavform.core.synthesis.sampled import _diag_perturbations, mode_matrix
+from mavform.core.synthesis.sampled import _diag_perturbations, _max_abs_eig2, mode_matrix
 from mavform.core.synthesis.spectrum import GraphSpectrum
 
 I3 = np.eye(3)
+#: exact SVDs taken first in :func:`hinf_axis_network`, where the cheap bound peaks (seeds the pruning)
+SWEEP_SEEDS = 4
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,29 @@ def _resolvent_fro(T: np.ndarray, mu: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("wij,wij->w", X.real, X.real) + np.einsum("wij,wij->w", X.imag, X.imag))
 
 
+def _comparison_bound(T: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """An upper bound of ‖(T − μI)⁻¹‖₂ for upper-triangular T and a batch of shifts μ, in O(n²) per shift.
+
+    The comparison matrix ⟨A⟩ of the triangular A = T − μI (|a_ii| on the diagonal, −|a_ij| above it) is a
+    nonsingular M-matrix and |A⁻¹| ≤ ⟨A⟩⁻¹ entrywise (back substitution, by induction), so
+    ‖A⁻¹‖_∞ ≤ max ⟨A⟩⁻¹1 and ‖A⁻¹‖_1 ≤ max ⟨A⟩⁻ᵀ1: two triangular solves with a vector of ones instead of
+    the whole inverse of :func:`_resolvent_fro`, and ‖A⁻¹‖₂ ≤ √(‖A⁻¹‖₁‖A⁻¹‖_∞). Exact for a diagonal T (a normal
+    H + C, or a tree); inf where a pivot is 0 or the solve overflows.
+    """
+    n = T.shape[0]
+    N = np.abs(np.triu(T, 1))
+    d = np.abs(np.diagonal(T)[None, :] - mu[:, None])            # (w, n)
+    row = np.zeros_like(d)                                         # ⟨A⟩⁻¹1, by back substitution
+    col = np.zeros_like(d)                                         # ⟨A⟩⁻ᵀ1, by forward substitution
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        for i in range(n - 1, -1, -1):
+            row[:, i] = (1.0 + row[:, i + 1:] @ N[i, i + 1:]) / d[:, i]
+        for j in range(n):
+            col[:, j] = (1.0 + col[:, :j] @ N[:j, j]) / d[:, j]
+        out = np.sqrt(row.max(axis=1) * col.max(axis=1))
+    return np.where(np.isfinite(out), out, np.inf)
+
+
 def hinf_axis_network(Lg: np.ndarray, a: float, b: float, schur: np.ndarray | None = None) -> float:
     """‖w → (p, v)‖∞ of one axis of the whole network p̈ = −Lg(a p + b ṗ) + w, by a frequency sweep.
 
@@ -77,8 +102,11 @@ def hinf_axis_network(Lg: np.ndarray, a: float, b: float, schur: np.ndarray | No
     LMI's modal argument uses) is not used: with the complex Schur form Lg = U T Uᴴ (unitary, so singular values
     are unchanged; pass it as ``schur`` = T to reuse it) M(ω) = (a + jωb) U (T − μI) Uᴴ, μ = ω²/(a + jωb).
     On the grid (161 log-spaced points + ω = 0) the result is the exact maximum a plain sweep gives, but an SVD
-    is taken only where a rigorous upper bound could still beat the best value so far: ‖(T − μI)⁻¹‖_F ≥
-    ‖(T − μI)⁻¹‖₂ and, at high frequency, σ_min(M) ≥ ω² − ‖Lg‖₂|a + jωb|. The peak is then refined by a
+    is taken only where a rigorous upper bound could still beat the best value so far: at high frequency
+    σ_min(M) ≥ ω² − ‖Lg‖₂|a + jωb| (no factorisation), then the comparison-matrix bound of
+    :func:`_comparison_bound` (O(n²) per ω: two triangular solves), then ‖(T − μI)⁻¹‖_F ≥ ‖(T − μI)⁻¹‖₂ (O(n³),
+    only where the first two are loose; for N = 100 it costs as much as the SVD it saves, so it is the last
+    filter, not the first). The peak is then refined by a
     golden-section search (12 SVDs: the bracket shrinks to 0.8 %) between the grid neighbours of the best point.
     """
     n = Lg.shape[0]
@@ -91,27 +119,40 @@ def hinf_axis_network(Lg: np.ndarray, a: float, b: float, schur: np.ndarray | No
         smin = np.linalg.svd(Mx, compute_uv=False)[:, -1]
         return np.sqrt(1 + w**2) / smin
 
-    def sweep(w, best):
+    def sweep(w):
         w = np.asarray(w, float)
         vals = np.full(w.shape, -np.inf)
         ap = a + 1j * w * b
+        mu = w**2 / ap
+        scale = np.sqrt(1 + w**2) / np.abs(ap)          # value = scale / σ_min(T − μI)
         gap = w**2 - lg_norm * np.abs(ap)
         with np.errstate(divide="ignore", invalid="ignore"):
             ub = np.where(gap > 0, np.sqrt(1 + w**2) / gap, np.inf)
-        live = np.flatnonzero(ub > best)
-        if live.size:
-            fro = np.sqrt(1 + w[live]**2) / np.abs(ap[live]) * _resolvent_fro(T, w[live]**2 / ap[live])
-            ub[live] = np.minimum(ub[live], fro)
-        for i in np.argsort(-ub):
-            if not ub[i] > best:
+        ub = np.minimum(ub, scale * _comparison_bound(T, mu))          # O(n²) per frequency
+
+        def take(idx):                                # exact SVDs at idx; each one bounds its neighbours
+            vals[idx] = exact(w[idx])
+            for k in np.atleast_1d(idx):              # Weyl: σ_min(T − μI) ≥ σ_min(T − μ_k I) − |μ − μ_k|
+                lower = scale[k] / vals[k] - np.abs(mu - mu[k])
+                with np.errstate(divide="ignore"):
+                    ub[:] = np.minimum(ub, np.where(lower > 0, scale / lower * (1 + 1e-10), np.inf))
+
+        take(np.unique(np.concatenate([np.flatnonzero(w == 0.0), np.argsort(-ub)[:SWEEP_SEEDS]])))
+        best = float(vals.max())
+        live = np.flatnonzero((ub > best) & (vals == -np.inf))
+        if live.size > SWEEP_SEEDS:                   # O(n³) per frequency, only where the cheap bounds are loose
+            ub[live] = np.minimum(ub[live], scale[live] * _resolvent_fro(T, mu[live]))
+        while True:
+            open_ub = np.where(vals == -np.inf, ub, -np.inf)
+            i = int(np.argmax(open_ub))
+            if not open_ub[i] > best:
                 break
-            vals[i] = exact(w[i:i + 1])[0]
-            best = max(best, vals[i])
+            take(np.array([i]))
+            best = max(best, float(vals[i]))
         return vals, best
 
     w = _freqs()
-    best = float(exact(np.array([0.0]))[0])
-    vals, best = sweep(w, best)
+    vals, best = sweep(w)
     i = int(np.argmax(vals))
     return max(best, _golden_max(lambda x: float(exact(np.array([x]))[0]), w[max(i - 1, 0)],
                                  w[min(i + 1, len(w) - 1)]))
@@ -203,6 +244,38 @@ def _network_blocks(gs: GraphSpectrum, dense_max: int = 12) -> tuple[list[np.nda
     return dense, (np.concatenate(modal) if modal else np.zeros(0, complex))
 
 
+def _modal_extremes(lam: np.ndarray, KS: np.ndarray, T: float) -> tuple[float, float]:
+    """max Re eig of Λ − λ𝔓X and max |eig| of Φ − λΓX (ZOH at T) over the modes ``lam`` and the 3 × 6 gains
+    X = (K + ΔK)S² of ``KS`` (c, 3, 6): the verification's eigenvalues of the modes of the network.
+
+    When every velocity block X_v is a multiple x_v·I₃ (K = [k_p I, k_v I] and ΔK acting on positions only, as
+    in Section 5), all 3 × 3 blocks of both matrices are polynomials in X_p and commute, so
+    det(sI − A_c) = Π_μ (s² + λx_v s + λμ) over the eigenvalues μ of X_p, and likewise per μ for the ZOH loop:
+    the 6 × 6 eigenvalue problems are 2 × 2 ones in closed form (the 3 × 3 eig of each X_p is shared by every
+    mode and every s). Otherwise the 6 × 6 matrices are built and solved as a batch.
+    """
+    Phi, Gam = zoh(LAMBDA, PFRAK, T)
+    Xp, Xv = KS[:, :, :3], KS[:, :, 3:]
+    xv = Xv[:, 0, 0]
+    if not np.array_equal(Xv, xv[:, None, None] * I3[None]):
+        lam4 = lam[None, :, None, None]
+        Ac = (LAMBDA[None, None] - lam4 * np.einsum("ij,cjk->cik", PFRAK, KS)[:, None]).reshape(-1, 6, 6)
+        Ad = (Phi[None, None] - lam4 * np.einsum("ij,cjk->cik", Gam, KS)[:, None]).reshape(-1, 6, 6)
+        return float(np.max(np.linalg.eigvals(Ac).real)), float(np.max(np.abs(np.linalg.eigvals(Ad))))
+    mu = np.linalg.eigvals(Xp)                                          # (c, 3)
+    lm = lam[None, :, None] * mu[:, None, :]                            # λμ     (c, modes, 3)
+    lx = lam[None, :, None] * xv[:, None, None] * np.ones_like(lm)      # λx_v
+    disc = np.sqrt(lx * lx - 4 * lm + 0j)
+    max_re = float(np.max(np.maximum((-lx + disc).real, (-lx - disc).real)) / 2)
+    Phi2, Gam2 = Phi[::3, ::3], Gam[::3, 0]
+    Ad = np.empty(lm.shape + (2, 2), dtype=complex)                     # Φ − Γ λ[μ, x_v] per axis mode
+    Ad[..., 0, 0] = Phi2[0, 0] - Gam2[0] * lm
+    Ad[..., 0, 1] = Phi2[0, 1] - Gam2[0] * lx
+    Ad[..., 1, 0] = Phi2[1, 0] - Gam2[1] * lm
+    Ad[..., 1, 1] = Phi2[1, 1] - Gam2[1] * lx
+    return max_re, _max_abs_eig2(Ad.reshape(-1, 2, 2))
+
+
 def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, n_grid: int = 5,
                     n_random: int = 6, seed: int = 0) -> TrackingVerification:
     """Eigenvalues (continuous and ZOH at T) over an s-grid × F ∈ {±I, 0, random}, and the network H∞ norm.
@@ -232,11 +305,9 @@ def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, 
         max_re = max(max_re, float(np.max(np.linalg.eigvals(Ac).real)))
         max_rad = max(max_rad, float(np.max(np.abs(np.linalg.eigvals(Ad)))))
     if lam_modes.size:
-        lam = np.unique(np.round(lam_modes, 14))[None, :, None, None]
-        Ac = (LAMBDA[None, None] - lam * np.einsum("ij,cjk->cik", PFRAK, KS)[:, None]).reshape(-1, 6, 6)
-        Ad = (Phi[None, None] - lam * np.einsum("ij,cjk->cik", Gam, KS)[:, None]).reshape(-1, 6, 6)
-        max_re = max(max_re, float(np.max(np.linalg.eigvals(Ac).real)))
-        max_rad = max(max_rad, float(np.max(np.abs(np.linalg.eigvals(Ad)))))
+        lam = np.unique(np.round(lam_modes, 14))
+        re, rad = _modal_extremes(lam, KS, T)
+        max_re, max_rad = max(max_re, re), max(max_rad, rad)
     # H∞ of the network w → h: per axis (exact network) where K and ΔK are diagonal, else dense / per mode
     hinf = 0.0
     diag = _diag_perturbations(W, Mp)
