@@ -32,7 +32,13 @@ surface bias (a hard-over of a part of the surface). The paper's additive accele
 defined in the aircraft file (``<external_reactions>``); the stock models define none, so it is not offered.
 
 **Counters.** A stall is an entry into α > ``stall_alpha_rad`` (the model's lift peak: J3Cub 0.218 rad, the
-maximum of its C_L(α) table at the low Reynolds number); an over-bank an entry into |φ| > bank limit + 10°.
+maximum 1.62 of its C_L(α) table at the low Reynolds number) or into V < V_s √n_z, the 1-g stall speed
+V_s = √(2 W / (ρ S C_L,max)) (J3Cub at 300 m: 16.4 m/s) at the load factor ``accelerations/Nz``; an over-bank
+an entry into |φ| > bank limit + 10°.
+
+**Initial wind.** ``wind_ned`` at construction is set before the trim, so the aircraft starts in equilibrium in
+the air mass (its ground velocity is the air velocity along the heading plus the wind); a wind that changes in :meth:`step` is a
+gust the airframe has to ride (a step of crosswind is felt as sideslip first, drift later).
 """
 
 from __future__ import annotations
@@ -52,8 +58,10 @@ _WGS84_E2 = 6.69437999014e-3
 OVERBANK_MARGIN_RAD = np.deg2rad(10.0)
 #: thrust ≈ (1 − δ) · healthy thrust when the volumetric efficiency is scaled by (1 − δ)**THRUST_EXPONENT
 THRUST_EXPONENT = 1.0 / 1.22
-#: angle of attack at the lift peak, per model (rad); others: 0.26 (a generic light aircraft)
-STALL_ALPHA_RAD = {"J3Cub": 0.218, "c172x": 0.28, "c172p": 0.28, "pa28": 0.28}
+#: angle of attack (rad) and C_L at the lift peak per model, read from its C_L(α) table (others: a generic light
+#: aircraft, 0.26 rad and 1.5)
+STALL_ALPHA_RAD = {"J3Cub": 0.218}
+CL_MAX = {"J3Cub": 1.62}
 DEFAULT_MODEL = "J3Cub"
 
 
@@ -158,9 +166,9 @@ _STATE_PROPERTIES = (
     "velocities/v-north-fps", "velocities/v-east-fps", "velocities/v-down-fps",
     "attitude/phi-rad", "attitude/theta-rad", "attitude/psi-rad",
     "velocities/p-rad_sec", "velocities/q-rad_sec", "velocities/r-rad_sec",
-    "velocities/vt-fps", "aero/alpha-rad", "fcs/throttle-pos-norm",
+    "velocities/vt-fps", "aero/alpha-rad", "accelerations/Nz",
 )
-_LAT, _LON, _ALT, _VN, _VE, _VD, _PHI, _THETA, _PSI, _P, _Q, _R, _VT, _ALPHA, _THR = range(len(_STATE_PROPERTIES))
+_LAT, _LON, _ALT, _VN, _VE, _VD, _PHI, _THETA, _PSI, _P, _Q, _R, _VT, _ALPHA, _NZ = range(len(_STATE_PROPERTIES))
 _COMMAND_PROPERTIES = ("fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm", "fcs/rudder-cmd-norm",
                        "fcs/throttle-cmd-norm", "atmosphere/wind-north-fps", "atmosphere/wind-east-fps",
                        "atmosphere/wind-down-fps", "propulsion/engine/volumetric-efficiency")
@@ -191,7 +199,7 @@ class JsbsimAirframe:
     """
 
     def __init__(self, position_ned, speed_mps, yaw_rad, *, config: JsbsimConfig = JsbsimConfig(),
-                 gains: AttitudeGains | None = None, seeds=None):
+                 gains: AttitudeGains | None = None, seeds=None, wind_ned=None):
         jsbsim = load_jsbsim()
         position_ned = np.array(position_ned, dtype=float, ndmin=2)
         n = position_ned.shape[0]
@@ -199,6 +207,9 @@ class JsbsimAirframe:
             raise ValueError(f"position_ned: expected a finite (n, 3) array, got shape {position_ned.shape}")
         speed = _vector("speed_mps", speed_mps, n)
         yaw = _vector("yaw_rad", yaw_rad, n)
+        wind0 = np.zeros((n, 3)) if wind_ned is None else np.array(wind_ned, dtype=float, ndmin=2)
+        if wind0.shape != (n, 3) or not np.isfinite(wind0).all():
+            raise ValueError(f"wind_ned: expected a finite ({n}, 3) array, got shape {wind0.shape}")
         seeds = list(range(n)) if seeds is None else [int(s) for s in seeds]
         if len(seeds) != n:
             raise ValueError(f"seeds: expected {n} seeds, got {len(seeds)}")
@@ -208,10 +219,12 @@ class JsbsimAirframe:
         self.loop = FwAttitudeLoop(n, self.gains)
         self.physics_dt_s = 1.0 / config.physics_rate_hz
         self.stall_alpha_rad = STALL_ALPHA_RAD.get(config.model, 0.26)
+        cl_max = CL_MAX.get(config.model, 1.5)
         root = config.root_dir if config.root_dir is not None else jsbsim.get_default_root_dir()
         lat, lon, alt = config.origin.to_geodetic(position_ned)
         self._fdm, self._read, self._write = [], [], []
         trims = np.zeros((n, 8))
+        stall_speed_fps = []
         for i in range(n):
             fdm = jsbsim.FGFDMExec(root, None)
             fdm.set_debug_level(0)
@@ -222,9 +235,16 @@ class JsbsimAirframe:
             fdm["ic/lat-geod-rad"] = lat[i]
             fdm["ic/long-gc-rad"] = lon[i]
             fdm["ic/h-sl-ft"] = alt[i] / FT
-            fdm["ic/vt-fps"] = speed[i] / FT
             fdm["ic/psi-true-rad"] = np.mod(yaw[i], 2 * np.pi)
-            fdm["ic/gamma-deg"] = 0.0
+            # in the air mass from the start: the atmosphere's wind, the initial condition's own (horizontal)
+            # copy (magnitude, direction it blows toward), and the ground velocity = air velocity + wind
+            for axis, value in zip(("north", "east", "down"), wind0[i]):
+                fdm[f"atmosphere/wind-{axis}-fps"] = value / FT
+            fdm["ic/vw-mag-fps"] = np.hypot(wind0[i, 0], wind0[i, 1]) / FT
+            fdm["ic/vw-dir-deg"] = np.rad2deg(np.arctan2(wind0[i, 1], wind0[i, 0]))
+            fdm["ic/vn-fps"] = (speed[i] * np.cos(yaw[i]) + wind0[i, 0]) / FT
+            fdm["ic/ve-fps"] = (speed[i] * np.sin(yaw[i]) + wind0[i, 1]) / FT
+            fdm["ic/vd-fps"] = wind0[i, 2] / FT
             fdm.run_ic()
             fdm["propulsion/set-running"] = -1
             try:
@@ -237,6 +257,8 @@ class JsbsimAirframe:
                 fdm["atmosphere/turbulence/milspec/severity"] = config.turbulence_severity
                 fdm["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = (
                     config.turbulence_wind_20ft_mps / FT)
+            stall_speed_fps.append(np.sqrt(2.0 * fdm["inertia/weight-lbs"] / (
+                fdm["atmosphere/rho-slugs_ft3"] * fdm["metrics/Sw-sqft"] * cl_max)))
             trims[i] = [fdm[p] for p in ("fcs/throttle-cmd-norm", "fcs/aileron-cmd-norm",
                                          "fcs/elevator-cmd-norm", "fcs/rudder-cmd-norm",
                                          "fcs/pitch-trim-cmd-norm", "attitude/theta-rad", "aero/alpha-rad",
@@ -248,6 +270,8 @@ class JsbsimAirframe:
         self.trim = Trim(trims[:, 0], trims[:, 1], trims[:, 2], trims[:, 3], trims[:, 4], trims[:, 5],
                          trims[:, 6], trims[:, 7] * FT)
         self._surface_trim = trims[:, 1:4].copy()
+        #: the 1-g stall speed of each aircraft at its start (m/s)
+        self.stall_speed_mps = np.array(stall_speed_fps) * FT
         self._volumetric_efficiency = np.array([f["propulsion/engine/volumetric-efficiency"] for f in self._fdm])
         self.state = np.zeros((n, len(_STATE_PROPERTIES)))
         self._read_state()
@@ -349,7 +373,8 @@ class JsbsimAirframe:
 
     def _count_events(self) -> None:
         state = self.state
-        stalled = state[:, _ALPHA] > self.stall_alpha_rad
+        stalled = ((state[:, _ALPHA] > self.stall_alpha_rad)
+                   | (state[:, _VT] * FT < self.stall_speed_mps * np.sqrt(np.maximum(state[:, _NZ], 0.0))))
         over = np.abs(state[:, _PHI]) > self.gains.roll_limit_rad + OVERBANK_MARGIN_RAD
         self._stall_events += stalled & ~self._stalled
         self._overbank_events += over & ~self._overbanked
