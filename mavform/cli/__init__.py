@@ -4,6 +4,7 @@
     mavform supervise   the supervisor alone, against a running fleet (``mavform-sitl``)       (supervise.py)
     mavform reproduce   the paper's Section 5 offline (no sockets): proposed and both baselines (reproduce.py)
     mavform synthesize  the gains (LMIs with Clarabel) and their independent verification      (synthesize.py)
+    mavform campaign    Monte Carlo draws of a scenario family on Dask: a Parquet table, a report (campaign.py)
     mavform cache       the gains cache: ``path`` prints its folder, ``clear`` empties it         (here)
 
 The option sets and the one scenario loader are in ``options.py``, the run folder in ``runfolder.py``, the live
@@ -31,7 +32,7 @@ _single_threaded_blas()      # here, before the subcommands below import numpy (
 import asyncio  # noqa: E402
 
 from mavform import gaincache  # noqa: E402
-from mavform.cli import demo, keygen, reproduce, supervise, synthesize  # noqa: E402
+from mavform.cli import campaign, demo, keygen, reproduce, supervise, synthesize  # noqa: E402
 from mavform.cli.options import CACHE_HELP, OneLineParser, add_command  # noqa: E402
 from mavform.errors import MavformError  # noqa: E402
 
@@ -46,7 +47,7 @@ def build_parser() -> OneLineParser:
                     "scheme flying a fixed-wing MAVLink fleet.",
         epilog=f"Start with `mavform demo`. The fleet alone is `mavform-sitl`. The {CACHE_HELP}.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for command in (demo, supervise, reproduce, synthesize, keygen):
+    for command in (demo, supervise, reproduce, synthesize, campaign, keygen):
         command.add_parser(sub)
     _add_cache_parser(sub)
     return parser

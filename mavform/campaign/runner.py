@@ -1,0 +1,141 @@
+"""The campaign on Dask (``dask.distributed``): draws submitted as tasks, results written as they arrive. I/O at
+the edge: the scheduler, the folder, the clock, the progress stream.
+
+Theory of operation. One task per draw, :func:`mavform.campaign.task.run_draw`, keyed by the campaign's token
+and the draw's run id; at most :func:`window` tasks are in flight, so a stop cancels little and a resumed
+campaign starts where this one stood. A worker that dies mid-task (a lost process, a killed container) makes the
+scheduler run its tasks again elsewhere; a task that raised through Dask itself (``KilledWorker`` after
+``distributed.scheduler.allowed-failures`` deaths) becomes the run's error rows. Either way the driver takes
+each run's result once: a run id already taken is ignored, so a retried task never duplicates a row. Completed
+runs' scenario files are written at once; their rows are buffered and flushed into one Parquet part file every
+``flush_s`` seconds or ``batch_runs`` runs, and at the end or the stop (:mod:`mavform.campaign.store`). The stop
+(``stop`` set by SIGTERM / SIGINT in the command line) is seen within :data:`POLL_S`: the in-flight tasks are
+cancelled, the buffer flushed; the table then holds exactly the runs whose results arrived.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+from mavform.campaign.family import Family, run_id, run_seed
+from mavform.campaign.progress import Progress
+from mavform.campaign.rows import error_rows, to_table
+from mavform.campaign.store import CampaignDir
+from mavform.campaign.task import run_draw
+
+#: seconds the driver waits for a result before it looks at the stop flag again
+POLL_S = 0.5
+#: Dask retries of a task that raised (run_draw itself never raises: this is for Dask's own failures)
+RETRIES = 2
+
+
+@dataclass
+class Outcome:
+    """How a session of a campaign ended: runs taken now, of which errors; whether it was stopped."""
+
+    ran: int
+    errors: int
+    stopped: bool
+    wall_s: float
+
+
+def open_client(scheduler: str | None, workers: int | None):
+    """A Dask client: of the scheduler at ``scheduler`` (``tcp://HOST:8786``), else of an embedded LocalCluster
+    with ``workers`` single-threaded worker processes (default: one per core) and no dashboard. Returns
+    (client, cluster or None); the caller closes both."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler, timeout="30s"), None
+    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def window(client) -> int:
+    """Tasks kept in flight: four per worker thread (enough to keep them busy), at least 4."""
+    return max(4, 4 * sum(client.nthreads().values()))
+
+
+def _lost(family: Family, index: int, future) -> dict:
+    """The result of a task Dask could not run (its exception, e.g. KilledWorker) as the run's error rows."""
+    exc = future.exception()
+    error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+    key = {"run": index, "run_id": run_id(index), "seed": run_seed(family, index)}
+    return {**key, "scenario_toml": None, "error": error, "rows": error_rows(key, None, family.controllers, error)}
+
+
+class _Writer:
+    """Rows of completed runs, buffered and flushed as part files (each run id once)."""
+
+    def __init__(self, cdir: CampaignDir, flush_s: float, batch_runs: int, now: float):
+        self.cdir, self.flush_s, self.batch_runs = cdir, flush_s, batch_runs
+        self.rows, self.runs, self.last = [], 0, now
+        self.taken: set[int] = cdir.done_runs()
+
+    def take(self, result: dict) -> bool:
+        """Keep ``result`` unless its run is already taken; returns whether it was kept."""
+        if result["run"] in self.taken:
+            return False
+        self.taken.add(result["run"])
+        if result["scenario_toml"] is not None:
+            self.cdir.write_scenario(result["run_id"], result["scenario_toml"])
+        self.rows += result["rows"]
+        self.runs += 1
+        return True
+
+    def maybe_flush(self, now: float) -> None:
+        if self.runs and (self.runs >= self.batch_runs or now - self.last >= self.flush_s):
+            self.flush(now)
+
+    def flush(self, now: float) -> None:
+        if self.rows:
+            self.cdir.write_part(to_table(self.rows))
+        self.rows, self.runs, self.last = [], 0, now
+
+
+def run_campaign(client, family: Family, base, cdir: CampaignDir, indices, *, stop: threading.Event,
+                 progress: Progress, flush_s: float = 2.0, batch_runs: int = 100, clock=time.monotonic) -> Outcome:
+    """Run draws ``indices`` of ``family`` on ``client`` into ``cdir`` until done or ``stop`` is set."""
+    from distributed import wait
+
+    t0 = clock()
+    token = hashlib.sha256(f"{cdir.root.resolve()}:{time.time_ns()}".encode()).hexdigest()[:12]
+    pending, inflight = deque(indices), {}
+    writer = _Writer(cdir, flush_s, batch_runs, t0)
+    ran = errors = 0
+    limit = window(client)
+    try:
+        while not stop.is_set():
+            while pending and len(inflight) < limit:
+                i = pending.popleft()
+                future = client.submit(run_draw, family, base, i, clock=time.perf_counter, pure=False,
+                                       key=f"mavform-campaign-{token}-{run_id(i)}", retries=RETRIES)
+                inflight[future] = i
+            if not inflight:
+                break
+            try:
+                finished = wait(list(inflight), timeout=POLL_S, return_when="FIRST_COMPLETED").done
+            except TimeoutError:
+                finished = ()
+            for future in finished:
+                i = inflight.pop(future)
+                result = future.result() if future.status == "finished" else _lost(family, i, future)
+                future.release()
+                if writer.take(result):
+                    ran += 1
+                    errors += result["error"] is not None
+            now = clock()
+            writer.maybe_flush(now)
+            progress.update(progress.done0 + ran, errors, now)
+    finally:
+        if inflight:
+            client.cancel(list(inflight))
+        writer.flush(clock())
+    progress.close(clock())
+    return Outcome(ran, errors, stop.is_set() and bool(pending or inflight), clock() - t0)

@@ -1,0 +1,175 @@
+"""A campaign's folder on disk: its inputs, the scenario file of every draw, the results as Parquet part files
+and the consolidated table. I/O at the edge.
+
+Layout of ``DIR`` (docs/campaigns.md)::
+
+    campaign.json            what was asked (family, runs, controllers) and where it stands (status, done, errors)
+    family.toml, base.toml   the family file as given, and its base scenario as one complete scenario file
+    scenarios/r000042.toml   draw 42 as an ordinary scenario file: mavform reproduce --scenario … re-runs it
+    parts/part-00007.parquet the rows of the runs that completed, one file per flushed batch
+    results.parquet          every part, one run once (the consolidated table)
+
+Theory of operation. A part file is written to a temporary name and renamed (``os.replace``), so a stop at any
+moment leaves only whole parts; a run is *done* when its rows are in a part. The parts are the record;
+``results.parquet`` is derived from them by :func:`consolidate`, which keeps each run's rows from the first part
+that has it (so a run delivered twice, were it ever, is still there once). ``--resume`` reads the done runs from
+the parts and runs the others.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import tomllib
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from mavform.campaign.draw import scenario_doc
+from mavform.campaign.family import Family, FamilyError, parse_family
+from mavform.campaign.rows import SCHEMA
+from mavform.campaign.tomlout import dumps
+from mavform.errors import MavformError
+from mavform.scenario import builtin_dir, load_scenario
+
+CAMPAIGN_JSON, FAMILY_TOML, BASE_TOML, RESULTS = "campaign.json", "family.toml", "base.toml", "results.parquet"
+SCENARIOS, PARTS = "scenarios", "parts"
+#: the built-in families: ``mavform/scenarios/family-<name>.toml``
+FAMILY_PREFIX = "family-"
+
+
+class CampaignError(MavformError, ValueError):
+    """A campaign folder or its options do not fit together (one line, as every user error)."""
+
+
+def builtin_family(name: str = "paper") -> Path:
+    """The path of a built-in family (``--family paper`` is ``mavform/scenarios/family-paper.toml``)."""
+    return builtin_dir() / f"{FAMILY_PREFIX}{name}.toml"
+
+
+def family_path(arg: str | None) -> Path:
+    """``--family``: a built-in family's name, a path, or (None) the built-in ``paper`` family."""
+    if arg is None:
+        return builtin_family()
+    if not arg.endswith(".toml") and builtin_family(arg).exists():
+        return builtin_family(arg)
+    return Path(arg)
+
+
+def read_family(path: Path) -> tuple[Family, str]:
+    """The family in ``path`` and the file's text; one-line errors naming the file."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise FamilyError(f"family file {str(path)!r}: cannot read ({exc.strerror})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise FamilyError(f"family file {str(path)!r}: invalid TOML ({exc})") from None
+    return parse_family(doc, str(path)), text
+
+
+def load_base(family: Family, family_file: Path):
+    """The family's base scenario: a built-in scenario's name, or a ``.toml`` path relative to the family file."""
+    if family.base.endswith(".toml"):
+        return load_scenario(family_file.parent / family.base)
+    path = builtin_dir() / f"{family.base}.toml"
+    if family.base.startswith(FAMILY_PREFIX) or not path.exists():
+        raise FamilyError(f"family file {family.source}: family.base: expected a built-in scenario name or a "
+                          f".toml path, got {family.base!r}")
+    return load_scenario(path)
+
+
+def _atomic_write(path: Path, write) -> None:
+    """``write(tmp_path)`` then rename onto ``path`` (same folder): a reader never sees a partial file."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_text(path: Path, text: str) -> None:
+    _atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
+class CampaignDir:
+    """The folder of one campaign (module docstring)."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self.parts = self.root / PARTS
+        self.scenarios = self.root / SCENARIOS
+
+    # -- creating and reopening
+    def exists(self) -> bool:
+        return (self.root / CAMPAIGN_JSON).exists()
+
+    def create(self, family_text: str, base, state: dict) -> None:
+        """A new campaign: refuses a folder that holds anything but an empty folder."""
+        if self.root.exists() and any(self.root.iterdir()):
+            hint = "; add --resume to finish it" if self.exists() else ""
+            raise CampaignError(f"--out {self.root}: not empty{hint} (a campaign folder is never overwritten)")
+        self.parts.mkdir(parents=True, exist_ok=True)
+        self.scenarios.mkdir(exist_ok=True)
+        write_text(self.root / FAMILY_TOML, family_text)
+        write_text(self.root / BASE_TOML, dumps(scenario_doc(base), "The base scenario of this campaign's family."))
+        self.write_state(state)
+
+    def reopen(self) -> tuple[Family, object, dict]:
+        """The stored family (its base from ``base.toml``) and state of an existing campaign (``--resume``)."""
+        if not self.exists():
+            raise CampaignError(f"--resume: {self.root} holds no campaign ({CAMPAIGN_JSON} is missing)")
+        family, _ = read_family(self.root / FAMILY_TOML)
+        return family, load_scenario(self.root / BASE_TOML), self.state()
+
+    def state(self) -> dict:
+        return json.loads((self.root / CAMPAIGN_JSON).read_text())
+
+    def write_state(self, state: dict) -> None:
+        write_text(self.root / CAMPAIGN_JSON, json.dumps(state, indent=2) + "\n")
+
+    # -- results
+    def scenario_path(self, run_id: str) -> Path:
+        return self.scenarios / f"{run_id}.toml"
+
+    def write_scenario(self, run_id: str, text: str) -> None:
+        write_text(self.scenario_path(run_id), text)
+
+    def part_files(self) -> list[Path]:
+        return sorted(self.parts.glob("part-*.parquet"))
+
+    def write_part(self, table: pa.Table) -> Path:
+        """One more part file (the next number), written whole or not at all."""
+        last = self.part_files()
+        number = int(last[-1].stem.split("-")[1]) + 1 if last else 1
+        path = self.parts / f"part-{number:05d}.parquet"
+        _atomic_write(path, lambda tmp: pq.write_table(table, tmp))
+        return path
+
+    def read_parts(self) -> pa.Table:
+        """Every part, concatenated as written (a run in two parts would be there twice: see :func:`consolidate`)."""
+        tables = [pq.read_table(p, schema=SCHEMA) for p in self.part_files()]
+        return pa.concat_tables(tables) if tables else SCHEMA.empty_table()
+
+    def done_runs(self) -> set[int]:
+        return set(pc.unique(self.read_parts()["run"]).to_pylist())
+
+    def consolidate(self) -> pa.Table:
+        """``results.parquet`` from the parts, each run once (the first part's rows of it); returns the table."""
+        seen, keep = set(), []
+        for path in self.part_files():
+            table = pq.read_table(path, schema=SCHEMA)
+            runs = set(pc.unique(table["run"]).to_pylist()) - seen
+            keep.append(table.filter(pc.is_in(table["run"], pa.array(sorted(runs), pa.int64()))))
+            seen |= runs
+        result = (pa.concat_tables(keep) if keep else SCHEMA.empty_table()).sort_by(
+            [("run", "ascending"), ("controller", "ascending"), ("uav", "ascending")])
+        _atomic_write(self.root / RESULTS, lambda tmp: pq.write_table(result, tmp))
+        return result
