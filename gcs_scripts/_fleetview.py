@@ -2,7 +2,8 @@
 
 No socket and no clock here: ``monitor`` (and a test) passes every message it receives with its arrival time
 to :meth:`FleetView.feed` and renders :meth:`FleetView.table` at a time of its choice. Mode names are those of
-the one mode table, :func:`mavform.link.modes.mode_name` (POSCTL, MISSION, LOITER, OFFBOARD, else PX4's).
+the one mode table, :func:`mavform.link.modes.mode_name` (POSCTL, MISSION, LOITER, OFFBOARD, RTL, else PX4's)
+for a PX4 HEARTBEAT, :func:`mavform.link.modes.plane_mode_name` (GUIDED, LOITER ...) for an ArduPilot one.
 """
 
 from __future__ import annotations
@@ -20,11 +21,14 @@ from mavform.supervisor.publish import FOLLOWERS_PER_CHUNK as STATE_PER_CHUNK
 from mavform.supervisor.publish import STATE_FIELDS  # (f̂ x, y, z, ‖z‖, trigger, detected)
 
 
-def mode_name(base_mode: int, custom_mode: int) -> str:
-    """The mode of a HEARTBEAT: :func:`mavform.link.modes.mode_name` of its PX4 ``custom_mode``, or
-    ``base:N`` when the custom mode is not enabled."""
+def mode_name(base_mode: int, custom_mode: int, autopilot: int = mavlink.MAV_AUTOPILOT_PX4) -> str:
+    """The mode of a HEARTBEAT: ArduPlane's name of the mode number for an ArduPilot autopilot
+    (:func:`mavform.link.modes.plane_mode_name`), else :func:`mavform.link.modes.mode_name` of the PX4
+    ``custom_mode``; ``base:N`` when the custom mode is not enabled."""
     if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return f"base:{base_mode}"
+    if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return modes.plane_mode_name(custom_mode)
     return modes.mode_name(custom_mode)
 
 
@@ -162,7 +166,7 @@ class FleetView:
                 elif sysid in self.err or sysid in self.detected:
                     fault = "healthy"
             out.append(VehicleRow(
-                sysid, mode_name(hb.base_mode, hb.custom_mode), bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
+                sysid, mode_name(hb.base_mode, hb.custom_mode, hb.autopilot), bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
                 status.name.replace("MAV_STATE_", "") if status else str(hb.system_status),
                 self.err.get(sysid, math.nan), self.fhat.get(sysid, math.nan), fault, now - s.last_t,
                 self._rate(s, s.times, now), self._rate(s, s.lpos, now)))

@@ -33,8 +33,6 @@ output adapters (issue 11 part B) read the same figures a real autopilot would g
 
 from __future__ import annotations
 
-import enum
-import struct
 from dataclasses import dataclass
 
 from mavform.errors import MavformError
@@ -43,33 +41,13 @@ from mavform.link.modes import (
     ARDUPLANE_MODES, PX4_MODES, mode_name, plane_custom_mode_of, plane_mode_name,
     plane_mode_of, px4_custom_mode, px4_split_custom_mode,
 )
-from mavform.link.params import ParamSpec
+from mavform.link.params import ParamEncoding, ParamSpec, decode_param, encode_param  # noqa: F401 (re-exported)
 from sitl.autopilot import Mode
 from sitl.autopilot import mode_from_px4 as mode_of_px4
 
 
 class ProfileError(MavformError, ValueError):
     """An unknown autopilot profile name."""
-
-
-class ParamEncoding(enum.Enum):
-    BYTEWISE = "bytewise"     # PX4: an INT32's bytes in the float field
-    C_CAST = "c-cast"         # ArduPilot: float(value)
-
-
-def encode_param(value: float, is_int: bool, encoding: ParamEncoding) -> float:
-    """PARAM_VALUE.param_value of ``value``: bytewise INT32 is the float whose bytes are the int32's."""
-    if is_int and encoding is ParamEncoding.BYTEWISE:
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-    return float(value)
-
-
-def decode_param(raw: float, is_int: bool, encoding: ParamEncoding) -> float:
-    """The value a PARAM_SET.param_value carries for a parameter of the vehicle's type (PX4 decodes by its own
-    parameter's type, whatever param_type the sender wrote)."""
-    if is_int and encoding is ParamEncoding.BYTEWISE:
-        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
-    return float(raw)
 
 
 _CAPS_COMMON = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT

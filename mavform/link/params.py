@@ -8,12 +8,16 @@ before it sends it. A parameter's ``default`` is the value of a vehicle without 
 ``SIM_ACC_MAX`` (the command limit), ``SIM_DIST_MAX`` (d̄, 0 for the leader) and ``SIM_DIST_SEED``
 (``mavform.plant.world.wind_seed``) from its scenario (see ``docs/sitl.md``).
 
-Types on the wire: REAL32, or INT32 for the integer parameters (``is_int``).
+Types on the wire: REAL32, or INT32 for the integer parameters (``is_int``), whose value goes in PARAM_VALUE's
+float field as the autopilot does it (:class:`ParamEncoding`: PX4 bytewise, ArduPilot C cast; the vehicle's
+AUTOPILOT_VERSION capabilities say which, ``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE`` / ``_C_CAST``).
 """
 
 from __future__ import annotations
 
+import enum
 import math
+import struct
 from dataclasses import dataclass
 
 from mavform.errors import MavformError
@@ -93,3 +97,30 @@ def check_param(name: str, value: float) -> float:
     if spec is None:
         raise ParamValueError(f"{name}: not a SIM_ parameter (expected one of {', '.join(SIM_PARAMS)})")
     return spec.check(value)
+
+
+class ParamEncoding(enum.Enum):
+    BYTEWISE = "bytewise"     # PX4: an INT32's bytes in the float field
+    C_CAST = "c-cast"         # ArduPilot: float(value)
+
+
+def encode_param(value: float, is_int: bool, encoding: ParamEncoding) -> float:
+    """PARAM_VALUE.param_value of ``value``: bytewise INT32 is the float whose bytes are the int32's."""
+    if is_int and encoding is ParamEncoding.BYTEWISE:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_param(raw: float, is_int: bool, encoding: ParamEncoding) -> float:
+    """The value a PARAM_SET.param_value carries for a parameter of the vehicle's type (PX4 decodes by its own
+    parameter's type, whatever param_type the sender wrote)."""
+    if is_int and encoding is ParamEncoding.BYTEWISE:
+        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+    return float(raw)
+
+
+def encoding_of_capabilities(capabilities: int) -> ParamEncoding:
+    """The encoding an AUTOPILOT_VERSION.capabilities announces (C cast unless PARAM_ENCODE_BYTEWISE is set)."""
+    if capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE:
+        return ParamEncoding.BYTEWISE
+    return ParamEncoding.C_CAST
