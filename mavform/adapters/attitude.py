@@ -13,10 +13,13 @@ velocity, NED, default zero):
 * bank ``φ = atan2(f·ŷ, −f·ẑ_n)`` (``atan(a_lat/g)`` in a level turn, right wing down positive);
 * load factor ``n = ‖f − (f·x̂)x̂‖/g``; tangential specific force ``f_t = f·x̂ = (T − D)/m = a·x̂ + g sin γ``
   (γ the air-relative flight-path angle, ``sin γ = −x̂_d``);
-* pitch ``θ = γ + α(n) cos φ``: the coordinated-flight, small-angle relation between the body pitch, the
-  flight-path angle and the angle of attack (no sideslip; Stevens & Lewis, *Aircraft Control and Simulation*,
-  wind-to-body axes to first order in α), with the **angle-of-attack estimate** from the lift the load factor
-  asks for, on a linear lift curve: ``C_L = n (W/S) / (½ρV_a²)``, ``α = (C_L − C_L0)/C_Lα``;
+* pitch ``θ = γ + α(n) cos φ + τ_θ γ̇``: the coordinated-flight, small-angle relation between the body pitch,
+  the flight-path angle and the angle of attack (no sideslip; Stevens & Lewis, *Aircraft Control and
+  Simulation*, wind-to-body axes to first order in α), with the **angle-of-attack estimate** from the lift the
+  load factor asks for, on a linear lift curve: ``C_L = n (W/S) / (½ρV_a²)``, ``α = (C_L − C_L0)/C_Lα``, and a
+  lead ``τ_θ γ̇`` (``γ̇ = (f_up − g cos γ)/V_a``) that cancels the lag of a first-order pitch loop of time
+  constant τ_θ (``pitch_lead_s``, PX4 ``FW_P_TC``) while the path curves: one milliradian of pitch lag is
+  ≈ 0.4 m/s² of normal acceleration on this airframe (C_Lα q S/m ≈ 380 m/s² per radian at 20 m/s);
 * throttle from the energy rate: the specific total-energy rate is ``Ė = V·f_t`` (both autopilots' energy
   controllers — ArduPlane/PX4 TECS — feed this forward), so ``T/(mg) = f_t/g + D/(mg)`` and
   ``throttle = (f_t/g + D/(mg)) / (T_max/(mg))``; the drag ``D/(mg) = q (C_D0 + k C_L²)/(W/S)`` comes from the
@@ -69,6 +72,7 @@ class AttitudeProfile:
     cl_max: float = 1.2                             # foam wing, flaps up
     cd0: float | None = 0.1                         # SIM_Plane c_drag_p
     k_induced: float = 1.0 / (np.pi * 0.9 * 1.88 ** 2 / 0.45)   # 1/(π e AR), e 0.9, AR 7.85
+    pitch_lead_s: float = 0.4                       # the pitch loop's time constant (PX4 FW_P_TC 0.4 s)
 
     def stall_speed_mps(self, n=1.0):
         """V_s(n) = √(2 n (W/S) / (ρ C_Lmax)), m/s."""
@@ -180,7 +184,8 @@ def accel_to_attitude(accel_ned: np.ndarray, velocity_ned: np.ndarray, profile: 
     load_sat = too_high | too_low | over
     gamma = np.arcsin(np.clip(-x_hat[:, 2], -1.0, 1.0))
     alpha = p.alpha_rad(airspeed, load)
-    pitch = gamma + alpha * np.cos(roll)
+    gamma_rate = (f_up - g * np.cos(gamma)) / np.maximum(airspeed, 1.0)
+    pitch = gamma + alpha * np.cos(roll) + p.pitch_lead_s * gamma_rate
     pitch_sat = (pitch < p.pitch_min_rad) | (pitch > p.pitch_max_rad)
     pitch = np.clip(pitch, p.pitch_min_rad, p.pitch_max_rad)
     throttle = (f_t / g + p.drag_over_weight(airspeed, load)) / p.thrust_to_weight

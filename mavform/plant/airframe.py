@@ -156,7 +156,7 @@ class AirframeParams:
             load_factor_max=self.load_factor_max, throttle_min=self.throttle_min, throttle_max=self.throttle_max,
             thrust_to_weight=self.thrust_to_weight, wing_loading_npm2=self.wing_loading_npm2,
             air_density_kgpm3=self.air_density_kgpm3, cl0=self.cl0, cl_alpha_per_rad=self.cl_alpha_per_rad,
-            cl_max=self.cl_max, cd0=self.cd0, k_induced=self.k_induced)
+            cl_max=self.cl_max, cd0=self.cd0, k_induced=self.k_induced, pitch_lead_s=self.pitch_tc_s)
         return replace(prof, **overrides) if overrides else prof
 
 
