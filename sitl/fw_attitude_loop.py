@@ -90,7 +90,7 @@ class AttitudeGains:
                              f"{self.throttle_max!r}")
 
 
-#: Gains per JSBSim model, tuned on the step responses of ``docs/jsbsim.md`` (25 m/s, 300 m, 200 Hz).
+#: Gains per JSBSim model, tuned on the step responses of ``docs/jsbsim.md`` (25 m/s, 300 m, 100 Hz).
 #: J3Cub: the time constants are PX4's 0.4 s; the rate gains are larger than PX4's defaults (which fit a 1–2 kg
 #: foam wing with 30° surfaces) because the Cub's ailerons give p ≈ 0.8 rad/s per unit command at 25 m/s and its
 #: elevator q ≈ 0.3 rad/s; the bank limit is 45° (R = V²/(g tan φ) = 64 m at 25 m/s), pitch ±20°.

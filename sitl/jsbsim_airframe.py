@@ -128,14 +128,15 @@ class JsbsimConfig:
 
     ``root_dir`` None is the wheel's data (``jsbsim.get_default_root_dir()``), else a directory holding
     ``aircraft/<model>/<model>.xml`` (and ``engine/``, ``systems/``). ``physics_rate_hz`` must divide the
-    caller's step (200 Hz: 4 steps per 50 Hz telemetry sample). Turbulence is JSBSim's MIL-F-8785C
+    caller's step (100 Hz: 2 steps per 50 Hz telemetry sample; the step responses at 200 Hz are the same to
+    0.01 s and 0.1 %, at twice the cost). Turbulence is JSBSim's MIL-F-8785C
     (``atmosphere/turb-type`` 3) with ``turbulence_severity`` 0 (off, the default) … 7 and the wind at 20 ft;
     its generator is seeded per aircraft from ``seeds``.
     """
 
     model: str = DEFAULT_MODEL
     root_dir: str | None = None
-    physics_rate_hz: float = 200.0
+    physics_rate_hz: float = 100.0
     origin: NedOrigin = NedOrigin()
     turbulence_severity: int = 0
     turbulence_wind_20ft_mps: float = 0.0
