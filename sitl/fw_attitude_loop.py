@@ -92,8 +92,8 @@ class AttitudeGains:
 
 #: Gains per JSBSim model, tuned on the step responses of ``docs/jsbsim.md`` (25 m/s, 300 m, 100 Hz).
 #: J3Cub: the time constants are PX4's 0.4 s; the rate gains are larger than PX4's defaults (which fit a 1–2 kg
-#: foam wing with 30° surfaces) because the Cub's ailerons give p ≈ 0.8 rad/s per unit command at 25 m/s and its
-#: elevator q ≈ 0.3 rad/s; the bank limit is 45° (R = V²/(g tan φ) = 64 m at 25 m/s), pitch ±20°.
+#: foam wing with 30° surfaces) because the Cub's full aileron gives p ≈ 0.9 rad/s at 25 m/s and its elevator
+#: q ≈ 0.3 rad/s per unit (measured); the bank limit is 45° (R = V²/(g tan φ) = 64 m at 25 m/s), pitch ±20°.
 MODEL_GAINS: dict[str, AttitudeGains] = {
     "J3Cub": AttitudeGains(
         roll_tc_s=0.4, pitch_tc_s=0.4,
