@@ -28,8 +28,11 @@ propeller windmills). ``roll_effectiveness`` / ``pitch_effectiveness`` (1 health
 elevator deflection the loop commands about the trim: a partial surface loss, which the rate integrators
 partly absorb (so the attitude-rate loss is *smaller* than the protocol's point mass, until saturation).
 :meth:`set_surface_faults` adds a stuck aileron / elevator (held at a normalised position) and an additive
-surface bias (a hard-over of a part of the surface). The paper's additive acceleration u_a needs a force
-defined in the aircraft file (``<external_reactions>``); the stock models define none, so it is not offered.
+surface bias (a hard-over of a part of the surface). The paper's additive acceleration u_a (``extra_accel_ned``
+of :meth:`JsbsimAirframe.step`, as the point mass takes it) is a force m·a at the centre of gravity in the local
+NED frame, which JSBSim applies only where the aircraft file declares it: :func:`additive_force_xml` is the
+``<external_reactions>`` block to add to a copy of the model in a user aircraft directory; the stock models
+declare none, and a non-zero ``extra_accel_ned`` on them raises :class:`JsbsimModelError`.
 
 **Counters.** A stall is an entry into α > ``stall_alpha_rad`` (the model's lift peak: J3Cub 0.218 rad, the
 maximum 1.62 of its C_L(α) table at the low Reynolds number) or into V < V_s √n_z, the 1-g stall speed
@@ -63,6 +66,10 @@ THRUST_EXPONENT = 1.0 / 1.22
 STALL_ALPHA_RAD = {"J3Cub": 0.218}
 CL_MAX = {"J3Cub": 1.62}
 DEFAULT_MODEL = "J3Cub"
+#: the external force an aircraft file declares to take the additive acceleration (:func:`additive_force_xml`)
+ADDITIVE_FORCE = "mavform_additive"
+_SLUG_KG = 14.593903
+_LBF_N = 4.4482216152605
 
 
 class JsbsimMissing(MavformError, ImportError):
@@ -85,6 +92,15 @@ def load_jsbsim():
         raise JsbsimMissing("JSBSim airframes need the jsbsim package: pip install 'mavform[jsbsim]'") from None
     jsbsim.FGJSBBase().debug_lvl = 0     # no start-up banner on stdout (the fleet's stdout is the user's)
     return jsbsim
+
+
+def additive_force_xml(name: str = ADDITIVE_FORCE) -> str:
+    """The ``<external_reactions>`` block (put it inside ``<fdm_config>``) that lets :meth:`JsbsimAirframe.step`
+    apply ``extra_accel_ned``: one force in the LOCAL (NED) frame; its location is moved to the centre of gravity
+    and its direction and magnitude are written at every step."""
+    return (f'<external_reactions>\n <force name="{name}" frame="LOCAL" unit="LBS">\n'
+            '  <location unit="IN"><x>0</x><y>0</y><z>0</z></location>\n'
+            '  <direction><x>1</x><y>0</y><z>0</z></direction>\n </force>\n</external_reactions>\n')
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -223,7 +239,7 @@ class JsbsimAirframe:
         cl_max = CL_MAX.get(config.model, 1.5)
         root = config.root_dir if config.root_dir is not None else jsbsim.get_default_root_dir()
         lat, lon, alt = config.origin.to_geodetic(position_ned)
-        self._fdm, self._read, self._write = [], [], []
+        self._fdm, self._read, self._write, self._force = [], [], [], []
         trims = np.zeros((n, 8))
         stall_speed_fps = []
         for i in range(n):
@@ -265,6 +281,12 @@ class JsbsimAirframe:
                                          "fcs/pitch-trim-cmd-norm", "attitude/theta-rad", "aero/alpha-rad",
                                          "velocities/vt-fps")]
             manager = fdm.get_property_manager()
+            force = f"external_reactions/{ADDITIVE_FORCE}/"
+            if manager.hasNode(force + "magnitude"):
+                for axis in "xyz":
+                    fdm[f"{force}location-{axis}-in"] = fdm[f"inertia/cg-{axis}-in"]
+                self._force.append([manager.get_node(force + p).set_double_value
+                                    for p in ("x", "y", "z", "magnitude")])
             self._fdm.append(fdm)
             self._read.append([manager.get_node(p).get_double_value for p in _STATE_PROPERTIES])
             self._write.append([manager.get_node(p).set_double_value for p in _COMMAND_PROPERTIES])
@@ -274,6 +296,9 @@ class JsbsimAirframe:
         #: the 1-g stall speed of each aircraft at its start (m/s)
         self.stall_speed_mps = np.array(stall_speed_fps) * FT
         self._volumetric_efficiency = np.array([f["propulsion/engine/volumetric-efficiency"] for f in self._fdm])
+        #: the model declares the additive force (:func:`additive_force_xml`)
+        self.has_additive_force = len(self._force) == n
+        self._wind = wind0.copy()
         self.state = np.zeros((n, len(_STATE_PROPERTIES)))
         self._read_state()
         self.t_s = 0.0
@@ -339,15 +364,22 @@ class JsbsimAirframe:
 
 
 
-    def step(self, roll_cmd, pitch_cmd, throttle, dt: float, wind_ned) -> None:
-        """Advance every aircraft by ``dt`` (an integer number of physics steps) holding the commands and wind."""
+    def step(self, roll_cmd, pitch_cmd, throttle, dt: float, wind_ned=None, extra_accel_ned=None) -> None:
+        """Advance every aircraft by ``dt`` (an integer number of physics steps) holding the commands and wind.
+
+        ``wind_ned`` (n, 3) m/s, None keeps the last one; ``extra_accel_ned`` (n, 3) m/s², an additive
+        acceleration applied as a force at the centre of gravity (needs :func:`additive_force_xml` in the model).
+        """
         n = self._n
         steps = round(dt / self.physics_dt_s)
         if steps < 1 or abs(steps * self.physics_dt_s - dt) > 1e-9 * max(dt, 1.0):
             raise ValueError(f"dt: expected a multiple of the physics step {self.physics_dt_s!r} s, got {dt!r}")
-        wind = np.asarray(wind_ned, dtype=float)
+        wind = self._wind if wind_ned is None else np.asarray(wind_ned, dtype=float)
         if wind.shape != (n, 3) or not np.isfinite(wind).all():
             raise ValueError(f"wind_ned: expected a finite ({n}, 3) array, got shape {wind.shape}")
+        self._wind = wind
+        if extra_accel_ned is not None:
+            self._apply_extra_accel(extra_accel_ned)
         roll_sp, pitch_sp, thr = self.loop.clamp_setpoints(roll_cmd, pitch_cmd, throttle)
         self._throttle = thr
         # what is held over the step, as Python floats (numpy scalar indexing costs more than the writes)
@@ -371,6 +403,25 @@ class JsbsimAirframe:
             self._read_state()
             self._count_events()
         self.t_s += steps * self.physics_dt_s
+
+    def _apply_extra_accel(self, extra_accel_ned) -> None:
+        """Write m·a (lbf, NED unit direction) to each aircraft's declared force, held over the step."""
+        extra = np.asarray(extra_accel_ned, dtype=float)
+        if extra.shape != (self._n, 3) or not np.isfinite(extra).all():
+            raise ValueError(f"extra_accel_ned: expected a finite ({self._n}, 3) array, got shape {extra.shape}")
+        if not self.has_additive_force:
+            if extra.any():
+                raise JsbsimModelError(f"extra_accel_ned: model {self.config.model!r} declares no force "
+                                       f"{ADDITIVE_FORCE!r}; add additive_force_xml() to a copy of it")
+            return
+        norm = np.linalg.norm(extra, axis=1)
+        unit = np.where(norm[:, None] > 0, extra / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
+        for i, (fdm, write) in enumerate(zip(self._fdm, self._force)):
+            mass_kg = fdm["inertia/mass-slugs"] * _SLUG_KG
+            write[0](float(unit[i, 0]))
+            write[1](float(unit[i, 1]))
+            write[2](float(unit[i, 2]))
+            write[3](float(mass_kg * norm[i] / _LBF_N))
 
     def _count_events(self) -> None:
         state = self.state

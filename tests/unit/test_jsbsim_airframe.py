@@ -2,6 +2,8 @@
 error. Bounds are the ones docs/jsbsim.md states; everything flies the default J3Cub at 25 m/s, 300 m."""
 
 import importlib
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,8 +11,8 @@ import pytest
 from mavform.errors import MavformError
 from mavform.plant.airframe import Airframe
 from sitl import jsbsim_airframe
-from sitl.jsbsim_airframe import (JsbsimAirframe, JsbsimConfig, JsbsimMissing, JsbsimTrimFailed, NedOrigin,
-                                  load_jsbsim)
+from sitl.jsbsim_airframe import (JsbsimAirframe, JsbsimConfig, JsbsimMissing, JsbsimModelError,
+                                  JsbsimTrimFailed, NedOrigin, additive_force_xml, load_jsbsim)
 
 DEG = np.pi / 180.0
 DT = 0.02
@@ -137,6 +139,31 @@ def test_the_stall_counter_counts_entries_into_a_stall():
     fly(a, 4.0, throttle=1.0)
     assert a.alpha.max() > a.stall_alpha_rad or a.stall_events[0] >= 1
     assert 1 <= a.stall_events[0] <= 10 and a.stall_events.dtype.kind == "i"
+
+
+def test_the_additive_acceleration_is_a_force_declared_in_a_user_aircraft_directory(tmp_path):
+    # a user's aircraft directory: the wheel's J3Cub with the one external force added
+    stock = Path(load_jsbsim().get_default_root_dir()) / "aircraft" / "J3Cub"
+    shutil.copytree(stock, tmp_path / "aircraft" / "J3Cub")
+    xml = tmp_path / "aircraft" / "J3Cub" / "J3Cub.xml"
+    xml.write_text(xml.read_text().replace("</fdm_config>", additive_force_xml() + "</fdm_config>"))
+    cfg = JsbsimConfig(root_dir=str(tmp_path))
+
+    def east_after_3_s(extra):
+        a = JsbsimAirframe(np.zeros((1, 3)), 25.0, 0.0, config=cfg)
+        assert a.has_additive_force
+        for _ in range(150):
+            a.step([0.0], a.trim.pitch_rad, a.trim.throttle, DT, None, np.array([extra]))
+        return a.position_ned[0, 1]
+
+    assert abs(east_after_3_s((0.0, 0.0, 0.0))) < 0.1
+    # 2 m/s² east for 3 s: ½ a t² = 9 m, less what the weathercock turn gives back
+    assert 7.0 < east_after_3_s((0.0, 2.0, 0.0)) < 9.5
+    stock_model = JsbsimAirframe(np.zeros((1, 3)), 25.0, 0.0)
+    assert not stock_model.has_additive_force
+    stock_model.step([0.0], [0.0], [0.5], DT, None, np.zeros((1, 3)))       # zero is fine without the force
+    with pytest.raises(JsbsimModelError, match="declares no force"):
+        stock_model.step([0.0], [0.0], [0.5], DT, None, np.array([[0.0, 1.0, 0.0]]))
 
 
 def test_commands_are_clamped_never_refused_and_inputs_are_checked():
