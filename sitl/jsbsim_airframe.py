@@ -266,7 +266,7 @@ class JsbsimAirframe:
             fdm["propulsion/set-running"] = -1
             try:
                 fdm["simulation/do_simple_trim"] = 1
-            except Exception as exc:  # jsbsim raises its own TrimFailureError (a RuntimeError) or a plain one
+            except jsbsim.BaseError as exc:       # TrimFailureError, or BaseError when the trim cannot start
                 raise JsbsimTrimFailed(f"{config.model}: trim failed at {speed[i]:.1f} m/s, {alt[i]:.0f} m "
                                        f"({exc})") from None
             if config.turbulence_severity:
