@@ -17,13 +17,14 @@ ArduPlane, GUIDED (``ArduPlane/GCS_MAVLink_Plane.cpp`` ``handle_set_attitude_tar
   198 = roll only, 134 = roll + throttle, and **7 or 0 force the yaw angle too, which ArduPlane sends to the
   rudder**. As ArduPlane, the message is applied; the yaw is recorded (``rudder_yaw`` count and a
   :class:`RudderYawForced` event: a point mass has no rudder, so the vehicle refuses to fly it and says so);
-* roll = ``get_euler_roll(q)`` clamped to ``ROLL_LIMIT_DEG``, pitch to ``PTCH_LIM_MIN_DEG … PTCH_LIM_MAX_DEG``;
+* roll = ``get_euler_roll(q)`` clamped to ``ROLL_LIMIT_DEG``, pitch to ``PTCH_LIM_MIN_DEG …
+  PTCH_LIM_MAX_DEG``;
   throttle = ``thrust · 100`` %, clamped to ``THR_MIN … THR_MAX``, used only when ``TRIM_THROTTLE`` > 1;
 * each forced axis is flown while ``now − last < GUIDED_TIMEOUT`` (3 s) after its own last update, then
   reverts to guided navigation (L1/TECS loitering about the guided point): per axis, not per message;
 * SET_POSITION_TARGET_LOCAL_NED: ignored unless ``coordinate_frame`` is MAV_FRAME_LOCAL_OFFSET_NED (7) —
-  an acceleration-only setpoint in MAV_FRAME_LOCAL_NED (mavform's ``accel`` output) does nothing — and in frame
-  7 only the altitude moves: the guided altitude rises by ``−z`` (m), whatever the mask says;
+  an acceleration-only setpoint in MAV_FRAME_LOCAL_NED (mavform's ``accel`` output) does nothing — and in
+  frame 7 only the altitude moves: the guided altitude rises by ``−z`` (m), whatever the mask says;
 * SET_POSITION_TARGET_GLOBAL_INT: only the altitude is used (``alt`` m, in the message's global frame).
 
 PX4, OFFBOARD (``src/modules/mavlink/mavlink_receiver.cpp`` ``handle_message_set_attitude_target``):
@@ -83,7 +84,8 @@ class Ignored:
 
 @dataclass(frozen=True)
 class AltitudeChanged:
-    """The guided altitude moved: ``altitude_m`` (up, the message's frame) now, ``offset_m`` (None: absolute)."""
+    """The guided altitude moved: ``altitude_m`` (up, the message's frame) now, ``offset_m`` (None:
+    absolute)."""
 
     vehicle: int
     altitude_m: float
@@ -112,7 +114,7 @@ class ArduPlaneInputs:
         self.last_rpy_s = np.full((n, 3), _NEVER)       # last update per axis
         self.throttle_pct = np.zeros(n)
         self.last_throttle_s = np.full(n, _NEVER)
-        self.guided_alt_m = np.full(n, np.nan)          # the guided point's altitude (up), NaN = the vehicle's own
+        self.guided_alt_m = np.full(n, np.nan)          # the guided altitude (up); NaN: the vehicle's own
         self.rudder_yaw = np.zeros(n, dtype=np.int64)
         self.ignored = np.zeros(n, dtype=np.int64)
 
@@ -124,7 +126,8 @@ class ArduPlaneInputs:
         inverted = (int(type_mask) ^ 0xFF) & 0xFF
         att = inverted & 0b10000111
         every = att == 0b10000000
-        forced = (bool(att & 0b10000001) or every, bool(att & 0b10000010) or every, bool(att & 0b10000100) or every)
+        forced = (bool(att & 0b10000001) or every, bool(att & 0b10000010) or every,
+                  bool(att & 0b10000100) or every)
         roll, pitch, yaw = (float(x) for x in quaternion_to_euler(np.asarray(q, dtype=float)))
         for k, (on, value) in enumerate(zip(forced, (roll, pitch, yaw))):
             if on:
@@ -143,8 +146,8 @@ class ArduPlaneInputs:
     def handle_set_position_target_local_ned(self, i: int, coordinate_frame: int, type_mask: int, z: float,
                                              now: float, guided: bool, current_alt_m: float):
         """One SET_POSITION_TARGET_LOCAL_NED: ignored unless GUIDED and MAV_FRAME_LOCAL_OFFSET_NED; then only
-        the altitude: the guided altitude (``current_alt_m`` if none yet) rises by −z. ``type_mask`` is not read
-        (ArduPlane does not)."""
+        the altitude: the guided altitude (``current_alt_m`` if none yet) rises by −z. ``type_mask`` is not
+        read (ArduPlane does not)."""
         if not guided:
             self.ignored[i] += 1
             return [Ignored(i, "SET_POSITION_TARGET_LOCAL_NED", "not-guided")]
@@ -175,14 +178,16 @@ class ArduPlaneInputs:
         return np.column_stack([rpy, thr])
 
     def targets(self, now: float):
-        """(roll rad, pitch rad, throttle 0..1) per vehicle at ``now``, clamped as ArduPlane; NaN where the axis
-        is not forced (guided navigation flies it). The yaw is never flown (no rudder): see ``rudder_yaw``."""
+        """(roll rad, pitch rad, throttle 0..1) per vehicle at ``now``, clamped as ArduPlane; NaN where the
+        axis is not forced (guided navigation flies it). The yaw is never flown (no rudder): see
+        ``rudder_yaw``."""
         lim = self.limits
         on = self.forced(now)
         roll = np.clip(self.rpy_rad[:, 0], -np.deg2rad(lim.roll_limit_deg), np.deg2rad(lim.roll_limit_deg))
         pitch = np.clip(self.rpy_rad[:, 1], np.deg2rad(lim.pitch_min_deg), np.deg2rad(lim.pitch_max_deg))
         thr = np.clip(self.throttle_pct, lim.throttle_min_pct, lim.throttle_max_pct) / 100.0
-        return (np.where(on[:, 0], roll, np.nan), np.where(on[:, 1], pitch, np.nan), np.where(on[:, 3], thr, np.nan))
+        return (np.where(on[:, 0], roll, np.nan), np.where(on[:, 1], pitch, np.nan),
+                np.where(on[:, 3], thr, np.nan))
 
 
 @dataclass(frozen=True)

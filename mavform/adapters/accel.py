@@ -5,8 +5,8 @@ commanded inertial acceleration in m/s², NED — packed by :meth:`mavform.link.
 the bytes are exactly what the supervisor sends today. No real fixed-wing autopilot accepts it (ArduPlane uses
 only an altitude offset from this message, in MAV_FRAME_LOCAL_OFFSET_NED; PX4 fixed-wing offboard needs a
 position setpoint): it reaches mavform's own SITL, whose airframe realises it (ideal point mass, or
-``PointMassAirframe.step_accel``). Nothing is clipped here (the airframe clamps and counts), so ``saturated`` is
-all False.
+``PointMassAirframe.step_accel``). Nothing is clipped here (the airframe clamps and counts), so ``saturated``
+is all False.
 """
 
 from __future__ import annotations

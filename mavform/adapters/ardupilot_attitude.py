@@ -19,8 +19,8 @@ Wire contract (ArduPlane ``ArduPlane/GCS_MAVLink_Plane.cpp`` ``handle_set_attitu
 * the guided point: ArduPlane uses only the altitude of SET_POSITION_TARGET_GLOBAL_INT, so the point is moved
   with **MAV_CMD_DO_REPOSITION** (192) as COMMAND_INT (``handle_command_int_do_reposition``): x = lat·1e7,
   y = lon·1e7, z = altitude (m) in ``frame`` MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (6), param1 −1 (speed
-  unchanged), param2 0 (no MAV_DO_REPOSITION_FLAGS_CHANGE_MODE: it never pulls a vehicle the operator moved out
-  of GUIDED back in), param3 0 (default loiter radius), param4 0 (clockwise). Sent per follower every
+  unchanged), param2 0 (no MAV_DO_REPOSITION_FLAGS_CHANGE_MODE: it never pulls a vehicle the operator moved
+  out of GUIDED back in), param3 0 (default loiter radius), param4 0 (clockwise). Sent per follower every
   ``guided_point_interval_ms`` (2 s, staggered by row so a tick carries ~n/100 of them) at its formation slot,
   so a timeout fallback loiters where the formation is.
 * TECS is bypassed while pitch and throttle are forced: the sender's energy loop runs as in ``px4-attitude``.
@@ -39,7 +39,8 @@ from mavform.adapters.attitude_output import AttitudeOutput
 from mavform.adapters.base import FollowerStates, GeodeticOrigin, command_int, count
 from mavform.link import wire
 
-#: roll + pitch + throttle forced, yaw (rudder) and body rates not: ATTITUDE_IGNORE (128) | YAW_RATE_IGNORE (4)
+# #: roll + pitch + throttle forced, yaw (rudder) and body rates not: ATTITUDE_IGNORE (128) | YAW_RATE_IGNORE
+# (4)
 ARDUPLANE_TYPE_MASK = (mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
                        | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
 assert ARDUPLANE_TYPE_MASK == 132

@@ -5,19 +5,20 @@ Wire contract (ArduPlane ``GCS_MAVLINK_Plane::handle_command_int_guided_slew_com
 accepted only in GUIDED, else MAV_RESULT_FAILED):
 
 * **43002 CHANGE_HEADING**: param1 heading type, ``HEADING_TYPE_COURSE_OVER_GROUND`` (0) or
-  ``HEADING_TYPE_HEADING`` (1), else DENIED; param2 the heading in degrees, ``0 ≤ h < 360`` else DENIED; param3
-  the maximum lateral acceleration, m/s² (``MAX(param3, 0.05)``), which ``ModeGuided::update`` turns into the
-  bank limit ``atan(param3/g)`` (and ``ROLL_LIMIT_DEG``). The roll then comes from the ``guidedHeading`` PID on
-  the heading error, defaults P = 5000 cd/rad, I = D = 0: bank = 50° per radian of error. Sent here: course
-  over ground (the direction the vehicle tracks), the heading that makes that PID ask for the mapping's bank,
-  ``χ + φ_cmd[cd]/5000`` rad, and param3 = g·tan(bank limit of the profile).
+  ``HEADING_TYPE_HEADING`` (1), else DENIED; param2 the heading in degrees, ``0 ≤ h < 360`` else DENIED;
+  param3 the maximum lateral acceleration, m/s² (``MAX(param3, 0.05)``), which ``ModeGuided::update`` turns
+  into the bank limit ``atan(param3/g)`` (and ``ROLL_LIMIT_DEG``). The roll then comes from the
+  ``guidedHeading`` PID on the heading error, defaults P = 5000 cd/rad, I = D = 0: bank = 50° per radian of
+  error. Sent here: course over ground (the direction the vehicle tracks), the heading that makes that PID ask
+  for the mapping's bank, ``χ + φ_cmd[cd]/5000`` rad, and param3 = g·tan(bank limit of the profile).
 * **43000 CHANGE_SPEED**: param1 speed type, only ``SPEED_TYPE_AIRSPEED`` (0) (else DENIED); param2 the target
   airspeed, m/s, within ``AIRSPEED_MIN … AIRSPEED_MAX`` (else DENIED: clipped here, and flagged); param3 the
   slew, m/s² (0 = as fast as possible). Sent: ``V_a + (a·x̂) T_lead`` with the slew ``|Δ|/T_lead``, i.e. the
   commanded tangential acceleration. An unchanged speed is ACCEPTED and ignored by ArduPlane.
-* **43001 CHANGE_ALTITUDE**: ``frame`` the altitude frame (MAV_FRAME_GLOBAL_RELATIVE_ALT (3) here: above home);
-  z the altitude, m — −1 and 0 are DENIED (nudged by 1 cm here); param3 the climb/sink **rate**, m/s (not an
-  acceleration; 0 = fastest). Sent: ``h + v_up T_lead + ½ a_up T_lead²`` at the rate that reaches it in T_lead.
+* **43001 CHANGE_ALTITUDE**: ``frame`` the altitude frame (MAV_FRAME_GLOBAL_RELATIVE_ALT (3) here: above
+  home); z the altitude, m — −1 and 0 are DENIED (nudged by 1 cm here); param3 the climb/sink **rate**, m/s
+  (not an acceleration; 0 = fastest). Sent: ``h + v_up T_lead + ½ a_up T_lead²`` at the rate that reaches it
+  in T_lead.
 
 Rate: the command path carries one COMMAND_INT (and its COMMAND_ACK) per vehicle at a time; this output sends
 at most one command per vehicle every ``min_interval_ms`` (200 ms, 5/s), choosing the axis whose target moved
@@ -82,7 +83,8 @@ class ArdupilotSlewAdapter:
         a = np.asarray(accel_ned, dtype=float)
         x_hat, _, _, airspeed = flight_path_axes(v, state.wind_ned)
         course = np.arctan2(v[:, 1], v[:, 0])
-        heading = np.mod(np.degrees(course + np.degrees(cmd.roll) * 100.0 / GUIDED_HEADING_P_CD_PER_RAD), 360.0)
+        lead_rad = np.degrees(cmd.roll) * 100.0 / GUIDED_HEADING_P_CD_PER_RAD
+        heading = np.mod(np.degrees(course + lead_rad), 360.0)
         heading = np.where(heading >= 360.0, 0.0, heading)
         a_t = np.einsum("ij,ij->i", a, x_hat)
         lo, hi = self.airspeed_range_mps
@@ -129,6 +131,7 @@ class ArdupilotSlewAdapter:
             return command_int(self.framer, sysid, CMD_CHANGE_HEADING, 0,
                                (HEADING_TYPE_COURSE_OVER_GROUND, values[0], rates[0], 0.0))
         if axis == 1:
-            return command_int(self.framer, sysid, CMD_CHANGE_SPEED, 0, (SPEED_TYPE_AIRSPEED, values[1], rates[1], 0.0))
+            return command_int(self.framer, sysid, CMD_CHANGE_SPEED, 0,
+                               (SPEED_TYPE_AIRSPEED, values[1], rates[1], 0.0))
         return command_int(self.framer, sysid, CMD_CHANGE_ALTITUDE, ALT_FRAME, (0.0, 0.0, rates[2], 0.0),
                            z=values[2])

@@ -1,10 +1,11 @@
-"""Commanded inertial acceleration → attitude and throttle, and back: what an attitude-level autopilot can realise.
+"""Commanded inertial acceleration → attitude and throttle, and back: what an attitude output can realise.
 
-Pure (no clock, no I/O), vectorised over followers. NED throughout (x north, y east, z down), SI units, radians.
+Pure (no clock, no I/O), vectorised over followers. NED throughout (x north, y east, z down), SI units,
+radians.
 
-The mapping (issue 11), for a commanded inertial acceleration ``a`` (NED, gravity excluded, the paper's u after
-:func:`mavform.frames.enu_to_ned`) and the vehicle's ground velocity ``v`` and a wind estimate ``w`` (air mass
-velocity, NED, default zero):
+The mapping (issue 11), for a commanded inertial acceleration ``a`` (NED, gravity excluded, the paper's u
+after :func:`mavform.frames.enu_to_ned`) and the vehicle's ground velocity ``v`` and a wind estimate ``w``
+(air mass velocity, NED, default zero):
 
 * specific force (what thrust and aerodynamics must produce): ``f = a − g_ned`` with ``g_ned = (0, 0, +g)``
   (gravity points down in NED, so level unaccelerated flight needs ``f = (0, 0, −g)``: one g of lift, upward);
@@ -26,8 +27,8 @@ velocity, NED, default zero):
   profile's polar. Without a polar (``cd0=None``) the drag term is the profile's constant ``trim_throttle ·
   T/W`` (what the autopilots' ``TRIM_THROTTLE`` / ``FW_THR_TRIM`` mean: the throttle of level cruise).
 
-Limits are applied in this order, each with its own **saturation flag per vehicle** (set exactly when the limit
-binds, never silently): load factor (the normal specific force is scaled to ``n_max``; a push-over below
+Limits are applied in this order, each with its own **saturation flag per vehicle** (set exactly when the
+limit binds, never silently): load factor (the normal specific force is scaled to ``n_max``; a push-over below
 ``n_min`` is raised to it), bank (``|φ| ≤ φ_max``, keeping the vertical component of the normal force, so a
 clipped turn does not also sink), pitch (``θ_min ≤ θ ≤ θ_max``), throttle (``thr_min ≤ throttle ≤ thr_max``).
 
@@ -145,13 +146,14 @@ def flight_path_axes(velocity_ned: np.ndarray, wind_ned=None):
     x_hat = va / np.maximum(speed, 1e-9)[:, None]
     y = np.column_stack([-x_hat[:, 1], x_hat[:, 0], np.zeros(n)])
     y_norm = np.linalg.norm(y, axis=1)
-    y_hat = np.where((y_norm > 1e-9)[:, None], y / np.maximum(y_norm, 1e-12)[:, None], np.array([0.0, 1.0, 0.0]))
+    y_hat = np.where((y_norm > 1e-9)[:, None], y / np.maximum(y_norm, 1e-12)[:, None],
+                     np.array([0.0, 1.0, 0.0]))
     z_hat = np.cross(x_hat, y_hat)
     return x_hat, y_hat, z_hat, speed
 
 
-def accel_to_attitude(accel_ned: np.ndarray, velocity_ned: np.ndarray, profile: AttitudeProfile = AttitudeProfile(),
-                      wind_ned=None) -> AttitudeCommand:
+def accel_to_attitude(accel_ned: np.ndarray, velocity_ned: np.ndarray,
+                      profile: AttitudeProfile = AttitudeProfile(), wind_ned=None) -> AttitudeCommand:
     """Roll, pitch, throttle (and the current heading) that realise the inertial acceleration ``accel_ned``
     (n, 3) at ground velocity ``velocity_ned`` (n, 3); ``wind_ned`` (n, 3) or (3,) the wind estimate. See the
     module docstring for the formulas and the order of the limits."""
@@ -204,9 +206,9 @@ def accel_to_attitude(accel_ned: np.ndarray, velocity_ned: np.ndarray, profile: 
 class AccelBounds:
     """Per-vehicle box of realisable inertial accelerations in the flight-path axes, m/s², arrays (n,).
 
-    ``lateral_max``: |a·ŷ|; ``normal_min/max``: a·(−ẑ_n) ("up" in the flight-path frame); ``tangential_min/max``:
-    a·x̂. The box is conservative: each axis at the other axes' nominal values (a level turn at the bank limit,
-    a pull-up at n_max wings level, full/idle throttle at n = 1)."""
+    ``lateral_max``: |a·ŷ|; ``normal_min/max``: a·(−ẑ_n) ("up" in the flight-path frame);
+    ``tangential_min/max``: a·x̂. The box is conservative: each axis at the other axes' nominal values (a
+    level turn at the bank limit, a pull-up at n_max wings level, full/idle throttle at n = 1)."""
 
     lateral_max: np.ndarray
     normal_min: np.ndarray
@@ -217,27 +219,29 @@ class AccelBounds:
 
 def accel_bounds(velocity_ned: np.ndarray, profile: AttitudeProfile = AttitudeProfile(), wind_ned=None
                  ) -> AccelBounds:
-    """The per-axis bound on u that the attitude output can realise at the current flight path (module doc)."""
+    """The per-axis bound on u that the attitude output can realise at the flight path (module doc)."""
     p, g = profile, G_MPS2
     x_hat, _, _, airspeed = flight_path_axes(np.asarray(velocity_ned, dtype=float), wind_ned)
     sin_g = -x_hat[:, 2]
     cos_g = np.sqrt(np.maximum(1.0 - sin_g * sin_g, 0.0))
     n_stall = (airspeed / p.stall_speed_mps(1.0)) ** 2               # C_L ≤ C_Lmax
     n_max = np.minimum(p.load_factor_max, n_stall)
-    lateral = g * np.minimum(np.tan(p.bank_limit_rad), np.sqrt(np.maximum(n_max * n_max - cos_g * cos_g, 0.0)))
+    lateral = g * np.minimum(np.tan(p.bank_limit_rad),
+                             np.sqrt(np.maximum(n_max * n_max - cos_g * cos_g, 0.0)))
     normal_max = g * (n_max - cos_g)
     normal_min = g * (p.load_factor_min - cos_g)
     drag = p.drag_over_weight(airspeed, 1.0)
     tangential_max = g * (p.throttle_max * p.thrust_to_weight - drag - sin_g)
     tangential_min = g * (p.throttle_min * p.thrust_to_weight - drag - sin_g)
-    return AccelBounds(lateral, normal_min, np.maximum(normal_max, normal_min), tangential_min, tangential_max)
+    return AccelBounds(lateral, normal_min, np.maximum(normal_max, normal_min), tangential_min,
+                       tangential_max)
 
 
 def clip_accel(accel_ned: np.ndarray, velocity_ned: np.ndarray, bounds: AccelBounds, wind_ned=None,
                margin_mps2: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """``accel_ned`` (n, 3) clipped per axis into ``bounds`` (less ``margin_mps2``); returns (clipped, saturated
-    mask (n,)). The control law calls this before :func:`accel_to_attitude`, so the command it integrates in its
-    observers is the one the output realises."""
+    """``accel_ned`` (n, 3) clipped per axis into ``bounds`` (less ``margin_mps2``); returns (clipped,
+    saturated mask (n,)). The control law calls this before :func:`accel_to_attitude`, so the command it
+    integrates in its observers is the one the output realises."""
     v = np.asarray(velocity_ned, dtype=float)
     a = _rows(accel_ned, v.shape[0], "accel_ned")
     x_hat, y_hat, z_hat, _ = flight_path_axes(v, wind_ned)
@@ -245,7 +249,8 @@ def clip_accel(accel_ned: np.ndarray, velocity_ned: np.ndarray, bounds: AccelBou
                   -np.einsum("ij,ij->i", a, z_hat))
     m = margin_mps2
     lat = np.maximum(bounds.lateral_max - m, 0.0)
-    at_c = np.clip(at, bounds.tangential_min + m, np.maximum(bounds.tangential_max - m, bounds.tangential_min + m))
+    at_c = np.clip(at, bounds.tangential_min + m,
+                   np.maximum(bounds.tangential_max - m, bounds.tangential_min + m))
     ay_c = np.clip(ay, -lat, lat)
     an_c = np.clip(an, bounds.normal_min + m, np.maximum(bounds.normal_max - m, bounds.normal_min + m))
     sat = (at_c != at) | (ay_c != ay) | (an_c != an)
@@ -265,9 +270,9 @@ def euler_to_quaternion(roll, pitch, yaw) -> np.ndarray:
 
 
 def quaternion_to_euler(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(roll, pitch, yaw) of q = (w, x, y, z) (..., 4), as ArduPilot's ``Quaternion::get_euler_roll/pitch/yaw``
-    and PX4's ``matrix::Eulerf``: roll = atan2(2(wx + yz), 1 − 2(x² + y²)), pitch = asin(2(wy − zx)),
-    yaw = atan2(2(wz + xy), 1 − 2(y² + z²))."""
+    """(roll, pitch, yaw) of q = (w, x, y, z) (..., 4), as ArduPilot's
+    ``Quaternion::get_euler_roll/pitch/yaw`` and PX4's ``matrix::Eulerf``: roll = atan2(2(wx + yz),
+    1 − 2(x² + y²)), pitch = asin(2(wy − zx)), yaw = atan2(2(wz + xy), 1 − 2(y² + z²))."""
     q = np.asarray(q, dtype=float)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))

@@ -25,10 +25,11 @@ class AttitudeOutput:
     type_mask = -1
     max_interval_ms = 0
 
-    def __init__(self, framer: wire.Framer, profile: AttitudeProfile = AttitudeProfile(), interval_ms: int = 0,
-                 energy_gain_per_s: float = 0.5):
+    def __init__(self, framer: wire.Framer, profile: AttitudeProfile = AttitudeProfile(),
+                 interval_ms: int = 0, energy_gain_per_s: float = 0.5):
         if not 0 <= interval_ms <= self.max_interval_ms:
-            raise ValueError(f"{self.name}: interval_ms must be in [0, {self.max_interval_ms}], got {interval_ms}")
+            raise ValueError(f"{self.name}: interval_ms must be in [0, {self.max_interval_ms}], "
+                             f"got {interval_ms}")
         self.framer, self.profile, self.interval_ms = framer, profile, int(interval_ms)
         self.energy_gain_per_s = float(energy_gain_per_s)
         self.report = AdapterReport()

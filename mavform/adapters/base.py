@@ -34,7 +34,8 @@ __all__ = ["FollowerStates", "AdapterReport", "OutputAdapter", "GeodeticOrigin",
 
 ID_SET_ATTITUDE_TARGET = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET      # 82
 ID_COMMAND_INT = mavlink.MAVLINK_MSG_ID_COMMAND_INT                      # 75
-#: SET_ATTITUDE_TARGET payload, wire order: time_boot_ms, q[4], body roll/pitch/yaw rate, thrust, target_system,
+# #: SET_ATTITUDE_TARGET payload, wire order: time_boot_ms, q[4], body roll/pitch/yaw rate, thrust,
+# target_system,
 #: target_component, type_mask (pymavlink 2.4.50's common.xml has no thrust_body extension)
 ATTITUDE_TARGET = struct.Struct("<I4fffffBBB")
 #: COMMAND_INT payload: param1..4, x, y (int32), z, command, target_system, target_component, frame, current,
@@ -123,17 +124,19 @@ def attitude_target(framer: wire.Framer, target_system: int, time_boot_ms: int, 
                     type_mask: int, target_component: int = 1) -> bytes:
     """SET_ATTITUDE_TARGET: q = (w, x, y, z) NED → body FRD, body rates 0 (ignored by the masks used here),
     thrust 0..1."""
-    payload = ATTITUDE_TARGET.pack(time_boot_ms & 0xFFFFFFFF, float(q[0]), float(q[1]), float(q[2]), float(q[3]),
-                                   0.0, 0.0, 0.0, float(thrust), target_system, target_component, type_mask)
+    payload = ATTITUDE_TARGET.pack(time_boot_ms & 0xFFFFFFFF, float(q[0]), float(q[1]), float(q[2]),
+                                   float(q[3]), 0.0, 0.0, 0.0, float(thrust), target_system, target_component,
+                                   type_mask)
     return emit(framer, ID_SET_ATTITUDE_TARGET, payload)
 
 
-def command_int(framer: wire.Framer, target_system: int, command: int, frame: int = 0, params=(0.0, 0.0, 0.0, 0.0),
-                x: int = 0, y: int = 0, z: float = 0.0, target_component: int = 1) -> bytes:
+def command_int(framer: wire.Framer, target_system: int, command: int, frame: int = 0,
+                params=(0.0, 0.0, 0.0, 0.0), x: int = 0, y: int = 0, z: float = 0.0,
+                target_component: int = 1) -> bytes:
     """COMMAND_INT (current 0, autocontinue 0)."""
     p1, p2, p3, p4 = (float(v) for v in params)
-    payload = COMMAND_INT.pack(p1, p2, p3, p4, int(x), int(y), float(z), command, target_system, target_component,
-                               frame, 0, 0)
+    payload = COMMAND_INT.pack(p1, p2, p3, p4, int(x), int(y), float(z), command, target_system,
+                               target_component, frame, 0, 0)
     return emit(framer, ID_COMMAND_INT, payload)
 
 

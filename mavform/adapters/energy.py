@@ -2,16 +2,17 @@
 
 With SET_ATTITUDE_TARGET setting pitch and throttle, both autopilots bypass their energy controllers (PX4: the
 attitude setpoint goes straight to ``FixedwingAttitudeControl``, TECS/NPFG do not run in offboard attitude
-control; ArduPlane: ``ModeGuided::update`` uses ``forced_throttle`` instead of ``calc_throttle()``, i.e. TECS).
-So speed and height — the total specific energy ``E = V_a²/2 + g h`` — are the sender's job.
+control; ArduPlane: ``ModeGuided::update`` uses ``forced_throttle`` instead of ``calc_throttle()``, i.e.
+TECS). So speed and height — the total specific energy ``E = V_a²/2 + g h`` — are the sender's job.
 
 The mapping (:func:`mavform.adapters.attitude.accel_to_attitude`) feeds the energy rate forward: the throttle
-that makes ``Ė = V_a f_t``. What it cannot know (a drag polar that is only an estimate, a thrust loss, the wind)
-shows as an energy error. This loop integrates the reference ``E_ref`` with the realised command's rate,
+that makes ``Ė = V_a f_t``. What it cannot know (a drag polar that is only an estimate, a thrust loss, the
+wind) shows as an energy error. This loop integrates the reference ``E_ref`` with the realised command's rate,
 ``E_ref ← E_ref + V_a f_t dt``, compares it with the measured E and adds a proportional throttle correction
 ``Δthrottle = k_E (E_ref − E) / (V_a g T/W)`` (``k_E`` in 1/s: the rate at which an energy error is
-removed). The error is bounded (``error_max_jpkg``; ``E_ref`` is pulled back with it, so nothing winds up while
-the throttle saturates), and a gap in the ticks longer than ``gap_s`` restarts the reference at the measurement.
+removed). The error is bounded (``error_max_jpkg``; ``E_ref`` is pulled back with it, so nothing winds up
+while the throttle saturates), and a gap in the ticks longer than ``gap_s`` restarts the reference at the
+measurement.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ class EnergyLoop:
     """Per-follower energy reference and throttle correction (module docstring); arrays (n,)."""
 
     def __init__(self, n: int, gain_per_s: float = 0.5, error_max_jpkg: float = 40.0, gap_s: float = 0.5):
-        self.gain_per_s, self.error_max_jpkg, self.gap_s = float(gain_per_s), float(error_max_jpkg), float(gap_s)
+        self.gain_per_s, self.gap_s = float(gain_per_s), float(gap_s)
+        self.error_max_jpkg = float(error_max_jpkg)
         self.e_ref = np.full(n, np.nan)
         self.last_ms = np.full(n, -1, dtype=np.int64)
         self.last_rate = np.zeros(n)

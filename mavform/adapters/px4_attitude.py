@@ -7,7 +7,8 @@ Wire contract (PX4 ``src/modules/mavlink/mavlink_receiver.cpp``, ``handle_messag
   ``yaw_body``; the throttle bit (64) clear and THRUST_BODY_SET (32) clear, so for MAV_TYPE_FIXED_WING
   ``fill_thrust`` puts ``thrust`` into ``thrust_body[0]`` (forward thrust, 0..1). It publishes
   ``offboard_control_mode`` with ``attitude = true`` and, in OFFBOARD, the attitude setpoint.
-* q = (w, x, y, z), NED → body FRD, from roll, pitch and yaw = the current air-relative heading: the FW attitude
+* q = (w, x, y, z), NED → body FRD, from roll, pitch and yaw = the current air-relative heading: the FW
+  attitude
   controller (``FixedwingAttitudeControl``) drops the yaw error (turn coordination), so the yaw in q is inert,
   but a heading that is the vehicle's own keeps any consumer of q honest.
 * thrust = throttle ∈ [FW_THR_MIN, FW_THR_MAX] = [0, 1] by default.

@@ -1,4 +1,4 @@
-"""A realistic fixed-wing airframe beside the ideal point mass of :mod:`mavform.plant.physics` (issue 11, part 3).
+"""A realistic fixed-wing airframe beside the ideal point mass of :mod:`mavform.plant.physics` (issue 11).
 
 Pure (no clock, no I/O), vectorised over ``n`` vehicles. Everything here is NED (x north, y east, z down), SI
 units, angles in radians; the wind is the air mass's velocity (m/s, NED), not the paper's acceleration d.
@@ -25,7 +25,8 @@ class Airframe(Protocol):
 
     Inputs (per step, arrays of shape (n,) unless said):
 
-    * ``roll_cmd`` — commanded bank angle φ_c, rad, right wing down positive (the autopilot's attitude target);
+    * ``roll_cmd`` — commanded bank angle φ_c, rad, right wing down positive (the autopilot's attitude
+      target);
     * ``pitch_cmd`` — commanded pitch angle θ_c, rad, nose up positive;
     * ``throttle`` — 0..1, the fraction of the maximum thrust;
     * ``dt`` — the step, s (the caller's fixed step; the model may sub-step internally);
@@ -48,8 +49,8 @@ class Airframe(Protocol):
     ``thrust_loss`` ∈ [0, 1], 0 healthy — the fraction of the thrust lost (thrust = (1 − thrust_loss) ·
     throttle · T_max); ``roll_effectiveness`` / ``pitch_effectiveness`` ∈ [0, 1], **1 healthy** — loss of
     effectiveness of the attitude loops: the achieved attitude rate is the effectiveness times the healthy
-    loop's (a slower loop, not a biased one; 0 freezes the axis). The paper's additive acceleration fault u_a (4)
-    stays with the caller: it is an acceleration, add it with ``extra_accel_ned``
+    loop's (a slower loop, not a biased one; 0 freezes the axis). The paper's additive acceleration fault u_a
+    (4) stays with the caller: it is an acceleration, add it with ``extra_accel_ned``
     where the model offers it (:class:`PointMassAirframe.step`), or as a force in JSBSim.
     """
 
@@ -98,8 +99,8 @@ _G_NED = np.array([0.0, 0.0, G_MPS2])
 
 @dataclass(frozen=True)
 class AirframeParams:
-    """A small fixed-wing UAV: the ArduPilot SITL default plane (``libraries/SITL/SIM_Plane.h/.cpp``: Skywalker
-    2013 coefficients from last_letter, 2 kg) with PX4's fixed-wing attitude-loop defaults
+    """A small fixed-wing UAV: the ArduPilot SITL default plane (``libraries/SITL/SIM_Plane.h/.cpp``:
+    Skywalker 2013 coefficients from last_letter, 2 kg) with PX4's fixed-wing attitude-loop defaults
     (``src/modules/fw_att_control/fw_att_control_params.c``, ``fw_pos_control`` params). Each value's source
     is in ``docs/autopilots.md``; "assumed" marks a value chosen here because the source has none usable.
 
@@ -130,7 +131,7 @@ class AirframeParams:
     throttle_min: float = 0.0                       # FW_THR_MIN
     throttle_max: float = 1.0                       # FW_THR_MAX
     load_factor_max: float = 2.5                    # assumed structural/handling limit of the accel mode
-    substep_s: float = 0.005                        # internal integration step
+    substep_s: float = 0.01                         # integration step (RK2 in v; the loops are exact)
 
     @property
     def wing_loading_npm2(self) -> float:
@@ -152,8 +153,9 @@ class AirframeParams:
         """The mapping's profile with this airframe's limits and exact aerodynamics (``overrides`` replace
         fields, e.g. ArduPlane's ``bank_limit_rad=np.deg2rad(45)``)."""
         prof = AttitudeProfile(
-            bank_limit_rad=self.bank_limit_rad, pitch_min_rad=self.pitch_min_rad, pitch_max_rad=self.pitch_max_rad,
-            load_factor_max=self.load_factor_max, throttle_min=self.throttle_min, throttle_max=self.throttle_max,
+            bank_limit_rad=self.bank_limit_rad, pitch_min_rad=self.pitch_min_rad,
+            pitch_max_rad=self.pitch_max_rad, load_factor_max=self.load_factor_max,
+            throttle_min=self.throttle_min, throttle_max=self.throttle_max,
             thrust_to_weight=self.thrust_to_weight, wing_loading_npm2=self.wing_loading_npm2,
             air_density_kgpm3=self.air_density_kgpm3, cl0=self.cl0, cl_alpha_per_rad=self.cl_alpha_per_rad,
             cl_max=self.cl_max, cd0=self.cd0, k_induced=self.k_induced, pitch_lead_s=self.pitch_tc_s)
@@ -289,8 +291,9 @@ class PointMassAirframe:
     def step_accel(self, accel_ned, dt: float, wind_ned=None, extra_accel_ned=None,
                    profile: AttitudeProfile | None = None) -> None:
         """The "accel" mode: the vehicle's own inner loop maps the commanded inertial acceleration (n, 3),
-        NED, gravity excluded, to roll/pitch/throttle with :func:`~mavform.adapters.attitude.accel_to_attitude`
-        at every substep (its own state, its own aerodynamics unless ``profile`` is given), then flies them."""
+        NED, gravity excluded, to roll/pitch/throttle with
+        :func:`~mavform.adapters.attitude.accel_to_attitude` at every substep (its own state, its own
+        aerodynamics unless ``profile`` is given), then flies them."""
         accel = _mat(accel_ned, self.n, "accel_ned")
         prof = self._profile if profile is None else profile
 
@@ -315,8 +318,8 @@ class PointMassAirframe:
             self._thr = np.broadcast_to(np.clip(thr_c, prm.throttle_min, prm.throttle_max), (n,)).copy()
             self._roll = self._roll + _loop(roll_c - self._roll, h, prm.roll_tc_s, prm.roll_rate_max_radps,
                                             self._eff_roll)
-            self._pitch = self._pitch + _loop(pitch_c - self._pitch, h, prm.pitch_tc_s, prm.pitch_rate_max_radps,
-                                              self._eff_pitch)
+            self._pitch = self._pitch + _loop(pitch_c - self._pitch, h, prm.pitch_tc_s,
+                                              prm.pitch_rate_max_radps, self._eff_pitch)
             a1 = self._accel(self._v, extra)
             v_mid = self._v + 0.5 * h * a1
             a2 = self._accel(v_mid, extra)

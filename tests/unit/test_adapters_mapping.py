@@ -126,7 +126,7 @@ def test_shapes_are_checked():
 @pytest.mark.parametrize("kind", ["turn", "accelerate", "climbing_turn", "pull_up"])
 def test_round_trip_through_the_airframe_realises_the_command(kind):
     """Attitude → the realistic airframe → its acceleration ≈ the command: after 3 s, |error| < 0.05 m/s²
-    (measured: turn 0.005, accelerate 0.036, climbing turn 0.009, pull-up 0.015 m/s², max)."""
+    (measured: turn 0.005, accelerate 0.036, climbing turn 0.008, pull-up 0.011 m/s², max)."""
     prm = AirframeParams()
     prof = prm.attitude_profile()
     af = PointMassAirframe(np.array([[0.0, 0.0, -100.0]]), NORTH_20, prm)

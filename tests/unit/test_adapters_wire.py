@@ -179,7 +179,8 @@ def test_slew_commands_fields_units_deadband_and_rate():
         assert len(per_row[row]) <= 3 + 5 * 3 // 2 + 1           # refresh: the stalest axis every 2 s
     # the heading makes ArduPlane's guidedHeading PID (P = 5000 cd/rad) ask for the mapping's bank
     course = np.degrees(np.arctan2(st.velocity_ned[0, 1], st.velocity_ned[0, 0]))
-    assert np.deg2rad(heading[0] - course) * 5000.0 == pytest.approx(np.degrees(cmd.roll[0]) * 100.0, rel=1e-9)
+    bank_cd = np.degrees(cmd.roll[0]) * 100.0
+    assert np.deg2rad(heading[0] - course) * 5000.0 == pytest.approx(bank_cd, rel=1e-9)
     # a changed command is sent at the next free slot, and only beyond its deadband
     x_hat = st.velocity_ned[1] / np.linalg.norm(st.velocity_ned[1])
     before = len(seen)
@@ -200,8 +201,8 @@ def test_slew_clips_the_airspeed_into_its_limits_and_reports_it():
 
 NEW_PURE = [*sorted((ROOT / "mavform/adapters").glob("*.py")), ROOT / "mavform/plant/airframe.py",
             ROOT / "sitl/attitude_inputs.py"]
-IO = {"asyncio", "socket", "time", "threading", "selectors", "subprocess", "datetime", "os", "pathlib", "shutil",
-      "tempfile", "io", "signal"}
+IO = {"asyncio", "socket", "time", "threading", "selectors", "subprocess", "datetime", "os", "pathlib",
+      "shutil", "tempfile", "io", "signal"}
 
 
 @pytest.mark.parametrize("path", NEW_PURE, ids=lambda p: str(p.relative_to(ROOT)))
