@@ -86,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs-signing", choices=("strict", "watch", "open"), default="watch",
                    help="with a key, what the GCS link takes unsigned: watch = HEARTBEAT and read-only requests "
                         "(default), strict = nothing, open = everything (docs/security.md)")
-    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+    p.add_argument("--autopilot", metavar="px4|ardupilot", default="px4",
                    help="how the vehicles present themselves to ground stations (docs/sitl.md 'Autopilot "
                         "profiles'): px4 = HEARTBEAT MAV_AUTOPILOT_PX4, PX4 modes (POSCTL, MISSION, LOITER, "
                         "OFFBOARD, RTL), PX4 parameter names and bytewise integer parameters; ardupilot = "

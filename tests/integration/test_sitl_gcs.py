@@ -159,7 +159,7 @@ def test_cli_help_explains_every_option():
     assert res.returncode == 0
     for opt in ("--scenario", "--followers", "--speedup", "--lockstep", "--lockstep-timeout", "--bind", "--gcs",
                 "--gcs-base-port", "--sup-base-port", "--sup-target", "--rate-hz", "--duration", "--seed",
-                "--rt-priority"):
+                "--rt-priority", "--autopilot"):
         assert opt in res.stdout
 
 
@@ -169,6 +169,7 @@ def test_cli_help_explains_every_option():
     (["--followers", "0"], "followers"),
     (["--rate-hz", "-5"], "--rate-hz"),
     (["--rt-priority", "100"], "--rt-priority"),
+    (["--autopilot", "inav"], "--autopilot"),
 ])
 def test_cli_bad_input_one_line_exit_2(args, word):
     res = _cli(*args)
@@ -182,6 +183,14 @@ def test_cli_runs_for_a_duration_and_closes():
                "127.0.0.1:9", "--sup-single-port", "--speedup", "20", "--duration", "1")
     assert res.returncode == 0, res.stderr
     assert "stopped at t=1.00" in res.stdout
+
+
+def test_cli_ardupilot_profile_announces_itself():
+    res = _cli("--gcs-base-port", "0", "--sup-base-port", "0", "--gcs", "127.0.0.1:9", "--sup-target",
+               "127.0.0.1:9", "--sup-single-port", "--speedup", "20", "--duration", "0.5", "--autopilot", "ardupilot")
+    assert res.returncode == 0, res.stderr
+    assert "autopilot ardupilot" in res.stdout.splitlines()[0]
+    assert "px4" in _cli("--help").stdout and "ardupilot" in _cli("--help").stdout
 
 
 def test_cli_ctrl_c_is_clean():
