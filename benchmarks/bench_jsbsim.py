@@ -6,8 +6,8 @@ fleet comes later, so these are the airframe's share of what the fleet will spen
 ``--repeat`` times (default 3); the best and the spread are printed with the machine load (shared machine).
 
 1. Bare JSBSim: µs per ``FGFDMExec.run()`` of one J3Cub, alone and interleaved with 20 others (cache effects).
-2. Per-step cost: µs per aircraft per physics step of the whole airframe (loop + property writes + run + reads),
-   1, 5 and 21 aircraft, at the physics rate (100 Hz default: 2 steps per 20 ms telemetry sample;
+2. Per-step cost: CPU µs per aircraft per physics step of the whole airframe (loop + property writes + run +
+   reads), 1, 5 and 21 aircraft, at the physics rate (100 Hz default: 2 steps per 20 ms telemetry sample;
    200 Hz for comparison).
 3. 1 + 20 aircraft at 50 Hz telemetry equivalent (``step(dt = 0.02)``): CPU seconds per simulated second
    (``time.process_time``) = the share of one core the airframes take in real time. Target < 1 (real time).
@@ -90,7 +90,7 @@ def benchmarks(repeat: int) -> None:
             wall, cpu = fly_for(fleet(5, rate), 10.0)
             wall_speed.append(10.0 / wall)
             cpu_speed.append(10.0 / cpu)
-        print(f"4. [{rate:.0f} Hz physics] lockstep 1 + 4: {max(wall_speed):.0f}x real time on the wall clock "
+        print(f"4. [{rate:.0f} Hz physics] lockstep 1 + 4: {max(wall_speed):.0f}x real time (wall clock) "
               f"(spread {min(wall_speed):.0f}–{max(wall_speed):.0f}x), {max(cpu_speed):.0f}x per CPU second")
 
 
@@ -111,8 +111,8 @@ def step_run(axis: str, amplitude: float, seconds: float = 6.0, faults=None, sur
         pitch_cmd = theta0 + (on if axis == "pitch" else 0.0)
         a.step([roll_cmd], [pitch_cmd], a.trim.throttle, DT, np.zeros((1, 3)))
         beta = a._fdm[0]["aero/beta-rad"]
-        rows.append([t + DT, a.roll[0], a.pitch[0] - theta0, *a.surface_command[0], beta, -a.position_ned[0, 2],
-                     a.airspeed[0]])
+        rows.append([t + DT, a.roll[0], a.pitch[0] - theta0, *a.surface_command[0], beta,
+                     -a.position_ned[0, 2], a.airspeed[0]])
     return np.array(rows)
 
 
@@ -136,12 +136,13 @@ def figures(out: Path) -> None:
     pitch = step_run("pitch", 5 * DEG)
     pitch_weak = step_run("pitch", 5 * DEG, faults=([0.0], [1.0], [0.3]))
     print("step responses (J3Cub, 25 m/s, 300 m, 100 Hz): rise 10-90 % / time to 90 % / overshoot")
-    for name, rows, col, target in (("bank 30°", roll, 1, 30 * DEG), ("bank 30°, aileron eff. 0.3", roll_weak, 1,
-                                     30 * DEG), ("pitch +5°", pitch, 2, 5 * DEG),
-                                    ("pitch +5°, elevator eff. 0.3", pitch_weak, 2, 5 * DEG)):
+    cases = (("bank 30°", roll, 1, 30 * DEG), ("bank 30°, aileron eff. 0.3", roll_weak, 1, 30 * DEG),
+             ("pitch +5°", pitch, 2, 5 * DEG), ("pitch +5°, elevator eff. 0.3", pitch_weak, 2, 5 * DEG))
+    for name, rows, col, target in cases:
         rise, t90, over = metrics(rows, col, target)
-        print(f"  {name:30s} {rise:.2f} s / {t90:.2f} s / {over:+.1f} %; final {np.rad2deg(rows[-1, col]):.2f}°, "
-              f"max |beta| {np.rad2deg(np.abs(rows[:, 6]).max()):.1f}°")
+        beta_max = np.rad2deg(np.abs(rows[:, 6]).max())
+        print(f"  {name:30s} {rise:.2f} s / {t90:.2f} s / {over:+.1f} %; "
+              f"final {np.rad2deg(rows[-1, col]):.2f}°, max |beta| {beta_max:.1f}°")
     tau = 0.4
     fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True, constrained_layout=True)
     t = roll[:, 0]
@@ -195,7 +196,8 @@ def figures(out: Path) -> None:
     rows = []
     for k in range(int(60 / DT)):
         hold.step([0.0], hold.trim.pitch_rad, hold.trim.throttle, DT, np.zeros((1, 3)))
-        rows.append([(k + 1) * DT, -hold.position_ned[0, 2], hold.airspeed[0] - 25.0, np.rad2deg(hold.roll[0])])
+        rows.append([(k + 1) * DT, -hold.position_ned[0, 2], hold.airspeed[0] - 25.0,
+                     np.rad2deg(hold.roll[0])])
     rows = np.array(rows)
     print(f"trim hold 60 s at 25 m/s: max |dh| {np.abs(rows[:, 1]).max():.3f} m, max |dV| "
           f"{np.abs(rows[:, 2]).max():.3f} m/s, max |roll| {np.abs(rows[:, 3]).max():.4f}°")

@@ -1,5 +1,6 @@
-"""A fixed-wing attitude controller in the shape of PX4's (``FixedwingAttitudeControl`` and the ECL roll, pitch
-and yaw controllers, ``src/modules/fw_att_control/ecl_*_controller.cpp``); pure numpy, vectorised over ``n``.
+"""A fixed-wing attitude controller in the shape of PX4's (``FixedwingAttitudeControl`` and the ECL roll,
+pitch and yaw controllers, ``src/modules/fw_att_control/ecl_*_controller.cpp``); pure numpy, vectorised over
+``n``.
 
 Theory of operation, per axis (PX4 parameter names in brackets), all at the physics rate:
 
@@ -10,7 +11,8 @@ Theory of operation, per axis (PX4 parameter names in brackets), all at the phys
 2. **Turn coordination.** ψ̇_sp = g tan φ̃ cos θ / max(V, V_min), φ̃ = φ clamped to ±80° and to ±|φ_c|
    (``ECL_YawController::control_attitude``: the yaw rate of a level turn with no side force).
 3. **Euler rate → body rate** (the kinematic Jacobian, as ``control_euler_rate`` does):
-   p_sp = φ̇_sp − sin θ ψ̇_sp;  q_sp = cos φ θ̇_sp + cos θ sin φ ψ̇_sp;  r_sp = −sin φ θ̇_sp + cos φ cos θ ψ̇_sp.
+   p_sp = φ̇_sp − sin θ ψ̇_sp;  q_sp = cos φ θ̇_sp + cos θ sin φ ψ̇_sp;
+   r_sp = −sin φ θ̇_sp + cos φ cos θ ψ̇_sp.
 4. **Rate loop** (``control_bodyrate``), with the airspeed scaler s = V_trim / max(V, V_min) [FW_AIRSPD_TRIM]:
    u = k_ff s ω_sp + k_p s² (ω_sp − ω) + I,  İ = k_i s² (ω_sp − ω), I clamped to ±I_max [FW_RR_IMAX …];
    the integrator only moves toward the centre while the unclamped output is beyond ±1 (anti-windup);
@@ -44,8 +46,8 @@ _COORDINATION_ROLL_MAX_RAD = 80.0 * _DEG
 class AttitudeGains:
     """Gains and limits of :class:`FwAttitudeLoop`; PX4's parameter in each comment, SI units, radians.
 
-    Defaults are PX4's defaults (``fw_att_control_params.c``) but for the airspeeds and limits, which belong to
-    an airframe; use :data:`MODEL_GAINS` for a tuned set.
+    Defaults are PX4's defaults (``fw_att_control_params.c``) but for the airspeeds and limits, which belong
+    to an airframe; use :data:`MODEL_GAINS` for a tuned set.
     """
 
     roll_tc_s: float = 0.4                 # FW_R_TC
@@ -91,9 +93,10 @@ class AttitudeGains:
 
 
 #: Gains per JSBSim model, tuned on the step responses of ``docs/jsbsim.md`` (25 m/s, 300 m, 100 Hz).
-#: J3Cub: the time constants are PX4's 0.4 s; the rate gains are larger than PX4's defaults (which fit a 1–2 kg
-#: foam wing with 30° surfaces) because the Cub's full aileron gives p ≈ 0.9 rad/s at 25 m/s and its elevator
-#: q ≈ 0.3 rad/s per unit (measured); the bank limit is 45° (R = V²/(g tan φ) = 64 m at 25 m/s), pitch ±20°.
+#: J3Cub: the time constants are PX4's 0.4 s; the rate gains are larger than PX4's defaults (which fit a
+#: 1–2 kg foam wing with 30° surfaces) because the Cub's full aileron gives p ≈ 0.9 rad/s at 25 m/s and its
+#: elevator q ≈ 0.3 rad/s per unit (measured); the bank limit is 45° (R = V²/(g tan φ) = 64 m at 25 m/s),
+#: pitch ±20°.
 MODEL_GAINS: dict[str, AttitudeGains] = {
     "J3Cub": AttitudeGains(
         roll_tc_s=0.4, pitch_tc_s=0.4,
@@ -162,10 +165,10 @@ class FwAttitudeLoop:
 
     def update(self, roll_cmd, pitch_cmd, roll: np.ndarray, pitch: np.ndarray, body_rates: np.ndarray,
                airspeed_mps: np.ndarray, dt: float) -> np.ndarray:
-        """One controller step; returns the normalised torques (n, 3) in [−1, 1]: roll right, pitch up, yaw right.
+        """One controller step; the normalised torques (n, 3) in [−1, 1]: roll right, pitch up, yaw right.
 
-        ``roll_cmd``, ``pitch_cmd`` (n,) rad (clamped here); ``roll``, ``pitch`` (n,) rad; ``body_rates`` (n, 3)
-        p, q, r rad/s; ``airspeed_mps`` (n,) true airspeed; ``dt`` s.
+        ``roll_cmd``, ``pitch_cmd`` (n,) rad (clamped here); ``roll``, ``pitch`` (n,) rad; ``body_rates``
+        (n, 3) p, q, r rad/s; ``airspeed_mps`` (n,) true airspeed; ``dt`` s.
         """
         roll_cmd, pitch_cmd, _ = self.clamp_setpoints(roll_cmd, pitch_cmd, 0.0)
         return self.update_clamped(roll_cmd, pitch_cmd, roll, pitch, body_rates, airspeed_mps, dt)
@@ -180,8 +183,8 @@ class FwAttitudeLoop:
         # 1. attitude error / time constant -> Euler rates, clamped to the maximum rates
         roll_rate_sp = minimum(maximum((roll_cmd - roll) * (1.0 / g.roll_tc_s), -g.roll_rate_max_radps),
                                g.roll_rate_max_radps)
-        pitch_rate_sp = minimum(maximum((pitch_cmd - pitch) * (1.0 / g.pitch_tc_s), -g.pitch_rate_max_down_radps),
-                                g.pitch_rate_max_up_radps)
+        pitch_rate_sp = minimum(maximum((pitch_cmd - pitch) * (1.0 / g.pitch_tc_s),
+                                        -g.pitch_rate_max_down_radps), g.pitch_rate_max_up_radps)
         # 2. coordinated turn: the yaw rate of a level turn at this bank (bounded by the commanded bank)
         bound = minimum(np.abs(roll_cmd), _COORDINATION_ROLL_MAX_RAD)
         roll_c = minimum(maximum(roll, -bound), bound)

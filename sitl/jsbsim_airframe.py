@@ -7,7 +7,7 @@ integer number of physics steps), and the turbulence generator is seeded from th
 arguments give the same state arrays bit for bit. JSBSim reads its aircraft files from the root directory
 (the wheel's, or the caller's aircraft directory) when the object is built.
 
-**Frames.** The local NED frame has its origin at (``origin_lat_deg``, ``origin_lon_deg``, ``origin_alt_m``);
+**Frames.** The local NED frame has its origin at :class:`NedOrigin` (``lat_deg``, ``lon_deg``, ``alt_m``);
 JSBSim's geodetic state (WGS-84 latitude φ, longitude λ, height above sea level h) maps to it flat-earth
 about the origin, with the WGS-84 radii of curvature at the origin latitude φ₀:
 
@@ -28,20 +28,20 @@ propeller windmills). ``roll_effectiveness`` / ``pitch_effectiveness`` (1 health
 elevator deflection the loop commands about the trim: a partial surface loss, which the rate integrators
 partly absorb (so the attitude-rate loss is *smaller* than the protocol's point mass, until saturation).
 :meth:`set_surface_faults` adds a stuck aileron / elevator (held at a normalised position) and an additive
-surface bias (a hard-over of a part of the surface). The paper's additive acceleration u_a (``extra_accel_ned``
-of :meth:`JsbsimAirframe.step`, as the point mass takes it) is a force m·a at the centre of gravity in the local
-NED frame, which JSBSim applies only where the aircraft file declares it: :func:`additive_force_xml` is the
-``<external_reactions>`` block to add to a copy of the model in a user aircraft directory; the stock models
-declare none, and a non-zero ``extra_accel_ned`` on them raises :class:`JsbsimModelError`.
+surface bias (a hard-over of a part of the surface). The paper's additive acceleration u_a
+(``extra_accel_ned`` of :meth:`JsbsimAirframe.step`, as the point mass takes it) is a force m·a at the centre
+of gravity in the local NED frame, which JSBSim applies only where the aircraft file declares it:
+:func:`additive_force_xml` is the ``<external_reactions>`` block to add to a copy of the model in a user
+aircraft directory; the stock models declare none, and a non-zero ``extra_accel_ned`` on them raises
+:class:`JsbsimModelError`.
 
 **Counters.** A stall is an entry into α > ``stall_alpha_rad`` (the model's lift peak: J3Cub 0.218 rad, the
 maximum 1.62 of its C_L(α) table at the low Reynolds number) or into V < V_s √n_z, the 1-g stall speed
 V_s = √(2 W / (ρ S C_L,max)) (J3Cub at 300 m: 16.4 m/s) at the load factor ``accelerations/Nz``; an over-bank
 an entry into |φ| > bank limit + 10°.
 
-**Initial wind.** ``wind_ned`` at construction is set before the trim, so the aircraft starts in equilibrium in
-the air mass (its ground velocity is the air velocity along the heading plus the wind); a wind that changes in :meth:`step` is a
-gust the airframe has to ride (a step of crosswind is felt as sideslip first, drift later).
+**Initial wind.** ``wind_ned`` at construction is set before the trim: the aircraft starts in equilibrium in
+the air mass; a wind that changes in :meth:`step` is a gust (sideslip first, drift later).
 """
 
 from __future__ import annotations
@@ -61,8 +61,8 @@ _WGS84_E2 = 6.69437999014e-3
 OVERBANK_MARGIN_RAD = np.deg2rad(10.0)
 #: thrust ≈ (1 − δ) · healthy thrust when the volumetric efficiency is scaled by (1 − δ)**THRUST_EXPONENT
 THRUST_EXPONENT = 1.0 / 1.22
-#: angle of attack (rad) and C_L at the lift peak per model, read from its C_L(α) table (others: a generic light
-#: aircraft, 0.26 rad and 1.5)
+#: angle of attack (rad) and C_L at the lift peak per model, read from its C_L(α) table (others: a generic
+#: light aircraft, 0.26 rad and 1.5)
 STALL_ALPHA_RAD = {"J3Cub": 0.218}
 CL_MAX = {"J3Cub": 1.62}
 DEFAULT_MODEL = "J3Cub"
@@ -70,6 +70,9 @@ DEFAULT_MODEL = "J3Cub"
 ADDITIVE_FORCE = "mavform_additive"
 _SLUG_KG = 14.593903
 _LBF_N = 4.4482216152605
+
+
+_MISSING = "JSBSim airframes need the jsbsim package: pip install 'mavform[jsbsim]'"
 
 
 class JsbsimMissing(MavformError, ImportError):
@@ -89,15 +92,15 @@ def load_jsbsim():
     try:
         jsbsim = importlib.import_module("jsbsim")
     except ImportError:
-        raise JsbsimMissing("JSBSim airframes need the jsbsim package: pip install 'mavform[jsbsim]'") from None
+        raise JsbsimMissing(_MISSING) from None
     jsbsim.FGJSBBase().debug_lvl = 0     # no start-up banner on stdout (the fleet's stdout is the user's)
     return jsbsim
 
 
 def additive_force_xml(name: str = ADDITIVE_FORCE) -> str:
-    """The ``<external_reactions>`` block (put it inside ``<fdm_config>``) that lets :meth:`JsbsimAirframe.step`
-    apply ``extra_accel_ned``: one force in the LOCAL (NED) frame; its location is moved to the centre of gravity
-    and its direction and magnitude are written at every step."""
+    """The ``<external_reactions>`` block (put it inside ``<fdm_config>``) that lets
+    :meth:`JsbsimAirframe.step` apply ``extra_accel_ned``: one force in the LOCAL (NED) frame; its location is
+    moved to the centre of gravity and its direction and magnitude are written at every step."""
     return (f'<external_reactions>\n <force name="{name}" frame="LOCAL" unit="LBS">\n'
             '  <location unit="IN"><x>0</x><y>0</y><z>0</z></location>\n'
             '  <direction><x>1</x><y>0</y><z>0</z></direction>\n </force>\n</external_reactions>\n')
@@ -125,12 +128,14 @@ class NedOrigin:
         r_m, r_n = self._radii()
         out = np.empty((np.shape(lat_rad)[0], 3))
         out[:, 0] = (lat_rad - np.deg2rad(self.lat_deg)) * (r_m + self.alt_m)
-        out[:, 1] = (lon_rad - np.deg2rad(self.lon_deg)) * (r_n + self.alt_m) * np.cos(np.deg2rad(self.lat_deg))
+        lat0 = np.deg2rad(self.lat_deg)
+        out[:, 1] = (lon_rad - np.deg2rad(self.lon_deg)) * (r_n + self.alt_m) * np.cos(lat0)
         out[:, 2] = self.alt_m - alt_m
         return out
 
     def to_geodetic(self, ned: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The inverse of :meth:`to_ned`: (n, 3) NED → latitude, longitude (rad), height above sea level (m)."""
+        """The inverse of :meth:`to_ned`: (n, 3) NED → latitude, longitude (rad), height above sea level (m).
+        """
         ned = np.asarray(ned, dtype=float)
         r_m, r_n = self._radii()
         lat = np.deg2rad(self.lat_deg) + ned[:, 0] / (r_m + self.alt_m)
@@ -161,9 +166,10 @@ class JsbsimConfig:
         if not (np.isfinite(self.physics_rate_hz) and self.physics_rate_hz > 0):
             raise ValueError(f"physics_rate_hz: expected > 0, got {self.physics_rate_hz!r}")
         if self.turbulence_severity not in range(8):
-            raise ValueError(f"turbulence_severity: expected an integer 0..7, got {self.turbulence_severity!r}")
+            raise ValueError(f"turbulence_severity: expected 0..7, got {self.turbulence_severity!r}")
         if not (np.isfinite(self.turbulence_wind_20ft_mps) and self.turbulence_wind_20ft_mps >= 0):
-            raise ValueError(f"turbulence_wind_20ft_mps: expected >= 0, got {self.turbulence_wind_20ft_mps!r}")
+            raise ValueError(f"turbulence_wind_20ft_mps: expected >= 0, got "
+                             f"{self.turbulence_wind_20ft_mps!r}")
 
 
 def _vector(name: str, value, n: int) -> np.ndarray:
@@ -185,7 +191,8 @@ _STATE_PROPERTIES = (
     "velocities/p-rad_sec", "velocities/q-rad_sec", "velocities/r-rad_sec",
     "velocities/vt-fps", "aero/alpha-rad", "accelerations/Nz",
 )
-_LAT, _LON, _ALT, _VN, _VE, _VD, _PHI, _THETA, _PSI, _P, _Q, _R, _VT, _ALPHA, _NZ = range(len(_STATE_PROPERTIES))
+(_LAT, _LON, _ALT, _VN, _VE, _VD, _PHI, _THETA, _PSI, _P, _Q, _R, _VT, _ALPHA,
+ _NZ) = range(len(_STATE_PROPERTIES))
 _COMMAND_PROPERTIES = ("fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm", "fcs/rudder-cmd-norm",
                        "fcs/throttle-cmd-norm", "atmosphere/wind-north-fps", "atmosphere/wind-east-fps",
                        "atmosphere/wind-down-fps", "propulsion/engine/volumetric-efficiency")
@@ -209,10 +216,11 @@ class JsbsimAirframe:
     """``n`` JSBSim aircraft, trimmed in level flight, behind the :class:`~mavform.plant.airframe.Airframe`
     protocol (module docstring).
 
-    ``position_ned`` (n, 3) m, ``speed_mps`` (n,) true airspeed, ``yaw_rad`` (n,) heading from north toward east;
-    ``seeds`` (n,) ints seed each aircraft's turbulence (default 0, 1, …). Trim: ``simulation/do_simple_trim``
-    = 1 (full longitudinal + lateral trim in the air) with the engine running; raises :class:`JsbsimTrimFailed`
-    if it does not converge (e.g. below the model's stall speed).
+    ``position_ned`` (n, 3) m, ``speed_mps`` (n,) true airspeed, ``yaw_rad`` (n,) heading from north toward
+    east; ``seeds`` (n,) ints seed each aircraft's turbulence (default 0, 1, …); ``wind_ned`` (n, 3) the
+    initial wind. Trim: ``simulation/do_simple_trim`` = 1 (full longitudinal + lateral trim in the air) with
+    the engine running; raises :class:`JsbsimTrimFailed` if it does not converge (e.g. below the model's stall
+    speed).
     """
 
     def __init__(self, position_ned, speed_mps, yaw_rad, *, config: JsbsimConfig = JsbsimConfig(),
@@ -295,7 +303,8 @@ class JsbsimAirframe:
         self._surface_trim = trims[:, 1:4].copy()
         #: the 1-g stall speed of each aircraft at its start (m/s)
         self.stall_speed_mps = np.array(stall_speed_fps) * FT
-        self._volumetric_efficiency = np.array([f["propulsion/engine/volumetric-efficiency"] for f in self._fdm])
+        self._volumetric_efficiency = np.array([f["propulsion/engine/volumetric-efficiency"]
+                                                for f in self._fdm])
         #: the model declares the additive force (:func:`additive_force_xml`)
         self.has_additive_force = len(self._force) == n
         self._wind = wind0.copy()
@@ -314,12 +323,14 @@ class JsbsimAirframe:
     # -- faults ------------------------------------------------------------------------------------------
 
     def set_faults(self, thrust_loss, roll_effectiveness, pitch_effectiveness) -> None:
-        """Protocol faults (n,): thrust loss δ ∈ [0, 1] (0 healthy), surface effectiveness ∈ [0, 1] (1 healthy)."""
+        """The protocol's faults (n,): thrust loss δ ∈ [0, 1] (0 healthy), surface effectiveness ∈ [0, 1]
+        (1 healthy)."""
         n = self._n
         loss = _vector("thrust_loss", thrust_loss, n)
         roll_e = _vector("roll_effectiveness", roll_effectiveness, n)
         pitch_e = _vector("pitch_effectiveness", pitch_effectiveness, n)
-        for name, v in (("thrust_loss", loss), ("roll_effectiveness", roll_e), ("pitch_effectiveness", pitch_e)):
+        for name, v in (("thrust_loss", loss), ("roll_effectiveness", roll_e),
+                        ("pitch_effectiveness", pitch_e)):
             if ((v < 0) | (v > 1)).any():
                 raise ValueError(f"{name}: expected values in [0, 1], got {v}")
         self.thrust_loss, self.roll_effectiveness, self.pitch_effectiveness = loss, roll_e, pitch_e
@@ -365,15 +376,17 @@ class JsbsimAirframe:
 
 
     def step(self, roll_cmd, pitch_cmd, throttle, dt: float, wind_ned=None, extra_accel_ned=None) -> None:
-        """Advance every aircraft by ``dt`` (an integer number of physics steps) holding the commands and wind.
+        """Advance every aircraft by ``dt`` (a whole number of physics steps) holding the commands and wind.
 
         ``wind_ned`` (n, 3) m/s, None keeps the last one; ``extra_accel_ned`` (n, 3) m/s², an additive
-        acceleration applied as a force at the centre of gravity (needs :func:`additive_force_xml` in the model).
+        acceleration applied as a force at the centre of gravity (needs :func:`additive_force_xml` in the
+        model).
         """
         n = self._n
         steps = round(dt / self.physics_dt_s)
         if steps < 1 or abs(steps * self.physics_dt_s - dt) > 1e-9 * max(dt, 1.0):
-            raise ValueError(f"dt: expected a multiple of the physics step {self.physics_dt_s!r} s, got {dt!r}")
+            raise ValueError(f"dt: expected a multiple of the physics step {self.physics_dt_s!r} s, "
+                             f"got {dt!r}")
         wind = self._wind if wind_ned is None else np.asarray(wind_ned, dtype=float)
         if wind.shape != (n, 3) or not np.isfinite(wind).all():
             raise ValueError(f"wind_ned: expected a finite ({n}, 3) array, got shape {wind.shape}")
@@ -383,7 +396,8 @@ class JsbsimAirframe:
         roll_sp, pitch_sp, thr = self.loop.clamp_setpoints(roll_cmd, pitch_cmd, throttle)
         self._throttle = thr
         # what is held over the step, as Python floats (numpy scalar indexing costs more than the writes)
-        held = np.column_stack([thr, wind / FT, self._volumetric_efficiency * self._efficiency_scale]).tolist()
+        efficiency = self._volumetric_efficiency * self._efficiency_scale
+        held = np.column_stack([thr, wind / FT, efficiency]).tolist()
         state = self.state
         for _ in range(steps):
             torque = self.loop.update_clamped(roll_sp, pitch_sp, state[:, _PHI], state[:, _THETA],
@@ -391,14 +405,8 @@ class JsbsimAirframe:
             command = self._surfaces(torque)
             self.surface_command = command
             for write, surface, h, fdm in zip(self._write, command.tolist(), held, self._fdm):
-                write[0](surface[0])
-                write[1](surface[1])
-                write[2](surface[2])
-                write[3](h[0])
-                write[4](h[1])
-                write[5](h[2])
-                write[6](h[3])
-                write[7](h[4])
+                for set_value, value in zip(write, surface + h):    # _COMMAND_PROPERTIES' order
+                    set_value(value)
                 fdm.run()
             self._read_state()
             self._count_events()
@@ -408,7 +416,8 @@ class JsbsimAirframe:
         """Write m·a (lbf, NED unit direction) to each aircraft's declared force, held over the step."""
         extra = np.asarray(extra_accel_ned, dtype=float)
         if extra.shape != (self._n, 3) or not np.isfinite(extra).all():
-            raise ValueError(f"extra_accel_ned: expected a finite ({self._n}, 3) array, got shape {extra.shape}")
+            raise ValueError(f"extra_accel_ned: expected a finite ({self._n}, 3) array, "
+                             f"got shape {extra.shape}")
         if not self.has_additive_force:
             if extra.any():
                 raise JsbsimModelError(f"extra_accel_ned: model {self.config.model!r} declares no force "

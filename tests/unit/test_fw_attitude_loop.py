@@ -1,5 +1,5 @@
-"""The PX4-shaped attitude loop (sitl/fw_attitude_loop.py): its rules with plain numbers, then its step responses
-flying the JSBSim J3Cub (sitl/jsbsim_airframe.py) with the bounds docs/jsbsim.md reports."""
+"""The PX4-shaped attitude loop (sitl/fw_attitude_loop.py): its rules with plain numbers, then its step
+responses flying the JSBSim J3Cub (sitl/jsbsim_airframe.py) with the bounds docs/jsbsim.md reports."""
 
 import numpy as np
 import pytest
@@ -11,7 +11,8 @@ DEG = np.pi / 180.0
 
 
 def test_setpoints_are_clamped_to_the_profile_and_non_finite_ones_fly_level():
-    g = AttitudeGains(roll_limit_rad=45 * DEG, pitch_max_rad=20 * DEG, pitch_min_rad=-15 * DEG, throttle_max=0.9)
+    g = AttitudeGains(roll_limit_rad=45 * DEG, pitch_max_rad=20 * DEG, pitch_min_rad=-15 * DEG,
+                      throttle_max=0.9)
     loop = FwAttitudeLoop(4, g)
     roll, pitch, thr = loop.clamp_setpoints([1.5, -1.5, np.nan, 0.1], [0.6, -0.6, np.inf, 0.0],
                                             [2.0, -1.0, np.nan, 0.5])

@@ -1,5 +1,6 @@
-"""The JSBSim airframe (sitl/jsbsim_airframe.py): trim, frames, determinism, faults, counters, the missing-extra
-error. Bounds are the ones docs/jsbsim.md states; everything flies the default J3Cub at 25 m/s, 300 m."""
+"""The JSBSim airframe (sitl/jsbsim_airframe.py): trim, frames, determinism, faults, counters, the
+missing-extra error. Bounds are the ones docs/jsbsim.md states; everything flies the default J3Cub at 25 m/s,
+300 m."""
 
 import importlib
 import shutil
@@ -49,7 +50,8 @@ def test_flat_earth_ned_round_trips_and_has_the_wgs84_scale():
     lat, lon, alt = origin.to_geodetic(ned)
     np.testing.assert_allclose(origin.to_ned(lat, lon, alt), ned, atol=1e-9)
     # one degree of latitude at 47° N is 111.2 km (WGS-84 meridian arc), one of longitude 76.0 km
-    one = origin.to_ned(np.deg2rad(np.array([48.0, 47.0])), np.deg2rad(np.array([8.0, 9.0])), np.full(2, 300.0))
+    one = origin.to_ned(np.deg2rad(np.array([48.0, 47.0])), np.deg2rad(np.array([8.0, 9.0])),
+                        np.full(2, 300.0))
     assert one[0, 0] == pytest.approx(111_229, rel=2e-3)
     assert one[1, 1] == pytest.approx(75_960, rel=2e-3)
 
