@@ -3,6 +3,8 @@
 #
 #   docker-compose up --build                                   # fleet + supervisor; GCS traffic -> docker host
 #   GCS_HOST=mavproxy docker-compose --profile mavproxy up      # + MAVProxy in a container (attach to its console)
+#   docker-compose --profile campaign up --scale dask-worker=4  # a Dask cluster for `mavform campaign` (docs/campaigns.md):
+#       mavform campaign --scheduler tcp://127.0.0.1:8786 --family paper --runs 1000 --out DIR   (from the host)
 #
 # Every address and port comes from an environment variable with the default shown (an .env file works too).
 # The fleet's GCS link (and the supervisor's STATUSTEXT / NAMED_VALUE_FLOAT) go to ${GCS_HOST}:${GCS_PORT}; the
@@ -54,6 +56,40 @@ services:
     stdin_open: true             # docker attach <container> gives the MAVProxy console (vehicle N, param set ...)
     tty: true
     extra_hosts: ["gcs:${GCS_IP:-host-gateway}"]
+    volumes: ["runs:/runs"]
+    networks: [mavnet]
+
+  # `mavform campaign --scheduler tcp://HOST:${DASK_SCHEDULER_PORT}`: the client talks only to the scheduler (the
+  # scenario files and the table are written on the client's side); each worker is one single-threaded process
+  # (scale with --scale dask-worker=N), all sharing one gains cache on the runs volume. The image needs the
+  # `campaign` extra (dask[distributed], pyarrow): pip install ".[campaign]".
+  dask-scheduler:
+    <<: *image
+    profiles: [campaign]
+    command: ["dask", "scheduler",
+              "--host", "${DASK_SCHEDULER_BIND:-0.0.0.0}",
+              "--port", "${DASK_SCHEDULER_PORT:-8786}",
+              "--dashboard-address", "${DASK_SCHEDULER_BIND:-0.0.0.0}:${DASK_DASHBOARD_PORT:-8787}"]
+    stop_signal: SIGTERM
+    ports:
+      - "${PUBLISH_HOST:-127.0.0.1}:${DASK_SCHEDULER_PORT:-8786}:${DASK_SCHEDULER_PORT:-8786}"
+      - "${PUBLISH_HOST:-127.0.0.1}:${DASK_DASHBOARD_PORT:-8787}:${DASK_DASHBOARD_PORT:-8787}"
+    networks: [mavnet]
+
+  dask-worker:
+    <<: *image
+    profiles: [campaign]
+    command: ["dask", "worker",
+              "tcp://${DASK_SCHEDULER_HOST:-dask-scheduler}:${DASK_SCHEDULER_PORT:-8786}",
+              "--nthreads", "1",
+              "--nworkers", "${DASK_WORKER_PROCESSES:-1}",
+              "--no-dashboard"]
+    stop_signal: SIGTERM
+    depends_on: [dask-scheduler]
+    environment:
+      MAVFORM_CACHE_DIR: "${WORKER_CACHE_DIR:-/runs/gains-cache}"
+      OPENBLAS_NUM_THREADS: "1"
+      OMP_NUM_THREADS: "1"
     volumes: ["runs:/runs"]
     networks: [mavnet]
 

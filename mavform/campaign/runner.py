@@ -46,14 +46,15 @@ class Outcome:
 
 def open_client(scheduler: str | None, workers: int | None):
     """A Dask client: of the scheduler at ``scheduler`` (``tcp://HOST:8786``), else of an embedded LocalCluster
-    with ``workers`` single-threaded worker processes (default: one per core) and no dashboard. Returns
-    (client, cluster or None); the caller closes both."""
+    with ``workers`` single-threaded worker processes (default: one per core). Its scheduler's HTTP server
+    (the dashboard, when bokeh is installed) takes a free port (``:0``), never the default 8787 that a real
+    scheduler on this machine may hold. Returns (client, cluster or None); the caller closes both."""
     from distributed import Client, LocalCluster
 
     if scheduler:
         return Client(scheduler, timeout="30s"), None
     cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+                           dashboard_address=":0")
     return Client(cluster), cluster
 
 

@@ -166,14 +166,15 @@ def _start_supervisor(prefix: list[str], env: dict[str, str], penv, procs: list,
 # ----------------------------------------------------------------------------------------------------------
 @pytest.mark.skipif(DOCKER_COMPOSE is None, reason="docker-compose is not installed (apt-get install "
                                                    "docker-compose; .ci/run does it)")
-@pytest.mark.parametrize("profile", [[], ["--profile", "mavproxy"]], ids=["default", "mavproxy"])
+@pytest.mark.parametrize("profile", [[], ["--profile", "mavproxy"], ["--profile", "campaign"]],
+                         ids=["default", "mavproxy", "campaign"])
 def test_compose_config_is_valid(profile):
     res = subprocess.run([DOCKER_COMPOSE, "-f", str(COMPOSE), *profile, "config", "-q"], capture_output=True,
                          text=True, timeout=60, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     services = subprocess.run([DOCKER_COMPOSE, "-f", str(COMPOSE), *profile, "config", "--services"],
                               capture_output=True, text=True, timeout=60, cwd=ROOT).stdout.split()
-    assert {"sitl", "supervisor", "mavproxy"} <= set(services)
+    assert {"sitl", "supervisor", "mavproxy", "dask-scheduler", "dask-worker"} <= set(services)
 
 
 def test_compose_file_uses_service_names_and_variables():
@@ -193,6 +194,52 @@ def test_compose_file_uses_service_names_and_variables():
                 "SITL_GCS_BASE_PORT", "SITL_SUP_BASE_PORT", "SPEEDUP"):
         assert "${" + var + ":-" in text, var
     assert (ROOT / "Dockerfile").read_text().startswith("# ") and "python:3.11-slim" in (ROOT / "Dockerfile").read_text()
+
+
+def test_compose_dask_services_use_service_names_and_variables():
+    import yaml
+
+    cmds = compose_commands({})
+    assert cmds["dask-scheduler"] == ["dask", "scheduler", "--host", "0.0.0.0", "--port", "8786",
+                                      "--dashboard-address", "0.0.0.0:8787"]
+    assert cmds["dask-worker"][:3] == ["dask", "worker", "tcp://dask-scheduler:8786"]
+    doc = yaml.safe_load(COMPOSE.read_text())["services"]
+    assert all(doc[s]["profiles"] == ["campaign"] and doc[s]["networks"] == ["mavnet"]
+               for s in ("dask-scheduler", "dask-worker"))
+    assert doc["dask-worker"]["environment"]["MAVFORM_CACHE_DIR"].startswith("${WORKER_CACHE_DIR:-/runs/")
+    text = COMPOSE.read_text()
+    for var in ("DASK_SCHEDULER_HOST", "DASK_SCHEDULER_PORT", "DASK_DASHBOARD_PORT", "DASK_SCHEDULER_BIND"):
+        assert "${" + var + ":-" in text, var
+
+
+def _free_tcp_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.skipif(shutil.which("dask") is None, reason="the campaign extra (dask[distributed]) is not installed")
+@pytest.mark.timeout(120)
+def test_compose_dask_command_lines_run_as_processes():
+    """The scheduler and a worker exactly as compose runs them, on loopback and free ports (never 8786/8787)."""
+    env = {"DASK_SCHEDULER_BIND": "127.0.0.1", "DASK_SCHEDULER_HOST": "127.0.0.1",
+           "DASK_SCHEDULER_PORT": str(_free_tcp_port()), "DASK_DASHBOARD_PORT": str(_free_tcp_port())}
+    cmds = compose_commands(env)
+    penv = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    procs = []
+    try:
+        ready = {"dask-scheduler": rf"Scheduler at:\s+tcp://127\.0\.0\.1:{env['DASK_SCHEDULER_PORT']}",
+                 "dask-worker": r"Registered to:"}
+        for name, line in ready.items():
+            proc = subprocess.Popen(cmds[name], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                    env=penv)
+            procs.append(proc)
+            ProcessOutput(proc, name).wait_line(line, 60, f"the {name} service's process")
+    finally:
+        for proc in reversed(procs):
+            _stop(proc, signal.SIGTERM, 20)
 
 
 @pytest.mark.timeout(150)
