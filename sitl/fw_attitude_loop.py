@@ -107,6 +107,16 @@ MODEL_GAINS: dict[str, AttitudeGains] = {
         pitch_rate_max_down_radps=30.0 * _DEG,
         roll_limit_rad=45.0 * _DEG, pitch_max_rad=20.0 * _DEG, pitch_min_rad=-20.0 * _DEG,
         airspeed_trim_mps=25.0, airspeed_min_mps=18.0),
+    # c172p (852 kg, stall 24.3 m/s, trims from 26 m/s) at its 45 m/s cruise
+    "c172p": AttitudeGains(
+        roll_tc_s=0.4, pitch_tc_s=0.4,
+        roll_rate_p=0.8, roll_rate_i=0.5, roll_rate_ff=1.3, roll_rate_imax=0.3,
+        pitch_rate_p=0.8, pitch_rate_i=2.5, pitch_rate_ff=1.2, pitch_rate_imax=0.5,
+        yaw_rate_p=1.0, yaw_rate_i=0.1, yaw_rate_ff=1.0, yaw_rate_imax=0.2,
+        roll_rate_max_radps=70.0 * _DEG, pitch_rate_max_up_radps=60.0 * _DEG,
+        pitch_rate_max_down_radps=60.0 * _DEG,
+        roll_limit_rad=45.0 * _DEG, pitch_max_rad=20.0 * _DEG, pitch_min_rad=-20.0 * _DEG,
+        airspeed_trim_mps=45.0, airspeed_min_mps=30.0),
 }
 
 

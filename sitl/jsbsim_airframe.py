@@ -63,8 +63,8 @@ OVERBANK_MARGIN_RAD = np.deg2rad(10.0)
 THRUST_EXPONENT = 1.0 / 1.22
 #: angle of attack (rad) and C_L at the lift peak per model, read from its C_L(α) table (others: a generic
 #: light aircraft, 0.26 rad and 1.5)
-STALL_ALPHA_RAD = {"J3Cub": 0.218}
-CL_MAX = {"J3Cub": 1.62}
+STALL_ALPHA_RAD = {"J3Cub": 0.218, "c172p": 0.28}
+CL_MAX = {"J3Cub": 1.62, "c172p": 1.47}
 DEFAULT_MODEL = "J3Cub"
 #: the external force an aircraft file declares to take the additive acceleration (:func:`additive_force_xml`)
 ADDITIVE_FORCE = "mavform_additive"

@@ -87,18 +87,19 @@ def test_shapes_and_gains_are_checked_at_the_entry():
         AttitudeGains(roll_tc_s=0.0)
     with pytest.raises(ValueError, match="pitch limits"):
         AttitudeGains(pitch_min_rad=0.5, pitch_max_rad=0.1)
-    assert gains_for("J3Cub") is MODEL_GAINS["J3Cub"]
+    assert gains_for("J3Cub") is MODEL_GAINS["J3Cub"] and gains_for("c172p") is MODEL_GAINS["c172p"]
     assert gains_for("no-such-model").roll_limit_rad == pytest.approx(45 * DEG)
 
 
 # -- step responses on the JSBSim Cub ------------------------------------------------------------------------
 
-def step_response(axis: str, amplitude_rad: float, duration_s: float = 6.0, **faults):
-    """Trimmed J3Cub at 25 m/s; the ``axis`` setpoint steps by ``amplitude_rad`` at t = 0 (throttle held at
-    trim). Returns t (s) and the response (rad, pitch relative to the trim pitch)."""
-    from sitl.jsbsim_airframe import JsbsimAirframe
+def step_response(axis: str, amplitude_rad: float, duration_s: float = 6.0, model: str = "J3Cub",
+                  speed_mps: float = 25.0, **faults):
+    """Trimmed ``model`` at ``speed_mps``; the ``axis`` setpoint steps by ``amplitude_rad`` at t = 0 (throttle
+    held at trim). Returns t (s) and the response (rad, pitch relative to the trim pitch)."""
+    from sitl.jsbsim_airframe import JsbsimAirframe, JsbsimConfig
 
-    a = JsbsimAirframe(np.zeros((1, 3)), 25.0, 0.0)
+    a = JsbsimAirframe(np.zeros((1, 3)), speed_mps, 0.0, config=JsbsimConfig(model=model))
     if faults:
         a.set_faults(*(faults.get(k, d) for k, d in (("thrust_loss", 0.0), ("roll_effectiveness", 1.0),
                                                      ("pitch_effectiveness", 1.0))))
@@ -120,8 +121,9 @@ def rise_and_overshoot(t, y, target):
     return t90 - t10, t90, 100.0 * (y.max() - target) / target
 
 
-def test_bank_step_reaches_the_target_within_1_2_s_with_under_10_percent_overshoot():
-    t, y = step_response("roll", 30 * DEG)
+@pytest.mark.parametrize("model, speed_mps", [("J3Cub", 25.0), ("c172p", 45.0)])
+def test_bank_step_reaches_the_target_within_1_2_s_with_under_10_percent_overshoot(model, speed_mps):
+    t, y = step_response("roll", 30 * DEG, model=model, speed_mps=speed_mps)
     rise, t90, overshoot = rise_and_overshoot(t, y, 30 * DEG)
     assert (y >= 0.9 * 30 * DEG).any(), f"never reached 90 %: max {np.rad2deg(y.max()):.1f}°"
     assert t90 <= 1.2, f"90 % after {t90:.2f} s"
@@ -129,8 +131,9 @@ def test_bank_step_reaches_the_target_within_1_2_s_with_under_10_percent_oversho
     assert abs(y[-1] - 30 * DEG) < 2 * DEG          # and it stays there
 
 
-def test_pitch_step_reaches_the_target_within_1_5_s_with_under_10_percent_overshoot():
-    t, y = step_response("pitch", 5 * DEG)
+@pytest.mark.parametrize("model, speed_mps", [("J3Cub", 25.0), ("c172p", 45.0)])
+def test_pitch_step_reaches_the_target_within_1_5_s_with_under_10_percent_overshoot(model, speed_mps):
+    t, y = step_response("pitch", 5 * DEG, model=model, speed_mps=speed_mps)
     rise, t90, overshoot = rise_and_overshoot(t, y, 5 * DEG)
     assert (y >= 0.9 * 5 * DEG).any(), f"never reached 90 %: max {np.rad2deg(y.max()):.1f}°"
     assert t90 <= 1.5, f"90 % after {t90:.2f} s"
