@@ -95,6 +95,16 @@ def test_same_seed_same_state_bit_for_bit_and_another_seed_differs():
     assert np.array_equal(s1[1], s3[1])          # each aircraft's turbulence is its own stream
 
 
+def test_one_step_of_dt_is_the_same_as_its_physics_steps_one_by_one():
+    whole, parts = (JsbsimAirframe(np.zeros((1, 3)), 25.0, 0.0) for _ in range(2))
+    wind = np.array([[1.0, -2.0, 0.0]])
+    for _ in range(50):
+        whole.step([0.3], [0.05], [0.6], 0.02, wind)
+        for _ in range(2):
+            parts.step([0.3], [0.05], [0.6], 0.01, wind)
+    assert np.array_equal(whole.state, parts.state) and whole.t_s == pytest.approx(parts.t_s)
+
+
 def test_a_stuck_aileron_stops_the_bank_step_and_a_hard_over_rolls_uncommanded():
     healthy = fly(JsbsimAirframe(np.zeros((1, 3)), 25.0, 0.0), 3.0, roll=30 * DEG)
     stuck = JsbsimAirframe(np.zeros((1, 3)), 25.0, 0.0)
