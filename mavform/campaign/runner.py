@@ -65,7 +65,10 @@ def window(client) -> int:
 
 def _lost(family: Family, index: int, future) -> dict:
     """The result of a task Dask could not run (its exception, e.g. KilledWorker) as the run's error rows."""
-    exc = future.exception()
+    try:
+        exc = future.exception()
+    except Exception as cancelled:      # a cancelled future raises instead of returning its exception
+        exc = cancelled
     error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
     key = {"run": index, "run_id": run_id(index), "seed": run_seed(family, index)}
     return {**key, "scenario_toml": None, "error": error, "rows": error_rows(key, None, family.controllers, error)}
@@ -126,6 +129,8 @@ def run_campaign(client, family: Family, base, cdir: CampaignDir, indices, *, st
                 finished = ()
             for future in finished:
                 i = inflight.pop(future)
+                if future.status != "finished" and stop.is_set():
+                    continue            # lost to the stop itself (Ctrl-C reaches a LocalCluster's workers too)
                 result = future.result() if future.status == "finished" else _lost(family, i, future)
                 future.release()
                 if writer.take(result):
