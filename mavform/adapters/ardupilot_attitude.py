@@ -20,9 +20,11 @@ Wire contract (ArduPlane ``ArduPlane/GCS_MAVLink_Plane.cpp`` ``handle_set_attitu
   with **MAV_CMD_DO_REPOSITION** (192) as COMMAND_INT (``handle_command_int_do_reposition``): x = lat·1e7,
   y = lon·1e7, z = altitude (m) in ``frame`` MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (6), param1 −1 (speed
   unchanged), param2 0 (no MAV_DO_REPOSITION_FLAGS_CHANGE_MODE: it never pulls a vehicle the operator moved
-  out of GUIDED back in), param3 0 (default loiter radius), param4 0 (clockwise). Sent per follower every
-  ``guided_point_interval_ms`` (2 s, staggered by row so a tick carries ~n/100 of them) at its formation slot,
-  so a timeout fallback loiters where the formation is.
+  out of GUIDED back in), param3 0 (default loiter radius), param4 0 (clockwise). ArduPlane hands it to
+  ``Plane::set_guided_WP`` (``commands.cpp``): the loiter point and direction, the altitude target; the forced
+  roll/pitch/throttle are not touched. Sent per follower every ``guided_point_interval_ms`` (2 s, staggered by
+  row so a tick carries ~n/100 of them) at its formation slot, so a timeout fallback loiters where the
+  formation is.
 * TECS is bypassed while pitch and throttle are forced: the sender's energy loop runs as in ``px4-attitude``.
 
 Profile limits (ArduPlane defaults): ``ROLL_LIMIT_DEG`` 45, ``PTCH_LIM_MAX_DEG`` 20, ``PTCH_LIM_MIN_DEG`` −25,
@@ -66,6 +68,7 @@ class ArdupilotAttitudeAdapter(AttitudeOutput):
             raise ValueError("ArduPlane: type_mask 0 or 7 puts the yaw angle on the rudder")
         self.guided_point_interval_ms = int(guided_point_interval_ms)
         self.origin = origin
+        self._gp_prev_ms: int | None = None
 
     def _extra(self, state: FollowerStates, t_ms: int, sel: np.ndarray) -> list[tuple[int, bytes]]:
         if not sel.size or self.guided_point_interval_ms <= 0:
@@ -73,8 +76,7 @@ class ArdupilotAttitudeAdapter(AttitudeOutput):
         period = self.guided_point_interval_ms
         # row i is due when the tick crosses its phase (i · 37 ms mod period): staggered, one per period
         phase = (sel * 37) % period
-        prev = getattr(self, "_gp_prev_ms", None)
-        prev = t_ms - 1 if prev is None else prev
+        prev = t_ms - 1 if self._gp_prev_ms is None else self._gp_prev_ms
         due = sel[((t_ms - phase) // period) != ((prev - phase) // period)]
         self._gp_prev_ms = t_ms
         if not due.size:

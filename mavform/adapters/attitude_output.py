@@ -35,6 +35,8 @@ class AttitudeOutput:
         self.report = AdapterReport()
         self._energy: EnergyLoop | None = None
         self._last_ms = np.zeros(0, dtype=np.int64)
+        #: the throttle sent at the last call (after the energy loop and the clip), (n,)
+        self.throttle = np.zeros(0)
 
     def _ensure(self, n: int) -> None:
         if self._energy is None or len(self._last_ms) != n:
