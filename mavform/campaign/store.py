@@ -37,6 +37,8 @@ from mavform.scenario import builtin_dir, load_scenario
 
 CAMPAIGN_JSON, FAMILY_TOML, BASE_TOML, RESULTS = "campaign.json", "family.toml", "base.toml", "results.parquet"
 SCENARIOS, PARTS = "scenarios", "parts"
+#: the mode of the files written (those of an ordinary ``open``, with the usual umask 022)
+FILE_MODE = 0o644
 #: the built-in families: ``mavform/scenarios/family-<name>.toml``
 FAMILY_PREFIX = "family-"
 
@@ -88,6 +90,7 @@ def _atomic_write(path: Path, write) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
+        os.chmod(tmp, FILE_MODE)                 # mkstemp's 0600 would make the results private to their writer
         write(tmp)
         os.replace(tmp, path)
     except BaseException:
