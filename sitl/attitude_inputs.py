@@ -26,6 +26,8 @@ ArduPlane, GUIDED (``ArduPlane/GCS_MAVLink_Plane.cpp`` ``handle_set_attitude_tar
   an acceleration-only setpoint in MAV_FRAME_LOCAL_NED (mavform's ``accel`` output) does nothing — and in
   frame 7 only the altitude moves: the guided altitude rises by ``−z`` (m), whatever the mask says;
 * SET_POSITION_TARGET_GLOBAL_INT: only the altitude is used (``alt`` m, in the message's global frame).
+* MAV_CMD_GUIDED_CHANGE_SPEED / _ALTITUDE / _HEADING (COMMAND_INT): validated and stored as
+  ``handle_command_int_guided_slew_commands`` does, with the MAV_RESULT it answers (:class:`ArduPlaneSlew`).
 
 PX4, OFFBOARD (``src/modules/mavlink/mavlink_receiver.cpp`` ``handle_message_set_attitude_target``):
 
@@ -188,6 +190,75 @@ class ArduPlaneInputs:
         thr = np.clip(self.throttle_pct, lim.throttle_min_pct, lim.throttle_max_pct) / 100.0
         return (np.where(on[:, 0], roll, np.nan), np.where(on[:, 1], pitch, np.nan),
                 np.where(on[:, 3], thr, np.nan))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# ArduPlane's guided slew commands (GCS_MAVLINK_Plane::handle_command_int_guided_slew_commands)
+
+MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, MAV_RESULT_FAILED = 0, 2, 3, 4
+CMD_GUIDED_CHANGE_SPEED, CMD_GUIDED_CHANGE_ALTITUDE, CMD_GUIDED_CHANGE_HEADING = 43000, 43001, 43002
+#: MAV_FRAMEs ``mavlink_coordinate_frame_to_location_alt_frame`` accepts: GLOBAL(_INT) 0/5 absolute,
+#: GLOBAL_RELATIVE_ALT(_INT) 3/6 above home, GLOBAL_TERRAIN_ALT(_INT) 10/11 above terrain
+ALT_FRAMES = {0: "absolute", 5: "absolute", 3: "above-home", 6: "above-home", 10: "above-terrain",
+              11: "above-terrain"}
+#: guidedHeading PID default P (ArduPlane Parameters.h: ``AC_PID guidedHeading{5000.0, 0.0, 0.0, ...}``)
+GUIDED_HEADING_P_CD_PER_RAD = 5000.0
+
+
+class ArduPlaneSlew:
+    """ArduPlane's slew targets (heading / airspeed / altitude) for ``n`` vehicles, as the source validates
+    them: outside GUIDED → FAILED; CHANGE_SPEED: param1 ≠ 0 (airspeed) → DENIED, param2 outside
+    AIRSPEED_MIN…MAX → DENIED, param3 = slew (0 → 1000); CHANGE_ALTITUDE: z −1 or 0 → DENIED, a frame without an
+    altitude frame → DENIED, param3 = climb rate (0 → 1000); CHANGE_HEADING: param2 outside [0, 360) → DENIED,
+    param1 0 course over ground / 1 heading (else DENIED), accel limit ``MAX(param3, 0.05)``."""
+
+    def __init__(self, n: int, airspeed_range_mps=(9.0, 22.0), roll_limit_deg: float = 45.0):
+        self.airspeed_range_mps, self.roll_limit_deg = tuple(airspeed_range_mps), float(roll_limit_deg)
+        self.heading_rad = np.full(n, np.nan)
+        self.heading_type = np.full(n, -1, dtype=np.int64)        # 0 course over ground, 1 heading
+        self.accel_limit_mps2 = np.full(n, 0.05)
+        self.airspeed_mps = np.full(n, np.nan)
+        self.airspeed_slew_mps2 = np.zeros(n)
+        self.altitude_m = np.full(n, np.nan)
+        self.altitude_frame = [""] * n
+        self.climb_rate_mps = np.zeros(n)
+
+    def handle(self, i: int, command: int, frame: int, param1: float, param2: float, param3: float, z: float,
+               guided: bool) -> int:
+        """One COMMAND_INT; returns the MAV_RESULT ArduPlane answers."""
+        if command not in (CMD_GUIDED_CHANGE_SPEED, CMD_GUIDED_CHANGE_ALTITUDE, CMD_GUIDED_CHANGE_HEADING):
+            return MAV_RESULT_UNSUPPORTED
+        if not guided:
+            return MAV_RESULT_FAILED
+        if command == CMD_GUIDED_CHANGE_SPEED:
+            lo, hi = self.airspeed_range_mps
+            if int(param1) != 0 or not lo <= param2 <= hi:
+                return MAV_RESULT_DENIED
+            self.airspeed_mps[i] = param2
+            self.airspeed_slew_mps2[i] = 1000.0 if param3 == 0 else abs(param3)
+            return MAV_RESULT_ACCEPTED
+        if command == CMD_GUIDED_CHANGE_ALTITUDE:
+            if z in (-1.0, 0.0) or int(frame) not in ALT_FRAMES:
+                return MAV_RESULT_DENIED
+            self.altitude_m[i], self.altitude_frame[i] = z, ALT_FRAMES[int(frame)]
+            self.climb_rate_mps[i] = 1000.0 if param3 == 0 else abs(param3)
+            return MAV_RESULT_ACCEPTED
+        if param2 < 0.0 or param2 >= 360.0 or int(param1) not in (0, 1):
+            return MAV_RESULT_DENIED
+        self.heading_rad[i] = np.deg2rad((param2 + 180.0) % 360.0 - 180.0)       # radians(wrap_180(param2))
+        self.heading_type[i] = int(param1)
+        self.accel_limit_mps2[i] = max(param3, 0.05)
+        return MAV_RESULT_ACCEPTED
+
+    def roll(self, course_or_heading_rad: np.ndarray) -> np.ndarray:
+        """The bank ``ModeGuided::update`` commands for the heading targets (rad, NaN where none): the P term
+        of guidedHeading on the wrapped heading error, limited to ``atan(accel_limit/g)`` and ROLL_LIMIT_DEG
+        (the PID's error filter and its zero I/D defaults are left out)."""
+        error = np.mod(self.heading_rad - course_or_heading_rad + np.pi, 2 * np.pi) - np.pi
+        bank_cd = GUIDED_HEADING_P_CD_PER_RAD * error
+        limit_cd = np.minimum(np.degrees(np.arctan(self.accel_limit_mps2 / 9.80665)) * 100.0,
+                              self.roll_limit_deg * 100.0)
+        return np.deg2rad(np.clip(bank_cd, -limit_cd, limit_cd) / 100.0)
 
 
 @dataclass(frozen=True)

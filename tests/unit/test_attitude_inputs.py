@@ -114,3 +114,45 @@ def test_px4_refuses_rate_setpoints_and_attitude_ignored():
     assert px.refused[0] == 1 and not px.signal(0.1).any()
     px.handle_set_attitude_target(0, Q, 0.5, 7 | 64, 0.0)             # throttle ignored: attitude only
     assert np.isnan(px.thrust[0]) and px.signal(0.1)[0]
+
+
+def test_arduplane_accepts_every_slew_command_the_adapter_sends_and_its_roll_is_the_mapping_bank():
+    from mavform.adapters.ardupilot_slew import ArdupilotSlewAdapter
+    from sitl.attitude_inputs import MAV_RESULT_ACCEPTED, ArduPlaneSlew
+
+    ad = ArdupilotSlewAdapter(wire.Framer(1, 190))
+    slew = ArduPlaneSlew(3)
+    heading = np.array([0.3, 2.0, -2.5])
+    v = 20.0 * np.column_stack([np.cos(heading), np.sin(heading), np.zeros(3)])
+    st = FollowerStates(np.array([2, 3, 4]), np.tile([0.0, 0.0, -100.0], (3, 1)), v)
+    a = np.array([[0.0, 0.0, 0.0], [-3.0 * np.sin(2.0), 3.0 * np.cos(2.0), 0.0], [0.0, 0.0, -1.0]])
+    peer, results = apm.MAVLink(None), []
+    for k in range(50):
+        for row, data in ad.encode(a, st, 200 * k):
+            m = peer.parse_buffer(data)[0]
+            results.append(slew.handle(row, m.command, m.frame, m.param1, m.param2, m.param3, m.z, True))
+    assert results and set(results) == {MAV_RESULT_ACCEPTED}
+    assert not np.isnan(slew.heading_rad).any() and not np.isnan(slew.airspeed_mps).any()
+    bank = slew.roll(heading)
+    want = ad.targets(a, st)[4].roll
+    assert np.allclose(bank, want, atol=1e-4)                  # the heading target asks for the mapping's bank
+
+
+def test_arduplane_slew_validation_answers_as_the_source():
+    from sitl.attitude_inputs import (MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED,
+                                      MAV_RESULT_UNSUPPORTED, ArduPlaneSlew)
+
+    s = ArduPlaneSlew(1)
+    assert s.handle(0, 43002, 0, 0, 90.0, 5.0, 0.0, guided=False) == MAV_RESULT_FAILED
+    assert s.handle(0, 43002, 0, 0, 360.0, 5.0, 0.0, True) == MAV_RESULT_DENIED      # heading in [0, 360)
+    assert s.handle(0, 43002, 0, 2, 90.0, 5.0, 0.0, True) == MAV_RESULT_DENIED       # heading type 0 or 1
+    assert s.handle(0, 43000, 0, 1, 15.0, 1.0, 0.0, True) == MAV_RESULT_DENIED       # ground speed: unsupported
+    assert s.handle(0, 43000, 0, 0, 25.0, 1.0, 0.0, True) == MAV_RESULT_DENIED       # above AIRSPEED_MAX
+    assert s.handle(0, 43001, 3, 0, 0.0, 1.0, 0.0, True) == MAV_RESULT_DENIED        # z = 0
+    assert s.handle(0, 43001, 3, 0, 0.0, 1.0, -1.0, True) == MAV_RESULT_DENIED       # z = -1
+    assert s.handle(0, 43001, 1, 0, 0.0, 1.0, 50.0, True) == MAV_RESULT_DENIED       # LOCAL_NED: no alt frame
+    assert s.handle(0, 43001, 3, 0, 0.0, 0.0, 50.0, True) == MAV_RESULT_ACCEPTED
+    assert s.climb_rate_mps[0] == 1000.0                                             # 0 = as fast as possible
+    assert s.handle(0, 43002, 0, 0, 270.0, 0.0, 0.0, True) == MAV_RESULT_ACCEPTED
+    assert s.heading_rad[0] == pytest.approx(-np.pi / 2) and s.accel_limit_mps2[0] == 0.05
+    assert s.handle(0, 400, 0, 0, 0.0, 0.0, 0.0, True) == MAV_RESULT_UNSUPPORTED
