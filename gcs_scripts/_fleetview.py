@@ -166,7 +166,8 @@ class FleetView:
                 elif sysid in self.err or sysid in self.detected:
                     fault = "healthy"
             out.append(VehicleRow(
-                sysid, mode_name(hb.base_mode, hb.custom_mode, hb.autopilot), bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
+                sysid, mode_name(hb.base_mode, hb.custom_mode, hb.autopilot),
+                bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
                 status.name.replace("MAV_STATE_", "") if status else str(hb.system_status),
                 self.err.get(sysid, math.nan), self.fhat.get(sysid, math.nan), fault, now - s.last_t,
                 self._rate(s, s.times, now), self._rate(s, s.lpos, now)))

@@ -193,6 +193,8 @@ class Autopilot:
     # -- what the HEARTBEAT says -------------------------------------------------------------------------
     @property
     def custom_mode(self) -> int:
+        """The PX4 custom_mode of the mode (the HEARTBEAT sends the profile's,
+        :meth:`sitl.profiles.Profile.custom_mode`)."""
         return CUSTOM_MODE[self.mode]
 
     @property

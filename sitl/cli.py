@@ -105,7 +105,8 @@ async def _run(scn, options, duration) -> None:
     async with Fleet(scn, options) as fleet:
         _terminate_like_ctrl_c()
         n = len(fleet.model)
-        print(f"mavform-sitl: {n} vehicles (sysid 1..{n}, autopilot {options.autopilot}); GCS link -> {options.gcs_addr[0]}:{options.gcs_addr[1]} "
+        print(f"mavform-sitl: {n} vehicles (sysid 1..{n}, autopilot {options.autopilot}); "
+              f"GCS link -> {options.gcs_addr[0]}:{options.gcs_addr[1]} "
               f"from ports {fleet.gcs_ports[0]}..{fleet.gcs_ports[-1]}; supervisor link -> "
               f"{fleet.sup_targets[0][0]}:{fleet.sup_targets[0][1]}"
               f"{'' if fleet.single_sup_port else '+k'} from ports {fleet.sup_ports[0]}..{fleet.sup_ports[-1]}"

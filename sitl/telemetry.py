@@ -202,7 +202,8 @@ class Telemetry:
         m = mavlink
         lat, lon, alt = int(ORIGIN_LAT_DEG * 1e7), int(ORIGIN_LON_DEG * 1e7), int(ORIGIN_ALT_M * 1000)
         if mid == MSG.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return m.MAVLink_autopilot_version_message(self.profile.capabilities, FLIGHT_SW_VERSION, 0, 0, 1, [0] * 8, [0] * 8,
+            return m.MAVLink_autopilot_version_message(self.profile.capabilities, FLIGHT_SW_VERSION, 0, 0, 1,
+                                                       [0] * 8, [0] * 8,
                                                        [0] * 8, 0, 0, self.sysid)
         if mid == MSG.MAVLINK_MSG_ID_HOME_POSITION:
             return m.MAVLink_home_position_message(lat, lon, alt, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,

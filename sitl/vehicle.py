@@ -3,8 +3,9 @@
 :class:`Vehicle` — ``receive(data, link, addr, now)`` takes a datagram and returns the datagrams to send
 (:class:`~sitl.telemetry.Outgoing`). It serves the commands (arm, modes, message requests and intervals), the
 parameter protocol (:mod:`sitl.params`: ``SIM_*`` faults and wind, ``COM_OF_LOSS_T`` ...) and the mission
-protocol (no mission); it applies PX4's offboard rules to the setpoint stream and runs the mode machine
-(:mod:`sitl.autopilot`). It says what it wants to fly, ``own_command`` (its guidance, :mod:`sitl.guidance`) or
+protocol (no mission); it applies its autopilot profile's rules (:mod:`sitl.profiles`: PX4's offboard stream and
+loss failsafe, or ArduPlane's GUIDED) to the setpoint stream and runs the mode machine (:mod:`sitl.autopilot`).
+It says what it wants to fly, ``own_command`` (its guidance, :mod:`sitl.guidance`) or
 the offboard setpoint, and what it sends at a sample (:mod:`sitl.telemetry`). It does **not** integrate its
 physics: the fleet model (:mod:`sitl.fleet_model`) does that for every vehicle at once.
 

@@ -20,7 +20,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from pymavlink.dialects.v20 import common as M
 
 from conftest import LOCALHOST, MavClient, ProcessOutput, accel_responder, stop_process, udp_port_bound_by
 from sitl.autopilot import Mode
@@ -57,13 +56,14 @@ async def _heartbeat_mode(sup: MavClient, sysid: int, custom_mode: int, timeout:
 
 @pytest.mark.timeout(90)
 @pytest.mark.skipif(MAVPROXY is None, reason="mavproxy.py is not installed (pip install mavproxy)")
-@pytest.mark.parametrize("autopilot, modes", [("px4", ("LOITER", "OFFBOARD")), ("ardupilot", ("LOITER", "GUIDED"))])
+@pytest.mark.parametrize("autopilot, modes", [("px4", ("LOITER", "RTL", "OFFBOARD")),
+                                              ("ardupilot", ("LOITER", "RTL", "GUIDED"))])
 async def test_mavproxy_sets_a_followers_mode(scenario, tmp_path, autopilot, modes):
     """``gcs_scripts/mavproxy_fleet`` (MAVProxy with its console on a pipe) types ``vehicle 2`` and ``mode NAME``;
     the follower's HEARTBEAT shows each mode. PX4's OFFBOARD needs a setpoint stream: the test's supervisor
     stand-in answers every LOCAL_POSITION_NED of sysid 2 with a setpoint from the start."""
     prof = profile(autopilot)
-    internal = {"LOITER": Mode.LOITER, "OFFBOARD": Mode.OFFBOARD, "GUIDED": Mode.OFFBOARD}
+    internal = {"LOITER": Mode.LOITER, "RTL": Mode.RTL, "OFFBOARD": Mode.OFFBOARD, "GUIDED": Mode.OFFBOARD}
     proc = subprocess.Popen(["timeout", "-s", "INT", "80", sys.executable, str(ROOT / "gcs_scripts" / "mavproxy_fleet"),
                              "--master", "udpin:127.0.0.1:0", "--log-dir", str(tmp_path)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,

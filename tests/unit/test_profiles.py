@@ -86,7 +86,8 @@ def test_parameter_names_and_defaults():
     assert px4["COM_OF_LOSS_T"].default == 1.0 and PX4.loss_timeout_param == "COM_OF_LOSS_T"
     ap = {s.name: s for s in ARDUPILOT.own_params(3)}
     assert ap["SYSID_THISMAV"].default == 3 and ap["GUIDED_TIMEOUT"].default == 3.0
-    assert (ap["ROLL_LIMIT_DEG"].default, ap["PTCH_LIM_MAX_DEG"].default, ap["PTCH_LIM_MIN_DEG"].default) == (45, 20, -25)
+    limits = (ap["ROLL_LIMIT_DEG"].default, ap["PTCH_LIM_MAX_DEG"].default, ap["PTCH_LIM_MIN_DEG"].default)
+    assert limits == (45, 20, -25)
     assert ap["THR_MAX"].default == 100 and ap["TRIM_THROTTLE"].is_int
     assert not set(px4) & set(SIM_PARAMS) and not set(ap) & set(SIM_PARAMS)
 
