@@ -67,9 +67,9 @@ def figure_delay(summary: dict, path: Path) -> None:
     colors = plt.get_cmap("tab10")(np.arange(len(kinds)))
     for color, (kind, delays) in zip(colors, kinds.items()):
         _step(ax, delays, 1e-3, color=color, label=f"{kind} (n = {len(delays)})")
-    for limit, text in ((0.5, "0.5 s"), (1.5, "1.5 s")):
+    for limit, text in ((0.5, "step limit 0.5 s"), (1.5, "other kinds 1.5 s")):
         ax.axvline(limit, color="0.5", ls=":", lw=1)
-        ax.text(limit, 0.03, f" {text}", color="0.4", fontsize=8)
+        ax.text(limit, 0.03, f" {text}", color="0.4", fontsize=8, rotation=90, va="bottom")
     _cdf_axes(ax, "detection delay after onset [s] (log)", "fraction of detected faults",
               "Detection delay per fault kind — proposed law, first fault of each follower")
     fig.savefig(path, dpi=DPI)
@@ -95,10 +95,11 @@ def figure_rates(summary: dict, path: Path) -> None:
         y = np.array([100 * (w["rate"] or 0.0) for w in rates])
         err = np.array([[100 * (w["rate"] - w["lo"]) if w["n"] else 0.0 for w in rates],
                         [100 * (w["hi"] - w["rate"]) if w["n"] else 0.0 for w in rates]])
-        ax.bar(np.arange(len(RATES)) + (k - (len(controllers) - 1) / 2) * width, y, width, yerr=err, capsize=3,
-               color=CONTROLLER_COLORS.get(c), label=_label(c))
+        bars = ax.bar(np.arange(len(RATES)) + (k - (len(controllers) - 1) / 2) * width, y, width, yerr=err,
+                      capsize=3, color=CONTROLLER_COLORS.get(c), label=_label(c))
+        ax.bar_label(bars, [f"{v:.2g} %" for v in y], padding=2, fontsize=8)
     ax.set_xticks(np.arange(len(RATES)), [text for _, text in RATES])
-    ax.set_ylabel("rate [%] (bars: Wilson 95 % interval)")
+    ax.set_ylabel("rate [%] (whiskers: Wilson 95 % interval)")
     ax.set_title("Rates per controller")
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
