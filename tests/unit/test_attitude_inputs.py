@@ -135,7 +135,7 @@ def test_arduplane_accepts_every_slew_command_the_adapter_sends_and_its_roll_is_
     assert not np.isnan(slew.heading_rad).any() and not np.isnan(slew.airspeed_mps).any()
     bank = slew.roll(heading)
     want = ad.targets(a, st)[4].roll
-    assert np.allclose(bank, want, atol=1e-4)                  # the heading target asks for the mapping's bank
+    assert np.allclose(bank, want, atol=1e-4)                  # the heading asks for the mapping's bank
 
 
 def test_arduplane_slew_validation_answers_as_the_source():
@@ -146,7 +146,7 @@ def test_arduplane_slew_validation_answers_as_the_source():
     assert s.handle(0, 43002, 0, 0, 90.0, 5.0, 0.0, guided=False) == MAV_RESULT_FAILED
     assert s.handle(0, 43002, 0, 0, 360.0, 5.0, 0.0, True) == MAV_RESULT_DENIED      # heading in [0, 360)
     assert s.handle(0, 43002, 0, 2, 90.0, 5.0, 0.0, True) == MAV_RESULT_DENIED       # heading type 0 or 1
-    assert s.handle(0, 43000, 0, 1, 15.0, 1.0, 0.0, True) == MAV_RESULT_DENIED       # ground speed: unsupported
+    assert s.handle(0, 43000, 0, 1, 15.0, 1.0, 0.0, True) == MAV_RESULT_DENIED       # ground speed
     assert s.handle(0, 43000, 0, 0, 25.0, 1.0, 0.0, True) == MAV_RESULT_DENIED       # above AIRSPEED_MAX
     assert s.handle(0, 43001, 3, 0, 0.0, 1.0, 0.0, True) == MAV_RESULT_DENIED        # z = 0
     assert s.handle(0, 43001, 3, 0, 0.0, 1.0, -1.0, True) == MAV_RESULT_DENIED       # z = -1
