@@ -209,8 +209,9 @@ class ArduPlaneSlew:
     """ArduPlane's slew targets (heading / airspeed / altitude) for ``n`` vehicles, as the source validates
     them: outside GUIDED → FAILED; CHANGE_SPEED: param1 ≠ 0 (airspeed) → DENIED, param2 outside
     AIRSPEED_MIN…MAX → DENIED, param3 = slew (0 → 1000); CHANGE_ALTITUDE: z −1 or 0 → DENIED, a frame
-    without an altitude frame → DENIED, param3 = climb rate (0 → 1000); CHANGE_HEADING: param2 outside [0, 360) → DENIED,
-    param1 0 course over ground / 1 heading (else DENIED), accel limit ``MAX(param3, 0.05)``."""
+    without an altitude frame → DENIED, param3 = climb rate (0 → 1000); CHANGE_HEADING: param2 outside
+    [0, 360) → DENIED, param1 0 course over ground / 1 heading (else DENIED), accel limit
+    ``MAX(param3, 0.05)``."""
 
     def __init__(self, n: int, airspeed_range_mps=(9.0, 22.0), roll_limit_deg: float = 45.0):
         self.airspeed_range_mps, self.roll_limit_deg = tuple(airspeed_range_mps), float(roll_limit_deg)
