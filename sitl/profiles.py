@@ -85,6 +85,7 @@ def _ardupilot_params(sysid: int) -> tuple[ParamSpec, ...]:
         ParamSpec("PTCH_LIM_MAX_DEG", 20.0, 0.0, 90.0, doc="maximum pitch, deg"),
         ParamSpec("PTCH_LIM_MIN_DEG", -25.0, -90.0, 0.0, doc="minimum pitch, deg"),
         ParamSpec("THR_MAX", 100, 0, 100, True, "maximum throttle, %"),
+        ParamSpec("THR_MIN", 0, -100, 100, True, "minimum throttle, %"),
         ParamSpec("TRIM_THROTTLE", 45, 0, 100, True, "cruise throttle, %"),
     )
 
