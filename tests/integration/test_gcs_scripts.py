@@ -314,3 +314,27 @@ def test_every_script_has_help_and_a_shebang():
         assert path.read_text().startswith("#!/usr/bin/env python3\n") and os.access(path, os.X_OK)
         res = subprocess.run([str(path), "--help"], capture_output=True, text=True, timeout=30)
         assert res.returncode == 0 and "usage:" in res.stdout and len(res.stdout) > 400, res.stderr
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_inject_fault_writes_integer_parameters_in_the_vehicles_encoding(scenario, autopilot):
+    """``--shape sine`` and ``--dist-seed`` are INT32 parameters: bytewise on a px4 vehicle, C cast on an ardupilot
+    one; inject_fault learns which from AUTOPILOT_VERSION, and the vehicle holds exactly the values asked."""
+    import asyncio
+
+    from sitl.fleet import Fleet, FleetOptions
+
+    with Listener(0) as sink:
+        opts = FleetOptions(gcs_addr=("127.0.0.1", sink.port), gcs_base_port=0, sup_base_port=0,
+                            sup_target_base_port=sink.port, sup_single_port=True, followers=1, autopilot=autopilot)
+        async with asyncio.timeout(45), Fleet(scenario, opts) as fleet:
+            proc = await asyncio.create_subprocess_exec(
+                *script("inject_fault", "--sysid", "2", "--port", str(fleet.gcs_ports[1]), "--accel", "1", "0", "0",
+                        "--shape", "sine", "--freq", "0.2", "--dist-seed", "4321"),
+                stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, cwd=ROOT)
+            out, err = await proc.communicate()
+            params = dict(fleet.model.vehicles[1].params)
+    assert proc.returncode == 0, out.decode() + err.decode()
+    assert "confirmed" in out.decode() and re.search(r"SIM_FLT_SHAPE\s+=\s+1\s+ok", out.decode()), out.decode()
+    assert params["SIM_FLT_SHAPE"] == 1.0 and params["SIM_DIST_SEED"] == 4321.0 and params["SIM_FLT_AX"] == 1.0
