@@ -189,6 +189,7 @@ def test_ardupilot_guided_without_stream_and_its_loiter():
         peer.sample()
     assert v.mode is Mode.OFFBOARD and not v.autopilot.failsafe and not v.flies_setpoint(model.t_s)
     assert not np.allclose(model.u[1], [1.0, 0.0, 0.0])  # its own loiter
+    assert model.lockstep_waiting() == []                # nobody streams: lockstep has no one to wait for
 
 
 def test_px4_return_to_launch_and_hold_and_long_texts():
