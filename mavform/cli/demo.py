@@ -22,7 +22,7 @@ from pathlib import Path
 from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary, routed_logs, run_with_status,
                               supervisor_run_folder)
 from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_run_folder_options,
-                                 add_scenario_options, positive_float)
+                                 LAG_HELP, REAL_TIME_LAG_MS, add_scenario_options, lag_ms, positive_float)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.link.ports import DEFAULT_GCS, Address, format_host_port
 from mavform.supervisor import SUPERVISOR_SYSID, Supervisor, SupervisorOptions
@@ -52,12 +52,16 @@ def add_parser(sub) -> None:
     add_gcs_option(p, help="GCS address the fleet and the supervisor also send to")
     p.add_argument("--signing-key", metavar="FILE", default=None,
                    help="MAVLink 2 signing key (mavform keygen) for the fleet and the supervisor (docs/security.md)")
+    p.add_argument("--estimator-lag", type=lag_ms, default=None, metavar="MS",
+                   help=f"{LAG_HELP} (default: 0 with --lockstep, where nothing is late, else "
+                        f"{REAL_TIME_LAG_MS:g})")
     p.set_defaults(func=run)
 
 
 async def fly(scn, gains, out_dir: Path, *, speedup: float = 1.0, lockstep: bool = False,
               duration_s: float | None = None, gcs_addr: Address = DEFAULT_GCS, stream=sys.stdout,
-              quiet: bool = False, signing_key=None, stop: StopSignals | None = None) -> Supervisor:
+              quiet: bool = False, signing_key=None, stop: StopSignals | None = None,
+              estimator_lag_ms: float | None = None) -> Supervisor:
     """Fly the scenario over MAVLink on loopback; returns the supervisor (its tlog is in ``out_dir``).
 
     ``stop``: the stop signals to install in the loop (Ctrl-C / SIGTERM end the flight cleanly). However the
@@ -65,8 +69,10 @@ async def fly(scn, gains, out_dir: Path, *, speedup: float = 1.0, lockstep: bool
     still simulated, and the fleet runs until they have taken it (at most :data:`HOLD_WAIT_S` wall seconds)."""
     duration = scn.duration_s if duration_s is None else duration_s
     set_timeout_s = 0.010 if lockstep else min(0.010, 0.5 * scn.dt_s / speedup)
+    if estimator_lag_ms is None:
+        estimator_lag_ms = 0.0 if lockstep else REAL_TIME_LAG_MS
     opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=gcs_addr, sysid=SUPERVISOR_SYSID,
-                             hold_on_exit=True, set_timeout_s=set_timeout_s)
+                             hold_on_exit=True, set_timeout_s=set_timeout_s, estimator_lag_ms=estimator_lag_ms)
     out_dir.mkdir(parents=True, exist_ok=True)
     sup = Supervisor(scn, gains, opts, tlog_path=out_dir / SUPERVISOR_TLOG, duration_s=duration,
                      signing_key=signing_key)
@@ -119,7 +125,7 @@ def run(ns: argparse.Namespace) -> int:
         try:
             sup = asyncio.run(fly(scn, gains, out, speedup=ns.speedup, lockstep=ns.lockstep,
                                   signing_key=ns.signing_key, duration_s=scn.duration_s, gcs_addr=ns.gcs,
-                                  stop=stop))
+                                  stop=stop, estimator_lag_ms=ns.estimator_lag))
         except (KeyboardInterrupt, asyncio.CancelledError):
             if not stop.stopped:
                 raise

@@ -159,7 +159,24 @@ def _int_in(lo: int, hi: int):
     return parse
 
 
+def _lag_ms(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise ValueError(f"expected milliseconds 0..1000, got {text!r}") from None
+    if not (math.isfinite(v) and 0 <= v <= 1000):
+        raise ValueError(f"expected milliseconds 0..1000, got {text!r}")
+    return v
+
+
 positive_float = _argument_type(_positive_float, "positive_float")
+lag_ms = _argument_type(_lag_ms, "lag_ms")
+
+#: the fault estimator's lag behind the control over a real-time link (covers 0-50 ms of jitter each way at 50 Hz)
+REAL_TIME_LAG_MS = 80.0
+LAG_HELP = ("telemetry ms the fault detector and the fault observer run behind the control, so that late samples "
+            "and late setpoints are used as what they are instead of looking like faults (docs/supervisor.md, "
+            "'Link jitter'); detections are announced that much later; 0: at the present")
 non_negative_int = _argument_type(_non_negative_int, "non_negative_int")
 sysid = _argument_type(_int_in(1, 255), "sysid")
 port = _argument_type(lambda text: ports.parse_port(text, allow_zero=False), "port")

@@ -16,7 +16,8 @@ import time
 from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary, routed_logs, run_with_status,
                               supervisor_run_folder)
 from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_run_folder_options,
-                                 add_scenario_options, positive_float, sysid)
+                                 LAG_HELP, REAL_TIME_LAG_MS, add_scenario_options, lag_ms, positive_float,
+                                 sysid)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.errors import MavformError
 from mavform.link import ports
@@ -61,6 +62,7 @@ def add_parser(sub) -> None:
                    help="on exit, do not command the followers to AUTO.LOITER (they fail safe after 1 s)")
     p.add_argument("--signing-key", metavar="FILE", default=None,
                    help="MAVLink 2 signing key (mavform keygen): sign everything, refuse unsigned (docs/security.md)")
+    p.add_argument("--estimator-lag", type=lag_ms, default=f"{REAL_TIME_LAG_MS:g}", metavar="MS", help=LAG_HELP)
     p.set_defaults(func=run, parser_error=p.error)
 
 
@@ -76,7 +78,8 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
     try:
         opts = SupervisorOptions(bind_host=ns.bind, base_port=ns.base_port,
                                  shared_port=True if ns.single_port else None, gcs_addr=ns.gcs, sysid=ns.sysid,
-                                 discover_timeout_s=ns.discover_timeout, hold_on_exit=not ns.no_hold_on_exit)
+                                 discover_timeout_s=ns.discover_timeout, hold_on_exit=not ns.no_hold_on_exit,
+                                 estimator_lag_ms=ns.estimator_lag)
         opts.check()
     except ValueError as exc:            # an option the supervisor refuses (the port plan, ...)
         raise MavformError(str(exc)) from None

@@ -150,32 +150,63 @@ class FormationCore:
         """Followers (N,) whose error h (N, 6) is outside the nominal funnel start (they must join first)."""
         return needs_join(h, self.funnels.spec.M * self.funnels.spec.rho0, self.join_spec)
 
+    # -- the estimator half, for a caller that runs it behind the control (a real-time link) ---------------
+    def measure(self, t: float, xi: np.ndarray, fresh: np.ndarray | None = None) -> tuple[list, list]:
+        """Detection (15) and the observer's trigger at the sample Ξ (N, 6) of time t; (detections, triggers).
+
+        :meth:`tick` does this itself; a caller that passes ``estimate=False`` to :meth:`tick` calls
+        :meth:`measure` and :meth:`advance` for each past sample instead, once that sample and the command the
+        vehicle really flew after it are known (``mavform.supervisor.lagged``).
+        """
+        member = self.active | self.joining if self.joining.any() else self.active
+        fresh = member if fresh is None else np.asarray(fresh, dtype=bool) & member
+        return self.detector.measure(t, xi, fresh), self.observer.sample(t, xi, fresh)
+
+    def advance(self, t: float, xi: np.ndarray, u: np.ndarray) -> None:
+        """Propagate the detector and the observer from the sample of time t to the next, with the command u
+        (N, 3) each follower applied over that step."""
+        self.detector.predict(xi, u)
+        self.observer.propagate(t, u)
+
+    def resync(self, xi: np.ndarray, rows: np.ndarray) -> None:
+        """The residual of ``rows`` restarts at the sample Ξ (N, 6): the detector's prediction is set to it, so
+        z = 0 there. For a follower whose input over a past step is not known: a residual integrated with a
+        guessed input is not evidence of a fault. The observer is left as it is (its f̂ keeps compensating)."""
+        det = self.detector
+        if det.x_hat is not None and rows.any():
+            det.x_hat[rows] = xi[rows]
+            det.z[rows] = 0.0
+
     # -- the tick ----------------------------------------------------------------------------------------
     def tick(self, t: float, xi: np.ndarray, xi0: np.ndarray, *, leader_accel: np.ndarray | None = None,
-             fresh: np.ndarray | None = None, applied: np.ndarray | None = None) -> TickResult:
+             fresh: np.ndarray | None = None, applied: np.ndarray | None = None,
+             estimate: bool = True) -> TickResult:
         """Compute the commands for the samples Ξ (N, 6) and Ξ0 (6,) taken at time t (s since start).
 
         ``applied`` (N, 3), optional: the command each follower reports it actually applied over the step that
         ended at this sample (its POSITION_TARGET_LOCAL_NED echo). Over a real link a setpoint can arrive after
         the step it was meant for; the detector and the observer then propagated the wrong input, and the
         difference would look like a fault. They are corrected by the difference first (in lockstep it is 0).
+
+        ``estimate=False``: the control only, from the detector's and the observer's present state; the caller
+        runs them itself with :meth:`measure` and :meth:`advance` (``fresh`` and ``applied`` are then unused).
         """
         xi = np.asarray(xi, dtype=float)
         if not (np.isfinite(xi).all() and np.isfinite(xi0).all()):
             # the edges refuse non-finite samples; this is the last line: nothing non-finite enters a state
             raise ValueError("FormationCore.tick: non-finite sample (refused before it reaches any state)")
-        if applied is not None and self._last_u is not None:
+        if estimate and applied is not None and self._last_u is not None:
             du = np.asarray(applied, dtype=float) - self._last_u
             if np.isfinite(du).all() and np.abs(du).max() > 1e-4:
                 du = np.where(np.abs(du) > 1e-4, du, 0.0)
                 self.detector.correct_input(du)
                 self.observer.correct_input(du)
-        member = self.active | self.joining if self.joining.any() else self.active
-        fresh = member if fresh is None else np.asarray(fresh, dtype=bool) & member
         h = xi - xi0 - self.offsets
         a0 = self.leader_accel.update(t, xi0[3:], leader_accel)
-        detections = self.detector.measure(t, xi, fresh)
-        triggers = self.observer.sample(t, xi, fresh)
+        if estimate:
+            detections, triggers = self.measure(t, xi, fresh)
+        else:
+            detections, triggers = [], []
         f_hat = self.observer.f_hat
         g = self._graph
         dK = np.sin(self.omega * t) * self.WM          # ΔK = W F(t) M, F(t) = sin(ωt) I
@@ -205,11 +236,11 @@ class FormationCore:
         joined: list[int] = []
         if self.joining.any():
             u, joined = self._join(t, xi, xi0, a0, h, u)
-        self.detector.predict(xi, u)
-        self.observer.propagate(t, u)
+        if estimate:
+            self.advance(t, xi, u)
         self._last_u = u
         return TickResult(u, h, bound, f_hat, self.detector.residual.copy(), sat, detections, triggers, capped,
-                          joined, self.detector.cleared)
+                          joined, self.detector.cleared if estimate else [])
 
     def _join(self, t, xi, xi0, a0, h, u):
         """Joining rows get the join guidance (this tick still, also those that leave it now: they enter the graph

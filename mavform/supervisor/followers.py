@@ -106,7 +106,10 @@ def admit(m, i: int, T: int) -> None:
     xi_all = m.table.dr                  # Ξ at T, as the tick used it
     # The tick at T has already propagated the observers to T + dt: start the row there too, with the command the
     # core assumed for it (0, it was inactive); the echo at T + dt corrects that by what it really flew.
-    core.readmit(i + 1, m.table.predicted(m.scn.dt_s)[1:])
+    if m.estimator is not None:
+        m.estimator.readmit(i, T)         # at its first fresh sample from T on, when the estimator gets there
+    else:
+        core.readmit(i + 1, m.table.predicted(m.scn.dt_s)[1:])
     h = xi_all[i + 1] - xi_all[0] - core.offsets[i]
     m.publisher.detected_reported[i] = False
     m.engaged[i] = bool(engaged_now(m)[i])

@@ -56,6 +56,7 @@ GCS packets (:mod:`mavform.supervisor.publish`).
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 
@@ -64,6 +65,7 @@ from mavform.link.codec import MavCodec, mavlink, statustext
 from mavform.link.modes import PX4_MODES, mode_name
 from mavform.link.ports import Address
 from mavform.link.signing import SigningState, Verifier
+from mavform.supervisor.lagged import LaggedEstimator
 from mavform.supervisor.outbox import CommandQueue, Outbox
 from mavform.supervisor.publish import Publisher
 from mavform.supervisor.receive import Receiving
@@ -75,6 +77,8 @@ from mavform.supervisor.state import (
 )
 
 log = logging.getLogger(__name__)
+
+START_SLACK_STEPS = 2      # the formation starts on a set in which every vehicle was heard this recently
 
 #: a datagram longer than one Ethernet MTU's UDP payload is dropped before any parsing. (A MAVLink 2 frame is at
 #: most 280 bytes, but autopilots bundle several frames in one datagram, as the fleet and PX4 do.)
@@ -110,6 +114,8 @@ class SupervisorMachine(Receiving, RunPhase):
         self.duration_s = duration_s
         self.counters = SupervisorCounters()
         self.table = SampleTable(v)
+        lag = math.ceil(options.estimator_lag_ms / self.dt_ms - 1e-9) if options.estimator_lag_ms > 0 else 0
+        self.estimator = LaggedEstimator(v, self.dt_ms, lag) if lag else None
         self.signer = signer
         self.verifier = Verifier(signer) if signer is not None else None
         self._sig_reported = 0
@@ -352,7 +358,10 @@ class SupervisorMachine(Receiving, RunPhase):
             self._warm(T)        # the OFFBOARD stream starts with the first samples heard
             return
         if phase is Phase.WARMUP:
-            if T - self._warm_start >= self.options.warmup_s * 1000 and self._complete(T):
+            # a start needs every vehicle heard within START_SLACK_STEPS (a lossy, jittery link rarely delivers a
+            # complete set on time: waiting for one delayed the start by up to 18 s at 10 % loss)
+            if (T - self._warm_start >= self.options.warmup_s * 1000
+                    and self._complete(T, START_SLACK_STEPS * self.dt_ms)):
                 self._start(T)
             else:
                 self._warm(T)

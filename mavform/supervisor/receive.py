@@ -160,9 +160,16 @@ class Receiving:
         """LOCAL_POSITION_NED ``vals`` = (time_boot_ms, x, y, z, vx, vy, vz) NED of vehicle k; True if taken."""
         table = self.table
         why = table.refusal(k, vals, self.future_tol_ms)
+        est = self.estimator
         if why is not None:
             c = self.counters
             if why == "dropped":
+                if est is not None and vals[0] < table.last_tb[k] and self.phase is Phase.RUN:
+                    before = est.late_samples
+                    est.add_sample(k, vals, late=True, last_ned=table.xi_ned[k], last_tb=int(table.last_tb[k]))
+                    if est.late_samples > before:
+                        c.samples_late += 1
+                        return False
                 c.samples_dropped += 1
             elif why == "time":
                 c.samples_future += 1
@@ -179,12 +186,16 @@ class Receiving:
                 self._open_set(tb)
         self.counters.samples += 1
         table.add_sample(k, vals)
+        if est is not None and self.phase is Phase.RUN:
+            est.add_sample(k, vals, late=False, last_ned=None, last_tb=-1)
         return True
 
     def _on_target(self, k: int, vals: tuple) -> None:
         """POSITION_TARGET_LOCAL_NED of vehicle k (an acceleration target; others are ignored)."""
         if not vals[12] & wire.ACCEL_IGNORED:
             self.table.add_target(k, vals[0], vals[7:10])
+            if self.estimator is not None and k > 0 and self.phase is Phase.RUN:
+                self.estimator.add_echo(k, vals[0], vals[7:10])
 
     def _open_set(self, T: int) -> None:
         """Sample set T opens: it waits for the leader unless HOLD, every follower not lost, and the leader's
@@ -192,11 +203,13 @@ class Receiving:
         self.table.open_set(T, wait_leader=self.phase is not Phase.HOLD,
                             wait_followers=self.fstate != FState.LOST, wait_target=self.phase is Phase.RUN)
 
-    def _complete(self, T: int) -> bool:
+    def _complete(self, T: int, slack_ms: int = 0) -> bool:
+        """Whether every vehicle the set waits for has a sample of T (or of at most ``slack_ms`` before it)."""
         lt, table = self.table.last_tb, self.table
-        if self.phase is not Phase.HOLD and lt[0] < T:
+        T_min = T - slack_ms
+        if self.phase is not Phase.HOLD and lt[0] < T_min:
             return False
-        if self.phase is Phase.RUN and 0 <= table.echo_tb[0] < T:
+        if self.phase is Phase.RUN and 0 <= table.echo_tb[0] < T_min:
             return False
         waiting = self.fstate != FState.LOST
-        return bool(np.all(lt[1:][waiting] >= T))
+        return bool(np.all(lt[1:][waiting] >= T_min))

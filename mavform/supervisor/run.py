@@ -38,6 +38,8 @@ class RunPhase:
         self.admitted_T[:] = T
         self.waiting_path[:] = False
         self._unreleased = ~self.armed[1:]            # on the launch rail until a HEARTBEAT says armed
+        if self.estimator is not None:
+            self.estimator.reset(T, self._unreleased)
         lost = self.table.last_tb[1:] < T - self.options.lost_timeout_s * 1000
         self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_t0", T))
         self.armed_by_us = not self.takeover
@@ -93,7 +95,7 @@ class RunPhase:
                 self._core_tick(self._last_tick_T + dt_ms, blind=True)
         res = self._core_tick(T, blind=False)
         flown = (self.fstate == FState.ACTIVE) | (self.fstate == FState.JOIN)
-        self.table.accel_enu[1:] = np.where(flown[:, None], res.u, 0.0)
+        self.table.accel_enu[1:] = np.where(flown[:, None], res.u + (res.f_hat if self.estimator is not None else 0.0), 0.0)
         self._send_setpoints(T, enu_to_ned(res.u))
         self._after_tick(T, res)
 
@@ -163,12 +165,31 @@ class RunPhase:
                 fresh = self._check_release(T, prev_dr, fresh)
         if la is not None:
             table.accel_enu[0] = la
-        res = core.tick(t, xi[1:], xi[0], leader_accel=la, fresh=fresh, applied=applied)
+        est = self.estimator
+        if est is None:
+            res = core.tick(t, xi[1:], xi[0], leader_accel=la, fresh=fresh, applied=applied)
+        else:
+            res = self._lagged_tick(T, t, xi, la, blind)
         self._prev_u = res.u
         self._last_tick_T = T
         self.last_result = res
         self.publisher.state(self.outbox, t, res, core.detector.detected, self.fstate == FState.ACTIVE)
         self.publisher.funnels(self.outbox, t, core.funnels)
+        return res
+
+    def _lagged_tick(self, T: int, t: float, xi: np.ndarray, la, blind: bool):
+        """The tick with the estimator ``lag`` samples behind (:mod:`mavform.supervisor.lagged`): the estimator
+        step of the past sample first (its f̂ and fault state are what the law compensates with now), then the
+        control from the present state."""
+        est, core = self.estimator, self.core
+        measurable = (self.fstate == FState.ACTIVE) | (self.fstate == FState.JOIN)
+        est.begin_tick(T, measurable, xi[1:])        # (the launch rail: LaggedEstimator.release)
+        detections, triggers, cleared = est.run(core, self.T_r)
+        res = core.tick(t, xi[1:], xi[0], leader_accel=la, estimate=False)
+        est.end_tick(T, res.u)
+        res.detections, res.triggers, res.cleared = detections, triggers, list(cleared)
+        c = self.counters
+        c.inputs_chosen, c.estimator_resyncs = est.chosen, est.resyncs
         return res
 
     def _check_release(self, T: int, prev_dr: np.ndarray, fresh: np.ndarray) -> np.ndarray:
@@ -186,9 +207,13 @@ class RunPhase:
         frozen = self._unreleased & ~armed
         if released.any() and T - self.T_r > self.dt_ms:
             pred = propagate_samples(prev_dr, np.full(self.v, self.dt_ms / 1000.0), self.table.accel_enu)
-            for i in np.flatnonzero(released).tolist():
-                self.core.readmit(i + 1, pred[1:])
+            if self.estimator is None:
+                for i in np.flatnonzero(released).tolist():
+                    self.core.readmit(i + 1, pred[1:])
             self.counters.late_releases += int(np.count_nonzero(released))
+        if self.estimator is not None:        # it judges from the sample the HEARTBEAT came with, not the tick
+            for i in np.flatnonzero(released).tolist():
+                self.estimator.release(i, int(self.hb_T[i + 1]))
         self._unreleased = frozen
         return fresh & ~frozen
 

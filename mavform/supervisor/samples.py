@@ -36,6 +36,23 @@ def propagate_samples(xi_enu: np.ndarray, age_s: np.ndarray, accel_enu: np.ndarr
     return out
 
 
+def plausible(vals: tuple, last_ned: np.ndarray | None, last_tb: int) -> bool:
+    """Whether a LOCAL_POSITION_NED ``vals`` = (time_boot_ms, x, y, z, vx, vy, vz) is physically possible: finite,
+    within the documented bounds, and no farther from the vehicle's sample ``last_ned`` of time ``last_tb`` (None:
+    none yet) than any aircraft could fly between the two (either way in time: a late sample is checked too)."""
+    tb = vals[0]
+    x, y, z, vx, vy, vz = vals[1:]
+    if not (abs(x) <= MAX_HORIZONTAL_M and abs(y) <= MAX_HORIZONTAL_M and abs(z) <= MAX_ALTITUDE_M
+            and vx * vx + vy * vy + vz * vz <= MAX_SPEED_MPS * MAX_SPEED_MPS):
+        return False                                    # NaN fails every comparison too
+    if last_ned is not None:
+        p = last_ned
+        reach = MAX_SPEED_MPS * abs(tb - last_tb) / 1000.0 + TELEPORT_SLACK_M
+        if (x - p[0]) ** 2 + (y - p[1]) ** 2 + (z - p[2]) ** 2 > reach * reach:
+            return False
+    return True
+
+
 class SampleTable:
     """The latest LOCAL_POSITION_NED and POSITION_TARGET_LOCAL_NED of ``v`` vehicles, and the open sample set.
 
@@ -92,15 +109,8 @@ class SampleTable:
         last = self.last_tb[k]
         if tb <= last:
             return "dropped"
-        x, y, z, vx, vy, vz = vals[1:]
-        if not (abs(x) <= MAX_HORIZONTAL_M and abs(y) <= MAX_HORIZONTAL_M and abs(z) <= MAX_ALTITUDE_M
-                and vx * vx + vy * vy + vz * vz <= MAX_SPEED_MPS * MAX_SPEED_MPS):
-            return "invalid"                            # NaN fails every comparison too
-        if last >= 0:
-            p = self.xi_ned[k]
-            reach = MAX_SPEED_MPS * (tb - last) / 1000.0 + TELEPORT_SLACK_M
-            if (x - p[0]) ** 2 + (y - p[1]) ** 2 + (z - p[2]) ** 2 > reach * reach:
-                return "invalid"
+        if not plausible(vals, self.xi_ned[k] if last >= 0 else None, last):
+            return "invalid"
         if self.clock_ms >= 0 and tb > self.clock_ms + future_tol_ms:
             cand = self._candidate[k]
             if cand >= 0 and 0 < tb - cand <= JUMP_CONFIRM_MS:
@@ -145,13 +155,15 @@ class SampleTable:
         command. (Re-propagating the old sample over the whole age with only the newest command would feed the
         command back into the state it is computed from, with a gain growing as age²; a follower silent for half
         a second then drives itself and its neighbours out of their funnels.) A sample newer than the carried
-        state, fresh or late, replaces it.
+        state, fresh or late, replaces it; one taken *after* T (a set ticked late, after a vehicle's next sample
+        had come) is carried back to T the same way (a negative age), not used as if it were of T: that put a
+        follower v·2T ≈ 0.8 m ahead of itself in the blind ticks of a jittery link.
         """
         xn = self.xi_ned
         xi_enu = np.hstack([ned_to_enu(xn[:, :3]), ned_to_enu(xn[:, 3:])])
         lt = self.last_tb
         newer = lt > self.dr_tb
-        from_sample = propagate_samples(xi_enu, np.maximum(T - lt, 0) / 1000.0, self.accel_enu)
+        from_sample = propagate_samples(xi_enu, (T - lt) / 1000.0, self.accel_enu)
         if newer.all():
             dr = from_sample
         else:

@@ -63,12 +63,18 @@ class SupervisorOptions:
     gcs_rate_hz: float = 4.0                    # NAMED_VALUE_FLOAT per follower
     hold_on_exit: bool = True                   # command AUTO.LOITER to the followers when stopped cleanly
     max_catch_up_ticks: int = 50                # whole sample sets missed that are integrated blind
+    #: telemetry ms the fault detector and the DET observer run behind the control (mavform.supervisor.lagged):
+    #: 0 in lockstep (nothing is ever late); over a real-time link, enough to cover the link's jitter
+    estimator_lag_ms: float = 0.0
 
     def check(self) -> None:
         for name in ("warmup_s", "lost_timeout_s", "set_timeout_s", "discover_timeout_s", "gcs_rate_hz"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise SupervisorError(f"{name}: expected a finite number > 0, got {v!r}")
+        lag = self.estimator_lag_ms
+        if not (isinstance(lag, (int, float)) and math.isfinite(lag) and 0 <= lag <= 1000):
+            raise SupervisorError(f"estimator lag: expected 0..1000 ms, got {lag!r}")
         if not 1 <= self.sysid <= 255:
             raise SupervisorError(f"sysid: expected 1..255, got {self.sysid}")
         if not 0 <= self.base_port <= 65535:
@@ -103,6 +109,10 @@ class SupervisorCounters:
     echoes_missing: int = 0           # active follower-ticks with a fresh sample but no echo (last sent used)
     late_releases: int = 0            # followers whose ARM took effect after the first formation step
     echo_mismatch: int = 0            # echoes that differ from the command computed for that step (it was late)
+    # the lagged estimator (estimator_lag_ms > 0; mavform.supervisor.lagged)
+    samples_late: int = 0             # samples that came after their tick, used by the lagged estimator
+    inputs_chosen: int = 0            # applied commands without an echo, chosen from a later sample
+    estimator_resyncs: int = 0        # follower residuals restarted after an input that could not be known
     gcs_datagrams: int = 0            # received on the GCS link (nothing is expected there)
     foreign_source: int = 0           # a HEARTBEAT / ACK / echo naming a vehicle from another address: ignored
     routes_moved: int = 0             # a vehicle's source address changed (restart on a new port, NAT)

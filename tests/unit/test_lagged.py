@@ -1,0 +1,111 @@
+"""Link jitter is not a fault: the estimator run behind the control (mavform.supervisor.lagged), without sockets.
+
+The supervisor machine against the pure fleet model (``tests/peer_pair.py``) with telemetry and setpoints each
+0-2 steps late (0-40 ms at 50 Hz) and 10 % of the telemetry lost, seeded: late samples miss their tick, setpoints
+miss their step (the vehicle flies an older one), and the warm-up's zero setpoints overtake the first formation
+commands. The socket version (a relay with 0-50 ms of jitter, real time) is in
+``tests/integration/test_jitter_relay.py``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mavform.gains_default import default_gains
+from mavform.scenario import load_scenario
+from mavform.supervisor.samples import SampleTable
+from mavform.supervisor.state import SupervisorOptions
+from mavform.sweep import draw_scenario
+from peer_pair import PeerPair
+
+LAG_MS = 80.0                       # the command line's real-time default
+PAPER = load_scenario()
+
+
+def jittery(scn, seed: int, *, lag_ms: float = LAG_MS, up: int = 2, down: int = 2, loss: float = 0.1,
+            duration_s: float = 16.0) -> tuple[PeerPair, dict]:
+    """Fly ``scn`` for ``duration_s`` of formation time through the jittery link; (pair, measurements)."""
+    scn = dataclasses.replace(scn, duration_s=duration_s)
+    rng = np.random.default_rng(seed)
+    pair = PeerPair(
+        scn, default_gains(scn), options=SupervisorOptions(set_timeout_s=0.004, estimator_lag_ms=lag_ms),
+        telemetry_delay=lambda k, t: int(rng.integers(0, up + 1)) if t > 0.5 else 0,
+        delay=lambda k, t: int(rng.integers(0, down + 1)) if t > 0.5 else 0,
+        drop=lambda k, t: t > 0.5 and rng.random() < loss)
+    m = pair.machine
+    worst = np.zeros(scn.n_followers)
+    last = None
+    while m.t_s is None or m.t_s < duration_s:
+        pair.step()
+        res = m.last_result
+        if res is not None and res is not last and m.t_s > 5.0:
+            last = res
+            worst = np.maximum(worst, np.linalg.norm(res.h[:, :3], axis=1))
+        assert pair.t_s < duration_s + 10, "the formation did not start"
+    onset = {}
+    for f in scn.faults:
+        onset.setdefault(f.uav, f.onset_s)
+    detect = m.core.detector.detect_time
+    false_alarms = [i + 1 for i in range(scn.n_followers)
+                    if np.isfinite(detect[i]) and detect[i] < onset.get(i + 1, np.inf)]
+    return pair, {"false_alarms": false_alarms, "violations": len(m.core.funnels.violations),
+                  "worst_after_5s_m": worst, "detect": detect, "onset": onset}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_jitter_and_loss_raise_no_alarm_keep_the_funnel_and_faults_are_still_found(seed):
+    pair, r = jittery(PAPER, seed)
+    c = pair.machine.counters
+    # the link was as bad as claimed: many samples late for their tick, many setpoints late for their step
+    assert c.samples_late > 500 and c.echo_mismatch > 300 and c.inputs_chosen > 100
+    assert c.errors == 0
+    assert r["false_alarms"] == []
+    assert r["violations"] == 0
+    assert r["worst_after_5s_m"].max() <= 0.1, r["worst_after_5s_m"]
+    for uav, t0 in r["onset"].items():
+        if t0 < 15.0:                          # the Section 5 faults (UAV 1 at 10 s, UAV 3 at 15 s) are found
+            assert t0 <= r["detect"][uav - 1] <= t0 + 1.0, (uav, r["detect"])
+
+
+def test_without_the_lag_the_same_link_raises_false_alarms():
+    """The reason for the lag: the estimator at the present integrates commands that were not flown."""
+    _, r = jittery(PAPER, 0, lag_ms=0.0)
+    assert len(r["false_alarms"]) >= 2
+
+
+def test_in_lockstep_the_lag_changes_no_detection():
+    """Nothing is late in lockstep: the same detections at the same sample times; compensation starts 4 samples
+    later, which costs a few centimetres."""
+    _, lagged = jittery(PAPER, 0, up=0, down=0, loss=0.0)
+    _, present = jittery(PAPER, 0, lag_ms=0.0, up=0, down=0, loss=0.0)
+    assert np.array_equal(np.isfinite(lagged["detect"]), np.isfinite(present["detect"]))
+    ok = np.isfinite(present["detect"])
+    assert np.allclose(lagged["detect"][ok], present["detect"][ok], atol=1e-9)
+    assert lagged["false_alarms"] == [] and lagged["violations"] == 0
+    assert np.all(lagged["worst_after_5s_m"] <= present["worst_after_5s_m"] + 0.03)
+
+
+@pytest.mark.parametrize("seed", [3, 11])
+def test_jitter_on_other_graphs_and_follower_counts(seed):
+    """Random scenarios of the seed sweep (3-12 followers, trees, chains, cross edges) without faults."""
+    scn = dataclasses.replace(draw_scenario(np.random.default_rng(seed), PAPER, seed=seed),
+                              faults=())
+    pair, r = jittery(scn, seed, duration_s=12.0)
+    assert pair.machine.counters.samples_late > 100
+    assert r["false_alarms"] == []
+    assert r["violations"] == 0
+
+
+def test_a_sample_taken_after_the_tick_is_carried_back_to_it():
+    """A set ticked late, after a vehicle's next sample came: that sample is moved back to T, not used as of T
+    (which put a follower v·2T ahead of itself)."""
+    table = SampleTable(2)
+    vx = 20.0
+    table.add_sample(1, (1000, 0.0, 0.0, -100.0, vx, 0.0, 0.0))      # NED: north at 20 m/s
+    table.carry(1000)
+    table.add_sample(1, (1040, 0.8, 0.0, -100.0, vx, 0.0, 0.0))      # the sample of T + 40 ms
+    xi = table.carry(1020)
+    assert xi[1, 1] == pytest.approx(0.4)                             # ENU y = north: 0.8 − 20 · 0.02
