@@ -42,9 +42,9 @@ from mavform.errors import MavformError  # noqa: E402
 from mavform.runlog import RunLog  # noqa: E402
 
 from mavform.report_style import (  # noqa: E402
-    AXES, CONTROLLER_COLORS, DISPLAY_POINTS, DPI, LABELS, LEADER, MAX_FAULT_ROWS, MAX_LEGEND_FOLLOWERS, _Frame,
+    AXES, CONTROLLER_COLORS, DISPLAY_POINTS, LABELS, LEADER, MAX_FAULT_ROWS, MAX_LEGEND_FOLLOWERS, _Frame,
     _add_lines, _equal_limits, _log_limits, _log_y, _path_vertices, _series_vertices, _stride, _title,
-    follower_colors,
+    follower_colors, save_png,
 )
 
 
@@ -173,7 +173,7 @@ def error_bars_figure(metrics_by_ctl: dict[str, dict]):
 def figure_error_bars(metrics_by_ctl: dict[str, dict], path: Path) -> Path:
     """Figure 6: mean and max absolute error per UAV (after 5 s; the whole run if it is shorter), per controller."""
     fig = error_bars_figure(metrics_by_ctl)
-    fig.savefig(path, dpi=DPI)
+    save_png(fig, path)
     plt.close(fig)
     return path
 

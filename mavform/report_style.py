@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.colors import BoundaryNorm, ListedColormap  # noqa: E402,F401
 from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter  # noqa: E402
+from matplotlib.ticker import AutoLocator, FuncFormatter, LogLocator, NullFormatter  # noqa: E402
 
 LABELS = {"proposed": "proposed (26)", "baseline_hinf": "traditional H∞ (50)",
           "baseline_hinf_matched": "H∞ (50), matched gains"}
@@ -28,6 +28,11 @@ MAX_FAULT_ROWS = 6
 #: points per drawn line at most (a panel is < 1000 px wide)
 DISPLAY_POINTS = 1000
 DPI = 110
+#: major ticks per linear axis at most (matplotlib's automatic choice goes up to 9 on a wide axis; every tick is
+#: five artists made at draw time, and ticks were the largest single cost of these figures)
+MAX_TICKS = 5
+#: zlib level of the PNGs: 1 instead of Pillow's 6 encodes several times faster for files ≈ 10 % larger
+PNG_COMPRESS_LEVEL = 1
 
 
 def follower_colors(n: int) -> np.ndarray:
@@ -162,9 +167,22 @@ class _Frame:
             bar.set_ticks([1, *range(step, n + 1, step)] if step < n else [1, n])
 
     def save(self, path: Path, dpi: int = DPI) -> Path:
-        self.fig.savefig(path, dpi=dpi)
+        save_png(self.fig, path, dpi)
         plt.close(self.fig)
         return path
+
+
+def save_png(fig, path: Path, dpi: int = DPI) -> None:
+    """``fig.savefig`` as a PNG with at most :data:`MAX_TICKS` major ticks per automatic linear axis and zlib
+    level :data:`PNG_COMPRESS_LEVEL`."""
+    for ax in fig.axes:
+        if ax.name != "rectilinear":
+            continue
+        for axis in (ax.xaxis, ax.yaxis):
+            locator = axis.get_major_locator()
+            if type(locator) is AutoLocator:
+                locator.set_params(nbins=MAX_TICKS)
+    fig.savefig(path, dpi=dpi, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
 
 
 def _equal_limits(ax, a: np.ndarray, b: np.ndarray, margin: float = 0.05) -> None:
