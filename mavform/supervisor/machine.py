@@ -66,6 +66,7 @@ from mavform.link.modes import PX4_MODES, mode_name
 from mavform.link.ports import Address
 from mavform.link.signing import SigningState, Verifier
 from mavform.supervisor.lagged import LaggedEstimator
+from mavform.supervisor.linkhealth import LinkHealth
 from mavform.supervisor.outbox import CommandQueue, Outbox
 from mavform.supervisor.publish import Publisher
 from mavform.supervisor.receive import Receiving
@@ -116,6 +117,7 @@ class SupervisorMachine(Receiving, RunPhase):
         self.table = SampleTable(v)
         lag = math.ceil(options.estimator_lag_ms / self.dt_ms - 1e-9) if options.estimator_lag_ms > 0 else 0
         self.estimator = LaggedEstimator(v, self.dt_ms, lag) if lag else None
+        self.link_health = LinkHealth(n, scn.dt_s)
         self.signer = signer
         self.verifier = Verifier(signer) if signer is not None else None
         self._sig_reported = 0

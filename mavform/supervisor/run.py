@@ -146,6 +146,13 @@ class RunPhase:
             active = (self.fstate == FState.ACTIVE) | (self.fstate == FState.JOIN)
             fresh = (table.last_tb[1:] == T) & active
             self.counters.samples_missing += int(np.count_nonzero(active & ~fresh))
+            for i, worse, frac in self.link_health.update(t, fresh, active):
+                if worse:
+                    self.counters.link_degraded += 1
+                    self.event(mavlink.MAV_SEVERITY_WARNING,
+                               f"UAV {i + 1}: link degraded ({frac:.0%} of samples late or lost)")
+                else:
+                    self.event(mavlink.MAV_SEVERITY_INFO, f"UAV {i + 1}: link recovered")
             if table.last_tb[0] != T:
                 self.counters.leader_missing += 1
             la = table.leader_accel_enu(T)

@@ -113,6 +113,7 @@ class SupervisorCounters:
     samples_late: int = 0             # samples that came after their tick, used by the lagged estimator
     inputs_chosen: int = 0            # applied commands without an echo, chosen from a later sample
     estimator_resyncs: int = 0        # follower residuals restarted after an input that could not be known
+    link_degraded: int = 0            # "link degraded" announcements (mavform.supervisor.linkhealth)
     gcs_datagrams: int = 0            # received on the GCS link (nothing is expected there)
     foreign_source: int = 0           # a HEARTBEAT / ACK / echo naming a vehicle from another address: ignored
     routes_moved: int = 0             # a vehicle's source address changed (restart on a new port, NAT)

@@ -109,3 +109,22 @@ def test_a_sample_taken_after_the_tick_is_carried_back_to_it():
     table.add_sample(1, (1040, 0.8, 0.0, -100.0, vx, 0.0, 0.0))      # the sample of T + 40 ms
     xi = table.carry(1020)
     assert xi[1, 1] == pytest.approx(0.4)                             # ENU y = north: 0.8 − 20 · 0.02
+
+
+def test_a_degraded_link_is_announced_and_its_recovery_too():
+    from mavform.supervisor.linkhealth import LinkHealth
+    lh = LinkHealth(2, 0.02)
+    watched = np.array([True, True])
+    said = []
+    for k in range(500):                            # follower 0 loses 1 sample in 5 for 4 s, then none
+        t = k * 0.02
+        on_time = np.array([not (t < 4.0 and k % 5 == 0), True])
+        said += [(round(t, 2),) + c[:2] for c in lh.update(t, on_time, watched)]
+    assert [c[1:] for c in said] == [(0, True), (0, False)]
+    assert said[0][0] < 2.0 and said[1][0] > 4.0
+
+
+def test_the_jittery_run_announces_its_degraded_links():
+    pair, _ = jittery(PAPER, 1, duration_s=8.0)
+    texts = [s.text for s in pair.machine.statustexts]
+    assert sum("link degraded" in t for t in texts) >= 4, texts
