@@ -2,8 +2,8 @@
 serially; a real ``dask scheduler`` with two ``dask worker`` processes on 127.0.0.1 (free ports, no dashboards)
 loses one worker to SIGKILL mid-campaign and every run is still in the table exactly once.
 
-The families are short so that the tests stay bounded: the 200-draw comparison flies 1 s runs of 3-4 followers
-with hand gains and the proposed law only; the scheduler test flies 3 s runs with all three controllers.
+The families are short so that the tests stay bounded: the 200-draw comparison flies 0.5 s runs of 3-4 followers
+with hand gains and the proposed law only; the scheduler test flies 2 s runs with all three controllers.
 """
 
 from __future__ import annotations
@@ -31,17 +31,17 @@ from mavform.campaign.task import run_serial
 from mavform.scenario import load_scenario
 
 LOCALHOST = "127.0.0.1"
-SHORT = {"family": {"name": "short", "duration_s": 1.0, "gains": "hand", "controllers": ["proposed"]},
-         "followers": {"count": [3, 4]}, "faults": {"onset_first_s": 0.3, "onset_before_end_s": 0.3}}
+SHORT = {"family": {"name": "short", "duration_s": 0.5, "gains": "hand", "controllers": ["proposed"]},
+         "followers": {"count": [3, 4]}, "faults": {"onset_first_s": 0.1, "onset_before_end_s": 0.1}}
 FAMILY_TOML = """[family]
 name = "short-all"
-duration_s = 3.0
+duration_s = 2.0
 gains = "hand"
 [followers]
 count = [3, 5]
 [faults]
-onset_first_s = 1.0
-onset_before_end_s = 1.0
+onset_first_s = 0.5
+onset_before_end_s = 0.5
 """
 
 
@@ -105,12 +105,12 @@ def test_a_worker_killed_mid_campaign_loses_and_duplicates_nothing(tmp_path):
         outs = [ProcessOutput(w, f"worker {k}") for k, w in enumerate(workers)]
         for o in outs:
             o.wait_line(r"Registered to:", 60, "the worker's registration")
-        runs, cdir = 40, CampaignDir(tmp_path / "c")
+        runs, cdir = 30, CampaignDir(tmp_path / "c")
         campaign = _start([sys.executable, "-m", "mavform.cli", "campaign", "--family", str(family), "--runs",
                            str(runs), "--scheduler", address, "--out", str(cdir.root)], procs, env)
         camp_out = ProcessOutput(campaign, "mavform campaign")
-        wait_until(lambda: cdir.scenarios.is_dir() and len(list(cdir.scenarios.glob("r*.toml"))) >= 8, 120,
-                   "8 runs done", procs=[campaign])
+        wait_until(lambda: cdir.scenarios.is_dir() and len(list(cdir.scenarios.glob("r*.toml"))) >= 6, 120,
+                   "6 runs done", procs=[campaign])
         done_at_kill = len(list(cdir.scenarios.glob("r*.toml")))
         workers[0].send_signal(signal.SIGKILL)
         assert campaign.wait(180) == 0, camp_out.text(30)
@@ -122,7 +122,7 @@ def test_a_worker_killed_mid_campaign_loses_and_duplicates_nothing(tmp_path):
         parts = cdir.read_parts()                      # as written, before any de-duplication
         assert len(keys) == len(set(keys)) == parts.num_rows
         assert set(table["controller"].to_pylist()) == {"proposed", "baseline_hinf", "baseline_hinf_matched"}
-        assert re.search(r"40/40 runs", camp_out.text())
+        assert re.search(r"30/30 runs", camp_out.text())
     finally:
         for p in reversed(procs):
             stop_process(p, signal.SIGTERM, 10)

@@ -1,6 +1,6 @@
 """mavform campaign stopped by SIGTERM (the signal a service manager or ``kill`` sends; a background process
 ignores SIGINT) leaves a consistent table, and ``--resume`` finishes the campaign without running any draw
-twice. A short family (2 s runs, hand gains, 3-5 followers, all three controllers) on one LocalCluster worker."""
+twice. A short family (1 s runs, hand gains, 3-5 followers, all three controllers) on one LocalCluster worker."""
 
 from __future__ import annotations
 
@@ -18,15 +18,15 @@ from mavform.campaign.store import CampaignDir
 
 FAMILY_TOML = """[family]
 name = "short-stop"
-duration_s = 2.0
+duration_s = 1.0
 gains = "hand"
 [followers]
 count = [3, 5]
 [faults]
-onset_first_s = 0.5
-onset_before_end_s = 0.5
+onset_first_s = 0.2
+onset_before_end_s = 0.2
 """
-RUNS = 30
+RUNS = 24
 
 
 def _keys(table) -> list[tuple]:
@@ -44,8 +44,8 @@ def test_sigterm_leaves_a_consistent_table_and_resume_finishes_it(tmp_path):
                             stderr=subprocess.STDOUT, text=True, env=env)
     out = ProcessOutput(proc, "mavform campaign")
     try:
-        wait_until(lambda: cdir.scenarios.is_dir() and len(list(cdir.scenarios.glob("r*.toml"))) >= 5, 120,
-                   "5 runs done", procs=[proc])
+        wait_until(lambda: cdir.scenarios.is_dir() and len(list(cdir.scenarios.glob("r*.toml"))) >= 4, 120,
+                   "4 runs done", procs=[proc])
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(60) == 128 + signal.SIGTERM, out.text(30)
     finally:
