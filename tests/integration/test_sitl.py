@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavform.link.codec import accel_setpoint
 from mavform.link.modes import px4_custom_mode
+from mavform.link.params import ParamEncoding, decode_param
 from sitl.autopilot import CUSTOM_MODE, Mode
 
 M = mavlink
@@ -51,7 +52,7 @@ async def test_every_sysid_heartbeat_and_rates(fleet_env):
             assert client.sysids() == set(range(1, n + 1))
             for sysid in range(1, n + 1):
                 hb = client.of("HEARTBEAT", sysid)[-1].msg
-                assert hb.type == M.MAV_TYPE_FIXED_WING and hb.autopilot == M.MAV_AUTOPILOT_GENERIC
+                assert hb.type == M.MAV_TYPE_FIXED_WING and hb.autopilot == M.MAV_AUTOPILOT_PX4
                 assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
                 assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
                 assert hb.system_status == M.MAV_STATE_STANDBY
@@ -117,7 +118,8 @@ async def test_parameter_list_complete_and_consistent(fleet_env):
                          "SIM_FLT_FREQ", "SIM_FLT_START", "SIM_DIST_MAX", "SIM_DIST_SEED", "COM_OF_LOSS_T",
                          "MAV_SYS_ID"):
                 assert name in names
-            assert names["MAV_SYS_ID"].param_value == sysid
+            # PX4 sends integer parameters bytewise in the float field (MAV_PARAM_TYPE_INT32)
+            assert decode_param(names["MAV_SYS_ID"].param_value, True, ParamEncoding.BYTEWISE) == sysid
             assert names["COM_OF_LOSS_T"].param_value == 1.0
             assert names["SIM_DIST_MAX"].param_value == pytest.approx(0.0 if sysid == 1 else 0.6)
             # read by index and by name agree with the list
