@@ -64,7 +64,11 @@ def observer_gains(scn, gains: GainSet) -> tuple[np.ndarray, np.ndarray]:
 class FormationCore:
     """Supervisor-side state for N followers; ``tick`` once per telemetry sample."""
 
-    def __init__(self, scn, gains: GainSet, variant: str = "proposed"):
+    def __init__(self, scn, gains: GainSet, variant: str = "proposed", *, realisable=None):
+        """``realisable``: optional, what the output can fly — an object with ``clip(u (N, 3), velocity (N, 3))
+        -> (u, saturated (N,))`` in ENU (:class:`mavform.adapters.realisable.Realisable` for an attitude output).
+        The command is clipped into it after the norm cap, the funnels are frozen while it binds (as for the cap),
+        and the clipped command is what the detector and the observer integrate. None: the ideal airframe."""
         if variant not in VARIANTS:
             raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
         self.scn, self.gains, self.variant = scn, gains, variant
@@ -106,6 +110,7 @@ class FormationCore:
         self.join_spec = JoinSpec.from_scenario(scn)
         self.joining = np.zeros(n, dtype=bool)
         self._last_u: np.ndarray | None = None
+        self.realisable = realisable
 
     # -- graph changes (lost / re-admitted followers) ----------------------------------------------------
     def set_active(self, active: np.ndarray) -> list[int]:
@@ -231,6 +236,9 @@ class FormationCore:
         if not self.active.all():
             u = np.where(self.active[:, None], u, 0.0)
         u, sat = limit_norm(u, self.u_max)
+        if self.realisable is not None:
+            u, out = self.realisable.clip(u, xi[:, 3:])
+            sat = sat | out
         if self.variant == "proposed" and sat.any():
             self.funnels.freeze(self.dt, sat)
         joined: list[int] = []
