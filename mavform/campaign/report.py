@@ -120,7 +120,8 @@ def markdown(summary: dict, state: dict, root: Path) -> str:
              f"{_rate(summary['runs_failed'])}. Wall time per run (all controllers, synthesis included): p50 "
              f"{_fmt(summary['wall_s']['p50'])} s, max {_fmt(summary['wall_s']['max'])} s.", "",
              "## Rates (Wilson 95 % intervals)", "",
-             "| controller | false alarms per follower-run | runs with a funnel violation | missed detections per fault |",
+             "| controller | false alarms per follower-run | runs with a funnel violation "
+             "| missed detections per fault |",
              "|---|---|---|---|"]
     lines += [f"| {_label(c)} | {_rate(s['false_alarms'])} | {_rate(s['funnel_violation_runs'])} | "
               f"{_rate(s['missed_detections'])} |" for c, s in per.items()]
@@ -133,7 +134,8 @@ def markdown(summary: dict, state: dict, root: Path) -> str:
     lines.append(_distribution_rows("wall_s per run", "s", summary["wall_s"], "all"))
     lines += ["", "Follower metrics are per follower-run, run metrics per run (DESIGN §7).", "",
               "## Detection delay per fault kind (proposed law)", "",
-              "| kind | detected | missed (95 %) | p50 [s] | p95 [s] | p99 [s] | max [s] |", "|---|---|---|---|---|---|---|"]
+              "| kind | detected | missed (95 %) | p50 [s] | p95 [s] | p99 [s] | max [s] |",
+              "|---|---|---|---|---|---|---|"]
     if "proposed" in per:
         for kind, delays in per["proposed"]["delay_by_kind"].items():
             d = distribution(delays)
@@ -144,16 +146,17 @@ def markdown(summary: dict, state: dict, root: Path) -> str:
               "A run is won when the proposed law's worst follower error is smaller than the baseline's.", "",
               "| baseline | proposed wins | ties |", "|---|---|---|"]
     lines += [f"| {_label(b)} | {_rate(w)} | {w['ties']} |" for b, w in summary["win_rate"].items()]
+    others = [c for c in per if c != "proposed"]
+    header = ["run", "seed", "proposed error [m]", *(f"{_label(c)} [m]" for c in others), "N", "graph", "Γ",
+              "max Σδ", "violations", "false alarms", "re-run"]
     lines += ["", f"## The {len(summary['worst'])} worst draws (proposed law's worst follower error)", "",
-              "| run | seed | error [m] | " + " | ".join(f"{_label(c)} [m]" for c in per if c != "proposed")
-              + " | N | graph | Γ | max Σδ | violations | false alarms | re-run |",
-              "|---" * (11 + len([c for c in per if c != "proposed"])) + "|"]
+              "| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
     for w in summary["worst"]:
-        others = " | ".join(_fmt(w.get(c)) for c in per if c != "proposed")
-        command = f"`mavform reproduce --scenario {root / 'scenarios' / (w['run_id'] + '.toml')} --out runs/{w['run_id']}`"
-        lines.append(f"| {w['run_id']} | {w['seed']} | {_fmt(w['error_m'])} | {others} | {w['n_followers']} | "
-                     f"{w['graph']} | {_fmt(w['gamma_gain'])} | {_fmt(w['total_loss_max'])} | "
-                     f"{w['funnel_violations']} | {w['false_alarms']} | {command} |")
+        scenario = root / "scenarios" / f"{w['run_id']}.toml"
+        cells = [w["run_id"], w["seed"], _fmt(w["error_m"]), *(_fmt(w.get(c)) for c in others), w["n_followers"],
+                 w["graph"], _fmt(w["gamma_gain"]), _fmt(w["total_loss_max"]), w["funnel_violations"],
+                 w["false_alarms"], f"`mavform reproduce --scenario {scenario} --out runs/{w['run_id']}`"]
+        lines.append("| " + " | ".join(map(str, cells)) + " |")
     if summary["errors"]:
         lines += ["", "## Runs that failed", ""] + [f"- run {e['run']}: {e['error']}" for e in summary["errors"][:50]]
     return "\n".join(lines) + "\n"

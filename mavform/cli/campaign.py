@@ -130,9 +130,9 @@ def run(ns: argparse.Namespace) -> int:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+    session = f"; this session {outcome.ran} in {outcome.wall_s:.1f} s" if outcome else ""
     print(f"mavform campaign: {runs_done}/{state['runs']} runs in {cdir.root / 'results.parquet'} "
-          f"({state['errors']} with errors){f'; this session {outcome.ran} in {outcome.wall_s:.1f} s' if outcome else ''}",
-          file=sys.stderr)
+          f"({state['errors']} with errors){session}", file=sys.stderr)
     if state["status"] != "complete":
         print(f"mavform campaign: stopped; finish with: mavform campaign --out {cdir.root} --resume", file=sys.stderr)
         return 128 + (received[0] if received else signal.SIGTERM)

@@ -206,3 +206,28 @@ def test_pure_campaign_modules_do_no_io():
     root = Path(__file__).resolve().parents[2] / "mavform" / "campaign"
     for name in ("draw", "family", "tomlout", "rows", "task", "stats", "summary"):
         test_pure_module_does_no_io(root / f"{name}.py")
+
+
+# ---------------------------------------------------------------------------------------------- the report
+def test_win_rate_counts_smaller_worst_errors_and_ties():
+    from mavform.campaign.summary import win_rate
+
+    w = win_rate({0: 1.0, 1: 2.0, 2: 3.0, 3: None}, {0: 2.0, 1: 2.0, 2: 1.0, 3: 1.0})
+    assert (w["k"], w["n"], w["ties"]) == (1, 3, 1)
+
+
+def test_report_has_every_section_and_its_figures(tmp_path):
+    from mavform.campaign.report import FIG_DELAY, FIG_ERROR, FIG_RATES, write_report
+
+    cdir = CampaignDir(tmp_path / "c")
+    cdir.create("[family]\n", BASE, {})
+    family = parse_family({**SHORT, "detection": {"gamma_gain": [0.3, 0.8]}}, "mixed.toml")
+    cdir.write_part(to_table([row for i in range(6) for row in run_draw(family, BASE, i)["rows"]]))
+    state = {"family": "mixed", "family_file": "mixed.toml", "runs": 6, "seed": 0,
+             "controllers": list(family.controllers)}
+    text = write_report(cdir, cdir.consolidate(), state).read_text()
+    for section in ("## Rates (Wilson 95 % intervals)", "## Distributions", "## Detection delay per fault kind",
+                    "## Proposed vs baseline", "worst draws", "mavform reproduce --scenario", "## Runs that failed"):
+        assert section in text, section
+    assert "| traditional H∞ (50) |" in text and "ScenarioError" in text
+    assert all((cdir.root / name).stat().st_size > 10_000 for name in (FIG_DELAY, FIG_ERROR, FIG_RATES))
