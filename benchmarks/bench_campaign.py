@@ -32,12 +32,10 @@ from pathlib import Path  # noqa: E402
 def serial(family_arg: str, runs: int, cache: Path) -> dict:
     """The serial loop over draws 0 … runs − 1 with the gains cache in ``cache``."""
     os.environ["MAVFORM_CACHE_DIR"] = str(cache)
-    from mavform.campaign.store import family_path, load_base, read_family
+    from mavform.campaign.store import open_family
     from mavform.campaign.task import run_serial
 
-    path = family_path(family_arg)
-    family, _ = read_family(path)
-    base = load_base(family, path)
+    family, _, base = open_family(family_arg)
     t0 = time.perf_counter()
     results = run_serial(family, base, range(runs), clock=time.perf_counter)
     wall = time.perf_counter() - t0

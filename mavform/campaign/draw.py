@@ -1,9 +1,9 @@
 """One random scenario from a numpy Generator: the draw shared by the seed sweep and the campaign; pure.
 
 :class:`DrawSpec` holds the ranges a draw takes its values from; its defaults are the seed sweep's
-(docs/robustness.md, "What a draw varies") and the built-in campaign family ``family-paper.toml`` states the same
-numbers plus the leader's ranges. What one draw varies (:func:`draw_scenario`; everything else is the base
-scenario, the paper's Section 5):
+(docs/robustness.md, "What a draw varies") and the built-in campaign family ``paper``
+(:mod:`mavform.campaign.families`) states the same numbers plus the leader's ranges. What one draw varies
+(:func:`draw_scenario`; everything else is the base scenario, the paper's Section 5):
 
 * **followers** N uniform in ``followers``;
 * **graph** :func:`~mavform.core.graph.random_pinned_digraph` of a kind in ``graph_kinds`` (``tree``, ``chain``,

@@ -29,36 +29,21 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from mavform.campaign.draw import scenario_doc
+from mavform.campaign.families import BUILTIN
 from mavform.campaign.family import Family, FamilyError, parse_family
 from mavform.campaign.rows import SCHEMA
 from mavform.campaign.tomlout import dumps
 from mavform.errors import MavformError
-from mavform.scenario import builtin_dir, load_scenario
+from mavform.scenario import builtin_dir, builtin_names, load_scenario
 
 CAMPAIGN_JSON, FAMILY_TOML, BASE_TOML, RESULTS = "campaign.json", "family.toml", "base.toml", "results.parquet"
 SCENARIOS, PARTS = "scenarios", "parts"
 #: the mode of the files written (those of an ordinary ``open``, with the usual umask 022)
 FILE_MODE = 0o644
-#: the built-in families: ``mavform/scenarios/family-<name>.toml``
-FAMILY_PREFIX = "family-"
 
 
 class CampaignError(MavformError, ValueError):
     """A campaign folder or its options do not fit together (one line, as every user error)."""
-
-
-def builtin_family(name: str = "paper") -> Path:
-    """The path of a built-in family (``--family paper`` is ``mavform/scenarios/family-paper.toml``)."""
-    return builtin_dir() / f"{FAMILY_PREFIX}{name}.toml"
-
-
-def family_path(arg: str | None) -> Path:
-    """``--family``: a built-in family's name, a path, or (None) the built-in ``paper`` family."""
-    if arg is None:
-        return builtin_family()
-    if not arg.endswith(".toml") and builtin_family(arg).exists():
-        return builtin_family(arg)
-    return Path(arg)
 
 
 def read_family(path: Path) -> tuple[Family, str]:
@@ -74,15 +59,30 @@ def read_family(path: Path) -> tuple[Family, str]:
     return parse_family(doc, str(path)), text
 
 
-def load_base(family: Family, family_file: Path):
-    """The family's base scenario: a built-in scenario's name, or a ``.toml`` path relative to the family file."""
+def open_family(arg: str | None) -> tuple[Family, str, object]:
+    """``--family``: the name of a built-in family (:mod:`mavform.campaign.families`; None: ``paper``) or the path
+    of a family file. Returns the family, its text and its base scenario."""
+    name = arg or "paper"
+    if name in BUILTIN:
+        family = parse_family(tomllib.loads(BUILTIN[name]), f"<built-in family {name!r}>")
+        return family, BUILTIN[name], load_base(family, builtin_dir())
+    path = Path(name)
+    if path.suffix != ".toml" and not path.exists():
+        raise FamilyError(f"--family {name!r}: expected a built-in family ({', '.join(BUILTIN)}) or a family "
+                          f"file (.toml)")
+    family, text = read_family(path)
+    return family, text, load_base(family, path.parent)
+
+
+def load_base(family: Family, here: Path):
+    """The family's base scenario: a built-in scenario's name, or a ``.toml`` path relative to ``here`` (the
+    family file's folder)."""
     if family.base.endswith(".toml"):
-        return load_scenario(family_file.parent / family.base)
-    path = builtin_dir() / f"{family.base}.toml"
-    if family.base.startswith(FAMILY_PREFIX) or not path.exists():
-        raise FamilyError(f"family file {family.source}: family.base: expected a built-in scenario name or a "
-                          f".toml path, got {family.base!r}")
-    return load_scenario(path)
+        return load_scenario(here / family.base)
+    if family.base not in builtin_names():
+        raise FamilyError(f"family file {family.source}: family.base: expected a built-in scenario "
+                          f"({', '.join(builtin_names())}) or a .toml path, got {family.base!r}")
+    return load_scenario(builtin_dir() / f"{family.base}.toml")
 
 
 def _atomic_write(path: Path, write) -> None:

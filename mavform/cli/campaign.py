@@ -47,8 +47,8 @@ def add_parser(sub) -> None:
                                 "DIR/report.md. Every draw is kept as DIR/scenarios/<run>.toml: mavform reproduce "
                                 f"--scenario <run>.toml re-runs it bit for bit. The {CACHE_HELP}.")
     p.add_argument("--family", metavar="FILE", default=None,
-                   help="family TOML file, or the name of a built-in family (default: 'paper', the Section 5 "
-                        "family mavform/scenarios/family-paper.toml)")
+                   help="family TOML file, or the name of a built-in family (default: 'paper', random "
+                        "scenarios around the paper's Section 5; DIR/family.toml keeps the text a campaign ran)")
     p.add_argument("--runs", type=_positive_int, default=None, metavar="N",
                    help=f"number of draws (default: {DEFAULT_RUNS}; with --resume: the campaign's, or more)")
     p.add_argument("--out", metavar="DIR", required=True, help="campaign folder (new or empty; or --resume)")
@@ -68,7 +68,7 @@ def add_parser(sub) -> None:
 
 def _setup(ns):
     """(campaign dir, family, base scenario, state) for a new campaign or ``--resume``."""
-    from mavform.campaign.store import CampaignDir, CampaignError, family_path, load_base, read_family
+    from mavform.campaign.store import CampaignDir, CampaignError, open_family
 
     cdir = CampaignDir(Path(ns.out))
     if ns.resume:
@@ -81,10 +81,8 @@ def _setup(ns):
                                 "--resume can only extend it")
         state["runs"] = ns.runs or state["runs"]
     else:
-        path = family_path(ns.family)
-        family, text = read_family(path)
-        base = load_base(family, path)
-        state = {"family": family.name, "family_file": str(path), "runs": ns.runs or DEFAULT_RUNS,
+        family, text, base = open_family(ns.family)
+        state = {"family": family.name, "family_file": ns.family or "paper", "runs": ns.runs or DEFAULT_RUNS,
                  "seed": family.seed if ns.seed is None else ns.seed,
                  "controllers": list(ns.controllers or family.controllers), "status": "new"}
         cdir.create(text, base, state)

@@ -17,7 +17,7 @@ from mavform.campaign.draw import DrawSpec, draw_scenario, scenario_doc
 from mavform.campaign.family import FamilyError, parse_family, run_id
 from mavform.campaign.rows import SCHEMA, comparable, controller_rows, draw_params, to_table
 from mavform.campaign.stats import distribution, ecdf, wilson
-from mavform.campaign.store import CampaignDir, builtin_family, read_family
+from mavform.campaign.store import CampaignDir, open_family
 from mavform.campaign.task import run_draw, scenario_text
 from mavform.campaign.tomlout import dumps
 from mavform.cli import main
@@ -39,7 +39,8 @@ def short(**family) -> object:
 
 # ---------------------------------------------------------------------------------------------- families
 def test_builtin_family_parses_and_states_the_sweep_ranges_plus_the_leader():
-    family, _ = read_family(builtin_family())
+    family, text, base = open_family(None)
+    assert base.name == "paper" and text.startswith("# The built-in campaign family")
     assert family.name == "paper" and family.base == "paper" and family.duration_s == 40.0
     assert family.controllers == ("proposed", "baseline_hinf", "baseline_hinf_matched")
     assert replace(family.spec, leader_radius_m=None, leader_speed_mps=None, leader_climb_mps=None) == DrawSpec()
@@ -81,6 +82,8 @@ def test_bad_family_file_on_the_command_line_is_one_line_and_exit_2(tmp_path, ca
     bad.write_text("[family\n")
     assert main(["campaign", "--family", str(bad), "--out", str(tmp_path / "d")]) == 2
     assert "invalid TOML" in capsys.readouterr().err
+    assert main(["campaign", "--family", "papr", "--out", str(tmp_path / "e")]) == 2
+    assert "--family 'papr': expected a built-in family (paper) or a family file" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------------------------- draws
@@ -204,7 +207,7 @@ def test_pure_campaign_modules_do_no_io():
     from test_purity import test_pure_module_does_no_io
 
     root = Path(__file__).resolve().parents[2] / "mavform" / "campaign"
-    for name in ("draw", "family", "tomlout", "rows", "task", "stats", "summary"):
+    for name in ("draw", "family", "families", "tomlout", "rows", "task", "stats", "summary"):
         test_pure_module_does_no_io(root / f"{name}.py")
 
 

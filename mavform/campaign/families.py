@@ -1,4 +1,15 @@
-# The built-in campaign family (mavform campaign --family paper): random scenarios around the paper's Section 5.
+"""The built-in campaign families: ``mavform campaign --family NAME`` for a NAME here (docs/campaigns.md); pure.
+
+Each is the text of a family file (:mod:`mavform.campaign.family`), kept in a module rather than as a ``.toml`` in
+``mavform/scenarios/``: every ``.toml`` there is a scenario a ``base`` may name (``mavform.scenario.builtin_names``),
+and a family is not a scenario. A campaign folder keeps the text it ran as ``family.toml``, the file to copy and
+change.
+"""
+
+from __future__ import annotations
+
+#: the seed sweep's ranges (docs/robustness.md) around the paper's Section 5, plus the leader's
+PAPER = """# The built-in campaign family (mavform campaign --family paper): random scenarios around the paper's Section 5.
 # Every range is [lo, hi] (closed; integer ranges include both ends); a key left out keeps the seed sweep's value
 # (docs/robustness.md). Frame ENU, SI units. docs/campaigns.md describes the format.
 
@@ -53,3 +64,6 @@ ramp_end_mps2 = 10.0
 delta = [0.2, 0.5]                   # loss of effectiveness
 max_loss_per_uav = 0.9               # a follower's losses add up to at most this
 omega_radps = [0.5, 2.0]             # a sine fault's frequency
+"""
+
+BUILTIN = {"paper": PAPER}
