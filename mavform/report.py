@@ -18,8 +18,8 @@ Theory of operation (what keeps the figures readable and cheap from 4 to 100 fol
 * Log axes label ``10⁻³`` in plain text and tick minors at 2 and 5 only; axis titles sit at a fixed height. The
   defaults (mathtext labels, eight minor ticks per decade, a title placed after measuring the tick labels) were
   a third of the remaining time.
-* Two processes draw when the machine has two cores: every other figure in a forked child, which inherits the
-  logs instead of receiving them pickled.
+* Two processes draw when the machine has two cores: this one and a forked child, which inherits the logs
+  instead of receiving them pickled; each takes the next figure from a shared counter, the costliest first.
 """
 
 from __future__ import annotations
@@ -367,19 +367,44 @@ def _draw(jobs: list[tuple]) -> None:
         fn(*args)
 
 
+#: relative drawing cost of each figure (measured CPU at 4 and 20 followers, rounded): the largest go first
+_COST = {"figure_faults": 3.0, "figure_funnel": 2.0, "figure_planes": 1.5, "figure_triggers": 1.5,
+         "figure_error_bars": 1.0, "figure_trajectories_3d": 1.0}
+
+
 def _draw_in_two(jobs: list[tuple]) -> None:
-    """Every other figure in a forked child, the rest here. The child inherits the logs with the address space:
-    nothing is pickled (a ProcessPoolExecutor pickles each job's arguments: the proposed RunLog, 40 MB at 100
-    followers, five times)."""
-    child = multiprocessing.get_context("fork").Process(target=_draw, args=(jobs[0::2],), name="mavform-figures")
-    child.start()
+    """The figures drawn by this process and a forked child, each taking the next one from a shared counter, the
+    costliest first (:data:`_COST`): whichever finishes first takes more, so the two end together even when a
+    figure costs more than its estimate or the machine is loaded. The child inherits the logs with the address
+    space: nothing is pickled (a ProcessPoolExecutor pickles each job's arguments: the proposed RunLog, 40 MB at
+    100 followers, five times). A fixed half each (every other figure) left one process idle for 0.2-0.3 s."""
+    ctx = multiprocessing.get_context("fork")
+    order = sorted(range(len(jobs)), key=lambda i: -_COST.get(jobs[i][1].__name__, 1.0))
+    counter = ctx.Value("i", 0)
+    taken_by_child = ctx.Array("b", len(jobs))
+
+    def draw_queue(child: bool) -> None:
+        while True:
+            with counter.get_lock():
+                k = counter.value
+                counter.value += 1
+            if k >= len(order):
+                return
+            if child:
+                taken_by_child[order[k]] = 1
+            _path, fn, args = jobs[order[k]]
+            fn(*args)
+
+    worker = ctx.Process(target=draw_queue, args=(True,), name="mavform-figures")
+    worker.start()
     try:
-        _draw(jobs[1::2])
+        draw_queue(False)
     finally:
-        child.join()
-    if child.exitcode != 0:
-        raise FigureError(f"the figure process exited with code {child.exitcode}; "
-                          f"its figures: {', '.join(path.name for path, _, _ in jobs[0::2])}")
+        worker.join()
+    if worker.exitcode != 0:
+        names = [path.name for (path, _, _), mine in zip(jobs, taken_by_child) if mine]
+        raise FigureError(f"the figure process exited with code {worker.exitcode}; "
+                          f"its figures: {', '.join(names)}")
 
 
 def _can_fork() -> bool:

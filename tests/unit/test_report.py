@@ -5,6 +5,8 @@ A 10 s flight with the hand gains (no synthesis) per fleet size, module-scoped: 
 """
 
 import dataclasses
+import multiprocessing
+import os
 
 import matplotlib.image
 import matplotlib.pyplot as plt
@@ -100,3 +102,28 @@ def test_colours_do_not_repeat_across_a_large_fleet():
     colors = report.follower_colors(100)
     assert len({tuple(c) for c in np.round(colors, 6)}) == 100
     assert len({tuple(c) for c in report.follower_colors(report.MAX_LEGEND_FOLLOWERS)}) == report.MAX_LEGEND_FOLLOWERS
+
+
+def _write_pid(path):
+    path.write_text(str(os.getpid()))
+
+
+def _fail_in_child(path, parent):
+    if os.getpid() != parent:
+        raise RuntimeError("drawing failed")
+    path.write_text(str(os.getpid()))
+
+
+@pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(), reason="the drawing child is forked")
+def test_two_drawing_processes_take_every_figure_once_and_name_a_failed_one(tmp_path):
+    jobs = [(tmp_path / f"{i}.png", _write_pid, (tmp_path / f"{i}.png",)) for i in range(7)]
+    report._draw_in_two(jobs)
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == sorted(f"{i}.png" for i in range(7))
+    failing = [(tmp_path / f"f{i}.png", _fail_in_child, (tmp_path / f"f{i}.png", os.getpid())) for i in range(7)]
+    try:
+        report._draw_in_two(failing)
+    except report.FigureError as exc:                    # the child took one: it is named
+        missing = [p.name for p, _, _ in failing if not p.exists()]
+        assert missing and all(name in str(exc) for name in missing)
+    else:                                                # this process drew all seven before the child started
+        assert all(p.exists() for p, _, _ in failing)
