@@ -91,6 +91,9 @@ class Control:
     compensate: str = "always"           # "after_detection" | "always" | "never"
     neighbour_signal: str = "S_j eps_j"  # ERRATA 13: "S_j eps_j" (29) or "S_i eps_j" (25)
     threshold: str = "sampled"          # detection γ: "sampled" (bounds the sampled residual) | "paper" (ERRATA 4)
+    output: str = "accel"               # what the supervisor sends (docs/autopilots.md): accel | px4-attitude |
+    #                                     ardupilot-attitude | ardupilot-slew
+    airframe: str = "ideal"             # what the SITL flies: ideal (the paper's) | realistic | jsbsim:<model>
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,8 @@ CONTROL_CHOICES = {"gains": ("synthesized", "hand"),
                    "leader_accel": ("published", "derivative", "none"),
                    "compensate": ("after_detection", "always", "never"),
                    "neighbour_signal": ("S_j eps_j", "S_i eps_j"),
-                   "threshold": ("sampled", "paper")}
+                   "threshold": ("sampled", "paper"),
+                   "output": ("accel", "px4-attitude", "ardupilot-attitude", "ardupilot-slew")}
 
 
 # ------------------------------------------------------------------------------------------------ readers
@@ -226,6 +227,10 @@ def _control(doc: dict) -> Control:
     for cap in ("r_cap_position", "r_cap_velocity"):
         if not 0 < getattr(control, cap) < 1:
             raise ScenarioError(f"control.{cap}: expected 0 < cap < 1, got {getattr(control, cap)}")
+    if not isinstance(control.airframe, str) or control.airframe not in ("ideal", "realistic") and not (
+            control.airframe.startswith("jsbsim:") and len(control.airframe) > len("jsbsim:")):
+        raise ScenarioError(f"control.airframe: expected ideal, realistic or jsbsim:<model>, "
+                            f"got {control.airframe!r}")
     if not 0 <= control.gain_floor <= 1:
         raise ScenarioError(f"control.gain_floor: expected 0 <= floor <= 1, got {control.gain_floor}")
     return control

@@ -92,6 +92,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "OFFBOARD, RTL), PX4 parameter names and bytewise integer parameters; ardupilot = "
                         "MAV_AUTOPILOT_ARDUPILOTMEGA, ArduPlane mode numbers (CRUISE, AUTO, LOITER, GUIDED, RTL), "
                         "ArduPlane parameter names, C-cast parameters")
+    p.add_argument("--airframe", metavar="ideal|realistic|jsbsim:MODEL", default=None,
+                   help="what the vehicles fly (docs/sitl.md 'Airframes'; default: the scenario's "
+                        "control.airframe, ideal): ideal = the paper's point mass (acceleration setpoints); "
+                        "realistic = attitude loops, thrust, drag polar, stall (SET_ATTITUDE_TARGET per profile); "
+                        "jsbsim:MODEL = a JSBSim aircraft (pip install 'mavform[jsbsim]')")
     p.add_argument("--duration", metavar="S", type=float, default=None,
                    help="stop after S seconds of simulation time (default: run until Ctrl-C or SIGTERM)")
     p.add_argument("--seed", type=int, default=None,
@@ -153,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
             speedup=args.speedup, lockstep=args.lockstep, lockstep_timeout_s=args.lockstep_timeout,
             lockstep_wait_all=args.lockstep_wait_all, followers=args.followers, rate_hz=args.rate_hz,
             rt_priority=args.rt_priority, signing_key=args.signing_key, gcs_signing=args.gcs_signing,
-            autopilot=args.autopilot)
+            autopilot=args.autopilot, airframe=args.airframe)
         options.check()
         if args.followers is not None:
             scn.with_followers(args.followers)

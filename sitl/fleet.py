@@ -51,6 +51,7 @@ from mavform import keyfile
 from mavform.errors import MavformError
 from mavform.link import ports
 from mavform.link.signing import GcsPolicy, timestamp_of_unix_s
+from sitl.airframes import check_airframe
 from sitl.fleet_model import FleetConfig, FleetModel, Link
 from sitl.profiles import PROFILES
 
@@ -87,6 +88,7 @@ class FleetOptions:
     signing_key: str | None = None         # a key file (mavform keygen): sign everything, refuse the unsigned
     gcs_signing: str = GcsPolicy.WATCH.value    # what the GCS link takes unsigned: strict | watch | open
     autopilot: str = "px4"                 # the autopilot profile the vehicles present (sitl.profiles): px4 | ardupilot
+    airframe: str | None = None            # ideal | realistic | jsbsim:<model> (sitl.airframes); None: the scenario's
 
     def check(self) -> None:
         if not (self.speedup > 0 and math.isfinite(self.speedup)):
@@ -106,6 +108,8 @@ class FleetOptions:
                              f"got {self.gcs_signing!r}")
         if self.autopilot not in PROFILES:
             raise FleetError(f"--autopilot: expected one of {', '.join(PROFILES)}, got {self.autopilot!r}")
+        if self.airframe is not None:
+            check_airframe(self.airframe)
         if self.followers is not None and self.followers < 1:
             raise FleetError(f"--followers: expected at least 1, got {self.followers}")
 
@@ -121,6 +125,8 @@ class FleetStats:
     handler_errors: int = 0
     socket_errors: int = 0
     last_error: str = ""
+    stalls: int = 0                        # realistic / JSBSim airframes: stalls and over-banks (STATUSTEXT each)
+    overbanks: int = 0
     extra: dict = field(default_factory=dict)
 
 
@@ -165,7 +171,7 @@ class Fleet:
         self.signing = key is not None
         self.model = FleetModel(scenario, FleetConfig(options.followers, options.rate_hz, options.gcs_rate_hz, key,
                                                       GcsPolicy(options.gcs_signing), ts0 or 0,
-                                                      options.autopilot))
+                                                      options.autopilot, options.airframe))
         self._ts_saved_at = -math.inf        # wall time of the last save of the signing timestamp
         n = len(self.model)
         self.single_sup_port = ports.is_shared(n, True if options.sup_single_port else None)
@@ -396,6 +402,7 @@ class Fleet:
         await self._drain()
         self.model.advance()
         self.stats.steps += 1
+        self.stats.stalls, self.stats.overbanks = self.model.stalls, self.model.overbanks
         self._save_timestamp(keyfile.SAVE_PERIOD_S)
         return self.model.begin_sample(self._now_ts())
 

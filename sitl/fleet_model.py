@@ -26,14 +26,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mavform.link.codec import mavlink
 from mavform.link.signing import GcsPolicy
 from mavform.plant import physics
 from mavform.plant.world import fleet_faults, fleet_state, fleet_wind
+from sitl.airframes import RealisticFleet, check_airframe
 from sitl.autopilot import Mode
 from sitl.telemetry import Link, Outgoing, Row, basic_rows, telemetry_rows
 from sitl.vehicle import Vehicle, VehicleConfig
 
 __all__ = ["FleetConfig", "FleetModel", "Link", "Outgoing"]
+
+
+def _airframes(name: str, state, scn):
+    """The airframe object of ``name`` (not ``ideal``) for the fleet's initial ``state``."""
+    if name == "realistic":
+        return RealisticFleet(state)
+    from sitl.jsbsim_fleet import JsbsimFleet        # lazy: jsbsim is an optional extra
+    return JsbsimFleet(name.split(":", 1)[1], state, scn)
 
 
 @dataclass(frozen=True)
@@ -47,6 +57,7 @@ class FleetConfig:
     gcs_policy: GcsPolicy = GcsPolicy.WATCH
     signing_timestamp: int = 0                 # the first signing timestamp (10 µs units since 2015)
     autopilot: str = "px4"                     # the autopilot profile (sitl.profiles): px4 | ardupilot
+    airframe: str | None = None                # ideal | realistic | jsbsim:<model>; None: the scenario's
 
 
 class FleetModel:
@@ -66,8 +77,14 @@ class FleetModel:
         self.faults = fleet_faults(scn)
         self.wind = fleet_wind(scn)
         n = len(self.state)
+        self.airframe = check_airframe(config.airframe or scn.control.airframe)
+        #: the realistic / JSBSim airframes (sitl/airframes.py); None: the ideal point mass, stepped here
+        self.airframes = None if self.airframe == "ideal" else _airframes(self.airframe, self.state, scn)
+        self.stalls = self.overbanks = 0
+        self._reported = (np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64))
         vcfg = VehicleConfig(self.dt, config.position_rate_supervisor_hz, config.position_rate_gcs_hz,
-                             config.signing_key, config.gcs_policy, config.signing_timestamp, config.autopilot)
+                             config.signing_key, config.gcs_policy, config.signing_timestamp, config.autopilot,
+                             self.airframe)
         self.vehicles = [Vehicle(k, scn, self.faults, self.wind, vcfg) for k in range(n)]
         self.step_index = 0
         self.released_steps = np.zeros(n, dtype=np.int64)
@@ -126,13 +143,20 @@ class FleetModel:
             for o in v.check_timers(now):
                 out.append((i, o))
         self._commands(only_dirty=False)
-        basic, accel_ned = basic_rows(self.state, self.u)
+        af = self.airframes
+        if af is None:
+            echo, attitude = self.u, None
+        else:
+            echo, attitude = af.echo_enu.copy(), af.attitude()
+            echo[0] = self.u[0]                       # the leader echoes its command (the feed-forward)
+            out += self._airframe_events()
+        basic, accel_ned = basic_rows(self.state, echo)
         cache = {}
 
         def row_of(i):
             def row():
                 if "full" not in cache:
-                    cache["full"] = telemetry_rows(self.state, self.u)
+                    cache["full"] = telemetry_rows(self.state, self.u, attitude)
                 return cache["full"][i]
             return row
         for i, v in enumerate(self.vehicles):
@@ -160,6 +184,9 @@ class FleetModel:
             u = self.u
             accel = u + self.faults.total(u, tau) + self.wind.value(tau)
             old = self.state
+            if self.airframes is not None:
+                self._step_airframes(released, tau)
+                return
             new, saturated = physics.step(old, accel, self.dt)
             if not released.all():
                 frozen = ~released
@@ -176,6 +203,41 @@ class FleetModel:
                 v.flight_time_s = float(tau[i])
         self.step_index += 1
         self._sampled = False
+
+    def _step_airframes(self, released: np.ndarray, tau: np.ndarray) -> None:
+        """One step of the realistic / JSBSim airframes (sitl/airframes.py): what each vehicle's autopilot
+        forces (attitude targets) or flies itself (its command u through its inner loop)."""
+        now = self.t_s
+        vel = self.state.velocity
+        course = np.arctan2(vel[:, 0], vel[:, 1])              # from north toward east
+        targets = np.array([v.attitude_targets(now, float(course[i])) for i, v in enumerate(self.vehicles)])
+        self.state = self.airframes.step(self.u, targets, self.faults, self.wind, tau, released, self.dt)
+        self.wind.advance(self.dt, mask=released)
+        self.released_steps += released
+        tau = self.flight_times()
+        up = self.state.position[:, 2].tolist()
+        for i, v in enumerate(self.vehicles):
+            v.flight_time_s = float(tau[i])
+            v.current_alt_m = up[i]
+        self.step_index += 1
+        self._sampled = False
+
+    def _airframe_events(self) -> list[tuple[int, Outgoing]]:
+        """A STATUSTEXT per new stall or over-bank (counted in ``stalls`` / ``overbanks``)."""
+        af, out = self.airframes, []
+        for kind, counts, seen in (("stall", af.stall_events, self._reported[0]),
+                                   ("over-bank", af.overbank_events, self._reported[1])):
+            for i in np.flatnonzero(counts > seen).tolist():
+                new = int(counts[i] - seen[i])
+                seen[i] = counts[i]
+                if kind == "stall":
+                    self.stalls += new
+                else:
+                    self.overbanks += new
+                texts: list = []
+                self.vehicles[i]._text(texts, mavlink.MAV_SEVERITY_CRITICAL, f"{kind} at {self.t_s:.2f} s (airframe {self.airframe})")
+                out += [(i, o) for o in texts]
+        return out
 
     def begin_sample_silent(self) -> None:
         """Run a sample's timers and commands without telemetry (a model stepped without the edge)."""

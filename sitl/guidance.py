@@ -46,9 +46,11 @@ class Guidance:
         self.latch_pending = True
 
     def command(self, mode: Mode, flight_time_s: float, position: np.ndarray, velocity: np.ndarray,
-                loiter_radius_m: float) -> np.ndarray:
+                loiter_radius_m: float, centre=None, alt_m=None) -> np.ndarray:
         """The command u (ENU, m/s², shape (3,)) in ``mode`` (not OFFBOARD: there it is the fallback before any
-        setpoint, as POSCTL) from the state of the current sample (ENU position, m, and velocity, m/s)."""
+        setpoint, as POSCTL) from the state of the current sample (ENU position, m, and velocity, m/s).
+        ``centre`` (x, y) and ``alt_m``, when given, replace the latched loiter centre and altitude (ArduPlane's
+        guided point)."""
         if mode is Mode.MISSION:
             return tracking_accel(self.reference, flight_time_s, position, velocity)
         px, py, pz = position.tolist()
@@ -61,6 +63,10 @@ class Guidance:
             self.hold_alt = pz
             radius = loiter_radius_m
             self.loiter_centre = (px - radius * vy / speed_h, py + radius * vx / speed_h)   # left: CCW
+        if centre is not None:
+            self.loiter_centre = tuple(centre)
+        if alt_m is not None:
+            self.hold_alt = alt_m
         uz = K_ALT_PER_S2 * (self.hold_alt - pz) - K_VZ_PER_S * vz
         if mode is Mode.LOITER or mode is Mode.RTL:
             radius = loiter_radius_m

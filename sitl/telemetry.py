@@ -289,12 +289,13 @@ class Telemetry:
                        FRAME_LOCAL_NED)
         if not full:
             return
-        lat, lon, alt_mm, rel_mm, hdg_cdeg, roll, pitch, yaw, yawspeed, speed = row[6:]
+        lat, lon, alt_mm, rel_mm, hdg_cdeg, roll, pitch, yaw, yawspeed, speed = row[6:16]
+        airspeed, throttle = (row[16], row[17]) if len(row) > 16 else (speed, 50)
         values[_GPI] = (t_ms, lat, lon, alt_mm, rel_mm, int(vn * 100), int(ve * 100), int(vd * 100), hdg_cdeg)
         values[_ATT] = (t_ms, roll, pitch, yaw, 0.0, 0.0, yawspeed)
         values[_GPS] = (t_ms * 1000, lat, lon, alt_mm, 80, 120, int(speed * 100), hdg_cdeg,
                         mavlink.GPS_FIX_TYPE_3D_FIX, 14, 0, 0, 0, 0, 0, 0)
-        values[_VFR] = (speed, speed, alt_mm / 1000.0, -vd, hdg_cdeg // 100, 50)
+        values[_VFR] = (airspeed, speed, alt_mm / 1000.0, -vd, hdg_cdeg // 100, throttle)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -307,9 +308,12 @@ def basic_rows(state, u: np.ndarray):
     return basic, enu_to_ned(u).tolist()
 
 
-def telemetry_rows(s, u: np.ndarray) -> list[list]:
+def telemetry_rows(s, u: np.ndarray, attitude=None) -> list[list]:
     """Full telemetry rows of every vehicle from the state ``s`` and the commands ``u`` (ENU, (n, 3)):
-    NED pos/vel, lat, lon, alt_mm, rel_mm, hdg_cdeg, roll, pitch, yaw, yawspeed, speed."""
+    NED pos/vel, lat, lon, alt_mm, rel_mm, hdg_cdeg, roll, pitch, yaw, yawspeed, speed. With ``attitude``
+    (roll, pitch, yaw, airspeed, throttle %: an airframe's own state, :mod:`sitl.airframes`) the attitude is
+    the airframe's and two columns follow: airspeed, throttle (VFR_HUD); without it the ideal point mass's
+    attitude is the one that realises u (roll from ς of (3), pitch = μ)."""
     pos, vel = s.position, s.velocity
     north, east, up = pos[:, 1], pos[:, 0], pos[:, 2]
     lat = np.round((ORIGIN_LAT_DEG + np.degrees(north / EARTH_RADIUS_M)) * 1e7).astype(np.int64)
@@ -323,6 +327,14 @@ def telemetry_rows(s, u: np.ndarray) -> list[list]:
     roll = np.arctan2(-varsigma[:, 1], varsigma[:, 2])
     yawspeed = -varsigma[:, 1] / (s.speed * np.cos(s.mu))
     cols = [north, east, -up, vel[:, 1], vel[:, 0], -vel[:, 2]]
-    table = np.column_stack(cols + [roll, s.mu, yaw, yawspeed, s.speed]).tolist()
+    pitch, extra = s.mu, []
+    if attitude is not None:
+        roll, pitch, yaw, airspeed, throttle = attitude
+        hdg_cdeg = np.round(np.mod(np.degrees(yaw), 360.0) * 100).astype(np.int64) % 36000
+        yawspeed = G_MPS2 * np.tan(roll) / np.maximum(airspeed, 1.0)     # coordinated turn
+        extra = [airspeed, np.round(throttle)]
+    table = np.column_stack(cols + [roll, pitch, yaw, yawspeed, s.speed] + extra).tolist()
     ints = np.column_stack([lat, lon, alt_mm, rel_mm, hdg_cdeg]).tolist()
+    if extra:
+        return [t[:6] + g + t[6:-1] + [int(t[-1])] for t, g in zip(table, ints)]
     return [t[:6] + g + t[6:] for t, g in zip(table, ints)]

@@ -32,6 +32,7 @@ from sitl.params import FAULT_PARAM_NAMES, Parameters, fault_of_params, param_sp
 from sitl.profiles import profile as profile_named
 from sitl.statustext import ChunkIds, statustext_chunks
 from sitl.telemetry import MSG, Link, Outgoing, Telemetry
+from sitl.vehicle_attitude import AttitudeEndpoint
 from sitl.vehicle_data import (  # noqa: F401  (re-exported: the vehicle's data types)
     Counters, FaultActivated, ModeChanged, ParamChanged, SetpointRejected, VehicleConfig, _bad_command_param,
 )
@@ -44,7 +45,7 @@ REFUSAL_TEXT_INTERVAL_S = 1.0   # STATUSTEXT about refused setpoints at most onc
 SIGNING_TEXT_INTERVAL_S = 1.0   # STATUSTEXT about refused (unsigned, badly signed ...) packets at most this often
 
 
-class Vehicle:
+class Vehicle(AttitudeEndpoint):
     """One vehicle's MAVLink endpoint and autopilot (pure).
 
     Parameters
@@ -106,6 +107,7 @@ class Vehicle:
         # the scenario's fault schedule for this vehicle (already in the Faults row; reflected in params)
         onset = float(faults.onset[self.index])
         self._schedule_onset = onset if math.isfinite(onset) and self._row_has_fault() else None
+        self._init_attitude(config.airframe)      # the attitude-level messages (sitl/vehicle_attitude.py)
 
     # -- identity / state --------------------------------------------------------------------------------
     @property
@@ -134,8 +136,8 @@ class Vehicle:
         return self.streaming(now) and now - self._sp_stream_start >= OFFBOARD_STREAM_MIN_S - 1e-9
 
     def answered(self, sample_ms: int) -> bool:
-        """Lockstep: the latest valid setpoint answers the sample with this time_boot_ms."""
-        return self.setpoint_time_boot_ms == sample_ms
+        """Lockstep: the latest valid setpoint or attitude target answers the sample with this time_boot_ms."""
+        return self.setpoint_time_boot_ms == sample_ms or self.attitude_time_boot_ms == sample_ms
 
     # -- receive -----------------------------------------------------------------------------------------
     def receive(self, data: bytes, link: Link, addr, now: float, now_ts: int | None = None) -> list[Outgoing]:
@@ -147,7 +149,7 @@ class Vehicle:
         out: list[Outgoing] = []
         verifier = self.verifier
         if verifier is None:
-            if len(data) == wire.SETPOINT_PACKET_LEN:  # the hot path: one setpoint, decoded without pymavlink
+            if self._fast_setpoints and len(data) == wire.SETPOINT_PACKET_LEN:  # the hot path: one setpoint
                 fields = self._dec[link].decode_setpoint(data)
                 if fields is not None:
                     self._on_setpoint(fields, link, addr, now, out)
@@ -160,7 +162,7 @@ class Vehicle:
         if now_ts is not None:
             self.signer.advance(now_ts)
         exempt = self._exempt[link]
-        if len(data) == wire.SIGNED_SETPOINT_PACKET_LEN:   # the hot path, signed
+        if self._fast_setpoints and len(data) == wire.SIGNED_SETPOINT_PACKET_LEN:   # the hot path, signed
             fields = self._dec[link].decode_setpoint(data, signed=True)
             if fields is not None:
                 if verifier.check(data, wire.ID_SET_POSITION_TARGET_LOCAL_NED, exempt) is None:
@@ -399,9 +401,10 @@ class Vehicle:
             msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type), addr)
 
     _HANDLERS = {
-        "SET_POSITION_TARGET_LOCAL_NED": _on_setpoint,
+        "SET_POSITION_TARGET_LOCAL_NED": AttitudeEndpoint._on_position_target,
+        "SET_ATTITUDE_TARGET": AttitudeEndpoint._on_attitude_target,
         "COMMAND_LONG": _on_command,
-        "COMMAND_INT": _on_command,
+        "COMMAND_INT": AttitudeEndpoint._on_command_int,
         "SET_MODE": _on_set_mode,
         "PARAM_REQUEST_LIST": _on_param_list,
         "PARAM_REQUEST_READ": _on_param_read,
@@ -463,7 +466,7 @@ class Vehicle:
         if mode is Mode.OFFBOARD and not self.profile.setpoint_loss_failsafe:
             mode = Mode.LOITER
         return self.guidance.command(mode, self.flight_time_s, position, velocity,
-                                     self.params[self.profile.loiter_radius_param])
+                                     self.params[self.profile.loiter_radius_param], *self.guided_overrides())
 
     # -- telemetry ---------------------------------------------------------------------------------------
     @property

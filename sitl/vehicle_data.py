@@ -63,6 +63,7 @@ class VehicleConfig:
     gcs_policy: GcsPolicy = GcsPolicy.WATCH
     signing_timestamp: int = 0
     autopilot: str = "px4"          # the autopilot profile, sitl.profiles.PROFILES: px4 | ardupilot
+    airframe: str = "ideal"         # ideal | realistic | jsbsim:<model> (sitl/airframes.py)
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -302,6 +302,38 @@ class PointMassAirframe:
             return c.roll, c.pitch, c.throttle
         self._run(dt, wind_ned, extra_accel_ned, commands)
 
+    def step_mixed(self, roll_cmd, pitch_cmd, throttle, accel_ned, dt: float, wind_ned=None,
+                   extra_accel_ned=None, profile: AttitudeProfile | None = None) -> None:
+        """Attitude targets where they are finite, the accel mode's mapping of ``accel_ned`` (n, 3) elsewhere,
+        per axis and vehicle (the SITL: an autopilot flies the axes an external controller did not force with
+        its own guidance, e.g. ArduPlane's L1/TECS beside a roll-only SET_ATTITUDE_TARGET)."""
+        accel = _mat(accel_ned, self.n, "accel_ned")
+        prof = self._profile if profile is None else profile
+        forced = [np.broadcast_to(np.asarray(x, dtype=float), (self.n,)) for x in (roll_cmd, pitch_cmd, throttle)]
+        given = [np.isfinite(x) for x in forced]
+        if all(g.all() for g in given):
+            self.step(*forced, dt, wind_ned, extra_accel_ned)
+            return
+
+        def commands():
+            c = accel_to_attitude(accel, self._v, prof, self._wind)
+            return tuple(np.where(g, x, own) for g, x, own in zip(given, forced, (c.roll, c.pitch, c.throttle)))
+        self._run(dt, wind_ned, extra_accel_ned, commands)
+
+    _STATE = ("_p", "_v", "_roll", "_pitch", "_thr", "_alpha", "_was_stalled", "_was_overbank", "_was_overspeed",
+              "_stall", "_overbank", "_overspeed")
+
+    def snapshot(self) -> tuple:
+        """The dynamic state (copies), for :meth:`restore`."""
+        return tuple(np.copy(getattr(self, k)) for k in self._STATE)
+
+    def restore(self, snapshot: tuple, mask: np.ndarray) -> None:
+        """Put the vehicles of ``mask`` (n,) bool back to ``snapshot`` (a vehicle held on the launch rail)."""
+        for k, old in zip(self._STATE, snapshot):
+            cur = np.array(getattr(self, k))
+            cur[mask] = old[mask]
+            setattr(self, k, cur)
+
     def _run(self, dt, wind_ned, extra_accel_ned, commands) -> None:
         n, prm = self.n, self.params
         if wind_ned is not None:
