@@ -33,3 +33,17 @@ class Realisable:
     def bounds(self, velocity_enu: np.ndarray):
         """The box (:class:`~mavform.adapters.attitude.AccelBounds`) at the velocities (n, 3) ENU."""
         return accel_bounds(enu_to_ned(velocity_enu), self.profile)
+
+    def design(self, scn, gains_for=None, speed_mps: float | None = None):
+        """The envelope-derived law and funnel (:func:`mavform.core.envelope.envelope_design`) for this output:
+        τ = the profile's attitude time constant, a_min = the smallest of the lateral, upward and forward bounds
+        in level flight at ``speed_mps`` (default: the scenario's leader speed). (Braking is left out: a small
+        airframe without airbrakes decelerates at ≈ 1 m/s², and the funnel never asks for it alone.)"""
+        from mavform.core.envelope import envelope_design
+
+        if gains_for is None:
+            from mavform.gains_default import default_gains as gains_for
+        speed = scn.leader.speed_mps if speed_mps is None else speed_mps
+        b = self.bounds(np.array([[speed, 0.0, 0.0]]))
+        a_min = float(min(b.lateral_max[0], b.normal_max[0], b.tangential_max[0]))
+        return envelope_design(scn, gains_for, attitude_tc_s=self.profile.pitch_lead_s, accel_min_mps2=a_min)

@@ -1,0 +1,75 @@
+"""The law and the funnel for an airframe with attitude loops: what replaces the paper's design when the command
+reaches the aircraft through an attitude output (issue 11; docs/autopilots.md, "The envelope-derived design").
+
+The paper's design assumes an instantaneous inner loop: the acceleration commanded is the acceleration flown.
+Its gains (kp ≈ 10 s⁻², kv ≈ 5 s⁻¹ on the normalised signal) and its funnel (0.5 m, decay 0.6 s⁻¹) then ask for
+the command cap, 30 m/s², from t = 0. An attitude output realises ≈ 8-15 m/s² per axis through first-order roll
+and pitch loops of time constant τ ≈ 0.4 s (PX4 ``FW_R_TC``/``FW_P_TC``): the paper's loop, unchanged, diverges
+(docs/autopilots.md §5: 1675 funnel violations in 10 s). So, when the output is an attitude one:
+
+* **funnel**: its end widens with the lag, ρ∞ = max(paper, :data:`RHO_INF_POSITION_PER_TC` τ) for position and
+  max(paper, :data:`RHO_INF_VELOCITY_PER_TC` τ) for velocity (2 m and 4 m/s at τ = 0.4 s: the error the slowed
+  loop leaves under the scenario's faults and wind), and its decay is bounded by the acceleration the output can
+  realise: following the funnel's edge needs ρ̈ = l² (ρ0 − ρ∞) e^{−lt}, at most :data:`DECAY_ACCEL_SHARE` of the
+  smallest per-axis bound a_min, so l ≤ √(share · a_min / (ρ0 − ρ∞)); ρ0 stays (it must contain the initial
+  errors);
+* **gains**: synthesised for that funnel as for any scenario (the LMIs see the wider funnel: kp ≈ 4, kv ≈ 4 instead
+  of 10, 5), then the outer loop is slowed until ω τ = :data:`OMEGA_TC` (ω = α √kp, so the position gains scale
+  by α², the velocity gains by α; α ≤ 1): a PD loop around a first-order lag keeps its phase margin only while
+  ω τ is well below 1. 0.4 (α = 0.5 at τ = 0.4 s) is what an offline sweep of the Section 5 scenario on the
+  realistic airframe found best (docs/autopilots.md): α = 0.3 is too slow (2.6 m after 5 s), α ≥ 0.6 overshoots
+  at the start (up to 2.9 m and funnel violations), α = 0.5 gives 0 violations and 0.85-1.3 m. The scaled gains
+  are outside what the synthesis certified (their source says so).
+
+The result is a scenario and a gain set like any other (the funnel is a scenario's), so the supervisor, its
+published funnels and the metrics all use the same design. ``paper`` keeps the paper's design for comparison.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+OMEGA_TC = 0.4
+RHO_INF_POSITION_PER_TC = 5.0          # m per s of attitude time constant
+RHO_INF_VELOCITY_PER_TC = 10.0         # m/s per s
+DECAY_ACCEL_SHARE = 0.15
+
+
+@dataclass(frozen=True)
+class EnvelopeDesign:
+    """What :func:`envelope_design` chose, for the run's record."""
+
+    gain_scale: float                  # α: position gains × α², velocity gains × α
+    position_rho_inf_m: float
+    velocity_rho_inf_mps: float
+    decay_per_s: float
+    attitude_tc_s: float
+    accel_min_mps2: float
+
+    def as_dict(self) -> dict:
+        return {k: float(v) for k, v in self.__dict__.items()}
+
+
+def envelope_design(scn, gains_for, *, attitude_tc_s: float, accel_min_mps2: float):
+    """(scenario, gains, :class:`EnvelopeDesign`) for an output with attitude loops of time constant
+    ``attitude_tc_s`` that realises at least ``accel_min_mps2`` on every axis (module docstring); ``gains_for``
+    gives the synthesised gains of a scenario (``mavform.gains_default.default_gains``: cached)."""
+    if not (attitude_tc_s > 0 and accel_min_mps2 > 0):
+        raise ValueError(f"envelope_design: expected a time constant and an acceleration > 0, got "
+                         f"{attitude_tc_s!r}, {accel_min_mps2!r}")
+    f = scn.funnel
+    rho_p = min(max(f.position_rho_inf_m, RHO_INF_POSITION_PER_TC * attitude_tc_s), f.position_rho0_m)
+    rho_v = min(max(f.velocity_rho_inf_mps, RHO_INF_VELOCITY_PER_TC * attitude_tc_s), f.velocity_rho0_mps)
+    span = max(f.position_rho0_m - rho_p, 1e-6)
+    decay = min(f.decay_per_s, math.sqrt(DECAY_ACCEL_SHARE * accel_min_mps2 / span))
+    scn2 = replace(scn, funnel=replace(f, position_rho_inf_m=rho_p, velocity_rho_inf_mps=rho_v, decay_per_s=decay))
+    gains = gains_for(scn2)
+    kp = float(np.max(np.abs(gains.K1[:, :3])))
+    alpha = min(1.0, OMEGA_TC / (attitude_tc_s * math.sqrt(kp))) if kp > 0 else 1.0
+    scale = np.array([alpha * alpha] * 3 + [alpha] * 3)
+    gains2 = replace(gains, K1=gains.K1 * scale, K2=gains.K2 * scale,
+                     source=f"{gains.source}, envelope-scaled (alpha {alpha:.3g}, not certified)")
+    return scn2, gains2, EnvelopeDesign(alpha, rho_p, rho_v, decay, attitude_tc_s, accel_min_mps2)

@@ -1,0 +1,45 @@
+"""The envelope-derived law and funnel for attitude outputs (mavform.core.envelope, issue 11)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mavform.adapters.realisable import Realisable
+from mavform.core.envelope import envelope_design
+from mavform.gains_default import default_gains
+from mavform.plant.airframe import AirframeParams
+from mavform.scenario import load_scenario
+
+PAPER = load_scenario()
+SLOW = dataclasses.replace(PAPER, leader=dataclasses.replace(PAPER.leader, speed_mps=16.0))
+
+
+def test_a_lagged_output_gets_a_slower_loop_and_a_wider_funnel_that_its_envelope_can_follow():
+    scn, gains, d = Realisable(AirframeParams().attitude_profile()).design(SLOW)
+    assert d.attitude_tc_s == pytest.approx(0.4)
+    assert (scn.funnel.position_rho_inf_m, scn.funnel.velocity_rho_inf_mps) == (2.0, 4.0)
+    assert scn.funnel.position_rho0_m == PAPER.funnel.position_rho0_m          # still holds the initial errors
+    # the funnel's edge asks for at most 15 % of the smallest per-axis bound
+    edge_accel = d.decay_per_s ** 2 * (scn.funnel.position_rho0_m - scn.funnel.position_rho_inf_m)
+    assert edge_accel <= 0.15 * d.accel_min_mps2 + 1e-9
+    kp = gains.K1[0, 0]
+    assert np.sqrt(kp) * d.attitude_tc_s == pytest.approx(0.4, rel=1e-6)      # ω τ = 0.4
+    assert 0.3 < d.gain_scale < 0.7 and "not certified" in gains.source
+    base = default_gains(scn).K1
+    assert np.allclose(gains.K1[:, :3], d.gain_scale ** 2 * base[:, :3])     # position gains × α², velocity × α
+    assert np.allclose(gains.K1[:, 3:], d.gain_scale * base[:, 3:])
+
+
+def test_a_fast_inner_loop_keeps_the_papers_design():
+    scn, gains, d = envelope_design(PAPER, default_gains, attitude_tc_s=0.01, accel_min_mps2=40.0)
+    assert d.gain_scale == 1.0
+    assert scn.funnel == PAPER.funnel
+    assert np.array_equal(gains.K1, default_gains(PAPER).K1)
+
+
+def test_bad_inputs_are_refused():
+    with pytest.raises(ValueError, match="time constant"):
+        envelope_design(PAPER, default_gains, attitude_tc_s=0.0, accel_min_mps2=10.0)
