@@ -185,7 +185,7 @@ def row_supervise(repeat: int, root: Path) -> Row:
     bench_startup.supervise_to_listening(cache, root / "sup-fill")                        # fills the cache
     load = _load()
     warm = min(bench_startup.supervise_to_listening(cache, root / f"sup-{k}") for k in range(repeat))
-    floor, _ = bench_startup.import_time(repeat)
+    floor = _best(lambda: subprocess.run([sys.executable, "-c", "import mavform.cli"], check=True), repeat)
     return _say(Row("`mavform supervise` start -> listening (gains cached)", f"{warm:.2f} s", "<= 1 s",
                     f"import mavform.cli {floor:.2f} s", load))
 
