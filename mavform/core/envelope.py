@@ -73,3 +73,64 @@ def envelope_design(scn, gains_for, *, attitude_tc_s: float, accel_min_mps2: flo
     gains2 = replace(gains, K1=gains.K1 * scale, K2=gains.K2 * scale,
                      source=f"{gains.source}, envelope-scaled (alpha {alpha:.3g}, not certified)")
     return scn2, gains2, EnvelopeDesign(alpha, rho_p, rho_v, decay, attitude_tc_s, accel_min_mps2)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the ideal airframe's own envelope (the command the point mass of (1)-(3) realises exactly)
+
+#: margin kept inside the point mass's load limits and speed band when the law's command is clipped
+LOAD_MARGIN_MPS2 = 0.5
+SPEED_MARGIN_MPS = 0.5
+
+
+class PointMassEnvelope:
+    """What the ideal airframe (:mod:`mavform.plant.physics`) realises: its inputs ς = Dᵀ(u + g) inside the load
+    limits and the flight-path bound (:func:`mavform.core.join._inside_envelope`, the join guidance's clip), and a
+    tangential acceleration that keeps the speed inside its band over one step. The airframe clamps a command
+    beyond these itself; the detector, which integrates the command, then sees the difference as a fault
+    (docs/robustness.md: two false alarms of the seed sweep, a follower braked onto the 12 m/s floor). Clipped
+    first, the command integrated is the one flown. Rows inside the envelope are returned bit for bit (the
+    Section 5 scenario never reaches it)."""
+
+    def __init__(self, spec, dt_s: float):
+        from dataclasses import replace as _replace
+
+        self.spec = _replace(spec, load_margin_mps2=LOAD_MARGIN_MPS2)
+        self.dt = float(dt_s)
+        s = self.spec
+        # ‖u + g‖ below this is inside every load limit whatever the attitude (the quick test)
+        self._inner = min(-s.ax_range_mps2[0], s.ax_range_mps2[1], s.ay_max_mps2, -s.az_range_mps2[0],
+                          s.az_range_mps2[1]) - LOAD_MARGIN_MPS2
+
+    def clip(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """u (N, 3) ENU clipped into the envelope at the velocities v (N, 3); (u, clipped (N,))."""
+        from mavform.core.join import _inside_envelope
+        from mavform.frames import G_MPS2
+
+        s, dt = self.spec, self.dt
+        speed = np.linalg.norm(v, axis=1)
+        w = u.copy()
+        w[:, 2] += G_MPS2
+        reach = np.linalg.norm(u, axis=1) * dt
+        near_band = (speed - reach < s.speed_min_mps + SPEED_MARGIN_MPS) | \
+                    (speed + reach > s.speed_max_mps - SPEED_MARGIN_MPS)
+        mu = np.arcsin(np.clip(v[:, 2] / np.maximum(speed, 1e-9), -1.0, 1.0))
+        near_mu = np.abs(mu) >= s.mu_max_rad - s.mu_margin_rad
+        check = near_band | near_mu | (np.linalg.norm(w, axis=1) > self._inner)
+        if not check.any():
+            return u, np.zeros(len(u), dtype=bool)
+        rows = np.flatnonzero(check)
+        uc = _inside_envelope(u[rows], v[rows], s)
+        e_v = v[rows] / np.maximum(speed[rows], 1e-9)[:, None]
+        a_t = np.einsum("ij,ij->i", uc, e_v)
+        # no slower than the band's floor (plus margin) after the step, no faster than its ceiling; already
+        # beyond it: no further (never a push back the law did not ask for)
+        lo = np.minimum((s.speed_min_mps + SPEED_MARGIN_MPS - speed[rows]) / dt, 0.0)
+        hi = np.maximum((s.speed_max_mps - SPEED_MARGIN_MPS - speed[rows]) / dt, 0.0)
+        uc = uc + (np.clip(a_t, lo, hi) - a_t)[:, None] * e_v
+        changed = np.abs(uc - u[rows]).max(axis=1) > 1e-9
+        out = u.copy()
+        out[rows[changed]] = uc[changed]
+        sat = np.zeros(len(u), dtype=bool)
+        sat[rows[changed]] = True
+        return out, sat

@@ -64,11 +64,13 @@ def observer_gains(scn, gains: GainSet) -> tuple[np.ndarray, np.ndarray]:
 class FormationCore:
     """Supervisor-side state for N followers; ``tick`` once per telemetry sample."""
 
-    def __init__(self, scn, gains: GainSet, variant: str = "proposed", *, realisable=None):
-        """``realisable``: optional, what the output can fly — an object with ``clip(u (N, 3), velocity (N, 3))
-        -> (u, saturated (N,))`` in ENU (:class:`mavform.adapters.realisable.Realisable` for an attitude output).
+    def __init__(self, scn, gains: GainSet, variant: str = "proposed", *, realisable="airframe"):
+        """``realisable``: what the output can fly — an object with ``clip(u (N, 3), velocity (N, 3)) -> (u,
+        saturated (N,))`` in ENU: ``"airframe"`` (default) the ideal point mass's envelope
+        (:class:`mavform.core.envelope.PointMassEnvelope`), :class:`mavform.adapters.realisable.Realisable` for an
+        attitude output, None for none (the paper: the command as computed, whatever the airframe does with it).
         The command is clipped into it after the norm cap, the funnels are frozen while it binds (as for the cap),
-        and the clipped command is what the detector and the observer integrate. None: the ideal airframe."""
+        and the clipped command is what the detector and the observer integrate."""
         if variant not in VARIANTS:
             raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
         self.scn, self.gains, self.variant = scn, gains, variant
@@ -110,6 +112,12 @@ class FormationCore:
         self.join_spec = JoinSpec.from_scenario(scn)
         self.joining = np.zeros(n, dtype=bool)
         self._last_u: np.ndarray | None = None
+        if isinstance(realisable, str):
+            if realisable != "airframe":
+                raise ValueError(f"realisable: expected 'airframe', None or an envelope, got {realisable!r}")
+            from mavform.core.envelope import PointMassEnvelope
+
+            realisable = PointMassEnvelope(self.join_spec, self.dt)
         self.realisable = realisable
 
     # -- graph changes (lost / re-admitted followers) ----------------------------------------------------

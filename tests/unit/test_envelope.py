@@ -43,3 +43,41 @@ def test_a_fast_inner_loop_keeps_the_papers_design():
 def test_bad_inputs_are_refused():
     with pytest.raises(ValueError, match="time constant"):
         envelope_design(PAPER, default_gains, attitude_tc_s=0.0, accel_min_mps2=10.0)
+
+
+def test_the_point_mass_envelope_clips_what_the_airframe_would_and_leaves_the_rest_bit_for_bit():
+    from mavform.core.envelope import PointMassEnvelope
+    from mavform.core.join import JoinSpec
+
+    env = PointMassEnvelope(JoinSpec(), 0.02)
+    u = np.array([[1.0, 2.0, 0.5],       # inside
+                  [-30.0, 0.0, 0.0],     # braking a follower at 12.3 m/s: below the floor after the step
+                  [-30.0, 0.0, 0.0],     # braking at 12.8 m/s: only down to the floor + margin
+                  [0.0, 45.0, 0.0]])     # 4.6 g sideways: beyond the lateral load limit (4 g)
+    v = np.array([[20.0, 0.0, 0.0], [12.3, 0.0, 0.0], [12.8, 0.0, 0.0], [20.0, 0.0, 0.0]])
+    out, sat = env.clip(u, v)
+    assert sat.tolist() == [False, True, True, True]
+    assert out[0].tobytes() == u[0].tobytes()
+    assert out[1, 0] == pytest.approx(0.0)
+    assert 12.8 + out[2, 0] * 0.02 == pytest.approx(12.5)
+    assert out[3, 1] == pytest.approx(4.0 * 9.80665 - 0.5)
+
+
+def test_section_5_never_reaches_the_point_mass_envelope():
+    """The default clip changes nothing on the paper's scenario: the same commands bit for bit."""
+    from mavform.core.formation import FormationCore
+    from mavform.reproduce import simulate
+
+    gains = default_gains(PAPER)
+    short = dataclasses.replace(PAPER, duration_s=8.0)
+    clipped = simulate(short, gains)
+    orig = FormationCore.__init__
+
+    def no_clip(self, *a, **k):
+        orig(self, *a, **{**k, "realisable": None})
+    FormationCore.__init__ = no_clip
+    try:
+        plain = simulate(short, gains)
+    finally:
+        FormationCore.__init__ = orig
+    assert np.array_equal(clipped.u, plain.u)
