@@ -77,41 +77,75 @@ def figure_trajectories_3d(log: RunLog, path: Path, title: str) -> Path:
 def figure_planes(log: RunLog, path: Path, title: str) -> Path:
     """Figures 4/5: the x-y plan view (equal aspect), the y-z and x-z side views (z exaggerated) and the position
     error of every follower."""
+    return figure_planes_series([(log, path, title)])[0]
+
+
+def figure_planes_series(items: list[tuple[RunLog, Path, str]]) -> list[Path]:
+    """:func:`figure_planes` for several runs of one fleet, (log, path, title) each, drawn on one figure: its axes,
+    ticks, titles and follower key are made once and only the data change between the saves (the axes and their
+    ticks were a third of a figure's cost). Every log must have the same number of followers."""
+    if len({log.n for log, _, _ in items}) > 1:
+        raise ValueError("figure_planes_series: the logs must have the same number of followers")
+    frame = axd = None
+    for log, path, title in items:
+        if frame is None:
+            frame, axd = _planes_frame(log.n)
+        else:
+            for ax in axd.values():
+                for artist in [*ax.collections, *ax.lines]:
+                    artist.remove()
+                ax.ignore_existing_data_limits = True
+        _planes_data(axd, log)
+        frame.fig.suptitle(title)
+        save_png(frame.fig, path)
+    if frame is not None:
+        plt.close(frame.fig)
+    return [path for _, path, _ in items]
+
+
+def _planes_frame(n: int):
+    """The fixed part of Figures 4/5 for ``n`` followers: axes, labels, titles, log scale, the follower key."""
     frame = _Frame(12.5, 8.5, left=0.8, top=0.75, key_in=1.6)
     axd = frame.fig.subplot_mosaic([["xy", "err"], ["yz", "xz"]],
                                    gridspec_kw=frame.gridspec(2, 2, wgap=0.9, hgap=0.75))
+    for key, (a, b) in (("xy", (0, 1)), ("yz", (1, 2)), ("xz", (0, 2))):
+        axd[key].set_xlabel(f"{AXES[a]} [m]")
+        axd[key].set_ylabel(f"{AXES[b]} [m]")
+        axd[key].grid(alpha=0.3)
+    axd["xy"].set_aspect("equal", adjustable="box")
+    _title(axd["xy"], "plan view (x and y to one scale)", fontsize=10)
+    _title(axd["yz"], "side view (z exaggerated)", fontsize=10)
+    _title(axd["xz"], "side view (z exaggerated)", fontsize=10)
+    ax = axd["err"]
+    _log_y(ax)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("‖ϖᵢ − ϖ₀ − νᵢ‖ [m]")
+    _title(ax, "position error", fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    extra = [LEADER]
+    if n > MAX_LEGEND_FOLLOWERS:
+        extra.append(Line2D([], [], color="k", lw=1, ls="--", label="max over\nfollowers"))
+    frame.follower_key(n, extra)
+    return frame, axd
+
+
+def _planes_data(axd: dict, log: RunLog) -> None:
+    """The data of Figures 4/5 on the axes of :func:`_planes_frame`."""
     colors = follower_colors(log.n)
     s = _stride(len(log.t))
     for key, (a, b) in (("xy", (0, 1)), ("yz", (1, 2)), ("xz", (0, 2))):
         ax = axd[key]
         _add_lines(ax, _path_vertices(log.xi[:, :, [a, b]]), colors)
         ax.plot(log.leader[s, a], log.leader[s, b], "k", lw=2)
-        ax.set_xlabel(f"{AXES[a]} [m]")
-        ax.set_ylabel(f"{AXES[b]} [m]")
-        ax.grid(alpha=0.3)
     _equal_limits(axd["xy"], np.r_[log.xi[:, :, 0].ravel(), log.leader[:, 0]],
                   np.r_[log.xi[:, :, 1].ravel(), log.leader[:, 1]])
-    axd["xy"].set_aspect("equal", adjustable="box")
-    _title(axd["xy"], "plan view (x and y to one scale)", fontsize=10)
-    _title(axd["yz"], "side view (z exaggerated)", fontsize=10)
-    _title(axd["xz"], "side view (z exaggerated)", fontsize=10)
     ax = axd["err"]
     err = log.position_error
     _add_lines(ax, _series_vertices(log.t, err), colors)
-    extra = [LEADER]
     if log.n > MAX_LEGEND_FOLLOWERS:
         ax.plot(log.t[s], err[s].max(axis=1), color="k", lw=1, ls="--")
-        extra.append(Line2D([], [], color="k", lw=1, ls="--", label="max over\nfollowers"))
-    _log_y(ax)
     _log_limits(ax, err)
     ax.set_xlim(log.t[0], log.t[-1])
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("‖ϖᵢ − ϖ₀ − νᵢ‖ [m]")
-    _title(ax, "position error", fontsize=10)
-    ax.grid(alpha=0.3, which="both")
-    frame.follower_key(log.n, extra)
-    frame.fig.suptitle(title)
-    return frame.save(path)
 
 
 def _error_windows(metrics_by_ctl: dict[str, dict]) -> tuple[bool, str, str]:
@@ -338,7 +372,8 @@ def figure_triggers(log: RunLog, path: Path) -> Path:
 
 
 def _figure_jobs(run_logs: dict[str, RunLog], scn, out: Path, metrics: dict) -> list[tuple]:
-    """(path, function, arguments) of every figure to draw, in the order of :func:`write_figures`' paths."""
+    """(path, function, arguments) of every figure to draw — (paths, :func:`figure_planes_series`, ...) for the
+    plan views of several controllers — in the order of :func:`write_figures`' paths."""
     jobs = []
     if "proposed" in run_logs:
         log = run_logs["proposed"]
@@ -353,9 +388,20 @@ def _figure_jobs(run_logs: dict[str, RunLog], scn, out: Path, metrics: dict) -> 
         if name in run_logs:
             path = out / ("fig5_baseline.png" if name == "baseline_hinf" else "fig5b_baseline_matched.png")
             jobs.append((path, figure_planes, (run_logs[name], path, LABELS[name])))
+    planes = [job for job in jobs if job[1] is figure_planes]
+    if len(planes) > 1:           # one figure for Figures 4, 5 and 5b: its axes and ticks are made once
+        at = jobs.index(planes[0])
+        jobs = [job for job in jobs if job[1] is not figure_planes]
+        jobs.insert(at, (tuple(path for path, _, _ in planes), figure_planes_series,
+                         ([args for _, _, args in planes],)))
     path = out / "fig6_error_bars.png"
     jobs.append((path, figure_error_bars, (metrics, path)))
     return jobs
+
+
+def _paths(path) -> tuple[Path, ...]:
+    """The figure files of one job (one path, or the tuple of a :func:`figure_planes_series` job)."""
+    return path if isinstance(path, tuple) else (path,)
 
 
 class FigureError(MavformError, RuntimeError):
@@ -368,7 +414,8 @@ def _draw(jobs: list[tuple]) -> None:
 
 
 #: relative drawing cost of each figure (measured CPU at 4 and 20 followers, rounded): the largest go first
-_COST = {"figure_faults": 3.0, "figure_funnel": 2.0, "figure_planes": 1.5, "figure_triggers": 1.5,
+_COST = {"figure_planes_series": 3.5, "figure_faults": 3.0, "figure_funnel": 2.0, "figure_planes": 1.5,
+         "figure_triggers": 1.5,
          "figure_error_bars": 1.0, "figure_trajectories_3d": 1.0}
 
 
@@ -402,7 +449,7 @@ def _draw_in_two(jobs: list[tuple]) -> None:
     finally:
         worker.join()
     if worker.exitcode != 0:
-        names = [path.name for (path, _, _), mine in zip(jobs, taken_by_child) if mine]
+        names = [p.name for (path, _, _), mine in zip(jobs, taken_by_child) if mine for p in _paths(path)]
         raise FigureError(f"the figure process exited with code {worker.exitcode}; "
                           f"its figures: {', '.join(names)}")
 
@@ -431,4 +478,4 @@ def write_figures(run_logs: dict[str, RunLog], scn, out_dir, metrics: dict | Non
         _draw_in_two(jobs)
     else:
         _draw(jobs)
-    return [path for path, _, _ in jobs]
+    return [p for path, _, _ in jobs for p in _paths(path)]

@@ -55,7 +55,7 @@ def test_legends_are_outside_the_data(flown, tmp_path, monkeypatch):
     monkeypatch.setattr(plt, "close", kept.append)          # keep the saved figures to look at their layout
     report.write_figures(logs, scn, tmp_path, metrics, workers=1)
     monkeypatch.undo()
-    assert len(kept) == len(FIGURES)
+    assert len(kept) == len(FIGURES) - 2          # Figures 4, 5 and 5b: one figure, saved three times
     try:
         for fig in kept:
             renderer = fig.canvas.get_renderer()
@@ -127,3 +127,12 @@ def test_two_drawing_processes_take_every_figure_once_and_name_a_failed_one(tmp_
         assert missing and all(name in str(exc) for name in missing)
     else:                                                # this process drew all seven before the child started
         assert all(p.exists() for p, _, _ in failing)
+
+
+def test_plan_views_drawn_on_one_reused_figure_equal_fresh_ones(flown, tmp_path):
+    scn, logs, _ = flown
+    items = [(logs[v], tmp_path / f"series_{v}.png", v) for v in VARIANTS]
+    report.figure_planes_series(items)
+    for log, path, title in items:
+        fresh = report.figure_planes(log, tmp_path / f"fresh_{title}.png", title)
+        assert np.array_equal(matplotlib.image.imread(path), matplotlib.image.imread(fresh)), title
