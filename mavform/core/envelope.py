@@ -97,40 +97,51 @@ class PointMassEnvelope:
 
         self.spec = _replace(spec, load_margin_mps2=LOAD_MARGIN_MPS2)
         self.dt = float(dt_s)
-        s = self.spec
-        # ‖u + g‖ below this is inside every load limit whatever the attitude (the quick test)
-        self._inner = min(-s.ax_range_mps2[0], s.ax_range_mps2[1], s.ay_max_mps2, -s.az_range_mps2[0],
-                          s.az_range_mps2[1]) - LOAD_MARGIN_MPS2
+        s, m = self.spec, LOAD_MARGIN_MPS2
+        self._ax = (s.ax_range_mps2[0] + m, s.ax_range_mps2[1] - m)
+        self._ay = s.ay_max_mps2 - m
+        self._az = (s.az_range_mps2[0] + m, s.az_range_mps2[1] - m)
+        self._mu_near = s.mu_max_rad - s.mu_margin_rad
+        self._v_lo = s.speed_min_mps + SPEED_MARGIN_MPS
+        self._v_hi = s.speed_max_mps - SPEED_MARGIN_MPS
 
     def clip(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """u (N, 3) ENU clipped into the envelope at the velocities v (N, 3); (u, clipped (N,))."""
-        from mavform.core.join import _inside_envelope
+        """u (N, 3) ENU clipped into the envelope at the velocities v (N, 3); (u, clipped (N,)).
+
+        One pass over every row in the airframe axes of (3) (e_v along the velocity, e_y horizontal left,
+        e_n normal), as :func:`mavform.core.join._inside_envelope` (a test checks they agree); only rows beyond
+        a limit are rebuilt."""
         from mavform.frames import G_MPS2
 
-        s, dt = self.spec, self.dt
-        speed = np.linalg.norm(v, axis=1)
-        w = u.copy()
-        w[:, 2] += G_MPS2
-        reach = np.linalg.norm(u, axis=1) * dt
-        near_band = (speed - reach < s.speed_min_mps + SPEED_MARGIN_MPS) | \
-                    (speed + reach > s.speed_max_mps - SPEED_MARGIN_MPS)
-        mu = np.arcsin(np.clip(v[:, 2] / np.maximum(speed, 1e-9), -1.0, 1.0))
-        near_mu = np.abs(mu) >= s.mu_max_rad - s.mu_margin_rad
-        check = near_band | near_mu | (np.linalg.norm(w, axis=1) > self._inner)
-        if not check.any():
-            return u, np.zeros(len(u), dtype=bool)
-        rows = np.flatnonzero(check)
-        uc = _inside_envelope(u[rows], v[rows], s)
-        e_v = v[rows] / np.maximum(speed[rows], 1e-9)[:, None]
-        a_t = np.einsum("ij,ij->i", uc, e_v)
-        # no slower than the band's floor (plus margin) after the step, no faster than its ceiling; already
-        # beyond it: no further (never a push back the law did not ask for)
-        lo = np.minimum((s.speed_min_mps + SPEED_MARGIN_MPS - speed[rows]) / dt, 0.0)
-        hi = np.maximum((s.speed_max_mps - SPEED_MARGIN_MPS - speed[rows]) / dt, 0.0)
-        uc = uc + (np.clip(a_t, lo, hi) - a_t)[:, None] * e_v
-        changed = np.abs(uc - u[rows]).max(axis=1) > 1e-9
+        vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
+        hor2 = vx * vx + vy * vy
+        speed = np.sqrt(hor2 + vz * vz)
+        hor = np.maximum(np.sqrt(hor2), 1e-9)
+        cp, sp = vx / hor, vy / hor
+        s_safe = np.maximum(speed, 1e-6)
+        cm, sm = hor / s_safe, vz / s_safe
+        wx, wy, wz = u[:, 0], u[:, 1], u[:, 2] + G_MPS2
+        ax = (wx * cp + wy * sp) * cm + wz * sm
+        ay = wy * cp - wx * sp
+        az = wz * cm - (wx * cp + wy * sp) * sm
+        dt = self.dt
+        ax_lo = np.maximum(self._ax[0], np.minimum((self._v_lo - speed) / dt, 0.0))   # the speed band over a step
+        ax_hi = np.minimum(self._ax[1], np.maximum((self._v_hi - speed) / dt, 0.0))
+        az_lo, az_hi = np.full_like(az, self._az[0]), np.full_like(az, self._az[1])
+        mu = np.arctan2(vz, hor)
+        g_cm = G_MPS2 * cm
+        az_hi = np.where(mu >= self._mu_near, np.minimum(az_hi, g_cm), az_hi)  # no further pitch towards the bound
+        az_lo = np.where(mu <= -self._mu_near, np.maximum(az_lo, g_cm), az_lo)
+        out_ = (ax < ax_lo) | (ax > ax_hi) | (np.abs(ay) > self._ay) | (az < az_lo) | (az > az_hi)
+        if not out_.any():
+            return u, out_
+        r = np.flatnonzero(out_)
+        axc = np.clip(ax[r], ax_lo[r], np.maximum(ax_hi[r], ax_lo[r]))
+        ayc = np.clip(ay[r], -self._ay, self._ay)
+        azc = np.clip(az[r], az_lo[r], np.maximum(az_hi[r], az_lo[r]))
+        cpr, spr, cmr, smr = cp[r], sp[r], cm[r], sm[r]
         out = u.copy()
-        out[rows[changed]] = uc[changed]
-        sat = np.zeros(len(u), dtype=bool)
-        sat[rows[changed]] = True
-        return out, sat
+        out[r, 0] = axc * cmr * cpr - ayc * spr - azc * smr * cpr
+        out[r, 1] = axc * cmr * spr + ayc * cpr - azc * smr * spr
+        out[r, 2] = axc * smr + azc * cmr - G_MPS2
+        return out, out_

@@ -81,3 +81,17 @@ def test_section_5_never_reaches_the_point_mass_envelope():
     finally:
         FormationCore.__init__ = orig
     assert np.array_equal(clipped.u, plain.u)
+
+
+def test_the_point_mass_envelope_agrees_with_the_join_guidance_clip():
+    from mavform.core.envelope import LOAD_MARGIN_MPS2, PointMassEnvelope
+    from mavform.core.join import JoinSpec, _inside_envelope
+
+    rng = np.random.default_rng(0)
+    u = rng.normal(0.0, 25.0, (2000, 3))
+    v = rng.normal(0.0, 1.0, (2000, 3))
+    v *= rng.uniform(15.0, 35.0, (2000, 1)) / np.linalg.norm(v, axis=1)[:, None]   # inside the speed band
+    out, sat = PointMassEnvelope(JoinSpec(), 0.02).clip(u, v)
+    ref = _inside_envelope(u, v, dataclasses.replace(JoinSpec(), load_margin_mps2=LOAD_MARGIN_MPS2))
+    assert 0.2 < sat.mean() < 0.8
+    assert np.abs(out - ref).max() < 1e-9
