@@ -42,6 +42,10 @@ class RunPhase:
             self.estimator.reset(T, self._unreleased)
         lost = self.table.last_tb[1:] < T - self.options.lost_timeout_s * 1000
         self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_t0", T))
+        # the estimator's lag in samples: mf_state's estimator fields (f̂, ‖z‖, trigger, detected) are of that
+        # many samples earlier (read_runlog shifts them back)
+        self._send_gcs(mavlink.MAVLink_named_value_int_message(
+            T & 0xFFFFFFFF, b"mf_lag", self.estimator.lag if self.estimator is not None else 0))
         self.armed_by_us = not self.takeover
         self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_armed",
                                                                int(self.armed_by_us)))

@@ -10,6 +10,8 @@ parses to its last record.
 
 * the formation clock: NAMED_VALUE_INT ``mf_t0`` (value = the telemetry ``time_boot_ms`` T_r that is t = 0;
   ``mf_armed`` = 1 if this supervisor armed the fleet itself, so the vehicles' flight time τ equals t);
+* the estimator's lag: NAMED_VALUE_INT ``mf_lag`` (samples; 0 without :mod:`mavform.supervisor.lagged`): the
+  estimator fields of ``mf_state`` are of that many samples earlier, and are read back to their own samples;
 * one tick per DEBUG_FLOAT_ARRAY ``mf_state`` (time_usec = t in µs; per follower [f̂ ENU x, y, z, ‖z‖, trigger
   fired, detected, in its funnel], :data:`STATE_FIELDS` floats each, chunked by ``array_id``) and the funnels
   from ``mf_funnel`` (each follower's t0, ρ0 when they change), so the funnel violations are counted against the
@@ -180,6 +182,7 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     param_seen: dict[tuple[int, str], float] = {}
     live: list[dict] = []                      # faults injected by PARAM_SET during the run (SIM_FLT_*)
     funnel_events: list[tuple] = []            # (t_us, follower, t0, ρ0 (6)): a follower's funnel changed
+    lag = 0                                    # mf_lag: the estimator's lag, samples
     for _, msg in iter_tlog(path):
         mtype = msg.get_type()
         src = msg.get_srcSystem()
@@ -190,6 +193,8 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
                     if t0_ms is not None:
                         break
                     t0_ms = int(msg.value)
+                elif name == "mf_lag":
+                    lag = max(int(msg.value), 0)
                 elif name == "mf_armed":
                     armed = bool(msg.value)
                 elif name == "mf_guard":
@@ -281,11 +286,12 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     leader, xi = xi_all[:, 0], xi_all[:, 1:]
     offsets = np.hstack([scn.offsets_m, np.zeros((n, 3))])
     h = xi - leader[:, None, :] - offsets
-    f_hat = state[:, :, 0:3]
-    residual = state[:, :, 3]
-    triggers = state[:, :, 4] > 0.5
-    detected = state[:, :, 5] > 0.5
     in_funnel = state[:, :, 6] > 0.5
+    est = _unlag(state[:, :, :6], lag)
+    f_hat = est[:, :, 0:3]
+    residual = est[:, :, 3]
+    triggers = est[:, :, 4] > 0.5
+    detected = est[:, :, 5] > 0.5
     bound = _funnel_bounds(t_us, n, funnel_events, scn)
     detect_time = np.full(n, np.nan)
     for i in range(n):
@@ -337,3 +343,16 @@ def _funnel_bounds(t_us: np.ndarray, n: int, events: list[tuple], scn) -> np.nda
     t = (t_us / 1e6)[:, None, None]
     rho = (rho0 - spec.rho_inf) * np.exp(-spec.decay * (t - t0)) + spec.rho_inf
     return np.where(np.isnan(rho), np.inf, spec.M * rho)
+
+
+def _unlag(est: np.ndarray, lag: int) -> np.ndarray:
+    """The estimator's fields (K, n, 6) of mf_state moved back to the samples they are of: with a lag of ``lag``
+    samples (``mf_lag``; mavform.supervisor.lagged) the record of tick k carries the estimate of sample k − lag.
+    The last ``lag`` samples, not yet estimated when the run stopped, repeat the last estimate (no trigger)."""
+    if lag <= 0 or lag >= len(est):
+        return est
+    out = np.empty_like(est)
+    out[:-lag] = est[lag:]
+    out[-lag:] = est[-1]
+    out[-lag:, :, 4] = 0.0
+    return out
