@@ -449,9 +449,11 @@ class Fleet:
             now = loop.time()
             if next_wall - lead > now:
                 await asyncio.sleep(next_wall - lead - now)
-            elif now - next_wall > 10 * period:
-                stats.pacing_overruns += 1
-                next_wall = now
+            else:       # behind the schedule: yield once a step (never starve the loop's other tasks)
+                await asyncio.sleep(0)
+                if now - next_wall > 10 * period:
+                    stats.pacing_overruns += 1
+                    next_wall = now
             if lead:
                 c0 = time.perf_counter()
                 out = await self._step()

@@ -97,6 +97,13 @@ class AttitudeEndpoint:
         else:
             events = self.att_inputs.handle_set_attitude_target(0, q, msg.thrust, msg.type_mask, now, self.guided)
         taken = [e for e in events if type(e).__name__ == "AttitudeApplied"]
+        ignored_outside_guided = not self.profile.is_px4 and not self.guided
+        if ignored_outside_guided:
+            # ArduPlane ignores it outside GUIDED, but the sample was answered: lockstep waits for the stream
+            # (the supervisor's warm-up), as it does for PX4's pre-OFFBOARD stream
+            self.attitude_time_boot_ms = int(msg.time_boot_ms)
+            self._stream_alive(now)
+            return
         if not taken:
             self.attitude_refused += 1
             return

@@ -21,8 +21,8 @@ from pathlib import Path
 
 from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary, routed_logs, run_with_status,
                               supervisor_run_folder)
-from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_run_folder_options,
-                                 LAG_HELP, REAL_TIME_LAG_MS, add_scenario_options, lag_ms, positive_float)
+from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_output_options,
+                                 add_run_folder_options, resolve_output, LAG_HELP, REAL_TIME_LAG_MS, add_scenario_options, lag_ms, positive_float)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.link.ports import DEFAULT_GCS, Address, format_host_port
 from mavform.supervisor import SUPERVISOR_SYSID, Supervisor, SupervisorOptions
@@ -55,24 +55,30 @@ def add_parser(sub) -> None:
     p.add_argument("--estimator-lag", type=lag_ms, default=None, metavar="MS",
                    help=f"{LAG_HELP} (default: 0 with --lockstep, where nothing is late, else "
                         f"{REAL_TIME_LAG_MS:g})")
+    add_output_options(p, airframe=True)
     p.set_defaults(func=run)
 
 
 async def fly(scn, gains, out_dir: Path, *, speedup: float = 1.0, lockstep: bool = False,
               duration_s: float | None = None, gcs_addr: Address = DEFAULT_GCS, stream=sys.stdout,
               quiet: bool = False, signing_key=None, stop: StopSignals | None = None,
-              estimator_lag_ms: float | None = None) -> Supervisor:
+              estimator_lag_ms: float | None = None, output: str | None = None,
+              airframe: str | None = None) -> Supervisor:
     """Fly the scenario over MAVLink on loopback; returns the supervisor (its tlog is in ``out_dir``).
 
     ``stop``: the stop signals to install in the loop (Ctrl-C / SIGTERM end the flight cleanly). However the
     flight ends, the supervisor is closed BEFORE the fleet — its hold command (LOITER) reaches followers that are
-    still simulated, and the fleet runs until they have taken it (at most :data:`HOLD_WAIT_S` wall seconds)."""
+    still simulated, and the fleet runs until they have taken it (at most :data:`HOLD_WAIT_S` wall seconds).
+    ``output`` / ``airframe``: :func:`mavform.cli.options.resolve_output` (the fleet's autopilot profile follows
+    the output: ArduPlanes for ``ardupilot-*``)."""
     duration = scn.duration_s if duration_s is None else duration_s
     set_timeout_s = 0.010 if lockstep else min(0.010, 0.5 * scn.dt_s / speedup)
     if estimator_lag_ms is None:
         estimator_lag_ms = 0.0 if lockstep else REAL_TIME_LAG_MS
+    output, airframe, autopilot = resolve_output(scn, output, airframe)
     opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=gcs_addr, sysid=SUPERVISOR_SYSID,
-                             hold_on_exit=True, set_timeout_s=set_timeout_s, estimator_lag_ms=estimator_lag_ms)
+                             hold_on_exit=True, set_timeout_s=set_timeout_s, estimator_lag_ms=estimator_lag_ms,
+                             output=output)
     out_dir.mkdir(parents=True, exist_ok=True)
     sup = Supervisor(scn, gains, opts, tlog_path=out_dir / SUPERVISOR_TLOG, duration_s=duration,
                      signing_key=signing_key)
@@ -82,12 +88,14 @@ async def fly(scn, gains, out_dir: Path, *, speedup: float = 1.0, lockstep: bool
                 stop.install(asyncio.get_running_loop(), sup)
             fopts = FleetOptions(gcs_addr=gcs_addr, gcs_base_port=0, sup_base_port=0,
                                  sup_target_base_port=sup.ports[0], sup_single_port=True, speedup=speedup,
-                                 lockstep=lockstep, lockstep_timeout_s=0.25,
+                                 lockstep=lockstep, lockstep_timeout_s=0.25, autopilot=autopilot,
+                                 airframe=airframe,
                                  signing_key=None if signing_key is None else str(signing_key))
             fleet = await fleet_stack.enter_async_context(Fleet(scn, fopts))
             with routed_logs(not quiet and is_tty(stream)) as logs:
                 display = None if quiet else StatusDisplay(stream, logs)
                 await run_with_status(sup, display, fleet)
+            sup.airframe_events = {"stalls": fleet.stats.stalls, "overbanks": fleet.stats.overbanks}
         # the supervisor is closed (holds sent, tlog closed); the fleet is still running: let the holds land
         await _followers_took_the_hold(sup, fleet)
     return sup
@@ -125,7 +133,8 @@ def run(ns: argparse.Namespace) -> int:
         try:
             sup = asyncio.run(fly(scn, gains, out, speedup=ns.speedup, lockstep=ns.lockstep,
                                   signing_key=ns.signing_key, duration_s=scn.duration_s, gcs_addr=ns.gcs,
-                                  stop=stop, estimator_lag_ms=ns.estimator_lag))
+                                  stop=stop, estimator_lag_ms=ns.estimator_lag, output=ns.output,
+                                  airframe=ns.airframe))
         except (KeyboardInterrupt, asyncio.CancelledError):
             if not stop.stopped:
                 raise
@@ -136,7 +145,11 @@ def run(ns: argparse.Namespace) -> int:
         doc = supervisor_run_folder(out, scn, sup=sup, sysid=SUPERVISOR_SYSID, gains_source=gains.source,
                                     extra={"departures": inputs.departures, "wall_time_s": wall,
                                            "speedup": ns.speedup, "lockstep": ns.lockstep,
-                                           "interrupted": stop.stopped},
+                                           "interrupted": stop.stopped,
+                                           **dict(zip(("output", "airframe", "autopilot"),
+                                                      resolve_output(scn, ns.output, ns.airframe))),
+                                           "saturated_ticks": sup.counters.saturated_ticks,
+                                           **getattr(sup, "airframe_events", {})},
                                     figures=not ns.no_figures)
     print_summary(doc, out, wall)
     return stop.exit_status()

@@ -228,6 +228,38 @@ def add_gcs_option(p: argparse.ArgumentParser, *, help: str) -> None:
                    help=help)
 
 
+#: the supervisor's outputs (mavform.adapters.OUTPUTS) and the SITL's airframes (sitl.airframes)
+OUTPUT_CHOICES = ("accel", "px4-attitude", "ardupilot-attitude", "ardupilot-slew")
+
+
+def add_output_options(p: argparse.ArgumentParser, *, airframe: bool = False) -> None:
+    """``--output`` (and ``--airframe`` for a command that starts the fleet too)."""
+    p.add_argument("--output", choices=OUTPUT_CHOICES, default=None,
+                   help="what the supervisor sends the followers (docs/autopilots.md; default: the scenario's "
+                        "control.output, accel): accel = mavform's acceleration setpoint "
+                        "(SET_POSITION_TARGET_LOCAL_NED 3135, mavform's SITL only); px4-attitude = "
+                        "SET_ATTITUDE_TARGET mask 7 (PX4 OFFBOARD); ardupilot-attitude = SET_ATTITUDE_TARGET "
+                        "mask 132 + DO_REPOSITION (ArduPlane GUIDED); ardupilot-slew = GUIDED_CHANGE_HEADING / "
+                        "SPEED / ALTITUDE")
+    if airframe:
+        p.add_argument("--airframe", metavar="ideal|realistic|jsbsim:MODEL", default=None,
+                       help="what the fleet flies (default: the scenario's control.airframe; realistic when "
+                            "that is ideal and the output is an attitude one): ideal = the paper's point mass; "
+                            "realistic = attitude loops, thrust, drag polar, stall; jsbsim:MODEL = JSBSim")
+
+
+def resolve_output(scn: Scenario, output: str | None, airframe: str | None = None) -> tuple[str, str, str]:
+    """(output, airframe, autopilot profile) of a run: the options over the scenario's ``control``; an attitude
+    output on the ideal airframe (which flies accelerations only) takes the realistic one; ``ardupilot-*``
+    outputs fly ArduPlanes."""
+    output = output or scn.control.output
+    if airframe is None:
+        airframe = scn.control.airframe
+        if output != "accel" and airframe == "ideal":
+            airframe = "realistic"
+    return output, airframe, "ardupilot" if output.startswith("ardupilot") else "px4"
+
+
 # ---------------------------------------------------------------------------------------------------- loader
 @dataclass(frozen=True)
 class RunInputs:

@@ -15,8 +15,8 @@ import time
 
 from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary, routed_logs, run_with_status,
                               supervisor_run_folder)
-from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_run_folder_options,
-                                 LAG_HELP, REAL_TIME_LAG_MS, add_scenario_options, lag_ms, positive_float,
+from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_output_options,
+                                 add_run_folder_options, LAG_HELP, REAL_TIME_LAG_MS, add_scenario_options, lag_ms, positive_float,
                                  sysid)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.errors import MavformError
@@ -63,6 +63,7 @@ def add_parser(sub) -> None:
     p.add_argument("--signing-key", metavar="FILE", default=None,
                    help="MAVLink 2 signing key (mavform keygen): sign everything, refuse unsigned (docs/security.md)")
     p.add_argument("--estimator-lag", type=lag_ms, default=f"{REAL_TIME_LAG_MS:g}", metavar="MS", help=LAG_HELP)
+    add_output_options(p)
     p.set_defaults(func=run, parser_error=p.error)
 
 
@@ -79,7 +80,7 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
         opts = SupervisorOptions(bind_host=ns.bind, base_port=ns.base_port,
                                  shared_port=True if ns.single_port else None, gcs_addr=ns.gcs, sysid=ns.sysid,
                                  discover_timeout_s=ns.discover_timeout, hold_on_exit=not ns.no_hold_on_exit,
-                                 estimator_lag_ms=ns.estimator_lag)
+                                 estimator_lag_ms=ns.estimator_lag, output=ns.output)
         opts.check()
     except ValueError as exc:            # an option the supervisor refuses (the port plan, ...)
         raise MavformError(str(exc)) from None
@@ -113,7 +114,9 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
             print(f"mavform supervise: stopped before the formation started; tlog in {out}", file=sys.stderr)
             return stop.exit_status(otherwise=1)
         doc = supervisor_run_folder(out, scn, sup=sup, sysid=ns.sysid, gains_source=gains.source,
-                                    extra={"departures": inputs.departures, "interrupted": stop.stopped},
+                                    extra={"departures": inputs.departures, "interrupted": stop.stopped,
+                                           "output": sup.machine.output,
+                                           "saturated_ticks": sup.counters.saturated_ticks},
                                     figures=not ns.no_figures)
     print_summary(doc, out, time.perf_counter() - t0)
     return stop.exit_status()

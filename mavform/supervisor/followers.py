@@ -26,18 +26,18 @@ from __future__ import annotations
 import numpy as np
 
 from mavform.link.codec import mavlink
-from mavform.link.modes import custom_mode_of, mode_name
+from mavform.supervisor import autopilots
 from mavform.supervisor.state import FState, Phase
 
 ENGAGE_TIMEOUT_MS = 3000            # an admitted follower not seen in OFFBOARD by then is out
-OFFBOARD = custom_mode_of("OFFBOARD")
 MEMBERS = (FState.ACTIVE, FState.JOIN)
 
 
 def engaged_now(m) -> np.ndarray:
-    """Followers (N,) whose latest HEARTBEAT says OFFBOARD and armed."""
+    """Followers (N,) whose latest HEARTBEAT says OFFBOARD (GUIDED on ArduPlane) and armed."""
     modes = np.array([-1 if c is None else c for c in m.custom_mode[1:]], dtype=np.int64)
-    return (modes == OFFBOARD) & m.armed[1:]
+    offboard = np.array([autopilots.offboard_mode(a) for a in m.autopilot[1:]], dtype=np.int64)
+    return (modes == offboard) & m.armed[1:]
 
 
 def update(m, T: int) -> None:
@@ -89,7 +89,7 @@ def update(m, T: int) -> None:
 
 
 def _mode(m, i: int) -> str:
-    name = mode_name(m.custom_mode[i + 1])
+    name = autopilots.describe(m.autopilot[i + 1], m.custom_mode[i + 1])
     return name if m.armed[i + 1] else f"{name}, disarmed"
 
 

@@ -62,7 +62,9 @@ import numpy as np
 
 from mavform.core.formation import FormationCore
 from mavform.link.codec import MavCodec, mavlink, statustext
-from mavform.link.modes import PX4_MODES, mode_name
+from mavform.adapters import make_adapter
+from mavform.adapters.realisable import Realisable
+from mavform.supervisor import autopilots
 from mavform.link.ports import Address
 from mavform.link.signing import SigningState, Verifier
 from mavform.supervisor.lagged import LaggedEstimator
@@ -122,6 +124,14 @@ class SupervisorMachine(Receiving, RunPhase):
         self.verifier = Verifier(signer) if signer is not None else None
         self._sig_reported = 0
         self.outbox = Outbox(options.sysid, options.compid, options.gcs_addr, signer)
+        #: the output (docs/autopilots.md): None for ``accel`` (the framer's setpoint, as always), else the
+        #: adapter, and what it can realise, which the control law clips into (FormationCore realisable=)
+        self.output = options.output or scn.control.output
+        self.adapter = self.realisable = None
+        if self.output != "accel":
+            self.adapter = make_adapter(self.output, self.outbox.framer)
+            if self.output != "ardupilot-slew":
+                self.realisable = Realisable(self.adapter.profile)
         self.commands = CommandQueue()
         self.publisher = Publisher(n, scn.dt_s, options.gcs_rate_hz)
         self.statustexts: list[StatusText] = []         # every event announced, in order
@@ -129,6 +139,7 @@ class SupervisorMachine(Receiving, RunPhase):
         self.hb_seen = np.zeros(v, dtype=bool)
         self.armed = np.zeros(v, dtype=bool)
         self.custom_mode: list[int | None] = [None] * v
+        self.autopilot: list[int | None] = [None] * v   # HEARTBEAT autopilot (12 PX4, 3 ArduPilot; None: not heard)
         self.fstate = np.full(n, FState.ACTIVE, dtype=np.int64)
         self.hb_T = np.full(v, -1, dtype=np.int64)       # telemetry time of each vehicle's latest HEARTBEAT
         self.engaged = np.zeros(n, dtype=bool)           # seen in OFFBOARD and armed since admitted
@@ -248,13 +259,13 @@ class SupervisorMachine(Receiving, RunPhase):
         frac = self.core.observer.trigger_fraction if self.core is not None else np.zeros(self.n)
         err = self.publisher.err
         for i in range(self.n):
-            out.append(FollowerStatus(i + 1, i + 2, mode_name(self.custom_mode[i + 1]), bool(self.armed[i + 1]),
+            out.append(FollowerStatus(i + 1, i + 2, autopilots.describe(self.autopilot[i + 1], self.custom_mode[i + 1]), bool(self.armed[i + 1]),
                                       FState(self.fstate[i]).name, float(err[i]),
                                       "DETECTED" if det[i] else "healthy", float(np.asarray(frac)[i])))
         return out
 
     def leader_status(self) -> str:
-        return f"{mode_name(self.custom_mode[0])}{' armed' if self.armed[0] else ''}"
+        return f"{autopilots.describe(self.autopilot[0], self.custom_mode[0])}{' armed' if self.armed[0] else ''}"
 
     # ====================================================================================================
     # sending
@@ -283,9 +294,9 @@ class SupervisorMachine(Receiving, RunPhase):
         self.command(sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "ARM")
 
     def set_mode(self, sysid: int, name: str) -> None:
-        main, sub = PX4_MODES[name]
+        main, sub = autopilots.set_mode_params(self.autopilot[sysid - 1], name)
         self.command(sysid, mavlink.MAV_CMD_DO_SET_MODE,
-                     [float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)], name)
+                     [float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), main, sub], name)
 
     def _retry_commands(self, sysid: int, T: int) -> None:
         resend, failed = self.commands.due(sysid, T)
@@ -382,6 +393,9 @@ class SupervisorMachine(Receiving, RunPhase):
         """Answer the sample with a zero setpoint for every follower heard (the OFFBOARD stream)."""
         lt = self.table.last_tb
         out = self.outbox
+        if self.adapter is not None:
+            self._warm_output(T)
+            return
         for i in range(self.n):
             if lt[i + 1] >= 0:
                 self._retry_commands(i + 2, T)

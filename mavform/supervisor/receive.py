@@ -146,6 +146,7 @@ class Receiving:
         self.hb_T[k] = self.table.last_tb[k]
         self.armed[k] = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         self.custom_mode[k] = int(msg.custom_mode)
+        self.autopilot[k] = int(msg.autopilot)
 
     def _on_ack(self, sysid: int, msg) -> None:
         pc = self.commands.acked(sysid, msg.command, msg.result, self._done_T)

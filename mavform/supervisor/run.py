@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mavform.adapters.base import FollowerStates
 from mavform.core.formation import FormationCore
 from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.link.codec import mavlink
@@ -27,7 +28,7 @@ class RunPhase:
 
     def _start(self, T: int) -> None:
         """Sample set T is the formation's t = 0: arm / switch modes and send the first commands."""
-        self.core = FormationCore(self.scn, self.gains, self.variant)
+        self.core = FormationCore(self.scn, self.gains, self.variant, realisable=self.realisable)
         self.T_r = T
         self._last_tick_T = None
         self._prev_u = None
@@ -110,10 +111,16 @@ class RunPhase:
         fs = self.fstate
         out_ = fs == FState.OUT
         sending = (fs == FState.ACTIVE) | (fs == FState.JOIN) | out_
-        u = (np.where(out_[:, None], 0.0, u_ned) if out_.any() else u_ned).tolist()
+        u = np.where(out_[:, None], 0.0, u_ned) if out_.any() else u_ned
         out = self.outbox
         framer = out.framer
         packets = []
+        adapter = self.adapter
+        if adapter is not None:              # an attitude / slew output (mavform.adapters): its packets per row
+            by_row = self._encode(u, T, sending)
+            self.counters.saturated_ticks += int(np.count_nonzero(adapter.report.saturated & sending & ~out_))
+        else:
+            u = u.tolist()
         out.begin_batch()
         try:
             self._retry_commands(1, T)
@@ -128,20 +135,54 @@ class RunPhase:
                     self._follower_commands(i)
                     self._retry_commands(sysid, T)
                     held = out.held(sysid)
-                ax, ay, az = u[i]
-                sp = framer.setpoint(sysid, T, ax, ay, az)
-                packets.append(sp)
+                if adapter is None:
+                    ax, ay, az = u[i]
+                    sp = framer.setpoint(sysid, T, ax, ay, az)
+                    packets.append(sp)
+                else:
+                    mine = by_row.get(i, ())
+                    packets.extend(mine)
+                    sp = b"".join(mine)
                 out.send_with(sysid, held, sp)
         finally:
             out.end_batch()
         self.counters.setpoints_sent += len(packets)
         out.log_many(packets)
 
+    def _warm_output(self, T: int) -> None:
+        """WARMUP with an attitude / slew output: its packets for level, unaccelerated flight to every follower
+        heard (PX4's OFFBOARD needs the stream before the switch, as with ``accel``'s zero setpoints)."""
+        heard = self.table.last_tb[1:] >= 0
+        xn = self.table.xi_ned[1:]
+        vel = np.where(heard[:, None], xn[:, 3:], [15.0, 0.0, 0.0])      # rows never heard: not sent
+        state = FollowerStates(np.arange(2, self.n + 2), xn[:, :3], vel)
+        by_row: dict = {}
+        for i, data in self.adapter.encode(np.zeros((self.n, 3)), state, T, mask=heard):
+            by_row.setdefault(i, []).append(data)
+        out = self.outbox
+        for i in np.flatnonzero(heard).tolist():
+            self._retry_commands(i + 2, T)
+            mine = by_row.get(i, ())
+            out.log_many(list(mine))
+            self.counters.setpoints_sent += len(mine)
+            if mine:
+                out.to_vehicle(i + 2, b"".join(mine))
+
+    def _encode(self, u_ned: np.ndarray, T: int, sending: np.ndarray) -> dict:
+        """The output adapter's packets of the tick, by follower row (a follower's go in one datagram)."""
+        xi = self._xi
+        state = FollowerStates(np.arange(2, self.n + 2), enu_to_ned(xi[1:, :3]), enu_to_ned(xi[1:, 3:]),
+                               slot_ned=enu_to_ned(xi[0, :3] + self.core.offsets[:, :3]))
+        by_row: dict = {}
+        for i, data in self.adapter.encode(u_ned, state, T, mask=sending):
+            by_row.setdefault(i, []).append(data)
+        return by_row
+
     def _core_tick(self, T: int, *, blind: bool):
         core, table = self.core, self.table
         t = (T - self.T_r) / 1000.0
         prev_dr = table.dr
-        xi = table.carry(T)
+        xi = self._xi = table.carry(T)
         applied = None
         if blind:
             fresh = np.zeros(self.n, dtype=bool)

@@ -10,6 +10,7 @@ import enum
 import math
 from dataclasses import dataclass
 
+from mavform.adapters import OUTPUTS
 from mavform.errors import MavformError
 from mavform.link.codec import mavlink
 from mavform.link.ports import DEFAULT_GCS, DEFAULT_HOST, SUP_BASE, Address
@@ -17,6 +18,7 @@ from mavform.link.ports import DEFAULT_GCS, DEFAULT_HOST, SUP_BASE, Address
 #: the supervisor's own MAVLink system id: not QGroundControl's/MAVProxy's 255 nor MAVSDK's ground-station
 #: default 245 (MavsdkImpl::DEFAULT_SYSTEM_ID_GCS), so a GCS of any kind can share the network with it
 SUPERVISOR_SYSID = 200
+OUTPUT_NAMES = tuple(OUTPUTS)
 
 #: ``via`` of the GCS link in :meth:`SupervisorMachine.receive_datagram` and in :class:`Datagram`
 GCS_LINK = -1
@@ -66,6 +68,9 @@ class SupervisorOptions:
     #: telemetry ms the fault detector and the DET observer run behind the control (mavform.supervisor.lagged):
     #: 0 in lockstep (nothing is ever late); over a real-time link, enough to cover the link's jitter
     estimator_lag_ms: float = 0.0
+    #: what goes to the followers (mavform.adapters.OUTPUTS: accel | px4-attitude | ardupilot-attitude |
+    #: ardupilot-slew); None: the scenario's control.output
+    output: str | None = None
 
     def check(self) -> None:
         for name in ("warmup_s", "lost_timeout_s", "set_timeout_s", "discover_timeout_s", "gcs_rate_hz"):
@@ -77,6 +82,8 @@ class SupervisorOptions:
             raise SupervisorError(f"estimator lag: expected 0..1000 ms, got {lag!r}")
         if not 1 <= self.sysid <= 255:
             raise SupervisorError(f"sysid: expected 1..255, got {self.sysid}")
+        if self.output is not None and self.output not in OUTPUT_NAMES:
+            raise SupervisorError(f"output: expected one of {', '.join(OUTPUT_NAMES)}, got {self.output!r}")
         if not 0 <= self.base_port <= 65535:
             raise SupervisorError(f"base port: expected 0..65535, got {self.base_port}")
 
@@ -109,6 +116,7 @@ class SupervisorCounters:
     echoes_missing: int = 0           # active follower-ticks with a fresh sample but no echo (last sent used)
     late_releases: int = 0            # followers whose ARM took effect after the first formation step
     echo_mismatch: int = 0            # echoes that differ from the command computed for that step (it was late)
+    saturated_ticks: int = 0          # follower-ticks whose command the output could not fly as given (clipped)
     # the lagged estimator (estimator_lag_ms > 0; mavform.supervisor.lagged)
     samples_late: int = 0             # samples that came after their tick, used by the lagged estimator
     inputs_chosen: int = 0            # applied commands without an echo, chosen from a later sample

@@ -1,0 +1,270 @@
+"""Issue 11 end to end over real UDP on 127.0.0.1: each output adapter of the supervisor against the SITL profile
+that accepts it, on the realistic airframe, the fleet in lockstep.
+
+Between the fleet and the supervisor sits a pass-through relay (:class:`TapRelay`, no loss, no delay) that keeps
+every datagram either way; a pymavlink parser (the peer) reads them back and checks what went on the wire: the
+messages, masks, frames, units, COMMAND_INT fields and rates each autopilot expects (ArduPlane never gets mask 7
+or 0, and no output but ``accel`` sends an acceleration setpoint). The same run's formation numbers (funnel
+violations, max error after 5 s per follower, saturation, detections, false alarms, stalls) are printed for
+``docs/autopilots.md``; the assertions are on the wire contract and on soundness (no false alarm, no stall or
+over-bank, the formation flown and bounded), not on the control law's accuracy, which is the core's (issue 11:
+"report the numbers whatever they are").
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+from conftest import LOCALHOST
+from mavform.core.gains import hand_gains
+from mavform.metrics import controller_metrics
+from mavform.scenario import load_scenario
+from mavform.supervisor import Supervisor, SupervisorOptions, read_runlog
+from sitl.fleet import Fleet, FleetOptions
+from sitl.telemetry import ORIGIN_LAT_DEG, ORIGIN_LON_DEG
+
+GAINS = hand_gains()
+PROFILE_OF = {"px4-attitude": "px4", "ardupilot-attitude": "ardupilot", "ardupilot-slew": "ardupilot"}
+REALISTIC = "scenarios/paper-realistic.toml"
+
+
+class TapRelay:
+    """UDP pass-through between the fleet and the supervisor that keeps every datagram: ``down[k]`` what the
+    supervisor sent vehicle k (with the fleet's sample time when it passed), ``up[k]`` what vehicle k sent."""
+
+    def __init__(self):
+        self.inbound = None
+        self.out: dict = {}
+        self.sup_addr = None
+        self.fleet = None
+        self.down: dict[int, list] = {}
+        self.up: dict[int, list] = {}
+
+    async def open(self) -> int:
+        loop, relay = asyncio.get_running_loop(), self
+
+        class In(asyncio.DatagramProtocol):                  # vehicles -> supervisor
+            def datagram_received(self, data, addr):
+                out = relay.out.get(addr)
+                if out is not None and relay.sup_addr is not None:
+                    relay.up.setdefault(relay.index[addr], []).append(data)
+                    out.sendto(data, relay.sup_addr)
+
+        self.inbound, _ = await loop.create_datagram_endpoint(In, local_addr=(LOCALHOST, 0))
+        return self.inbound.get_extra_info("sockname")[1]
+
+    async def connect(self, fleet, sup_addr) -> None:
+        loop, relay = asyncio.get_running_loop(), self
+        self.fleet, self.index = fleet, {}
+        for k, p in enumerate(fleet.sup_ports):
+            vehicle = (LOCALHOST, p)
+            self.index[vehicle] = k
+
+            class Out(asyncio.DatagramProtocol):            # supervisor -> this vehicle
+                def datagram_received(self, data, addr, vehicle=vehicle, k=k):
+                    relay.down.setdefault(k, []).append((relay.fleet.model.time_boot_ms, data))
+                    relay.inbound.sendto(data, vehicle)
+
+            t, _ = await loop.create_datagram_endpoint(Out, local_addr=(LOCALHOST, 0))
+            self.out[vehicle] = t
+        self.sup_addr = sup_addr
+
+    def close(self) -> None:
+        for t in [self.inbound, *self.out.values()]:
+            if t is not None:
+                t.close()
+
+
+def parse(datagrams) -> list:
+    """The pymavlink peer: every message in the datagrams (MAVLink 2, CRC checked by pymavlink)."""
+    mav = M.MAVLink(None)
+    mav.robust_parsing = False
+    out = []
+    for d in datagrams:
+        out += mav.parse_buffer(d) or []
+    return out
+
+
+async def fly(output: str, tmp_path, duration_s: float, scenario=REALISTIC, airframe="realistic",
+              speedup: float = 50.0):
+    scn = dataclasses.replace(load_scenario(scenario), duration_s=duration_s)
+    relay = TapRelay()
+    relay_port = await relay.open()
+    opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=(LOCALHOST, 9), set_timeout_s=1.0,
+                             output=output)
+    try:
+        async with asyncio.timeout(120):
+            async with Supervisor(scn, GAINS, opts, tlog_path=tmp_path / "sup.tlog", duration_s=duration_s) as sup:
+                fopts = FleetOptions(gcs_addr=(LOCALHOST, 9), gcs_base_port=0, sup_base_port=0,
+                                     sup_target_base_port=relay_port, sup_single_port=True, speedup=speedup,
+                                     lockstep=True, lockstep_timeout_s=2.0, autopilot=PROFILE_OF.get(output, "px4"),
+                                     airframe=airframe)
+                async with Fleet(scn, fopts) as fleet:
+                    await relay.connect(fleet, (LOCALHOST, sup.ports[0]))
+                    await sup.run()
+    finally:
+        relay.close()
+    return scn, sup, fleet, relay
+
+
+def numbers(scn, sup, fleet, tmp_path) -> dict:
+    """The formation numbers of a run (printed for docs/autopilots.md)."""
+    met = controller_metrics(read_runlog(tmp_path / "sup.tlog", scn), scn)
+    core = sup.machine.core
+    onset = {f.uav: f.onset_s for f in reversed(scn.faults)}
+    detect = core.detector.detect_time
+    false_alarms = [i + 1 for i in range(scn.n_followers)
+                    if np.isfinite(detect[i]) and detect[i] < onset.get(i + 1, np.inf)]
+    delays = {i + 1: round(float(detect[i] - onset[i + 1]), 2) for i in range(scn.n_followers)
+              if i + 1 in onset and np.isfinite(detect[i]) and detect[i] >= onset[i + 1]}
+    out = {"violations": len(core.funnels.violations),
+           "max_err_after_5s": [round(p["max_abs_err_after_5s_m"], 3) for p in met["per_uav"]],
+           "saturated_s": round(sup.counters.saturated_ticks * scn.dt_s, 2),
+           "detect_delay_s": delays, "false_alarms": false_alarms,
+           "stalls": fleet.stats.stalls, "overbanks": fleet.stats.overbanks,
+           "lockstep_timeouts": fleet.stats.lockstep_timeouts}
+    print(f"\n{sup.machine.output}: {out}")
+    return out
+
+
+def _sound(scn, sup, fleet, num) -> None:
+    assert sup.counters.errors == 0 and fleet.stats.handler_errors == 0
+    assert num["false_alarms"] == [] and num["stalls"] == 0 and num["overbanks"] == 0
+    assert num["lockstep_timeouts"] == 0                       # every sample answered: lockstep held
+    assert all(math.isfinite(e) for e in num["max_err_after_5s"])
+
+
+def _follower_msgs(relay, k):
+    return [(t, m) for t, d in relay.down.get(k, []) for m in parse([d])]
+
+
+async def test_px4_attitude_on_the_wire_and_flown_by_the_px4_profile(tmp_path):
+    scn, sup, fleet, relay = await fly("px4-attitude", tmp_path, 8.0)
+    num = numbers(scn, sup, fleet, tmp_path)
+    _sound(scn, sup, fleet, num)
+    for k in range(1, scn.n_followers + 1):
+        msgs = _follower_msgs(relay, k)
+        types = {m.get_type() for _, m in msgs}
+        assert "SET_POSITION_TARGET_LOCAL_NED" not in types            # no acceleration setpoint, ever
+        att = [(t, m) for t, m in msgs if m.get_type() == "SET_ATTITUDE_TARGET"]
+        assert {m.type_mask for _, m in att} == {7}                    # body rates ignored, q + thrust used
+        assert {(m.target_system, m.target_component) for _, m in att} == {(k + 1, 1)}
+        for _, m in att:
+            assert abs(np.linalg.norm(m.q) - 1.0) < 1e-5 and 0.0 <= m.thrust <= 1.0
+            roll = math.atan2(2 * (m.q[0] * m.q[1] + m.q[2] * m.q[3]), 1 - 2 * (m.q[1] ** 2 + m.q[2] ** 2))
+            assert abs(roll) <= math.radians(50.0) + 1e-6               # FW_R_LIM
+        # 50 Hz: one per sample, each answering it (time_boot_ms = the sample the fleet was waiting on)
+        stamps = [m.time_boot_ms for _, m in att]
+        late = [(t, m.time_boot_ms) for t, m in att if t != m.time_boot_ms]
+        # (before the stream is established the fleet does not wait: the warm-up's first answers come late)
+        assert np.all(np.diff(stamps) == 20) and all(ms < sup.machine.T_r for _, ms in late), late
+    modes = [m for _, m in _follower_msgs(relay, 1) if m.get_type() == "COMMAND_LONG"
+             and m.command == M.MAV_CMD_DO_SET_MODE]
+    assert [(m.param2, m.param3) for m in modes] == [(6.0, 0.0)]        # PX4 OFFBOARD
+    assert all(v.mode.value == "OFFBOARD" for v in fleet.model.vehicles[1:])
+
+
+async def test_ardupilot_attitude_on_the_wire_and_flown_by_the_ardupilot_profile(tmp_path):
+    scn, sup, fleet, relay = await fly("ardupilot-attitude", tmp_path, 8.0)
+    num = numbers(scn, sup, fleet, tmp_path)
+    _sound(scn, sup, fleet, num)
+    leader = [m for _, m in _follower_msgs(relay, 0) if m.get_type() == "COMMAND_LONG"]
+    assert {m.param2 for m in leader if m.command == M.MAV_CMD_DO_SET_MODE} == {10.0}   # AUTO: the mission
+    for k in range(1, scn.n_followers + 1):
+        msgs = _follower_msgs(relay, k)
+        assert "SET_POSITION_TARGET_LOCAL_NED" not in {m.get_type() for _, m in msgs}
+        att = [m for _, m in msgs if m.get_type() == "SET_ATTITUDE_TARGET"]
+        assert {m.type_mask for m in att} == {132}                      # never 7 or 0 (yaw on the rudder)
+        assert all(0.0 <= m.thrust <= 1.0 for m in att)
+        modes = [m for _, m in msgs if m.get_type() == "COMMAND_LONG" and m.command == M.MAV_CMD_DO_SET_MODE]
+        assert {m.param2 for m in modes} == {15.0}                      # GUIDED
+        rep = [(t, m) for t, m in msgs if m.get_type() == "COMMAND_INT"]
+        assert {m.command for _, m in rep} == {M.MAV_CMD_DO_REPOSITION}
+        for _, m in rep:
+            assert m.frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT and (m.param1, m.param2, m.param3) == (-1, 0, 0)
+            assert abs(m.x / 1e7 - ORIGIN_LAT_DEG) < 0.01 and abs(m.y / 1e7 - ORIGIN_LON_DEG) < 0.01
+            assert 50.0 < m.z < 200.0                                  # the slot's altitude above home, m
+        gaps = np.diff([t for t, _ in rep])
+        assert len(rep) >= 3 and np.all(np.abs(gaps[1:] - 2000) <= 20), gaps   # one every 2 s (the first: warm-up)
+        acks = [m for m in parse(relay.up.get(k, [])) if m.get_type() == "COMMAND_ACK"
+                and m.command == M.MAV_CMD_DO_REPOSITION]
+        # FAILED before GUIDED (ArduPlane moves the guided point only in GUIDED without the CHANGE_MODE flag)
+        assert {a.result for a in acks} <= {M.MAV_RESULT_FAILED, M.MAV_RESULT_ACCEPTED}
+        assert acks[-1].result == M.MAV_RESULT_ACCEPTED
+        assert fleet.model.vehicles[k].att_inputs.rudder_yaw[0] == 0
+    assert all(v.mode.value == "OFFBOARD" for v in fleet.model.vehicles[1:])   # GUIDED
+
+
+async def test_ardupilot_slew_on_the_wire_accepted_by_the_ardupilot_profile(tmp_path):
+    # the slew commands do not answer every sample (a few a second): lockstep has nobody to wait for and paces
+    # at the speedup, which must stay one the supervisor keeps up with
+    scn, sup, fleet, relay = await fly("ardupilot-slew", tmp_path, 6.0, speedup=3.0)
+    assert sup.counters.errors == 0 and fleet.stats.handler_errors == 0
+    for k in range(1, scn.n_followers + 1):
+        msgs = _follower_msgs(relay, k)
+        types = {m.get_type() for _, m in msgs}
+        assert "SET_POSITION_TARGET_LOCAL_NED" not in types and "SET_ATTITUDE_TARGET" not in types
+        cmds = [(t, m) for t, m in msgs if m.get_type() == "COMMAND_INT"]
+        assert {m.command for _, m in cmds} <= {43000, 43001, 43002} and {m.command for _, m in cmds} >= {43002}
+        for _, m in cmds:
+            if m.command == 43002:
+                assert m.param1 == 0 and 0.0 <= m.param2 < 360.0 and m.param3 > 0
+            elif m.command == 43000:
+                assert m.param1 == 0 and 9.0 <= m.param2 <= 22.0
+            else:
+                assert m.frame == 3 and m.z not in (0.0, -1.0)
+        per_s = np.bincount(np.array([t for t, _ in cmds]) // 1000)
+        assert per_s.max() <= 5 + 1                                     # at most one per 200 ms
+        acks = [m for m in parse(relay.up.get(k, [])) if m.get_type() == "COMMAND_ACK" and m.command >= 43000]
+        # never DENIED (every field as ArduPlane validates it); FAILED only before GUIDED, in the warm-up
+        assert {a.result for a in acks} <= {M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_FAILED}
+        accepted = [a for a in acks if a.result == M.MAV_RESULT_ACCEPTED]
+        assert len(accepted) >= len(cmds) // 2 and acks[-1].result == M.MAV_RESULT_ACCEPTED
+    assert all(not math.isnan(v.slew.heading_rad[0]) for v in fleet.model.vehicles[1:])
+
+
+@pytest.mark.parametrize("mask,axes", [(132, (True, True, True)), (198, (True, False, False))])
+async def test_arduplane_over_udp_ignores_accel_and_reverts_axes_after_3_s(tmp_path, mask, axes):
+    """A pymavlink peer in GUIDED: an accel-only setpoint does nothing, LOCAL_OFFSET_NED moves only the
+    altitude, an attitude target holds its axes for GUIDED_TIMEOUT and then each reverts to the loiter."""
+    from conftest import MavClient
+    scn = load_scenario(REALISTIC)
+    fopts = FleetOptions(gcs_addr=(LOCALHOST, 9), gcs_base_port=0, sup_base_port=0, sup_target_base_port=9,
+                         sup_single_port=True, speedup=5.0, autopilot="ardupilot", airframe="realistic")
+    async with asyncio.timeout(60):
+        async with Fleet(scn, fopts) as fleet:
+            client = await MavClient.open()
+            try:
+                addr = (LOCALHOST, fleet.gcs_ports[1])
+                v = fleet.model.vehicles[1]
+                await client.command(addr, 2, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 15)
+                await client.command(addr, 2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                await fleet.wait_time(fleet.t_s + 0.2)
+                client.send(M.MAVLink_set_position_target_local_ned_message(
+                    fleet.model.time_boot_ms, 2, 1, 1, 3135, 0, 0, 0, 0, 0, 0, 5.0, 5.0, -5.0, 0, 0), addr)
+                alt = v.current_alt_m
+                client.send(M.MAVLink_set_position_target_local_ned_message(
+                    fleet.model.time_boot_ms, 2, 1, 7, 3135, 50.0, 50.0, -20.0, 0, 0, 0, 5.0, 5.0, -5.0, 0, 0),
+                    addr)
+                await fleet.wait_time(fleet.t_s + 0.2)
+                assert v.counters.setpoints_accepted == 0 and not v.flies_setpoint(fleet.t_s)
+                assert v.guided_alt_m == pytest.approx(alt + 20.0, abs=1.0) and v.guided_centre_enu is None
+                q = [math.cos(0.15), math.sin(0.15), 0.0, 0.0]                 # 0.3 rad of bank
+                client.send(M.MAVLink_set_attitude_target_message(fleet.model.time_boot_ms, 2, 1, mask, q,
+                                                                  0, 0, 0, 0.6), addr)
+                await fleet.wait_time(fleet.t_s + 0.1)
+                sent = v.att_inputs.last_rpy_s[0, 0]
+                assert tuple(np.isfinite(v.attitude_targets(fleet.t_s, 0.0))) == axes
+                await fleet.wait_time(sent + 2.8)
+                assert tuple(np.isfinite(v.attitude_targets(fleet.t_s, 0.0))) == axes
+                await fleet.wait_time(sent + 3.1)
+                assert not np.isfinite(v.attitude_targets(fleet.t_s, 0.0)).any()     # back on the guided loiter
+                assert v.mode.value == "OFFBOARD"                               # still GUIDED
+            finally:
+                client.close()
