@@ -69,9 +69,10 @@ def figure_delay(summary: dict, path: Path) -> None:
         _step(ax, delays, 1e-3, color=color, label=f"{kind} (n = {len(delays)})")
     for limit, text in ((0.5, "step limit 0.5 s"), (1.5, "other kinds 1.5 s")):
         ax.axvline(limit, color="0.5", ls=":", lw=1)
-        ax.text(limit, 0.03, f" {text}", color="0.4", fontsize=8, rotation=90, va="bottom")
+        ax.text(limit, 1.03, text, color="0.4", fontsize=8, ha="center", va="bottom",
+                transform=ax.get_xaxis_transform())         # above the axes: never over a curve
     _cdf_axes(ax, "detection delay after onset [s] (log)", "fraction of detected faults",
-              "Detection delay per fault kind — proposed law, first fault of each follower")
+              "Detection delay per fault kind — proposed law, first fault of each follower\n")
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
 
@@ -97,7 +98,7 @@ def figure_rates(summary: dict, path: Path) -> None:
                         [100 * (w["hi"] - w["rate"]) if w["n"] else 0.0 for w in rates]])
         bars = ax.bar(np.arange(len(RATES)) + (k - (len(controllers) - 1) / 2) * width, y, width, yerr=err,
                       capsize=3, color=CONTROLLER_COLORS.get(c), label=_label(c))
-        ax.bar_label(bars, [f"{v:.2g} %" for v in y], padding=2, fontsize=8)
+        ax.bar_label(bars, [f"{v:.3g} %" for v in y], padding=2, fontsize=8)
     ax.set_xticks(np.arange(len(RATES)), [text for _, text in RATES])
     ax.set_ylabel("rate [%] (whiskers: Wilson 95 % interval)")
     ax.set_title("Rates per controller")
