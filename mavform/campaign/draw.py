@@ -116,6 +116,7 @@ def draw_offsets(rng: np.random.Generator, n: int, funnel: Funnel, safe_distance
         offsets = np.column_stack([-pitch * pick[:, 0], pitch * (pick[:, 1] - (cols - 1) / 2), np.zeros(n)])
         offsets[:, :2] += rng.uniform(-spec.jitter, spec.jitter, (n, 2)) * pitch
         offsets[:, 2] = rng.uniform(-spec.vertical_m, spec.vertical_m, n)
+        offsets = np.round(offsets, 2)          # what the scenario file holds is what is checked
         pair = np.linalg.norm(offsets[:, None] - offsets[None], axis=2)[np.triu_indices(n, 1)]
         leader_clearance = np.linalg.norm(offsets, axis=1).min() - 0.5 * reach - safe_distance_m
         if (pair.size and pair.min() < spec.min_spacing_m) or leader_clearance < 0:
@@ -124,7 +125,7 @@ def draw_offsets(rng: np.random.Generator, n: int, funnel: Funnel, safe_distance
             check_separation(offsets, fspec, safe_distance_m)
         except FunnelError:
             continue
-        return np.round(offsets, 2)
+        return offsets
     raise FunnelError(f"draw_offsets: no valid formation for {n} followers in {max_tries} draws")
 
 
