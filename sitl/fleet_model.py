@@ -235,7 +235,8 @@ class FleetModel:
                 else:
                     self.overbanks += new
                 texts: list = []
-                self.vehicles[i]._text(texts, mavlink.MAV_SEVERITY_CRITICAL, f"{kind} at {self.t_s:.2f} s (airframe {self.airframe})")
+                self.vehicles[i]._text(texts, mavlink.MAV_SEVERITY_CRITICAL,
+                                       f"{kind} at {self.t_s:.2f} s (airframe {self.airframe})")
                 out += [(i, o) for o in texts]
         return out
 

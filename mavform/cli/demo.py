@@ -21,8 +21,9 @@ from pathlib import Path
 
 from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary, routed_logs, run_with_status,
                               supervisor_run_folder)
-from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_output_options,
-                                 add_run_folder_options, resolve_output, LAG_HELP, REAL_TIME_LAG_MS, add_scenario_options, lag_ms, positive_float)
+from mavform.cli.options import (LAG_HELP, REAL_TIME_LAG_MS, add_command, add_gains_option, add_gcs_option,
+                                 add_output_options, add_run_folder_options, add_scenario_options, lag_ms,
+                                 positive_float, resolve_output)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.link.ports import DEFAULT_GCS, Address, format_host_port
 from mavform.supervisor import SUPERVISOR_SYSID, Supervisor, SupervisorOptions

@@ -15,9 +15,9 @@ import time
 
 from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary, routed_logs, run_with_status,
                               supervisor_run_folder)
-from mavform.cli.options import (add_command, add_gains_option, add_gcs_option, add_output_options,
-                                 add_run_folder_options, LAG_HELP, REAL_TIME_LAG_MS, add_scenario_options, lag_ms, positive_float,
-                                 sysid)
+from mavform.cli.options import (LAG_HELP, REAL_TIME_LAG_MS, add_command, add_gains_option, add_gcs_option,
+                                 add_output_options, add_run_folder_options, add_scenario_options, lag_ms,
+                                 positive_float, sysid)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.errors import MavformError
 from mavform.link import ports

@@ -259,13 +259,15 @@ class SupervisorMachine(Receiving, RunPhase):
         frac = self.core.observer.trigger_fraction if self.core is not None else np.zeros(self.n)
         err = self.publisher.err
         for i in range(self.n):
-            out.append(FollowerStatus(i + 1, i + 2, autopilots.describe(self.autopilot[i + 1], self.custom_mode[i + 1]), bool(self.armed[i + 1]),
+            mode = autopilots.describe(self.autopilot[i + 1], self.custom_mode[i + 1])
+            out.append(FollowerStatus(i + 1, i + 2, mode, bool(self.armed[i + 1]),
                                       FState(self.fstate[i]).name, float(err[i]),
                                       "DETECTED" if det[i] else "healthy", float(np.asarray(frac)[i])))
         return out
 
     def leader_status(self) -> str:
-        return f"{autopilots.describe(self.autopilot[0], self.custom_mode[0])}{' armed' if self.armed[0] else ''}"
+        mode = autopilots.describe(self.autopilot[0], self.custom_mode[0])
+        return f"{mode}{' armed' if self.armed[0] else ''}"
 
     # ====================================================================================================
     # sending

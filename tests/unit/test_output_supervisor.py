@@ -1,0 +1,56 @@
+"""The supervisor's outputs and its per-autopilot mode table (issue 11), through the machine and the fleet model
+joined without sockets (tests/peer_pair.py), on the realistic airframe."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mavform.adapters.realisable import Realisable
+from mavform.core.gains import hand_gains
+from mavform.link.codec import mavlink as M
+from mavform.scenario import load_scenario
+from mavform.supervisor import SupervisorOptions, autopilots
+from mavform.supervisor.state import SupervisorError
+from peer_pair import PeerPair
+from sitl.autopilot import Mode
+from sitl.fleet_model import FleetConfig, FleetModel
+
+
+def test_mode_numbering_follows_the_heartbeat_autopilot():
+    assert autopilots.set_mode_params(M.MAV_AUTOPILOT_PX4, "OFFBOARD") == (6.0, 0.0)
+    assert autopilots.set_mode_params(None, "LOITER") == (4.0, 3.0)                 # not heard yet: PX4
+    assert autopilots.set_mode_params(M.MAV_AUTOPILOT_ARDUPILOTMEGA, "OFFBOARD") == (15.0, 0.0)   # GUIDED
+    assert autopilots.set_mode_params(M.MAV_AUTOPILOT_ARDUPILOTMEGA, "LOITER") == (12.0, 0.0)
+    assert autopilots.set_mode_params(M.MAV_AUTOPILOT_ARDUPILOTMEGA, "MISSION") == (10.0, 0.0)    # AUTO
+    assert autopilots.offboard_mode(M.MAV_AUTOPILOT_ARDUPILOTMEGA) == 15
+    assert autopilots.describe(M.MAV_AUTOPILOT_ARDUPILOTMEGA, 15) == "GUIDED"
+
+
+def test_unknown_output_is_refused():
+    with pytest.raises(SupervisorError, match="px4-attitude"):
+        SupervisorOptions(output="rates").check()
+
+
+@pytest.mark.parametrize("output,autopilot", [("px4-attitude", "px4"), ("ardupilot-attitude", "ardupilot")])
+def test_attitude_output_flies_the_matching_profile_without_sockets(output, autopilot):
+    scn = dataclasses.replace(load_scenario("scenarios/paper-realistic.toml"), duration_s=3.0)
+    pair = PeerPair(scn, hand_gains(), options=SupervisorOptions(set_timeout_s=0.01, output=output), duration_s=3.0)
+    pair.fleet = FleetModel(scn, FleetConfig(autopilot=autopilot, airframe="realistic"))
+    pair.run_until(4.3)
+    m = pair.machine
+    assert m.output == output and isinstance(m.core.realisable, Realisable)
+    assert m.counters.errors == 0 and m.counters.saturated_ticks > 0         # clipped, and reported
+    assert all(v.mode is Mode.OFFBOARD for v in pair.fleet.vehicles[1:])       # OFFBOARD / GUIDED
+    assert pair.fleet.vehicles[0].mode is Mode.MISSION                         # AUTO on ArduPlane
+    assert {v.attitude_time_boot_ms for v in pair.fleet.vehicles[1:]} == {pair.fleet.time_boot_ms - 20}
+    assert all(v.counters.setpoints_accepted == 0 for v in pair.fleet.vehicles[1:])   # no accel setpoint
+    assert np.isfinite(m.last_result.u).all()
+
+
+def test_accel_output_builds_no_adapter():
+    scn = load_scenario()
+    pair = PeerPair(scn, hand_gains(), duration_s=1.0)
+    assert pair.machine.output == "accel" and pair.machine.adapter is None and pair.machine.realisable is None
