@@ -125,8 +125,11 @@ class PointMassEnvelope:
         ay = wy * cp - wx * sp
         az = wz * cm - (wx * cp + wy * sp) * sm
         dt = self.dt
-        ax_lo = np.maximum(self._ax[0], np.minimum((self._v_lo - speed) / dt, 0.0))   # the speed band over a step
-        ax_hi = np.minimum(self._ax[1], np.maximum((self._v_hi - speed) / dt, 0.0))
+        # the speed band over a step: v̇ = ς_x − g sin μ (eq. (3): ς = Dᵀ(u + g)), kept so that the speed ends the
+        # step inside [v_min, v_max] (plus margins); already beyond: no further (never a push the law did not ask)
+        g_sm = G_MPS2 * sm
+        ax_lo = np.maximum(self._ax[0], np.minimum((self._v_lo - speed) / dt, 0.0) + g_sm)
+        ax_hi = np.minimum(self._ax[1], np.maximum((self._v_hi - speed) / dt, 0.0) + g_sm)
         az_lo, az_hi = np.full_like(az, self._az[0]), np.full_like(az, self._az[1])
         mu = np.arctan2(vz, hor)
         g_cm = G_MPS2 * cm

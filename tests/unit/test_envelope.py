@@ -63,6 +63,22 @@ def test_the_point_mass_envelope_clips_what_the_airframe_would_and_leaves_the_re
     assert out[3, 1] == pytest.approx(4.0 * 9.80665 - 0.5)
 
 
+def test_the_speed_band_holds_on_a_climb_and_a_dive():
+    """The band is on v̇ = u·e_v (gravity is not the law's to fight): a follower at the floor climbing at 30° may
+    keep its speed but not lose it; one at the ceiling diving may not gain."""
+    from mavform.core.envelope import PointMassEnvelope
+    from mavform.core.join import JoinSpec
+
+    env = PointMassEnvelope(JoinSpec(), 0.02)
+    c, s = np.cos(np.deg2rad(30.0)), np.sin(np.deg2rad(30.0))
+    v = np.array([[12.4 * c, 0.0, 12.4 * s], [39.6 * c, 0.0, -39.6 * s]])
+    e_v = v / np.linalg.norm(v, axis=1)[:, None]
+    u = np.array([-5.0 * e_v[0], 5.0 * e_v[1]])           # decelerate at the floor, accelerate at the ceiling
+    out, sat = env.clip(u, v)
+    assert sat.tolist() == [True, True]
+    assert np.einsum("ij,ij->i", out, e_v) == pytest.approx([0.0, 0.0], abs=1e-9)
+
+
 def test_section_5_never_reaches_the_point_mass_envelope():
     """The default clip changes nothing on the paper's scenario: the same commands bit for bit."""
     from mavform.core.formation import FormationCore
