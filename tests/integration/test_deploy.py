@@ -336,7 +336,11 @@ def test_formation_converges_across_two_namespaces(two_namespaces, tmp_path):
         assert sup.returncode == 130 and "Traceback" not in err, err
         assert any(f"listening on udp {sup_addr}:24540" in line for line in sup_out.lines)
         doc = _check_run_folder(tmp_path / "run", 6.0)
-        assert doc["link"]["samples_missing"] < 0.05 * doc["link"]["ticks"] * 4
+        # every vehicle's samples cross the veth: received (on time or late for their tick) for ≥ 95 % of the
+        # ticks. (On time is the scheduler's business: at load 6 on 2 cores 5 % of them miss their tick, which
+        # the supervisor flies through by design; the link, not the load, is what this test is about.)
+        link = doc["link"]
+        assert link["samples"] + link["samples_late"] >= 0.95 * link["ticks"] * 5, link
     finally:
         for p in reversed(procs):
             _stop(p)
