@@ -94,6 +94,8 @@ class Control:
     output: str = "accel"               # what the supervisor sends (docs/autopilots.md): accel | px4-attitude |
     #                                     ardupilot-attitude | ardupilot-slew
     airframe: str = "ideal"             # what the SITL flies: ideal (the paper's) | realistic | jsbsim:<model>
+    design: str = "envelope"            # law and funnel with an attitude output: "envelope" (mavform.core.envelope)
+    #                                     | "paper" (the paper's, unchanged; it diverges through attitude loops)
 
 
 @dataclass(frozen=True)

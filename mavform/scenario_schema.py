@@ -41,7 +41,8 @@ CONTROL_CHOICES = {"gains": ("synthesized", "hand"),
                    "compensate": ("after_detection", "always", "never"),
                    "neighbour_signal": ("S_j eps_j", "S_i eps_j"),
                    "threshold": ("sampled", "paper"),
-                   "output": ("accel", "px4-attitude", "ardupilot-attitude", "ardupilot-slew")}
+                   "output": ("accel", "px4-attitude", "ardupilot-attitude", "ardupilot-slew"),
+                   "design": ("envelope", "paper")}
 
 
 # ------------------------------------------------------------------------------------------------ readers

@@ -143,13 +143,16 @@ def run(ns: argparse.Namespace) -> int:
             print(f"mavform demo: stopped before the formation started; tlog in {out}", file=sys.stderr)
             return stop.exit_status()
         wall = time.perf_counter() - t0
-        doc = supervisor_run_folder(out, scn, sup=sup, sysid=SUPERVISOR_SYSID, gains_source=gains.source,
+        doc = supervisor_run_folder(out, sup.machine.scn, sup=sup, sysid=SUPERVISOR_SYSID,  # the designed scenario
+                                    gains_source=sup.machine.gains.source,
                                     extra={"departures": inputs.departures, "wall_time_s": wall,
                                            "speedup": ns.speedup, "lockstep": ns.lockstep,
                                            "interrupted": stop.stopped,
                                            **dict(zip(("output", "airframe", "autopilot"),
                                                       resolve_output(scn, ns.output, ns.airframe))),
                                            "saturated_ticks": sup.counters.saturated_ticks,
+                                           "design": (sup.machine.design.as_dict()
+                                                      if sup.machine.design else "paper"),
                                            **getattr(sup, "airframe_events", {})},
                                     figures=not ns.no_figures)
     print_summary(doc, out, wall)

@@ -97,7 +97,12 @@ def summary_table(metrics: dict) -> str:
                 lines.append(f"  UAV {ev['uav']} {ev['kind']:9s} at {ev['onset_s']:5.1f} s: after the end of the run")
                 continue
             rms = ev["estimate_rms_after_detect"]
-            rel = f"{rms:.3f} m/s² ({rms / ev['magnitude']:.0%} of {ev['magnitude']:.2f})" if rms is not None else "n/a"
+            if rms is None:
+                rel = "n/a"
+            elif ev["magnitude"] > 0:
+                rel = f"{rms:.3f} m/s² ({rms / ev['magnitude']:.0%} of {ev['magnitude']:.2f})"
+            else:                                   # a fault that never grew (a loss on a zero command)
+                rel = f"{rms:.3f} m/s² (of a fault of size 0)"
             if ev.get("detection") == "already_detected":
                 seen = "already detected (an earlier fault of this UAV)"
             else:

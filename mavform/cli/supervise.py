@@ -113,10 +113,13 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
         if sup.t_s is None:
             print(f"mavform supervise: stopped before the formation started; tlog in {out}", file=sys.stderr)
             return stop.exit_status(otherwise=1)
-        doc = supervisor_run_folder(out, scn, sup=sup, sysid=ns.sysid, gains_source=gains.source,
+        doc = supervisor_run_folder(out, sup.machine.scn, sup=sup, sysid=ns.sysid,  # the designed scenario
+                                    gains_source=sup.machine.gains.source,
                                     extra={"departures": inputs.departures, "interrupted": stop.stopped,
                                            "output": sup.machine.output,
-                                           "saturated_ticks": sup.counters.saturated_ticks},
+                                           "saturated_ticks": sup.counters.saturated_ticks,
+                                           "design": (sup.machine.design.as_dict()
+                                                      if sup.machine.design else "paper")},
                                     figures=not ns.no_figures)
     print_summary(doc, out, time.perf_counter() - t0)
     return stop.exit_status()

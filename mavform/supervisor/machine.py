@@ -132,6 +132,11 @@ class SupervisorMachine(Receiving, RunPhase):
             self.adapter = make_adapter(self.output, self.outbox.framer)
             if self.output != "ardupilot-slew":
                 self.realisable = Realisable(self.adapter.profile)
+        #: the envelope-derived law and funnel for an attitude output (mavform.core.envelope; control.design);
+        #: self.scn / self.gains are then the designed ones, which the run folder's metrics must use too
+        self.design = None
+        if self.realisable is not None and scn.control.design == "envelope":
+            self.scn, self.gains, self.design = self.realisable.design(scn)
         self.commands = CommandQueue()
         self.publisher = Publisher(n, scn.dt_s, options.gcs_rate_hz)
         self.statustexts: list[StatusText] = []         # every event announced, in order
