@@ -115,7 +115,8 @@ async def fly(output: str, tmp_path, duration_s: float, scenario=REALISTIC, airf
 
 def numbers(scn, sup, fleet, tmp_path) -> dict:
     """The formation numbers of a run (printed for docs/autopilots.md)."""
-    met = controller_metrics(read_runlog(tmp_path / "sup.tlog", scn), scn)
+    designed = sup.machine.scn                       # the envelope-derived funnel of an attitude output
+    met = controller_metrics(read_runlog(tmp_path / "sup.tlog", designed), designed)
     core = sup.machine.core
     onset = {f.uav: f.onset_s for f in reversed(scn.faults)}
     detect = core.detector.detect_time
@@ -128,12 +129,17 @@ def numbers(scn, sup, fleet, tmp_path) -> dict:
            "saturated_s": round(sup.counters.saturated_ticks * scn.dt_s, 2),
            "detect_delay_s": delays, "false_alarms": false_alarms,
            "stalls": fleet.stats.stalls, "overbanks": fleet.stats.overbanks,
-           "lockstep_timeouts": fleet.stats.lockstep_timeouts}
+           "lockstep_timeouts": fleet.stats.lockstep_timeouts,
+           "min_separation_m": round(met["min_separation_m"], 2)}
     print(f"\n{sup.machine.output}: {out}")
     return out
 
 
-def _sound(scn, sup, fleet, num) -> None:
+def _sound(scn, sup, fleet, num, *, holds: bool = True) -> None:
+    """The run was sound: no error, no false alarm, no stall, lockstep held; and, for an attitude output (whose
+    law and funnel come from the envelope, mavform.core.envelope), the formation held its funnel and d_s."""
+    if holds:
+        assert num["violations"] == 0 and num["min_separation_m"] >= scn.safe_distance_m, num
     assert sup.counters.errors == 0 and fleet.stats.handler_errors == 0
     assert num["false_alarms"] == [] and num["stalls"] == 0 and num["overbanks"] == 0
     assert num["lockstep_timeouts"] == 0                       # every sample answered: lockstep held
