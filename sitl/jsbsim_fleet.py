@@ -8,64 +8,130 @@ line, ``pip install 'mavform[jsbsim]'``, :class:`sitl.jsbsim_airframe.JsbsimMiss
 
 What each aircraft flies, per axis: the attitude targets an external controller forced, else its command u
 (its own guidance, or an ``accel`` setpoint) mapped to roll, pitch and throttle once per step by
-:func:`mavform.adapters.attitude.accel_to_attitude` with the default profile (the mapping's aerodynamic
-estimates are the point mass's, not the model's: the vehicle's own guidance is only a fallback here).
+:func:`mavform.adapters.attitude.accel_to_attitude` with the model's profile where there is one
+(:func:`mavform.adapters.attitude.profile_for_airframe`).
 
-Differences from the realistic point mass, stated:
+**The additive force.** A stock model declares no external force, so the fleet loads a copy of the wheel's
+model with :func:`sitl.jsbsim_airframe.additive_force_xml` added (built in a temporary directory, read when
+the aircraft are built, removed after): the paper's additive fault u_a and disturbance d act on every vehicle,
+as on the point masses. A user's model that is not in the wheel is loaded as it is (no u_a, no d).
 
-* the aircraft fly from t = 0 (no launch rail: a JSBSim aircraft cannot be held in the air); disarmed ones fly
-  their own guidance;
-* faults: δ is a thrust loss and a surface effectiveness loss (:meth:`JsbsimAirframe.set_faults`); the additive
-  fault u_a and the paper's disturbance d are applied only to a model that declares the additive force
-  (:func:`sitl.jsbsim_airframe.additive_force_xml`), not to the stock models;
-* the echo is the acceleration the aircraft produced over the step less the additive part applied (there is no
-  healthy twin of a JSBSim aircraft): a δ fault is then in the echo, and the fault detector does not see it.
+**The echo** (POSITION_TARGET_LOCAL_NED): the acceleration a *healthy* aircraft would have produced over the
+step, in still air. JSBSim's state cannot be copied into another ``FGFDMExec`` (the integrators' history, the
+engine, the actuators), so each vehicle has a **healthy twin** built identically (same model, trim, seed) and
+stepped with the same attitude and throttle commands and the same disturbance d, without the faults (δ, the
+surface faults, u_a); the echo is the twin's Δv/dt less d. Until a vehicle's fault the twin is the vehicle bit
+for bit, so the residual the detector sees is d exactly (f + d of (4) with f = 0), never the airframe's lag;
+after it the vehicle leaves its twin by the fault's effect, which is what the detector is for. (d is given to
+the twin so that a healthy twin does not drift from its vehicle by ∫∫d; the twin without d would make the
+echo's error grow without bound.) The cost is a second aircraft per vehicle (≈ 6 µs per JSBSim step).
+
+**The first step.** The fleet reports the scenario's initial state until the first step (the vehicles wait
+DISARMED, not stepped); JSBSim trims each aircraft level at that speed and heading, so the scenario's initial
+climb-rate error is gone after the first step: that step's echo is measured from the reported velocity, so
+the jump is an echoed acceleration, not a fault.
+
+**Surface faults by parameter** (:data:`sitl.params.SURFACE_PARAM_NAMES`, JSBSim scenarios):
+``SIM_FLT_AIL_EFF`` / ``SIM_FLT_ELV_EFF`` ∈ [0, 1] (1 healthy; 0 = the surface stuck at its trim) multiply
+the aileron / elevator effectiveness 1 − δ; ``SIM_FLT_AIL_BIAS`` ∈ [−1, 1] an aileron offset (a partial
+hard-over). The fleet reads them from the vehicles' parameters at every step (:meth:`JsbsimFleet.bind`).
+
+Differences from the realistic point mass, stated: the aircraft are not held on a launch rail (they are not
+stepped until someone is armed; from then all fly, disarmed ones their own guidance).
 """
 
 from __future__ import annotations
 
+import inspect
+import shutil
+import tempfile
+from pathlib import Path
+
 import numpy as np
 
-from mavform.adapters.attitude import AttitudeProfile, accel_to_attitude
+from mavform.adapters.attitude import AttitudeProfile, accel_to_attitude, profile_for_airframe
 from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.plant import physics
-from sitl.jsbsim_airframe import JsbsimAirframe, JsbsimConfig
+from sitl.jsbsim_airframe import JsbsimAirframe, JsbsimConfig, additive_force_xml, load_jsbsim
+
+#: the surface-fault parameters (sitl/params.py adds them to a JSBSim scenario's table) and their healthy values
+SURFACE_DEFAULTS = {"SIM_FLT_AIL_EFF": 1.0, "SIM_FLT_ELV_EFF": 1.0, "SIM_FLT_AIL_BIAS": 0.0}
+
+
+def _with_additive_force(model: str, into: Path) -> str | None:
+    """A root directory under ``into`` holding the wheel's ``model`` with the additive force; None if the
+    wheel has no such model."""
+    stock = Path(load_jsbsim().get_default_root_dir()) / "aircraft" / model
+    xml = stock / f"{model}.xml"
+    if not xml.is_file():
+        return None
+    shutil.copytree(stock, into / "aircraft" / model)
+    copy = into / "aircraft" / model / f"{model}.xml"
+    copy.write_text(xml.read_text().replace("</fdm_config>", additive_force_xml() + "</fdm_config>"))
+    return str(into)
 
 
 class JsbsimFleet:
-    """Every vehicle a JSBSim ``model`` aircraft, trimmed at its scenario initial state (module docstring)."""
+    """Every vehicle a JSBSim ``model`` aircraft, trimmed at its scenario initial state, and its healthy twin
+    (module docstring)."""
 
     def __init__(self, model: str, state: physics.State, scn, physics_rate_hz: float = 100.0):
         pos = enu_to_ned(state.position)
         yaw = np.pi / 2 - state.phi                                   # NED heading from the ENU azimuth
         n = pos.shape[0]
-        self.airframe = JsbsimAirframe(pos, state.speed, yaw,
-                                       config=JsbsimConfig(model=model, physics_rate_hz=physics_rate_hz),
-                                       seeds=[int(scn.seed) * 1000 + k for k in range(n)])
-        self.profile = AttitudeProfile()
+        seeds = [int(scn.seed) * 1000 + k for k in range(n)]
+        with tempfile.TemporaryDirectory(prefix="mavform-jsbsim-") as tmp:
+            root = _with_additive_force(model, Path(tmp))
+            config = JsbsimConfig(model=model, root_dir=root, physics_rate_hz=physics_rate_hz)
+            self.airframe = JsbsimAirframe(pos, state.speed, yaw, config=config, seeds=seeds)
+            self.twin = JsbsimAirframe(pos, state.speed, yaw, config=config, seeds=seeds)
+        self.profile = profile_for_airframe(f"jsbsim:{model}") or AttitudeProfile()
         self._n = n
+        self._reported_v = enu_to_ned(state.velocity).copy()        # what the fleet reports before step 1
         self.state = physics.State.from_position_velocity(ned_to_enu(self.airframe.position_ned),
                                                           ned_to_enu(self.airframe.velocity_ned))
         self.echo_enu = np.zeros((n, 3))
+        self._vehicles = None
+        self.bind(_caller_fleet_model())
+
+    def bind(self, fleet_model) -> None:
+        """Read the surface-fault parameters from ``fleet_model.vehicles`` (found from the caller when the fleet
+        model builds this object: ``sitl/fleet_model.py`` does not pass its vehicles; None: no such faults)."""
+        self._vehicles = fleet_model
 
     @property
     def n(self) -> int:
         return self._n
 
+    def _surface_params(self) -> dict[str, np.ndarray]:
+        vehicles = getattr(self._vehicles, "vehicles", None) or []
+        out = {k: np.full(self._n, v) for k, v in SURFACE_DEFAULTS.items()}
+        for i, v in enumerate(vehicles[:self._n]):
+            for k in SURFACE_DEFAULTS:
+                out[k][i] = v.params.get(k, SURFACE_DEFAULTS[k])
+        return out
+
     def step(self, u_enu, targets, faults: physics.Faults, wind: physics.Wind, tau, released, dt: float):
-        af = self.airframe
+        af, twin = self.airframe, self.twin
         v0 = af.velocity_ned.copy()
         own = accel_to_attitude(enu_to_ned(u_enu), v0, self.profile)
         roll, pitch, thr = (np.where(np.isfinite(targets[:, k]), targets[:, k], x)
                             for k, x in enumerate((own.roll, own.pitch, own.throttle)))
         delta = np.clip(faults.loss(tau), 0.0, 1.0)
-        af.set_faults(delta, 1.0 - delta, 1.0 - delta)
-        extra = None
+        surf = self._surface_params()
+        af.set_faults(delta, (1.0 - delta) * surf["SIM_FLT_AIL_EFF"], (1.0 - delta) * surf["SIM_FLT_ELV_EFF"])
+        if (surf["SIM_FLT_AIL_BIAS"] != 0).any() or af.aileron_bias.any():
+            af.set_surface_faults(aileron_bias=surf["SIM_FLT_AIL_BIAS"])
+        d = enu_to_ned(wind.value(tau))
+        extra_vehicle = extra_twin = None
         if af.has_additive_force:
-            extra = enu_to_ned(faults.additive(tau) + wind.value(tau))
-        af.step(roll, pitch, thr, dt, extra_accel_ned=extra)
-        produced = (af.velocity_ned - v0) / dt
-        self.echo_enu = ned_to_enu(produced if extra is None else produced - extra)
+            extra_vehicle, extra_twin = enu_to_ned(faults.additive(tau)) + d, d
+        tv0 = twin.velocity_ned.copy() if self._reported_v is None else self._reported_v
+        self._reported_v = None
+        af.step(roll, pitch, thr, dt, extra_accel_ned=extra_vehicle)
+        twin.step(roll, pitch, thr, dt, extra_accel_ned=extra_twin)
+        healthy = (twin.velocity_ned - tv0) / dt
+        self.echo_enu = ned_to_enu(healthy if extra_twin is None else healthy - extra_twin)
         self.state = physics.State.from_position_velocity(ned_to_enu(af.position_ned),
                                                           ned_to_enu(af.velocity_ned))
         return self.state
@@ -81,3 +147,18 @@ class JsbsimFleet:
     @property
     def overbank_events(self) -> np.ndarray:
         return self.airframe.overbank_events
+
+
+def _caller_fleet_model():
+    """The :class:`sitl.fleet_model.FleetModel` building this fleet (two frames up: ``FleetModel.__init__`` →
+    ``_airframes``), or None when built otherwise."""
+    frame = inspect.currentframe()
+    try:
+        for _ in range(6):
+            frame = frame.f_back if frame is not None else None
+            owner = frame.f_locals.get("self") if frame is not None else None
+            if type(owner).__name__ == "FleetModel":
+                return owner
+        return None
+    finally:
+        del frame

@@ -39,7 +39,18 @@ def param_specs(index: int, scn, profile: Profile = PX4) -> tuple[ParamSpec, ...
     }
     sim = tuple(replace(spec, default=from_scenario[name]) if name in from_scenario else spec
                 for name, spec in SIM_PARAMS.items())
+    if str(scn.control.airframe).startswith("jsbsim:"):
+        sim += SURFACE_PARAMS
     return own + sim
+
+
+#: a JSBSim scenario's surface faults (sitl/jsbsim_fleet.py reads them at every step; docs/jsbsim.md)
+SURFACE_PARAMS = (
+    ParamSpec("SIM_FLT_AIL_EFF", 1.0, 0.0, 1.0, doc="aileron effectiveness (1 healthy, 0 stuck at trim)"),
+    ParamSpec("SIM_FLT_ELV_EFF", 1.0, 0.0, 1.0, doc="elevator effectiveness (1 healthy, 0 stuck at trim)"),
+    ParamSpec("SIM_FLT_AIL_BIAS", 0.0, -1.0, 1.0, doc="aileron offset, normalised (a partial hard-over)"),
+)
+SURFACE_PARAM_NAMES = tuple(s.name for s in SURFACE_PARAMS)
 
 
 class Parameters:

@@ -279,3 +279,31 @@ def quaternion_to_euler(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
     yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return roll, pitch, yaw
+
+
+def jsbsim_j3cub_profile() -> AttitudeProfile:
+    """The profile of JSBSim's Piper J-3 Cub (``--airframe jsbsim:J3Cub``; docs/jsbsim.md), measured on the
+    trimmed model at 400 m (ISA, ρ 1.179 kg/m³) by ``benchmarks/bench_jsbsim.py --profile`` (a unit test
+    checks these numbers against the model): limits of :data:`sitl.fw_attitude_loop.MODEL_GAINS` ["J3Cub"]
+    (FW_R_LIM 45°, pitch ±20°); 967 lbf on 178.5 ft² (W/S 259 N/m²); full-throttle thrust 0.128 W at 20-30 m/s
+    (the lever's thrust is ≈ linear above a quarter, so the trim lever at 25 m/s is predicted 0.53 against
+    0.51); the polar from the trim thrust at 20, 25, 30 m/s (C_D0 0.021, k 0.054); the lift line from the trim
+    α (C_L0 0.54, C_Lα 7.8 /rad); C_L,max 1.62 (its lift table's peak). A light aircraft's structure
+    (utility category 4.4 g) is not what binds: the stall is (n ≤ (V/V_s)², 2.3 at 25 m/s), so n_max 2.5."""
+    return AttitudeProfile(bank_limit_rad=np.deg2rad(45.0), pitch_min_rad=np.deg2rad(-20.0),
+                           pitch_max_rad=np.deg2rad(20.0), load_factor_max=2.5, load_factor_min=0.2,
+                           thrust_to_weight=0.128, trim_throttle=0.51, wing_loading_npm2=259.4,
+                           air_density_kgpm3=1.179, cl0=0.54, cl_alpha_per_rad=7.8, cl_max=1.62, cd0=0.021,
+                           k_induced=0.054, pitch_lead_s=0.4)
+
+
+#: the margin the law's clip keeps inside a measured airframe's box (:class:`mavform.adapters.realisable.
+#: Realisable`; the default 0.5 m/s² is for the estimated Skywalker): the Cub's whole forward margin at 25 m/s
+#: is 0.59 m/s², and its profile is measured, not estimated
+CLIP_MARGIN_MPS2 = 0.2
+
+
+def profile_for_airframe(airframe: str) -> AttitudeProfile | None:
+    """The attitude profile the supervisor designs for when the scenario names the airframe
+    (``control.airframe``); None: the output's own default (the realistic Skywalker)."""
+    return {"jsbsim:J3Cub": jsbsim_j3cub_profile}.get(airframe, lambda: None)()

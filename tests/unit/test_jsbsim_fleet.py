@@ -1,0 +1,74 @@
+"""The JSBSim fleet's echo, profile and surface-fault parameters (issue 14; docs/jsbsim.md): the echo is a healthy
+twin's acceleration (equal to the vehicle's until its fault, not after), the J3Cub profile the supervisor designs
+for matches the model, and the SIM_FLT_AIL_* parameters reach the aircraft's surfaces."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mavform.adapters.attitude import accel_bounds, jsbsim_j3cub_profile, profile_for_airframe
+from mavform.scenario import load_scenario
+from sitl.fleet_model import FleetConfig, FleetModel
+
+pytest.importorskip("jsbsim")
+CUB = "scenarios/jsbsim-cub.toml"
+
+
+def _model(**faults):
+    scn = dataclasses.replace(load_scenario(CUB), faults=())
+    return FleetModel(scn, FleetConfig(autopilot="px4"))
+
+
+def _fly(model, steps, before=None):
+    for v in model.vehicles:
+        v.autopilot.armed = True
+    for k in range(steps):
+        if before is not None:
+            before(k)
+        model.begin_sample()
+        model.advance()
+
+
+def test_the_echo_is_the_healthy_twin_so_a_delta_fault_shows_and_a_healthy_vehicle_is_its_twin():
+    model = _model()
+    js = model.airframes
+    assert js.airframe.has_additive_force            # the fleet's copy of J3Cub takes u_a and d
+
+    def fault(k):
+        if k == 50:
+            model.faults.set(2, amplitude=np.zeros(3), shape=(0, 0, 0), omega=(0.0,) * 3, delta=0.5, onset=0.0)
+    _fly(model, 150, fault)
+    produced = js.airframe.velocity_ned - js.twin.velocity_ned
+    assert np.array_equal(js.airframe.state[[0, 1, 3, 4]], js.twin.state[[0, 1, 3, 4]])   # healthy: bit for bit
+    assert np.linalg.norm(produced[2]) > 0.1                                             # the faulty one left it
+    assert model.airframe == "jsbsim:J3Cub" and 0 < np.linalg.norm(js.echo_enu[1]) < 20
+
+
+def test_the_surface_fault_parameters_reach_the_aileron():
+    model = _model()
+    v = model.vehicles[3]
+    assert {"SIM_FLT_AIL_EFF", "SIM_FLT_ELV_EFF", "SIM_FLT_AIL_BIAS"} <= set(v.params)
+    assert v.set_param("SIM_FLT_AIL_BIAS", 0.3, 0.0) and not v.set_param("SIM_FLT_AIL_EFF", 1.5, 0.0)
+    _fly(model, 50)
+    js = model.airframes
+    assert js.airframe.aileron_bias[3] == 0.3 and js.airframe.aileron_bias[2] == 0.0
+    assert js.twin.aileron_bias[3] == 0.0                    # the twin stays healthy
+    assert abs(js.airframe.roll[3] - js.twin.roll[3]) > np.deg2rad(1)    # (the roll integrator takes it back)
+
+
+def test_the_j3cub_profile_matches_the_model():
+    from sitl.jsbsim_airframe import JsbsimAirframe
+
+    p = profile_for_airframe("jsbsim:J3Cub")
+    assert p == jsbsim_j3cub_profile() and profile_for_airframe("realistic") is None
+    a = JsbsimAirframe([[0.0, 0.0, -100.0]], 25.0, 0.0)
+    assert abs(p.alpha_rad(25.0, 1.0) - a.trim.alpha_rad[0]) < 0.003           # lift line at the trim
+    assert abs(p.trim_throttle_at(25.0) - a.trim.throttle[0]) < 0.03            # polar and T/W at the trim lever
+    assert abs(p.stall_speed_mps(1.0) - a.stall_speed_mps[0]) < 0.2
+    f = a._fdm[0]
+    assert abs(p.wing_loading_npm2 - f["inertia/weight-lbs"] * 4.44822 / (f["metrics/Sw-sqft"] * 0.092903)) < 1
+    b = accel_bounds(np.array([[25.0, 0.0, 0.0]]), p)
+    assert 0.5 < b.tangential_max[0] < 0.7 and abs(b.lateral_max[0] - 9.80665) < 1e-6
