@@ -13,6 +13,15 @@ fleet comes later, so these are the airframe's share of what the fleet will spen
    (``time.process_time``) = the share of one core the airframes take in real time. Target < 1 (real time).
 4. Lockstep speed of 1 + 4: simulated seconds per wall second with no waiting. Target >= 20x.
 
+``--fleet`` (issue 14, the fleet): the whole SITL fleet (sitl/fleet.py: MAVLink, the JSBSim fleet with its
+healthy twins, the attitude inputs) against the supervisor over UDP on 127.0.0.1, ``scenarios/jsbsim-cub.toml``:
+
+5. 1 + 20 J3Cubs in real time (speedup 1, 50 Hz telemetry, 100 Hz physics) for ``--seconds``: the fleet runs in
+   its own process (multiprocessing), whose CPU time (user + system, ``resource.getrusage``) per wall second is
+   reported with its pacing overruns; the supervisor runs in this process.
+6. 1 + 4 in lockstep (as ``mavform demo --lockstep``): simulated seconds per wall second, fleet and supervisor in
+   one process. Target >= 20x.
+
 ``--figures DIR`` also flies the step responses and the trim sweep and writes ``DIR/jsbsim_steps.png`` and
 ``DIR/jsbsim_trim.png`` (the numbers in docs/jsbsim.md come from the printed table).
 """
@@ -92,6 +101,91 @@ def benchmarks(repeat: int) -> None:
             cpu_speed.append(10.0 / cpu)
         print(f"4. [{rate:.0f} Hz physics] lockstep 1 + 4: {max(wall_speed):.0f}x real time (wall clock) "
               f"(spread {min(wall_speed):.0f}–{max(wall_speed):.0f}x), {max(cpu_speed):.0f}x per CPU second")
+
+
+# -- the fleet over MAVLink (--fleet) --------------------------------------------------------------------------
+
+CUB = str(Path(__file__).resolve().parents[1] / "scenarios" / "jsbsim-cub.toml")
+
+
+def _fleet_child(scn, port: int, seconds: float, conn) -> None:
+    """The fleet process of benchmark 5: real time until ``seconds`` of wall clock; sends its CPU and stats."""
+    import asyncio
+    import resource
+
+    from sitl.fleet import Fleet, FleetOptions
+
+    async def run():
+        opts = FleetOptions(gcs_addr=("127.0.0.1", 9), gcs_base_port=0, sup_base_port=0,
+                            sup_target_base_port=port, sup_single_port=True, speedup=1.0, autopilot="px4")
+        async with Fleet(scn, opts) as fleet:
+            r0, w0, s0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter(), fleet.model.t_s
+            await asyncio.sleep(seconds)
+            r1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+            conn.send({"cpu_s": (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), "wall_s": w1 - w0,
+                       "sim_s": fleet.model.t_s - s0, "pacing_overruns": fleet.stats.pacing_overruns,
+                       "steps": fleet.stats.steps, "stalls": fleet.stats.stalls})
+    asyncio.run(run())
+
+
+def fleet_real_time(followers: int, seconds: float) -> dict:
+    import asyncio
+    import dataclasses
+    import multiprocessing as mp
+
+    from mavform.core.gains import hand_gains
+    from mavform.scenario import load_scenario
+    from mavform.supervisor import Supervisor, SupervisorOptions
+
+    scn = dataclasses.replace(load_scenario(CUB), duration_s=seconds + 5.0).with_followers(followers)
+
+    async def run():
+        opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=("127.0.0.1", 9), output="px4-attitude")
+        async with Supervisor(scn, hand_gains(), opts, duration_s=seconds + 5.0) as sup:
+            parent, child = mp.Pipe()
+            proc = mp.get_context("spawn").Process(target=_fleet_child, args=(scn, sup.ports[0], seconds, child))
+            proc.start()
+            task = asyncio.create_task(sup.run())
+            while not parent.poll():
+                await asyncio.sleep(0.1)
+            out = parent.recv()
+            task.cancel()
+            proc.join(10)
+            out["violations"] = len(sup.machine.core.funnels.violations) if sup.machine.core else None
+            return out
+    return asyncio.run(run())
+
+
+def lockstep_speed(followers: int, seconds: float, scenario: str = CUB) -> tuple[float, float]:
+    """(simulated s per wall s, per CPU s) of ``mavform demo --lockstep``'s flight of ``scenario``."""
+    import asyncio
+    import dataclasses
+    import tempfile
+
+    from mavform.cli.demo import fly
+    from mavform.core.gains import hand_gains
+    from mavform.scenario import load_scenario
+
+    scn = dataclasses.replace(load_scenario(scenario), duration_s=seconds).with_followers(followers)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0, c0 = time.perf_counter(), time.process_time()
+        asyncio.run(fly(scn, hand_gains(), Path(tmp), lockstep=True, quiet=True))
+        simulated = seconds + 1.2                                 # + the warm-up before the formation
+        return simulated / (time.perf_counter() - t0), simulated / (time.process_time() - c0)
+
+
+def fleet_benchmarks(seconds: float) -> None:
+    print(f"load average {os.getloadavg()}")
+    r = fleet_real_time(20, seconds)
+    print(f"5. 1 + 20 J3Cubs (+ 21 healthy twins) over UDP in real time, 50 Hz telemetry, 100 Hz physics: fleet "
+          f"process CPU {r['cpu_s']:.2f} s in {r['wall_s']:.2f} s wall = {100 * r['cpu_s'] / r['wall_s']:.0f} % of "
+          f"a core; simulated {r['sim_s']:.2f} s, {r['pacing_overruns']} pacing overruns, {r['stalls']} stalls, "
+          f"funnel violations so far {r['violations']}")
+    wall, cpu = lockstep_speed(4, seconds)
+    ref_wall, ref_cpu = lockstep_speed(4, seconds, str(Path(CUB).with_name("paper-realistic.toml")))
+    print(f"6. 1 + 4 in lockstep (fleet + supervisor, one process): {wall:.1f}x real time ({cpu:.1f}x per CPU "
+          f"second); the same path on the realistic point mass (paper-realistic.toml): {ref_wall:.1f}x "
+          f"({ref_cpu:.1f}x per CPU second)")
 
 
 # -- figures -------------------------------------------------------------------------------------------------
@@ -225,8 +319,12 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--figures", type=Path, default=None, help="also write the figures into this folder")
     ap.add_argument("--no-bench", action="store_true", help="only the figures")
+    ap.add_argument("--fleet", action="store_true", help="only the fleet benchmarks (5, 6)")
+    ap.add_argument("--seconds", type=float, default=20.0, help="the fleet benchmarks' flight time")
     args = ap.parse_args()
-    if not args.no_bench:
+    if args.fleet:
+        fleet_benchmarks(args.seconds)
+    elif not args.no_bench:
         benchmarks(args.repeat)
     if args.figures is not None:
         figures(args.figures)
