@@ -49,11 +49,13 @@ async def fly(tmp_path, duration_s: float, scn=None, during=None):
 
 
 def numbers(scn, sup, fleet, tmp_path) -> dict:
-    met = controller_metrics(read_runlog(tmp_path / "sup.tlog", scn), scn)
+    designed = sup.machine.scn                          # the envelope-derived funnel (the metrics must use it)
+    met = controller_metrics(read_runlog(tmp_path / "sup.tlog", designed), designed)
     core = sup.machine.core
     onset = {f.uav: f.onset_s for f in reversed(scn.faults)}
     detect = core.detector.detect_time
-    out = {"violations": len(core.funnels.violations),
+    out = {"violations": len(core.funnels.violations), "tlog_violations": met["funnel_violations"],
+           "min_separation_m": round(met["min_separation_m"], 1),
            "max_err_after_5s": [round(p["max_abs_err_after_5s_m"], 2) for p in met["per_uav"]],
            "detect_s": [round(float(x), 2) for x in detect],
            "detect_delay_s": {i + 1: round(float(detect[i] - onset[i + 1]), 2) for i in range(scn.n_followers)
@@ -92,7 +94,8 @@ async def test_1_plus_4_j3cubs_hold_the_funnel_in_lockstep_and_two_runs_log_the_
     assert num["lockstep_timeouts"] == 0 and num["stalls"] == 0 and num["overbanks"] == 0
     assert sup.machine.design is not None and sup.machine.adapter.profile.bank_limit_rad == pytest.approx(
         math.radians(45.0))                                            # designed for the Cub, not the Skywalker
-    assert num["violations"] == 0 and num["false_alarms"] == []
+    assert num["violations"] == 0 == num["tlog_violations"] and num["false_alarms"] == []
+    assert num["min_separation_m"] > scn.safe_distance_m
     assert set(num["detect_delay_s"]) == {1, 2, 3} and max(num["detect_delay_s"].values()) < 2.0
     a, b = (vehicle_telemetry(r[3] / "sup.tlog") for r in runs)
     assert len(a) > 5 * 50 * duration and a == b                     # every vehicle record the same, byte for byte
