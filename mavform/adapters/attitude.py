@@ -283,8 +283,8 @@ def quaternion_to_euler(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def jsbsim_j3cub_profile() -> AttitudeProfile:
     """The profile of JSBSim's Piper J-3 Cub (``--airframe jsbsim:J3Cub``; docs/jsbsim.md), measured on the
-    trimmed model at 400 m (ISA, ρ 1.179 kg/m³) by ``benchmarks/bench_jsbsim.py --profile`` (a unit test
-    checks these numbers against the model): limits of :data:`sitl.fw_attitude_loop.MODEL_GAINS` ["J3Cub"]
+    trimmed model at 400 m (ISA, ρ 1.179 kg/m³) (``tests/unit/test_jsbsim_fleet.py`` checks the trim α, lever,
+    stall speed and wing loading against the model): limits of :data:`sitl.fw_attitude_loop.MODEL_GAINS` ["J3Cub"]
     (FW_R_LIM 45°, pitch ±20°); 967 lbf on 178.5 ft² (W/S 259 N/m²); full-throttle thrust 0.128 W at 20-30 m/s
     (the lever's thrust is ≈ linear above a quarter, so the trim lever at 25 m/s is predicted 0.53 against
     0.51); the polar from the trim thrust at 20, 25, 30 m/s (C_D0 0.021, k 0.054); the lift line from the trim

@@ -118,6 +118,7 @@ async def test_an_aileron_fault_set_by_param_set_is_detected(tmp_path):
         inject.at = model.t_s
     scn, sup, fleet = await fly(tmp_path, 12.0, scn, inject)
     num = numbers(scn, sup, fleet, tmp_path)
+    assert num["violations"] == 0 and sup.counters.errors == 0
     detect = sup.machine.core.detector.detect_time
     assert np.isnan(detect[[0, 1, 3]]).all()                           # no false alarm on the others
     assert np.isfinite(detect[2]) and detect[2] >= onset - 0.05, detect

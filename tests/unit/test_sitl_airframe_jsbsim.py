@@ -1,7 +1,7 @@
 """``--airframe jsbsim:<model>`` through the same path as ``realistic`` (issue 14, partial): the supervisor's
 px4-attitude output flies 1 + 4 JSBSim aircraft with the machine and the fleet model joined without sockets, and
-two runs with the same seed are the same bit for bit. (The formation numbers are not asserted: the control law is
-not yet fitted to these airframes, docs/autopilots.md §7.)"""
+two runs with the same seed are the same bit for bit (on the paper's scenario; the formation on the Cub's own
+scenario and design is tests/integration/test_jsbsim_formation.py)."""
 
 from __future__ import annotations
 
