@@ -86,6 +86,8 @@ class FleetModel:
                              config.signing_key, config.gcs_policy, config.signing_timestamp, config.autopilot,
                              self.airframe)
         self.vehicles = [Vehicle(k, scn, self.faults, self.wind, vcfg) for k in range(n)]
+        if hasattr(self.airframes, "bind"):          # JSBSim reads its surface-fault parameters from them
+            self.airframes.bind(self)
         self.step_index = 0
         self.released_steps = np.zeros(n, dtype=np.int64)
         self.u = np.zeros((n, 3))                 # command in force for the step that starts at this sample

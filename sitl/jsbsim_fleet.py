@@ -42,7 +42,6 @@ stepped until someone is armed; from then all fly, disarmed ones their own guida
 
 from __future__ import annotations
 
-import inspect
 import shutil
 import tempfile
 from pathlib import Path
@@ -92,11 +91,10 @@ class JsbsimFleet:
                                                           ned_to_enu(self.airframe.velocity_ned))
         self.echo_enu = np.zeros((n, 3))
         self._vehicles = None
-        self.bind(_caller_fleet_model())
 
     def bind(self, fleet_model) -> None:
-        """Read the surface-fault parameters from ``fleet_model.vehicles`` (found from the caller when the fleet
-        model builds this object: ``sitl/fleet_model.py`` does not pass its vehicles; None: no such faults)."""
+        """Read the surface-fault parameters from ``fleet_model.vehicles`` (the fleet model binds itself once its
+        vehicles exist; unbound: no such faults)."""
         self._vehicles = fleet_model
 
     @property
@@ -147,18 +145,3 @@ class JsbsimFleet:
     @property
     def overbank_events(self) -> np.ndarray:
         return self.airframe.overbank_events
-
-
-def _caller_fleet_model():
-    """The :class:`sitl.fleet_model.FleetModel` building this fleet (two frames up: ``FleetModel.__init__`` →
-    ``_airframes``), or None when built otherwise."""
-    frame = inspect.currentframe()
-    try:
-        for _ in range(6):
-            frame = frame.f_back if frame is not None else None
-            owner = frame.f_locals.get("self") if frame is not None else None
-            if type(owner).__name__ == "FleetModel":
-                return owner
-        return None
-    finally:
-        del frame
