@@ -92,6 +92,7 @@ class FleetModel:
         self.released_steps = np.zeros(n, dtype=np.int64)
         self.u = np.zeros((n, 3))                 # command in force for the step that starts at this sample
         self.saturated_steps = np.zeros(n, dtype=np.int64)
+        self._clamped_echo: dict | None = None    # vehicle -> the acceleration flown where the envelope clamped
         self._sampled = False
 
     def __len__(self) -> int:
@@ -148,6 +149,10 @@ class FleetModel:
         af = self.airframes
         if af is None:
             echo, attitude = self.u, None
+            if self._clamped_echo:                    # the envelope clamped some command over the last step
+                echo = self.u.copy()
+                for i, flown in self._clamped_echo.items():
+                    echo[i] = flown
         else:
             echo, attitude = af.echo_enu.copy(), af.attitude()
             echo[0] = self.u[0]                       # the leader echoes its command (the feed-forward)
@@ -190,6 +195,9 @@ class FleetModel:
                 self._step_airframes(released, tau)
                 return
             new, saturated = physics.step(old, accel, self.dt)
+            touched = saturated & released
+            touched[0] = False                        # the leader's target is its feed-forward, not an echo
+            self._clamped_echo = self._healthy_clamped(old, u, touched)
             if not released.all():
                 frozen = ~released
                 new.position[frozen] = old.position[frozen]
@@ -205,6 +213,18 @@ class FleetModel:
                 v.flight_time_s = float(tau[i])
         self.step_index += 1
         self._sampled = False
+
+    def _healthy_clamped(self, old: physics.State, u: np.ndarray, touched: np.ndarray) -> dict | None:
+        """Rows whose step touched the envelope: the acceleration a healthy airframe (no fault, no wind) flew
+        with their command from the same state — what their echo reports instead of the command, so that the
+        supervisor's detector is told what was flown (the envelope clamped it), not what was asked. None: none
+        touched it (the usual case; the echo is the command, byte for byte as before)."""
+        if not touched.any():
+            return None
+        rows = np.flatnonzero(touched)
+        twin, _ = physics.step(physics.State.from_packed(old.x[rows].copy()), u[rows], self.dt)
+        flown = (twin.velocity - old.velocity[rows]) / self.dt
+        return dict(zip(rows.tolist(), flown))
 
     def _step_airframes(self, released: np.ndarray, tau: np.ndarray) -> None:
         """One step of the realistic / JSBSim airframes (sitl/airframes.py): what each vehicle's autopilot

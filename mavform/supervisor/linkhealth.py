@@ -32,7 +32,8 @@ class LinkHealth:
         it should have come from. Returns the changes to announce: (follower, degraded?, fraction)."""
         miss = (watched & ~on_time).astype(float)
         self.missed = np.where(watched, self.missed + self.alpha * (miss - self.missed), self.missed)
-        worse = watched & ~self.degraded & (self.missed > DEGRADED_FRACTION)
+        # judged only once the average spans its window (at the start a few late samples are 5 % of nothing)
+        worse = watched & ~self.degraded & (self.missed > DEGRADED_FRACTION) & (t >= WINDOW_S)
         better = self.degraded & (self.missed < RECOVERED_FRACTION)
         changes = []
         for i in np.flatnonzero(worse | better).tolist():

@@ -121,7 +121,7 @@ def test_a_degraded_link_is_announced_and_its_recovery_too():
         on_time = np.array([not (t < 4.0 and k % 5 == 0), True])
         said += [(round(t, 2),) + c[:2] for c in lh.update(t, on_time, watched)]
     assert [c[1:] for c in said] == [(0, True), (0, False)]
-    assert said[0][0] < 2.0 and said[1][0] > 4.0
+    assert 2.0 <= said[0][0] < 2.1 and said[1][0] > 4.0     # judged once the average spans its 2 s window
 
 
 def test_the_jittery_run_announces_its_degraded_links():
