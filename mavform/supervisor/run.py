@@ -21,6 +21,7 @@ from mavform.supervisor.samples import propagate_samples
 from mavform.supervisor.state import Finished, FormationStarted, FState, Phase
 
 ECHO_TOLERANCE_MPS2 = 1e-3         # echo vs command computed: beyond float32 rounding, the setpoint was late
+LATE_RELEASE_JOIN_STEPS = 5        # a follower released this many samples after T_r or later may have to join
 
 
 class RunPhase:
@@ -266,6 +267,15 @@ class RunPhase:
         if self.estimator is not None:        # it judges from the sample the HEARTBEAT came with, not the tick
             for i in np.flatnonzero(released).tolist():
                 self.estimator.release(i, int(self.hb_T[i + 1]))
+        if released.any() and T - self.T_r > LATE_RELEASE_JOIN_STEPS * self.dt_ms:
+            # an ARM lost on the link leaves a follower on the rail while the leader flies on: released far from
+            # its slot, it joins first (as an admission does) instead of chasing it at the command cap
+            h = prev_dr[1:] - prev_dr[0] - self.core.offsets
+            late = released & (self.fstate == FState.ACTIVE) & self.core.needs_join(h)
+            if late.any():
+                for i in np.flatnonzero(late).tolist():
+                    followers.start_join(self, i, T, h[i], " (released late)")
+                followers.apply_graph(self, T)
         self._unreleased = frozen
         return fresh & ~frozen
 

@@ -43,7 +43,8 @@ class TapRelay:
         self.out: dict = {}
         self.sup_addr = None
         self.fleet = None
-        self.down: dict[int, list] = {}
+        self.down: dict[int, list] = {}     # vehicle -> (fleet time, datagram, the supervisor's last tick T)
+        self.sup = None
         self.up: dict[int, list] = {}
 
     async def open(self) -> int:
@@ -68,7 +69,8 @@ class TapRelay:
 
             class Out(asyncio.DatagramProtocol):            # supervisor -> this vehicle
                 def datagram_received(self, data, addr, vehicle=vehicle, k=k):
-                    relay.down.setdefault(k, []).append((relay.fleet.model.time_boot_ms, data))
+                    sup_T = relay.sup.machine._last_tick_T if relay.sup is not None else None
+                    relay.down.setdefault(k, []).append((relay.fleet.model.time_boot_ms, data, sup_T))
                     relay.inbound.sendto(data, vehicle)
 
             t, _ = await loop.create_datagram_endpoint(Out, local_addr=(LOCALHOST, 0))
@@ -106,6 +108,7 @@ async def fly(output: str, tmp_path, duration_s: float, scenario=REALISTIC, airf
                                      lockstep=True, lockstep_timeout_s=2.0, autopilot=PROFILE_OF.get(output, "px4"),
                                      airframe=airframe)
                 async with Fleet(scn, fopts) as fleet:
+                    relay.sup = sup
                     await relay.connect(fleet, (LOCALHOST, sup.ports[0]))
                     await sup.run()
     finally:
@@ -146,8 +149,10 @@ def _sound(scn, sup, fleet, num, *, holds: bool = True) -> None:
     assert all(math.isfinite(e) for e in num["max_err_after_5s"])
 
 
-def _follower_msgs(relay, k):
-    return [(t, m) for t, d in relay.down.get(k, []) for m in parse([d])]
+def _follower_msgs(relay, k, clock: str = "fleet"):
+    """(time, message) of what reached vehicle k: the fleet's time when it passed, or (``clock="supervisor"``)
+    the supervisor's last tick when it was sent."""
+    return [(t if clock == "fleet" else T, m) for t, d, T in relay.down.get(k, []) for m in parse([d])]
 
 
 async def test_px4_attitude_on_the_wire_and_flown_by_the_px4_profile(tmp_path):
@@ -225,8 +230,12 @@ async def test_ardupilot_slew_on_the_wire_accepted_by_the_ardupilot_profile(tmp_
                 assert m.param1 == 0 and 9.0 <= m.param2 <= 22.0
             else:
                 assert m.frame == 3 and m.z not in (0.0, -1.0)
-        per_s = np.bincount(np.array([t for t, _ in cmds]) // 1000)
-        assert per_s.max() <= 5 + 1                                     # at most one per 200 ms
+        # the adapter's rate, in the supervisor's (telemetry) time: at most one per 200 ms. (In the fleet's time a
+        # supervisor that fell behind on a loaded machine delivers a backlog of ticks in a burst.)
+        sent = [T for T, m in _follower_msgs(relay, k, "supervisor")
+                if m.get_type() == "COMMAND_INT" and T is not None]
+        per_s = np.bincount(np.array(sent) // 1000)
+        assert per_s.max() <= 5 + 1
         acks = [m for m in parse(relay.up.get(k, [])) if m.get_type() == "COMMAND_ACK" and m.command >= 43000]
         # never DENIED (every field as ArduPlane validates it); FAILED only before GUIDED, in the warm-up
         assert {a.result for a in acks} <= {M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_FAILED}
