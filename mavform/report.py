@@ -25,6 +25,7 @@ Theory of operation (what keeps the figures readable and cheap from 4 to 100 fol
 from __future__ import annotations
 
 import multiprocessing
+import signal
 import os
 import threading
 from pathlib import Path
@@ -431,6 +432,9 @@ def _draw_in_two(jobs: list[tuple]) -> None:
     taken_by_child = ctx.Array("b", len(jobs))
 
     def draw_queue(child: bool) -> None:
+        if child:      # stopping is the parent's business (a wrapper's second signal to the process group)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
         while True:
             with counter.get_lock():
                 k = counter.value
@@ -446,6 +450,9 @@ def _draw_in_two(jobs: list[tuple]) -> None:
     worker.start()
     try:
         draw_queue(False)
+    except BaseException:
+        worker.terminate()             # an abort (a second stop signal after the grace): no figures wanted
+        raise
     finally:
         worker.join()
     if worker.exitcode != 0:
