@@ -231,7 +231,9 @@ def test_supervise_kill_9_leaves_no_partial_record(tmp_path):
     try:
         sup, _, fleet = start_pair(tmp_path, gcs, procs, out)
         gcs.wait(formation_at(2.5), 90, "formation time 2.5 s", procs)
-        sup.kill()
+        # kill -9 the supervisor itself: ``sup`` is its ``timeout`` wrapper, the leader of their process group
+        # (killing the wrapper alone left the supervisor running, and writing, for ever)
+        os.killpg(sup.pid, signal.SIGKILL)
         sup.wait(10)
         records = tlog_records(out / "supervisor.tlog")          # fails on half a record
         assert len(records) > 1000
