@@ -236,7 +236,11 @@ def test_compose_dask_command_lines_run_as_processes():
             proc = subprocess.Popen(cmds[name], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                     env=penv)
             procs.append(proc)
-            ProcessOutput(proc, name).wait_line(line, 60, f"the {name} service's process")
+            out = ProcessOutput(proc, name)
+            match = out.wait_line(line, 60, f"the {name} service's process")
+            assert match is not None and proc.poll() is None, f"{name} exited: {out.lines[-5:]}"
+        # the worker registered to the scheduler the compose file names, and both keep running
+        assert all(p.poll() is None for p in procs)
     finally:
         for proc in reversed(procs):
             _stop(proc, signal.SIGTERM, 20)

@@ -207,8 +207,14 @@ def test_pure_campaign_modules_do_no_io():
     from test_purity import test_pure_module_does_no_io
 
     root = Path(__file__).resolve().parents[2] / "mavform" / "campaign"
-    for name in ("draw", "family", "families", "tomlout", "rows", "task", "stats", "summary"):
-        test_pure_module_does_no_io(root / f"{name}.py")
+    pure = ("draw", "family", "families", "tomlout", "rows", "task", "stats", "summary")
+    checked = []
+    for name in pure:
+        path = root / f"{name}.py"
+        assert path.is_file(), path
+        test_pure_module_does_no_io(path)        # raises AssertionError on a socket, clock, thread or file import
+        checked.append(name)
+    assert checked == list(pure)
 
 
 # ---------------------------------------------------------------------------------------------- the report
