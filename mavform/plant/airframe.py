@@ -15,7 +15,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from mavform.adapters.attitude import AttitudeProfile, accel_to_attitude, flight_path_axes
+from mavform.adapters.attitude import AttitudeProfile, _rows, accel_to_attitude, flight_path_axes
 from mavform.frames import G_MPS2
 
 
@@ -170,14 +170,8 @@ def _vec(x, n: int, name: str, default: float | None = None) -> np.ndarray:
 
 
 def _mat(x, n: int, name: str) -> np.ndarray:
-    if x is None:
-        return np.zeros((n, 3))
-    x = np.asarray(x, dtype=float)
-    if x.ndim == 1:
-        x = np.broadcast_to(x, (n, 3))
-    if x.shape != (n, 3):
-        raise ValueError(f"{name}: expected shape ({n}, 3), got {x.shape}")
-    return x
+    """(n, 3) rows of ``x`` (one row broadcast; None: zeros), as the mapping's :func:`_rows`."""
+    return np.zeros((n, 3)) if x is None else _rows(x, n, name)
 
 
 class PointMassAirframe:
