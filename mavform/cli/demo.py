@@ -131,14 +131,10 @@ def run(ns: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     sup = None
     with stop.outside_loop():
-        try:
-            sup = asyncio.run(fly(scn, gains, out, speedup=ns.speedup, lockstep=ns.lockstep,
-                                  signing_key=ns.signing_key, duration_s=scn.duration_s, gcs_addr=ns.gcs,
-                                  stop=stop, estimator_lag_ms=ns.estimator_lag, output=ns.output,
-                                  airframe=ns.airframe))
-        except (KeyboardInterrupt, asyncio.CancelledError):
-            if not stop.stopped:
-                raise
+        sup = stop.run_loop(fly(scn, gains, out, speedup=ns.speedup, lockstep=ns.lockstep,
+                                signing_key=ns.signing_key, duration_s=scn.duration_s, gcs_addr=ns.gcs,
+                                stop=stop, estimator_lag_ms=ns.estimator_lag, output=ns.output,
+                                airframe=ns.airframe))
         if sup is None or sup.t_s is None:
             print(f"mavform demo: stopped before the formation started; tlog in {out}", file=sys.stderr)
             return stop.exit_status()

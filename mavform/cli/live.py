@@ -106,19 +106,36 @@ class StopSignals:
     @contextlib.contextmanager
     def outside_loop(self):
         """Before the loop (loading, synthesis) and after it (the run folder): the first stop signal raises
-        KeyboardInterrupt; repeats within the grace period are ignored."""
-        def handler(signum, frame):
-            if self.signum is None:
-                self._note_first(signum)
-                raise KeyboardInterrupt
-            if not self._repeat_within_grace():
-                raise KeyboardInterrupt
-        previous = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
+        KeyboardInterrupt; repeats within the grace period are ignored. Run the loop itself with
+        :meth:`run_loop`, which puts these handlers back when the loop closes."""
+        previous = {sig: signal.signal(sig, self._outside) for sig in STOP_SIGNALS}
         try:
             yield
         finally:
             for sig, h in previous.items():
                 signal.signal(sig, h)
+
+    def _outside(self, signum, frame) -> None:
+        if self.signum is None:
+            self._note_first(signum)
+            raise KeyboardInterrupt
+        if not self._repeat_within_grace():
+            raise KeyboardInterrupt
+
+    def run_loop(self, main):
+        """``asyncio.run(main)`` inside :meth:`outside_loop`; returns its result, or None if a stop signal ended
+        it. Closing the loop restores Python's default handlers (SIGINT raises KeyboardInterrupt, SIGTERM kills
+        the process), under which the repeat of a stop signal — ``timeout`` signals the child and then its whole
+        process group — would abort the run folder being written: ours are put back first."""
+        try:
+            return asyncio.run(main)
+        except (KeyboardInterrupt, asyncio.CancelledError):
+            if not self.stopped:                     # cancelled by something else than our signals
+                raise
+            return None
+        finally:
+            for sig in STOP_SIGNALS:
+                signal.signal(sig, self._outside)
 
 
 def status_lines(sup: Supervisor, fleet=None) -> list[str]:

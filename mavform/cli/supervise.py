@@ -105,11 +105,7 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
 
     t0 = time.perf_counter()
     with stop.outside_loop():
-        try:
-            asyncio.run(main())
-        except (KeyboardInterrupt, asyncio.CancelledError):
-            if not stop.stopped:                     # cancelled by something else than our signals
-                raise
+        stop.run_loop(main())
         if sup.t_s is None:
             print(f"mavform supervise: stopped before the formation started; tlog in {out}", file=sys.stderr)
             return stop.exit_status(otherwise=1)

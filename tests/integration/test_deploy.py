@@ -49,7 +49,8 @@ def _stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 30) -> Non
     stop_process(proc, sig, timeout)
 
 
-def _check_run_folder(run_dir: Path, min_time_s: float) -> dict:
+def _check_run_folder(run_dir: Path, min_time_s: float, stderr: str) -> dict:
+    assert (run_dir / "metrics.json").exists(), f"no metrics.json; the supervisor's stderr:\n{stderr[-3000:]}"
     doc = json.loads((run_dir / "metrics.json").read_text())
     m = doc["controllers"]["proposed"]
     assert doc["t_final_s"] >= min_time_s, doc["t_final_s"]
@@ -267,7 +268,7 @@ def test_compose_command_lines_fly_as_processes(tmp_path):
         sup_out.wait_eof()
         err = sup.stderr.read()
         assert sup.returncode == 130 and "Traceback" not in err, err
-        _check_run_folder(tmp_path / "run", 6.0)
+        _check_run_folder(tmp_path / "run", 6.0, err)
     finally:
         for p in reversed(procs):
             _stop(p)
@@ -339,7 +340,7 @@ def test_formation_converges_across_two_namespaces(two_namespaces, tmp_path):
         err = sup.stderr.read()
         assert sup.returncode == 130 and "Traceback" not in err, err
         assert any(f"listening on udp {sup_addr}:24540" in line for line in sup_out.lines)
-        doc = _check_run_folder(tmp_path / "run", 6.0)
+        doc = _check_run_folder(tmp_path / "run", 6.0, err)
         # every vehicle's samples cross the veth: received (on time or late for their tick) for ≥ 95 % of the
         # ticks. (On time is the scheduler's business: at load 6 on 2 cores 5 % of them miss their tick, which
         # the supervisor flies through by design; the link, not the load, is what this test is about.)

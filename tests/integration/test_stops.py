@@ -20,6 +20,7 @@ import signal
 import socket
 import struct
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -222,6 +223,38 @@ def test_supervise_sigterm_mid_flight_is_a_clean_stop(tmp_path):
         for p in reversed(procs):
             stop(p)
         gcs.close()
+
+
+REPEAT_AFTER_LOOP = """
+import asyncio, os, signal, sys, time
+from mavform.cli.live import StopSignals
+
+stop = StopSignals("probe")
+
+async def main():
+    stop.install(asyncio.get_running_loop(), None)     # no formation yet: the first signal cancels the run
+    os.kill(os.getpid(), signal.SIGTERM)
+    await asyncio.sleep(30)
+
+with stop.outside_loop():
+    assert stop.run_loop(main()) is None
+    for sig in (signal.SIGTERM, signal.SIGINT):          # the repeats while the run folder is written
+        os.kill(os.getpid(), sig)
+    time.sleep(0.2)
+    print("run folder written", flush=True)
+sys.exit(stop.exit_status())
+"""
+
+
+@pytest.mark.timeout(60)
+def test_a_repeat_stop_signal_after_the_loop_closed_does_not_abort_the_run_folder():
+    """``timeout`` signals its child and then the child's whole process group: the repeat can land after the
+    event loop closed, which restores Python's default handlers (SIGTERM would kill, SIGINT raise). Within the
+    grace period it is ignored there too, and the run folder gets written."""
+    res = subprocess.run([sys.executable, "-c", REPEAT_AFTER_LOOP], capture_output=True, text=True, timeout=50,
+                         env=ENV)
+    assert res.returncode == 0 and "run folder written" in res.stdout, (res.returncode, res.stderr)
+    assert res.stderr.count("still stopping") == 2 and "Traceback" not in res.stderr, res.stderr
 
 
 @pytest.mark.timeout(180)
