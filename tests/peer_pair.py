@@ -7,7 +7,8 @@ simulation time, plus the set deadline when a set is waited out. Every mode chan
 with its simulation time (:attr:`PeerPair.modes`), so tests assert on when something happened, not on when a poll
 noticed it.
 
-``drop(k, t_s)`` decides whether vehicle k's supervisor-link datagram of sample time ``t_s`` is lost.
+``drop(k, t_s)`` decides whether vehicle k's supervisor-link datagram of sample time ``t_s`` is lost;
+``drop_down(k, t_s, data)`` whether the machine's datagram ``data`` to vehicle k is.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ class PeerPair:
     drop: object = None              # (k, t_s) -> bool: the vehicle's telemetry datagram is lost
     delay: object = None             # (k, t_s) -> int: steps the machine's datagrams to vehicle k are late
     telemetry_delay: object = None   # (k, t_s) -> int: steps vehicle k's telemetry to the machine is late
+    drop_down: object = None         # (k, t_s, data) -> bool: the machine's datagram to vehicle k is lost
     followers: int | None = None
 
     def __post_init__(self):
@@ -96,6 +98,8 @@ class PeerPair:
                     self.gcs_datagrams += 1
                     continue
                 k = d.addr[1] - VEHICLE_BASE_PORT
+                if self.drop_down is not None and self.drop_down(k, self.t_s, d.data):
+                    continue
                 late = self.delay(k, self.t_s) if self.delay is not None else 0
                 if late > 0:
                     self._late.append((self.fleet.step_index + late, k, d))

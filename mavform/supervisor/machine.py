@@ -297,18 +297,19 @@ class SupervisorMachine(Receiving, RunPhase):
         log.log(logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO, "%s", text)
         self._send_gcs(statustext(severity, text))
 
-    def command(self, sysid: int, command: int, params, what: str) -> None:
-        msg = self.commands.add(sysid, command, params, what, self._done_T)
+    def command(self, sysid: int, command: int, params, what: str, *, urgent: bool = False) -> None:
+        """A COMMAND_LONG, retried until ACKed (``urgent``: soon, as the formation's start commands are)."""
+        msg = self.commands.add(sysid, command, params, what, self._done_T, urgent=urgent)
         self.counters.commands_sent += 1
         self._send_vehicle(sysid, msg)
 
-    def arm(self, sysid: int) -> None:
-        self.command(sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "ARM")
+    def arm(self, sysid: int, *, urgent: bool = False) -> None:
+        self.command(sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "ARM", urgent=urgent)
 
-    def set_mode(self, sysid: int, name: str) -> None:
+    def set_mode(self, sysid: int, name: str, *, urgent: bool = False) -> None:
         main, sub = autopilots.set_mode_params(self.autopilot[sysid - 1], name)
         self.command(sysid, mavlink.MAV_CMD_DO_SET_MODE,
-                     [float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), main, sub], name)
+                     [float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), main, sub], name, urgent=urgent)
 
     def _retry_commands(self, sysid: int, T: int) -> None:
         resend, failed = self.commands.due(sysid, T)

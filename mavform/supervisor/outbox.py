@@ -23,6 +23,12 @@ GCS_DATAGRAM_BYTES = 1400          # per-tick GCS packets are bundled into datag
 CMD_RETRIES = 5
 CMD_RETRY_AFTER_REFUSAL_MS = 300
 CMD_ACK_TIMEOUT_MS = 1000
+#: the formation's start commands (ARM, MISSION / OFFBOARD at T_r) are retried this soon: a vehicle whose ARM was
+#: lost stays frozen on its launch rail while the others fly, and a leader frozen for a 1 s retry is a 20 m error
+#: for every follower. A round trip on a jittery radio link is well under it; a duplicate is harmless (an ARM of an
+#: armed vehicle, a mode it is already in: both ACCEPTED, nothing changes).
+START_CMD_TIMEOUT_MS = 100
+START_CMD_RETRIES = 20
 
 
 class Outbox:
@@ -131,6 +137,8 @@ class PendingCommand:
     what: str
     sent_T: int
     attempts: int = 1
+    timeout_ms: int = CMD_ACK_TIMEOUT_MS
+    retries: int = CMD_RETRIES
 
 
 class CommandQueue:
@@ -145,11 +153,14 @@ class CommandQueue:
     def __bool__(self) -> bool:
         return bool(self.pending)
 
-    def add(self, sysid: int, command: int, params, what: str, T: int):
-        """A new COMMAND_LONG to ``sysid`` (replacing a pending one of the same command); returns the message."""
+    def add(self, sysid: int, command: int, params, what: str, T: int, *, urgent: bool = False):
+        """A new COMMAND_LONG to ``sysid`` (replacing a pending one of the same command); returns the message.
+        ``urgent``: retried after :data:`START_CMD_TIMEOUT_MS` (up to :data:`START_CMD_RETRIES` attempts)."""
         p = list(params) + [0.0] * (7 - len(params))
         msg = mavlink.MAVLink_command_long_message(sysid, 1, command, 0, *p)
-        self.pending.setdefault(sysid, {})[command] = PendingCommand(sysid, command, msg, what, T)
+        pc = (PendingCommand(sysid, command, msg, what, T, timeout_ms=START_CMD_TIMEOUT_MS, retries=START_CMD_RETRIES)
+              if urgent else PendingCommand(sysid, command, msg, what, T))
+        self.pending.setdefault(sysid, {})[command] = pc
         return msg
 
     def due(self, sysid: int, T: int) -> tuple[list, list[PendingCommand]]:
@@ -159,9 +170,9 @@ class CommandQueue:
             return [], []
         resend, failed = [], []
         for command, pc in list(pending.items()):
-            if T - pc.sent_T < CMD_ACK_TIMEOUT_MS:
+            if T - pc.sent_T < pc.timeout_ms:
                 continue
-            if pc.attempts >= CMD_RETRIES:
+            if pc.attempts >= pc.retries:
                 del pending[command]
                 failed.append(pc)
                 continue
@@ -183,5 +194,5 @@ class CommandQueue:
             if not pending:
                 del self.pending[sysid]
             return None
-        pc.sent_T = T - CMD_ACK_TIMEOUT_MS + CMD_RETRY_AFTER_REFUSAL_MS
+        pc.sent_T = T - pc.timeout_ms + CMD_RETRY_AFTER_REFUSAL_MS
         return pc

@@ -52,8 +52,8 @@ class RunPhase:
         self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_armed",
                                                                int(self.armed_by_us)))
         if not self.takeover:
-            self.arm(1)
-            self.set_mode(1, "MISSION")
+            self.arm(1, urgent=True)
+            self.set_mode(1, "MISSION", urgent=True)
         self._pre_commands = {}
         for i in range(self.n):
             if lost[i]:
@@ -83,9 +83,9 @@ class RunPhase:
     def _follower_commands(self, i: int) -> None:
         for c in self._pre_commands.get(i, ()):
             if c == "arm":
-                self.arm(i + 2)
+                self.arm(i + 2, urgent=True)
             else:
-                self.set_mode(i + 2, "OFFBOARD")
+                self.set_mode(i + 2, "OFFBOARD", urgent=True)
 
     def _formation_tick(self, T: int) -> None:
         dt_ms = self.dt_ms

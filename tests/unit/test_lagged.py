@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from mavform.gains_default import default_gains
+from mavform.link.codec import mavlink
 from mavform.scenario import load_scenario
 from mavform.supervisor.samples import SampleTable
 from mavform.supervisor.state import SupervisorOptions
@@ -26,15 +27,15 @@ PAPER = load_scenario()
 
 
 def jittery(scn, seed: int, *, lag_ms: float = LAG_MS, up: int = 2, down: int = 2, loss: float = 0.1,
-            duration_s: float = 16.0) -> tuple[PeerPair, dict]:
+            duration_s: float = 16.0, jitter_from_s: float = 0.5, **pair_kw) -> tuple[PeerPair, dict]:
     """Fly ``scn`` for ``duration_s`` of formation time through the jittery link; (pair, measurements)."""
     scn = dataclasses.replace(scn, duration_s=duration_s)
     rng = np.random.default_rng(seed)
     pair = PeerPair(
         scn, default_gains(scn), options=SupervisorOptions(set_timeout_s=0.004, estimator_lag_ms=lag_ms),
-        telemetry_delay=lambda k, t: int(rng.integers(0, up + 1)) if t > 0.5 else 0,
-        delay=lambda k, t: int(rng.integers(0, down + 1)) if t > 0.5 else 0,
-        drop=lambda k, t: t > 0.5 and rng.random() < loss)
+        telemetry_delay=lambda k, t: int(rng.integers(0, up + 1)) if t > jitter_from_s else 0,
+        delay=lambda k, t: int(rng.integers(0, down + 1)) if t > jitter_from_s else 0,
+        drop=lambda k, t: t > jitter_from_s and rng.random() < loss, **pair_kw)
     m = pair.machine
     worst = np.zeros(scn.n_followers)
     last = None
@@ -128,3 +129,31 @@ def test_the_jittery_run_announces_its_degraded_links():
     pair, _ = jittery(PAPER, 1, duration_s=8.0)
     texts = [s.text for s in pair.machine.statustexts]
     assert sum("link degraded" in t for t in texts) >= 4, texts
+
+
+def _carries_arm(data: bytes) -> bool:
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    return any(msg.get_type() == "COMMAND_LONG" and msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+               and msg.param1 == 1.0 for msg in parser.parse_buffer(data) or [])
+
+
+@pytest.mark.parametrize("k", [0, 3], ids=["leader", "follower 3"])
+def test_a_start_arm_lost_on_the_link_is_sent_again_within_a_few_samples(k):
+    """The formation's ARM to vehicle k is lost, on a jittery link from the start: the vehicle stays frozen on its
+    launch rail while the others fly until the ARM is sent again. A 1 s retry froze the leader for 50 samples
+    (a 20 m error for every follower: funnel violations, false alarms); the start commands are retried within
+    about 0.1 s, and the formation keeps its funnels."""
+    lost: list[float] = []
+
+    def drop_down(j, t, data):
+        if j == k and not lost and _carries_arm(data):
+            lost.append(t)
+            return True
+        return False
+
+    pair, r = jittery(PAPER, 4, duration_s=8.0, jitter_from_s=0.0, drop_down=drop_down)
+    assert len(lost) == 1
+    armed = [c.t_s for c in pair.modes if c.k == k and c.armed]
+    assert armed and 0.0 < armed[0] - lost[0] <= 0.16, (lost, armed)
+    assert r["violations"] == 0 and r["false_alarms"] == [], r
