@@ -74,6 +74,13 @@ class AttitudeProfile:
     cd0: float | None = 0.1                         # SIM_Plane c_drag_p
     k_induced: float = 1.0 / (np.pi * 0.9 * 1.88 ** 2 / 0.45)   # 1/(π e AR), e 0.9, AR 7.85
     pitch_lead_s: float = 0.4                       # the pitch loop's time constant (PX4 FW_P_TC 0.4 s)
+    roll_lead_s: float = 0.4                        # the roll loop's time constant (PX4 FW_R_TC 0.4 s)
+    roll_rate_max_radps: float = np.deg2rad(70.0)   # PX4 FW_R_RMAX 70°/s
+    pitch_rate_max_radps: float = np.deg2rad(60.0)  # PX4 FW_P_RMAX_POS / _NEG 60°/s
+    #: the sender leads its roll and pitch targets by the loops' time constants (:mod:`mavform.adapters.lead`),
+    #: and the envelope design then sizes the loop to the rate limits (:func:`mavform.core.envelope.
+    #: envelope_design`); False: the targets as mapped and the loop slowed to ω τ = 0.4 (the design before)
+    attitude_lead: bool = True
 
     def stall_speed_mps(self, n=1.0):
         """V_s(n) = √(2 n (W/S) / (ρ C_Lmax)), m/s."""
@@ -289,12 +296,14 @@ def jsbsim_j3cub_profile() -> AttitudeProfile:
     (the lever's thrust is ≈ linear above a quarter, so the trim lever at 25 m/s is predicted 0.53 against
     0.51); the polar from the trim thrust at 20, 25, 30 m/s (C_D0 0.021, k 0.054); the lift line from the trim
     α (C_L0 0.54, C_Lα 7.8 /rad); C_L,max 1.62 (its lift table's peak). A light aircraft's structure
-    (utility category 4.4 g) is not what binds: the stall is (n ≤ (V/V_s)², 2.3 at 25 m/s), so n_max 2.5."""
+    (utility category 4.4 g) is not what binds: the stall is (n ≤ (V/V_s)², 2.3 at 25 m/s), so n_max 2.5.
+    No attitude lead: the lead inverts a first-order loop, and the JSBSim model's loops were not measured as
+    one."""
     return AttitudeProfile(bank_limit_rad=np.deg2rad(45.0), pitch_min_rad=np.deg2rad(-20.0),
                            pitch_max_rad=np.deg2rad(20.0), load_factor_max=2.5, load_factor_min=0.2,
                            thrust_to_weight=0.128, trim_throttle=0.51, wing_loading_npm2=259.4,
                            air_density_kgpm3=1.179, cl0=0.54, cl_alpha_per_rad=7.8, cl_max=1.62, cd0=0.021,
-                           k_induced=0.054, pitch_lead_s=0.4)
+                           k_induced=0.054, pitch_lead_s=0.4, attitude_lead=False)
 
 
 #: the margin the law's clip keeps inside a measured airframe's box (:class:`mavform.adapters.realisable.

@@ -2,7 +2,9 @@
 
 Per tick and follower: :func:`~mavform.adapters.attitude.accel_to_attitude` (roll, pitch, throttle, the
 current heading as yaw, per-axis saturation flags), the sender's :class:`~mavform.adapters.energy.EnergyLoop`
-added to the throttle (clipped again, flagged), q from (roll, pitch, yaw) (ZYX, NED → body FRD, w x y z), and
+added to the throttle (clipped again, flagged), roll and pitch led by the attitude loops' time constants
+(:class:`~mavform.adapters.lead.AttitudeLead`, unless the profile's ``attitude_lead`` is False), q from (roll,
+pitch, yaw) (ZYX, NED → body FRD, w x y z), and
 one SET_ATTITUDE_TARGET with the output's ``type_mask``. A follower is re-sent at every call unless
 ``interval_ms`` > 0 asks for fewer; the outputs bound ``interval_ms`` by their autopilot's timeout.
 """
@@ -14,6 +16,7 @@ import numpy as np
 from mavform.adapters.attitude import AttitudeProfile, accel_to_attitude, euler_to_quaternion
 from mavform.adapters.base import AdapterReport, FollowerStates, attitude_target, count, rows
 from mavform.adapters.energy import EnergyLoop
+from mavform.adapters.lead import AttitudeLead
 from mavform.link import wire
 
 
@@ -34,6 +37,7 @@ class AttitudeOutput:
         self.energy_gain_per_s = float(energy_gain_per_s)
         self.report = AdapterReport()
         self._energy: EnergyLoop | None = None
+        self._lead = AttitudeLead(0)
         self._last_ms = np.zeros(0, dtype=np.int64)
         #: the throttle sent at the last call (after the energy loop and the clip), (n,)
         self.throttle = np.zeros(0)
@@ -41,6 +45,7 @@ class AttitudeOutput:
     def _ensure(self, n: int) -> None:
         if self._energy is None or len(self._last_ms) != n:
             self._energy = EnergyLoop(n, self.energy_gain_per_s)
+            self._lead = AttitudeLead(n)
             self._last_ms = np.full(n, -(10 ** 9), dtype=np.int64)
 
     def encode(self, accel_ned: np.ndarray, state: FollowerStates, t_ms: int,
@@ -59,7 +64,8 @@ class AttitudeOutput:
                                                      p.thrust_to_weight)
         throttle_sat = cmd.throttle_saturated | (throttle < p.throttle_min) | (throttle > p.throttle_max)
         throttle = np.clip(throttle, p.throttle_min, p.throttle_max)
-        q = euler_to_quaternion(cmd.roll, cmd.pitch, cmd.yaw).tolist()
+        roll, pitch = self._lead.apply(cmd, sel, t_ms, p)
+        q = euler_to_quaternion(roll, pitch, cmd.yaw).tolist()
         due = sel[(t_ms - self._last_ms[sel]) >= self.interval_ms] if sel.size else sel
         self._last_ms[due] = t_ms
         thr, id_list = throttle.tolist(), ids.tolist()

@@ -38,7 +38,8 @@ class Realisable:
         """The envelope-derived law and funnel (:func:`mavform.core.envelope.envelope_design`) for this output:
         τ = the profile's attitude time constant, a_min = the smallest of the lateral, upward and forward bounds
         in level flight at ``speed_mps`` (default: the scenario's leader speed). (Braking is left out: a small
-        airframe without airbrakes decelerates at ≈ 1 m/s², and the funnel never asks for it alone.)"""
+        airframe without airbrakes decelerates at ≈ 1 m/s², and the funnel never asks for it alone.) With the
+        profile's ``attitude_lead``, the jerk bound of :meth:`jerk_max` at that speed sizes the loop."""
         from mavform.core.envelope import envelope_design
 
         if gains_for is None:
@@ -46,4 +47,18 @@ class Realisable:
         speed = scn.leader.speed_mps if speed_mps is None else speed_mps
         b = self.bounds(np.array([[speed, 0.0, 0.0]]))
         a_min = float(min(b.lateral_max[0], b.normal_max[0], b.tangential_max[0]))
-        return envelope_design(scn, gains_for, attitude_tc_s=self.profile.pitch_lead_s, accel_min_mps2=a_min)
+        jerk = self.jerk_max(speed) if self.profile.attitude_lead else None
+        return envelope_design(scn, gains_for, attitude_tc_s=self.profile.pitch_lead_s, accel_min_mps2=a_min,
+                               jerk_max_mps3=jerk)
+
+    def jerk_max(self, speed_mps: float) -> float:
+        """The smallest rate of change of acceleration the attitude loops' rate limits allow in level flight at
+        ``speed_mps``, m/s³: lateral g φ̇_max (a = g tan φ, near wings level) and normal (C_Lα q̄ / (W/S)) g θ̇_max
+        (the lift's slope in angle of attack); the lateral one binds by far (12.0 against ≈ 250 m/s³ at
+        16 m/s on the realistic airframe)."""
+        from mavform.frames import G_MPS2
+
+        p = self.profile
+        qbar = 0.5 * p.air_density_kgpm3 * speed_mps * speed_mps
+        normal = p.cl_alpha_per_rad * qbar / p.wing_loading_npm2 * G_MPS2 * p.pitch_rate_max_radps
+        return float(min(G_MPS2 * p.roll_rate_max_radps, normal))

@@ -14,12 +14,22 @@ and pitch loops of time constant τ ≈ 0.4 s (PX4 ``FW_R_TC``/``FW_P_TC``): the
   smallest per-axis bound a_min, so l ≤ √(share · a_min / (ρ0 − ρ∞)); ρ0 stays (it must contain the initial
   errors);
 * **gains**: synthesised for that funnel as for any scenario (the LMIs see the wider funnel: kp ≈ 4, kv ≈ 4 instead
-  of 10, 5), then the outer loop is slowed until ω τ = :data:`OMEGA_TC` (ω = α √kp, so the position gains scale
-  by α², the velocity gains by α; α ≤ 1): a PD loop around a first-order lag keeps its phase margin only while
-  ω τ is well below 1. 0.4 (α = 0.5 at τ = 0.4 s) is what an offline sweep of the Section 5 scenario on the
-  realistic airframe found best (docs/autopilots.md): α = 0.3 is too slow (2.6 m after 5 s), α ≥ 0.6 overshoots
-  at the start (up to 2.9 m and funnel violations), α = 0.5 gives 0 violations and 0.85-1.3 m. The scaled gains
-  are outside what the synthesis certified (their source says so).
+  of 10, 5), then the outer loop is slowed to a frequency ω (ω = α √kp, so the position gains scale by α², the
+  velocity gains by α; α ≤ 1). The scaled gains are outside what the synthesis certified (their source says so).
+  ω depends on what the output does about the lag:
+
+  - **led targets** (the default: ``jerk_max_mps3`` given; the output sends ``x + τ ẋ``,
+    :mod:`mavform.adapters.lead`): the lag is inverted, and what bounds the loop is how fast the aircraft can
+    change its acceleration, the jerk J its attitude rate limits allow (the bank's, g φ̇_max near wings level,
+    is the smaller: 12.0 m/s³ at PX4's 70°/s). A mode of the loop at ω whose acceleration swings through the
+    box every axis can realise, a_min, needs the jerk ω a_min, so **ω = J / a_min** (1.16 rad/s at 16 m/s:
+    α = 0.58). On the Section 5 scenario at 16 m/s through ``px4-attitude``: 0 violations, 0.53-0.86 m after
+    5 s (docs/autopilots.md §5b);
+  - **targets as mapped** (``jerk_max_mps3=None``, the design before the lead): ω τ = :data:`OMEGA_TC`: a PD
+    loop around a first-order lag keeps its phase margin only while ω τ is well below 1. 0.4 (α = 0.5 at
+    τ = 0.4 s) is what an offline sweep of the Section 5 scenario on the realistic airframe found best: α = 0.3 is
+    too slow (2.6 m after 5 s), α ≥ 0.6 overshoots at the start (up to 2.9 m and funnel violations), α = 0.5
+    gives 0 violations and 0.85-1.3 m.
 
 The result is a scenario and a gain set like any other (the funnel is a scenario's), so the supervisor, its
 published funnels and the metrics all use the same design. ``paper`` keeps the paper's design for comparison.
@@ -48,18 +58,24 @@ class EnvelopeDesign:
     decay_per_s: float
     attitude_tc_s: float
     accel_min_mps2: float
+    jerk_max_mps3: float = 0.0         # the led loop's jerk bound, ω = J / a_min; 0: not led, ω τ = OMEGA_TC
 
     def as_dict(self) -> dict:
         return {k: float(v) for k, v in self.__dict__.items()}
 
 
-def envelope_design(scn, gains_for, *, attitude_tc_s: float, accel_min_mps2: float):
+def envelope_design(scn, gains_for, *, attitude_tc_s: float, accel_min_mps2: float,
+                    jerk_max_mps3: float | None = None):
     """(scenario, gains, :class:`EnvelopeDesign`) for an output with attitude loops of time constant
     ``attitude_tc_s`` that realises at least ``accel_min_mps2`` on every axis (module docstring); ``gains_for``
-    gives the synthesised gains of a scenario (``mavform.gains_default.default_gains``: cached)."""
+    gives the synthesised gains of a scenario (``mavform.gains_default.default_gains``: cached).
+    ``jerk_max_mps3``: the output leads its targets and its rate limits allow this jerk (ω = J / a_min); None:
+    the targets lag by τ (ω τ = :data:`OMEGA_TC`)."""
     if not (attitude_tc_s > 0 and accel_min_mps2 > 0):
         raise ValueError(f"envelope_design: expected a time constant and an acceleration > 0, got "
                          f"{attitude_tc_s!r}, {accel_min_mps2!r}")
+    if jerk_max_mps3 is not None and not jerk_max_mps3 > 0:
+        raise ValueError(f"envelope_design: expected a jerk bound > 0 or None, got {jerk_max_mps3!r}")
     f = scn.funnel
     rho_p = min(max(f.position_rho_inf_m, RHO_INF_POSITION_PER_TC * attitude_tc_s), f.position_rho0_m)
     rho_v = min(max(f.velocity_rho_inf_mps, RHO_INF_VELOCITY_PER_TC * attitude_tc_s), f.velocity_rho0_mps)
@@ -68,11 +84,13 @@ def envelope_design(scn, gains_for, *, attitude_tc_s: float, accel_min_mps2: flo
     scn2 = replace(scn, funnel=replace(f, position_rho_inf_m=rho_p, velocity_rho_inf_mps=rho_v, decay_per_s=decay))
     gains = gains_for(scn2)
     kp = float(np.max(np.abs(gains.K1[:, :3])))
-    alpha = min(1.0, OMEGA_TC / (attitude_tc_s * math.sqrt(kp))) if kp > 0 else 1.0
+    omega = OMEGA_TC / attitude_tc_s if jerk_max_mps3 is None else jerk_max_mps3 / accel_min_mps2
+    alpha = min(1.0, omega / math.sqrt(kp)) if kp > 0 else 1.0
     scale = np.array([alpha * alpha] * 3 + [alpha] * 3)
     gains2 = replace(gains, K1=gains.K1 * scale, K2=gains.K2 * scale,
                      source=f"{gains.source}, envelope-scaled (alpha {alpha:.3g}, not certified)")
-    return scn2, gains2, EnvelopeDesign(alpha, rho_p, rho_v, decay, attitude_tc_s, accel_min_mps2)
+    return scn2, gains2, EnvelopeDesign(alpha, rho_p, rho_v, decay, attitude_tc_s, accel_min_mps2,
+                                        0.0 if jerk_max_mps3 is None else float(jerk_max_mps3))
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -17,16 +17,23 @@ PAPER = load_scenario()
 SLOW = dataclasses.replace(PAPER, leader=dataclasses.replace(PAPER.leader, speed_mps=16.0))
 
 
-def test_a_lagged_output_gets_a_slower_loop_and_a_wider_funnel_that_its_envelope_can_follow():
-    scn, gains, d = Realisable(AirframeParams().attitude_profile()).design(SLOW)
+@pytest.mark.parametrize("lead", [True, False])
+def test_a_lagged_output_gets_a_slower_loop_and_a_wider_funnel_that_its_envelope_can_follow(lead):
+    profile = dataclasses.replace(AirframeParams().attitude_profile(), attitude_lead=lead)
+    scn, gains, d = Realisable(profile).design(SLOW)
     assert d.attitude_tc_s == pytest.approx(0.4)
     assert (scn.funnel.position_rho_inf_m, scn.funnel.velocity_rho_inf_mps) == (2.0, 4.0)
     assert scn.funnel.position_rho0_m == PAPER.funnel.position_rho0_m          # still holds the initial errors
     # the funnel's edge asks for at most 15 % of the smallest per-axis bound
     edge_accel = d.decay_per_s ** 2 * (scn.funnel.position_rho0_m - scn.funnel.position_rho_inf_m)
     assert edge_accel <= 0.15 * d.accel_min_mps2 + 1e-9
-    kp = gains.K1[0, 0]
-    assert np.sqrt(kp) * d.attitude_tc_s == pytest.approx(0.4, rel=1e-6)      # ω τ = 0.4
+    omega = np.sqrt(gains.K1[0, 0])
+    if lead:      # led targets: the loop's mode swings through a_min at the jerk the bank rate limit allows
+        assert d.jerk_max_mps3 == pytest.approx(9.80665 * np.deg2rad(70.0))
+        assert omega == pytest.approx(d.jerk_max_mps3 / d.accel_min_mps2, rel=1e-6)
+    else:         # targets as mapped: ω τ = 0.4 (the design before the lead)
+        assert d.jerk_max_mps3 == 0.0
+        assert omega * d.attitude_tc_s == pytest.approx(0.4, rel=1e-6)
     assert 0.3 < d.gain_scale < 0.7 and "not certified" in gains.source
     base = default_gains(scn).K1
     assert np.allclose(gains.K1[:, :3], d.gain_scale ** 2 * base[:, :3])     # position gains × α², velocity × α
@@ -43,6 +50,15 @@ def test_a_fast_inner_loop_keeps_the_papers_design():
 def test_bad_inputs_are_refused():
     with pytest.raises(ValueError, match="time constant"):
         envelope_design(PAPER, default_gains, attitude_tc_s=0.0, accel_min_mps2=10.0)
+    with pytest.raises(ValueError, match="jerk"):
+        envelope_design(PAPER, default_gains, attitude_tc_s=0.4, accel_min_mps2=10.0, jerk_max_mps3=0.0)
+
+
+def test_the_led_design_is_faster_than_the_lagged_one_and_binds_on_the_bank_rate():
+    lagged = Realisable(dataclasses.replace(AirframeParams().attitude_profile(), attitude_lead=False))
+    led = Realisable(AirframeParams().attitude_profile())
+    assert led.design(SLOW)[2].gain_scale > lagged.design(SLOW)[2].gain_scale
+    assert led.jerk_max(16.0) == pytest.approx(9.80665 * np.deg2rad(70.0))   # the normal axis allows ≈ 250
 
 
 def test_the_point_mass_envelope_clips_what_the_airframe_would_and_leaves_the_rest_bit_for_bit():
