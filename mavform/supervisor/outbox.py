@@ -23,12 +23,12 @@ GCS_DATAGRAM_BYTES = 1400          # per-tick GCS packets are bundled into datag
 CMD_RETRIES = 5
 CMD_RETRY_AFTER_REFUSAL_MS = 300
 CMD_ACK_TIMEOUT_MS = 1000
-#: the formation's start commands (ARM, MISSION / OFFBOARD at T_r) are retried this soon: a vehicle whose ARM was
-#: lost stays frozen on its launch rail while the others fly, and a leader frozen for a 1 s retry is a 20 m error
-#: for every follower. A round trip on a jittery radio link is well under it; a duplicate is harmless (an ARM of an
-#: armed vehicle, a mode it is already in: both ACCEPTED, nothing changes).
-START_CMD_TIMEOUT_MS = 100
-START_CMD_RETRIES = 20
+#: the formation's start commands (ARM, MISSION / OFFBOARD at T_r) are sent again every sample (20 ms at 50 Hz),
+#: :data:`START_CMD_FAST_ATTEMPTS` times, before the usual timeout applies: a vehicle whose ARM was lost stays frozen
+#: on its launch rail while the others fly, and a leader frozen for a 1 s retry is a 20 m error for every follower.
+#: A duplicate is harmless (an ARM of an armed vehicle, a mode it is already in: both ACCEPTED, nothing changes).
+START_CMD_RESEND_MS = 20
+START_CMD_FAST_ATTEMPTS = 8
 
 
 class Outbox:
@@ -137,8 +137,11 @@ class PendingCommand:
     what: str
     sent_T: int
     attempts: int = 1
-    timeout_ms: int = CMD_ACK_TIMEOUT_MS
-    retries: int = CMD_RETRIES
+    fast: int = 0            # the first this many attempts are :data:`START_CMD_RESEND_MS` apart
+
+    @property
+    def timeout_ms(self) -> int:
+        return START_CMD_RESEND_MS if self.attempts < self.fast else CMD_ACK_TIMEOUT_MS
 
 
 class CommandQueue:
@@ -155,11 +158,10 @@ class CommandQueue:
 
     def add(self, sysid: int, command: int, params, what: str, T: int, *, urgent: bool = False):
         """A new COMMAND_LONG to ``sysid`` (replacing a pending one of the same command); returns the message.
-        ``urgent``: retried after :data:`START_CMD_TIMEOUT_MS` (up to :data:`START_CMD_RETRIES` attempts)."""
+        ``urgent``: first sent again every :data:`START_CMD_RESEND_MS`, :data:`START_CMD_FAST_ATTEMPTS` times."""
         p = list(params) + [0.0] * (7 - len(params))
         msg = mavlink.MAVLink_command_long_message(sysid, 1, command, 0, *p)
-        pc = (PendingCommand(sysid, command, msg, what, T, timeout_ms=START_CMD_TIMEOUT_MS, retries=START_CMD_RETRIES)
-              if urgent else PendingCommand(sysid, command, msg, what, T))
+        pc = PendingCommand(sysid, command, msg, what, T, fast=START_CMD_FAST_ATTEMPTS if urgent else 0)
         self.pending.setdefault(sysid, {})[command] = pc
         return msg
 
@@ -172,7 +174,7 @@ class CommandQueue:
         for command, pc in list(pending.items()):
             if T - pc.sent_T < pc.timeout_ms:
                 continue
-            if pc.attempts >= pc.retries:
+            if pc.attempts >= CMD_RETRIES + pc.fast:
                 del pending[command]
                 failed.append(pc)
                 continue

@@ -140,20 +140,20 @@ def _carries_arm(data: bytes) -> bool:
 
 @pytest.mark.parametrize("k", [0, 3], ids=["leader", "follower 3"])
 def test_a_start_arm_lost_on_the_link_is_sent_again_within_a_few_samples(k):
-    """The formation's ARM to vehicle k is lost, on a jittery link from the start: the vehicle stays frozen on its
-    launch rail while the others fly until the ARM is sent again. A 1 s retry froze the leader for 50 samples
-    (a 20 m error for every follower: funnel violations, false alarms); the start commands are retried within
-    about 0.1 s, and the formation keeps its funnels."""
+    """The formation's ARM to vehicle k is lost three times, on a jittery link from the start: the vehicle stays
+    frozen on its launch rail while the others fly until an ARM arrives. A 1 s retry froze the leader for 50
+    samples (a 20 m error for every follower: funnel violations, false alarms); the start commands are sent again
+    every sample until ACKed, and the formation keeps its funnels."""
     lost: list[float] = []
 
     def drop_down(j, t, data):
-        if j == k and not lost and _carries_arm(data):
+        if j == k and len(lost) < 3 and _carries_arm(data):
             lost.append(t)
             return True
         return False
 
     pair, r = jittery(PAPER, 4, duration_s=8.0, jitter_from_s=0.0, drop_down=drop_down)
-    assert len(lost) == 1
+    assert len(lost) == 3
     armed = [c.t_s for c in pair.modes if c.k == k and c.armed]
-    assert armed and 0.0 < armed[0] - lost[0] <= 0.16, (lost, armed)
+    assert armed and 0.0 < armed[0] - lost[0] <= 0.12, (lost, armed)
     assert r["violations"] == 0 and r["false_alarms"] == [], r

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from mavform.core.gains import hand_gains
+from mavform.link.codec import mavlink
 from mavform.reproduce import simulate
 from mavform.scenario import load_scenario
 from mavform.supervisor.machine import SupervisorMachine
@@ -339,3 +340,29 @@ def test_machine_has_no_clock_of_its_own():
     assert len(m.datagrams_to_send()) == 1 and m.next_timer() == pytest.approx(1.0)
     m.handle_timer(0.5)
     assert m.datagrams_to_send() == []
+
+
+def test_an_urgent_command_is_sent_every_sample_then_at_the_usual_timeout():
+    from mavform.supervisor.outbox import (CMD_ACK_TIMEOUT_MS, CMD_RETRIES, START_CMD_FAST_ATTEMPTS,
+                                           START_CMD_RESEND_MS, CommandQueue)
+
+    q = CommandQueue()
+    q.add(2, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "ARM", 0, urgent=True)
+    q.add(3, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "ARM", 0)             # not urgent: 1 s
+    sent = {2: [0], 3: [0]}
+    failed = {}
+    for T in range(0, 12_000, 20):
+        for sysid in (2, 3):
+            resend, gave_up = q.due(sysid, T)
+            sent[sysid] += [T] * len(resend)
+            if gave_up:
+                failed[sysid] = T
+    fast = START_CMD_FAST_ATTEMPTS
+    assert sent[2][:fast] == [k * START_CMD_RESEND_MS for k in range(fast)]
+    assert all(b - a == CMD_ACK_TIMEOUT_MS for a, b in zip(sent[2][fast - 1:], sent[2][fast:]))
+    assert len(sent[2]) == CMD_RETRIES + fast and len(sent[3]) == CMD_RETRIES
+    assert sent[3] == [k * CMD_ACK_TIMEOUT_MS for k in range(CMD_RETRIES)] and set(failed) == {2, 3}
+    # an ACK ends it
+    q.add(4, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "ARM", 0, urgent=True)
+    q.acked(4, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_ACCEPTED, 10)
+    assert q.due(4, 40) == ([], [])
