@@ -193,7 +193,7 @@ class FormationCore:
     # -- the tick ----------------------------------------------------------------------------------------
     def tick(self, t: float, xi: np.ndarray, xi0: np.ndarray, *, leader_accel: np.ndarray | None = None,
              fresh: np.ndarray | None = None, applied: np.ndarray | None = None,
-             estimate: bool = True) -> TickResult:
+             estimate: bool = True, f_hat: np.ndarray | None = None) -> TickResult:
         """Compute the commands for the samples Ξ (N, 6) and Ξ0 (6,) taken at time t (s since start).
 
         ``applied`` (N, 3), optional: the command each follower reports it actually applied over the step that
@@ -203,6 +203,9 @@ class FormationCore:
 
         ``estimate=False``: the control only, from the detector's and the observer's present state; the caller
         runs them itself with :meth:`measure` and :meth:`advance` (``fresh`` and ``applied`` are then unused).
+
+        ``f_hat`` (N, 3), optional: the fault estimate the law compensates with, instead of the observer's (the
+        lagged supervisor's observer run forward to t); the result's ``f_hat`` is the observer's either way.
         """
         xi = np.asarray(xi, dtype=float)
         if not (np.isfinite(xi).all() and np.isfinite(xi0).all()):
@@ -220,7 +223,8 @@ class FormationCore:
             detections, triggers = self.measure(t, xi, fresh)
         else:
             detections, triggers = [], []
-        f_hat = self.observer.f_hat
+        f_obs = self.observer.f_hat
+        f_hat = f_obs if f_hat is None else f_hat
         g = self._graph
         dK = np.sin(self.omega * t) * self.WM          # ΔK = W F(t) M, F(t) = sin(ωt) I
         K1, K2 = self.K1 + dK, self.K2 + dK
@@ -251,14 +255,14 @@ class FormationCore:
             self.funnels.freeze(self.dt, sat)
         joined: list[int] = []
         if self.joining.any():
-            u, joined = self._join(t, xi, xi0, a0, h, u)
+            u, joined = self._join(t, xi, xi0, a0, h, u, f_hat)
         if estimate:
             self.advance(t, xi, u)
         self._last_u = u
-        return TickResult(u, h, bound, f_hat, self.detector.residual.copy(), sat, detections, triggers, capped,
+        return TickResult(u, h, bound, f_obs, self.detector.residual.copy(), sat, detections, triggers, capped,
                           joined, self.detector.cleared if estimate else [])
 
-    def _join(self, t, xi, xi0, a0, h, u):
+    def _join(self, t, xi, xi0, a0, h, u, f_hat):
         """Joining rows get the join guidance (this tick still, also those that leave it now: they enter the graph
         from the next tick, by :meth:`enter`, which opens their funnel)."""
         rows = self.joining
@@ -268,7 +272,7 @@ class FormationCore:
         u[rows] = join_accel(xi[rows], xi0, self.offsets[rows, :3], a0, self.join_spec, others)
         if self.compensate != "never":          # a detected fault is compensated during the join too
             comp = self.detector.latched if self.compensate == "after_detection" else np.ones(self.n, bool)
-            u[rows] -= comp[rows, None] * self.observer.f_hat[rows]
+            u[rows] -= comp[rows, None] * f_hat[rows]
         done = rows & join_done(h, spec.M * spec.rho0, self.join_spec)
         if done.any():
             self.joining = rows & ~done

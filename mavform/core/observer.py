@@ -25,6 +25,7 @@ Integration: RK4 over each sample period with u held, vectorised over followers 
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -161,6 +162,14 @@ class EventTriggeredObserver:
         phi, gam = self.transition(t)
         self.x = self.x @ phi.T + u @ gam.T
         self.last_gam = gam
+
+    def clone(self) -> "EventTriggeredObserver":
+        """An independent copy of the state (the lagged supervisor runs one forward to the present)."""
+        other = copy.copy(self)
+        for name in ("x", "last_event", "eta_d", "event_count", "sample_count", "min_gap"):
+            value = getattr(self, name)
+            setattr(other, name, None if value is None else value.copy())
+        return other
 
     def correct_input(self, du: np.ndarray) -> None:
         """The command actually applied over the last step differed from the one propagated by ``du`` (N, 3)."""

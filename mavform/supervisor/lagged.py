@@ -195,6 +195,42 @@ class LaggedEstimator:
         core.advance(t, xi, applied)
         return detections, triggers, det.cleared
 
+    def present_f_hat(self, core) -> np.ndarray:
+        """f̂ at the present tick for the law to compensate with: a copy of the observer, which :meth:`run` left
+        ``lag`` − 1 steps behind, run forward over the samples that have come since, with the commands known to
+        have been applied (echo, chosen) or else the ones sent. Only the control uses it: it feeds no detection,
+        so a guessed input costs a little compensation error for a few samples, never an alarm; the next tick
+        starts again from the sound, lagged observer. Without a fault f̂ ≈ 0 either way; with one it compensates
+        ``lag`` − 1 samples sooner (the post-fault error under 0-50 ms jitter, docs/supervisor.md)."""
+        obs = core.observer
+        ticked = self._ticked
+        # the step the lagged observer has reached; before its first step, the formation's first sample (where
+        # the clone's first sample() initialises it, as the observer itself will be)
+        first = len(ticked) - self.lag if obs.x is not None else 0
+        if first < 0 or len(ticked) < 2:
+            return obs.f_hat
+        fwd = obs.clone()
+        member = core.active | core.joining
+        readmit = self._readmit_from.copy()             # rows that restart at a sample ≥ this T (as in run())
+        for j in range(first, len(ticked) - 1):
+            a, nxt = self._steps[ticked[j]], self._steps[ticked[j + 1]]
+            if a.u is None:
+                break
+            fresh = a.have[1:] & a.measurable & member & (a.T >= self._moving_from)
+            xi = np.where(a.have[1:, None], _enu(a.xi_ned[1:]), a.xi_ctrl)
+            rows = fresh & (readmit >= 0) & (readmit <= a.T)
+            if rows.any() and fwd.x is not None:
+                fwd.reset(xi, rows)
+                readmit[rows] = -1
+            fwd.sample((a.T - self._T_r) / 1000.0, xi, fresh)
+            applied = np.where(a.have_chosen[:, None], a.chosen, a.u)
+            applied = np.where(nxt.have_echo[:, None], _enu(nxt.echo_ned), applied)
+            fwd.propagate((a.T - self._T_r) / 1000.0, applied)
+        f_hat = fwd.f_hat
+        restart = readmit >= 0                          # rows whose restart sample has not come yet
+        f_hat[restart] = obs.f_hat[restart]
+        return f_hat
+
     def _applied(self, core, st: _Step, ahead: list[_Step], behind: list[_Step]) -> np.ndarray:
         """The command each follower applied over [T, T + dt] (ENU, (n, 3)): echo, chosen, or computed."""
         applied = st.u.copy()

@@ -165,6 +165,7 @@ class SupervisorMachine(Receiving, RunPhase):
         self.armed_by_us = False
         self.formations = 0
         self.last_result = None                          # the core's last TickResult
+        self.f_hat_control = None                        # with a lag: the f̂ its law compensated with (the present)
         self._warm_start: int | None = None
         self._last_tick_T: int | None = None
         self._done_T = -1

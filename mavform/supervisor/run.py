@@ -101,7 +101,8 @@ class RunPhase:
                 self._core_tick(self._last_tick_T + dt_ms, blind=True)
         res = self._core_tick(T, blind=False)
         flown = (self.fstate == FState.ACTIVE) | (self.fstate == FState.JOIN)
-        self.table.accel_enu[1:] = np.where(flown[:, None], res.u + (res.f_hat if self.estimator is not None else 0.0), 0.0)
+        self.table.accel_enu[1:] = np.where(flown[:, None], res.u + (self.f_hat_control if self.estimator is not None
+                                                                    else 0.0), 0.0)
         self._send_setpoints(T, enu_to_ned(res.u))
         self._after_tick(T, res)
 
@@ -238,7 +239,9 @@ class RunPhase:
         measurable = (self.fstate == FState.ACTIVE) | (self.fstate == FState.JOIN)
         est.begin_tick(T, measurable, xi[1:])        # (the launch rail: LaggedEstimator.release)
         detections, triggers, cleared = est.run(core, self.T_r)
-        res = core.tick(t, xi[1:], xi[0], leader_accel=la, estimate=False)
+        f_now = est.present_f_hat(core) if self.options.present_f_hat else None
+        res = core.tick(t, xi[1:], xi[0], leader_accel=la, estimate=False, f_hat=f_now)
+        self.f_hat_control = res.f_hat if f_now is None else f_now
         est.end_tick(T, res.u)
         res.detections, res.triggers, res.cleared = detections, triggers, list(cleared)
         c = self.counters

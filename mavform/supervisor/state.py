@@ -68,6 +68,9 @@ class SupervisorOptions:
     #: telemetry ms the fault detector and the DET observer run behind the control (mavform.supervisor.lagged):
     #: 0 in lockstep (nothing is ever late); over a real-time link, enough to cover the link's jitter
     estimator_lag_ms: float = 0.0
+    #: with a lag: the law compensates with f̂ run forward to the present (LaggedEstimator.present_f_hat);
+    #: False: with the lagged f̂ itself (compensation a lag later)
+    present_f_hat: bool = True
     #: what goes to the followers (mavform.adapters.OUTPUTS: accel | px4-attitude | ardupilot-attitude |
     #: ardupilot-slew); None: the scenario's control.output
     output: str | None = None

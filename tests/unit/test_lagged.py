@@ -27,12 +27,14 @@ PAPER = load_scenario()
 
 
 def jittery(scn, seed: int, *, lag_ms: float = LAG_MS, up: int = 2, down: int = 2, loss: float = 0.1,
-            duration_s: float = 16.0, jitter_from_s: float = 0.5, **pair_kw) -> tuple[PeerPair, dict]:
+            duration_s: float = 16.0, jitter_from_s: float = 0.5, present_f_hat: bool = True,
+            **pair_kw) -> tuple[PeerPair, dict]:
     """Fly ``scn`` for ``duration_s`` of formation time through the jittery link; (pair, measurements)."""
     scn = dataclasses.replace(scn, duration_s=duration_s)
     rng = np.random.default_rng(seed)
     pair = PeerPair(
-        scn, default_gains(scn), options=SupervisorOptions(set_timeout_s=0.004, estimator_lag_ms=lag_ms),
+        scn, default_gains(scn), options=SupervisorOptions(set_timeout_s=0.004, estimator_lag_ms=lag_ms,
+                                                       present_f_hat=present_f_hat),
         telemetry_delay=lambda k, t: int(rng.integers(0, up + 1)) if t > jitter_from_s else 0,
         delay=lambda k, t: int(rng.integers(0, down + 1)) if t > jitter_from_s else 0,
         drop=lambda k, t: t > jitter_from_s and rng.random() < loss, **pair_kw)
@@ -157,3 +159,31 @@ def test_a_start_arm_lost_on_the_link_is_sent_again_within_a_few_samples(k):
     armed = [c.t_s for c in pair.modes if c.k == k and c.armed]
     assert armed and 0.0 < armed[0] - lost[0] <= 0.12, (lost, armed)
     assert r["violations"] == 0 and r["false_alarms"] == [], r
+
+
+def test_the_law_compensates_with_the_observer_run_forward_to_the_present():
+    """In lockstep nothing is missing, so the f̂ the law uses at T (the lagged observer's copy run forward) is
+    exactly what the lagged observer itself reaches for T lag − 1 ticks later."""
+    scn = dataclasses.replace(PAPER, duration_s=4.0)
+    pair = PeerPair(scn, default_gains(scn), options=SupervisorOptions(set_timeout_s=0.004, estimator_lag_ms=LAG_MS))
+    m = pair.machine
+    control, lagged = {}, {}
+    while m.t_s is None or m.t_s < 3.0:
+        pair.step()
+        if m.last_result is not None and m.f_hat_control is not None:
+            T = m._last_tick_T
+            control[T] = m.f_hat_control.copy()
+            lagged[T - (m.estimator.lag - 1) * m.dt_ms] = m.core.observer.f_hat.copy()
+    common = [T for T in control if T in lagged and T - m.T_r >= 10 * m.dt_ms]
+    assert len(common) > 100
+    assert max(float(np.abs(control[T] - lagged[T]).max()) for T in common) < 1e-9
+    assert max(float(np.abs(control[T]).max()) for T in common) > 0.05          # f̂ is not trivially zero
+
+
+def test_compensating_with_the_present_estimate_shrinks_the_error_a_fault_leaves():
+    """The same jittery link with the law compensating with the lagged f̂ (``present_f_hat=False``): the error
+    UAV 1's step fault leaves (its max after 5 s) is larger in each seed."""
+    present = [jittery(PAPER, seed)[1]["worst_after_5s_m"][0] for seed in (0, 2)]
+    late = [jittery(PAPER, seed, present_f_hat=False)[1]["worst_after_5s_m"][0] for seed in (0, 2)]
+    print(f"UAV 1 max error after 5 s: present f̂ {present}, lagged f̂ {late}")
+    assert all(p < 0.85 * q for p, q in zip(present, late)), (present, late)
