@@ -278,6 +278,14 @@ class Framer:
         self.sent += 1
         return data
 
+    def packet(self, msg_id: int, payload: bytes) -> bytes:
+        """A packed ``payload`` (the message's struct, e.g. ``msg_cls.unpacker.pack``) framed with our ids and the
+        next sequence number: the bytes of :meth:`pack_msg` for the same message, without a message object."""
+        data = frame_v2(self.seq, self.system_id, self.component_id, msg_id, payload, self.signer)
+        self.seq = (self.seq + 1) & 0xFF
+        self.sent += 1
+        return data
+
     def setpoint(self, target_system: int, time_boot_ms: int, afx: float, afy: float, afz: float) -> bytes:
         """SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED, type_mask 3135, acceleration NED m/s²."""
         payload = SETPOINT.pack(time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, afx, afy, afz, 0.0, 0.0,

@@ -10,9 +10,9 @@
   ``time_usec`` = t. With the scenario's ρ∞, l and M the reader rebuilds every follower's bound M ρ_i(t).
 * NAMED_VALUE_FLOAT ``err<i>``, ``fhat<i>``, ``trig<i>`` per follower i at ``gcs_rate_hz``, spread over the ticks.
 
-Both are packed by pymavlink (:meth:`mavform.link.wire.Framer.pack_msg`) from message objects made once and
-mutated per tick: ~37 packets a tick at 100 followers, where a hand packer saved 0.04-0.10 ms a tick (measured,
-``benchmarks/bench_codec.py``), not worth a second packer. A NAMED_VALUE_FLOAT's name is fixed at construction
+``mf_state`` (every tick) is packed from the message's own struct and framed by
+:meth:`mavform.link.wire.Framer.packet` (the same bytes as pymavlink's ``msg.pack``); the others by pymavlink
+(:meth:`mavform.link.wire.Framer.pack_msg`) from message objects made once and mutated per tick. A NAMED_VALUE_FLOAT's name is fixed at construction
 (pymavlink packs ``_name_raw``; assigning ``.name`` does not change the bytes), hence one object per name.
 """
 
@@ -28,6 +28,13 @@ STATE_FIELDS = 7                       # f̂ (3), residual, trigger, detected, i
 CHUNK_FLOATS = 58                      # DEBUG_FLOAT_ARRAY.data holds 58 floats
 FOLLOWERS_PER_CHUNK = CHUNK_FLOATS // STATE_FIELDS   # 8
 
+# mf_state packed without a message object (pymavlink's msg.pack is ~25 µs of Python for 58 floats, every tick):
+# the message's own struct (time_usec, array_id, name[10], data[58]), framed by Framer.packet
+_DFA = mavlink.MAVLink_debug_float_array_message.unpacker
+_DFA_ID = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
+_STATE_RAW = STATE_NAME.encode()
+_ZEROS = [0.0] * CHUNK_FLOATS
+
 
 class Publisher:
     """Per-tick GCS packets of ``n`` followers sampled every ``dt_s``; queued on an
@@ -42,13 +49,11 @@ class Publisher:
         self.trig_rate = np.zeros(n)             # fraction of samples with a trigger event (last window)
         self.detected_reported = np.zeros(n, dtype=bool)
         self._trig_window = np.zeros(n)
-        # reused pymavlink messages: one mf_state (array_id, time_usec, data set per chunk), three named values
-        # per follower (time_boot_ms, value set per tick)
-        self._state_msg = mavlink.MAVLink_debug_float_array_message(0, STATE_NAME.encode(), 0,
-                                                                    [0.0] * CHUNK_FLOATS)
+        # reused pymavlink messages: mf_funnel (array_id, time_usec, data set per change), three named values
+        # per follower (time_boot_ms, value set per tick); mf_state is packed from its struct (_DFA)
         self._funnel_msg = mavlink.MAVLink_debug_float_array_message(0, FUNNEL_NAME.encode(), 0,
                                                                      [0.0] * CHUNK_FLOATS)
-        self._funnel_sent: tuple[np.ndarray, np.ndarray] | None = None       # (t0, ρ0) last published
+        self._funnel_sent: tuple | None = None       # (t0, ρ0) last published, and their bytes
         self._value_msgs = [tuple(mavlink.MAVLink_named_value_float_message(0, f"{key}{i + 1}".encode(), 0.0)
                                   for key in ("err", "fhat", "trig"))
                             for i in range(n)]
@@ -60,23 +65,24 @@ class Publisher:
         for ev in res.triggers:
             trig[ev.uav - 1] = 1.0
         block = np.column_stack([res.f_hat, res.residual, trig, detected.astype(float), in_funnel.astype(float)])
+        flat = block.ravel().tolist()
+        t_us = int(round(t_s * 1e6))
         per = FOLLOWERS_PER_CHUNK * STATE_FIELDS
-        flat = np.zeros(self.chunks * per)
-        flat[:block.size] = block.ravel()
-        data = np.zeros((self.chunks, CHUNK_FLOATS))
-        data[:, :per] = flat.reshape(self.chunks, per)
-        msg = self._state_msg
-        msg.time_usec = int(round(t_s * 1e6))
-        pack = outbox.framer.pack_msg
-        for c, row in enumerate(data.tolist()):
-            msg.array_id, msg.data = c, row
-            outbox.queue_gcs(pack(msg))
+        packet, struct_pack = outbox.framer.packet, _DFA.pack
+        for c in range(self.chunks):         # the bytes pymavlink packs from the message (time_usec, array_id)
+            row = flat[c * per:(c + 1) * per]
+            row += _ZEROS[:CHUNK_FLOATS - len(row)]
+            outbox.queue_gcs(packet(_DFA_ID, struct_pack(t_us, c, _STATE_RAW, *row)))
         self._trig_window += trig
 
     def funnels(self, outbox, t_s: float, funnels) -> None:
         """``mf_funnel`` for every follower whose funnel (t0, ρ0) changed since the last call."""
         t0, rho0 = funnels.t0, funnels.rho0
         sent = self._funnel_sent
+        if sent is not None and t0.tobytes() == sent[2] and rho0.tobytes() == sent[3]:
+            total = t0.sum() + rho0.sum()
+            if total == total:          # the same bytes and no NaN (NaN != NaN: the general test below says so)
+                return
         changed = (np.ones(self.n, dtype=bool) if sent is None
                    else (t0 != sent[0]).any(axis=1) | (rho0 != sent[1]).any(axis=1))
         if not changed.any():
@@ -88,7 +94,7 @@ class Publisher:
             msg.array_id = i
             msg.data = [float(t0[i, 0])] + rho0[i].tolist() + [0.0] * (CHUNK_FLOATS - 7)
             outbox.queue_gcs(pack(msg))
-        self._funnel_sent = (t0.copy(), rho0.copy())
+        self._funnel_sent = (t0.copy(), rho0.copy(), t0.tobytes(), rho0.tobytes())
 
     def summarise(self, res) -> None:
         """Errors and estimate norms of the tick just computed."""

@@ -22,6 +22,15 @@ MAX_ACCEL_MPS2 = 100.0
 TELEPORT_SLACK_M = 50.0             # a sample may be this much farther from the last than MAX_SPEED_MPS allows
 JUMP_CONFIRM_MS = 250               # a sample ahead of the fleet's clock counts once the next one follows it
 
+# a sample row (x, y, z, vx, vy, vz) NED -> ENU in one gather and one product (ned_to_enu of both halves, the same
+# floats: a swap and a sign; one call instead of two calls and an hstack, per tick)
+_NED6 = np.array([1, 0, 2, 4, 3, 5])
+_SIGN6 = np.array([1.0, 1.0, -1.0, 1.0, 1.0, -1.0])
+
+
+def _rows_enu(xn: np.ndarray) -> np.ndarray:
+    return xn[:, _NED6] * _SIGN6
+
 
 def propagate_samples(xi_enu: np.ndarray, age_s: np.ndarray, accel_enu: np.ndarray) -> np.ndarray:
     """Samples Ξ (n, 6) aged ``age_s`` (n,) carried forward with the acceleration in force (n, 3).
@@ -159,8 +168,7 @@ class SampleTable:
         had come) is carried back to T the same way (a negative age), not used as if it were of T: that put a
         follower v·2T ≈ 0.8 m ahead of itself in the blind ticks of a jittery link.
         """
-        xn = self.xi_ned
-        xi_enu = np.hstack([ned_to_enu(xn[:, :3]), ned_to_enu(xn[:, 3:])])
+        xi_enu = _rows_enu(self.xi_ned)
         lt = self.last_tb
         newer = lt > self.dr_tb
         from_sample = propagate_samples(xi_enu, (T - lt) / 1000.0, self.accel_enu)
@@ -175,8 +183,7 @@ class SampleTable:
 
     def latest_enu(self) -> np.ndarray:
         """Every vehicle's latest sample as it came (v, 6), ENU; no dead reckoning."""
-        xn = self.xi_ned
-        return np.hstack([ned_to_enu(xn[:, :3]), ned_to_enu(xn[:, 3:])])
+        return _rows_enu(self.xi_ned)
 
     def predicted(self, dt_s: float) -> np.ndarray:
         """Ξ of the last tick moved on one step ``dt_s`` with the accelerations in force (v, 6)."""
