@@ -140,9 +140,9 @@ class FleetModel:
         now = self.t_s
         t_ms = self.time_boot_ms
         out: list[tuple[int, Outgoing]] = []
-        tau = self.flight_times()
+        tau = self.flight_times().tolist()
         for i, v in enumerate(self.vehicles):
-            v.flight_time_s = float(tau[i])
+            v.flight_time_s = tau[i]
             for o in v.check_timers(now):
                 out.append((i, o))
         self._commands(only_dirty=False)
@@ -208,9 +208,8 @@ class FleetModel:
             self.saturated_steps += saturated & released
             self.wind.advance(self.dt, mask=released)
             self.released_steps += released
-            tau = self.flight_times()
-            for i, v in enumerate(self.vehicles):
-                v.flight_time_s = float(tau[i])
+            for v, tau_i in zip(self.vehicles, self.flight_times().tolist()):
+                v.flight_time_s = tau_i
         self.step_index += 1
         self._sampled = False
 

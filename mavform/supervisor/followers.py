@@ -29,6 +29,10 @@ from mavform.link.codec import mavlink
 from mavform.supervisor import autopilots
 from mavform.supervisor.state import FState, Phase
 
+# the states as plain ints for the per-tick array comparisons (an IntEnum member is looked up through
+# EnumType.__getattr__ and converted by numpy every time; the same booleans)
+_ACTIVE, _LOST, _JOIN, _OUT = (int(s) for s in (FState.ACTIVE, FState.LOST, FState.JOIN, FState.OUT))
+
 ENGAGE_TIMEOUT_MS = 3000            # an admitted follower not seen in OFFBOARD by then is out
 MEMBERS = (FState.ACTIVE, FState.JOIN)
 
@@ -50,14 +54,14 @@ def update(m, T: int) -> None:
         return
     st = m.fstate
     silent = T - last_tb[1:]
-    member = (st == FState.ACTIVE) | (st == FState.JOIN)
+    member = (st == _ACTIVE) | (st == _JOIN)
     ob = engaged_now(m)
     m.engaged |= ob & member
-    lost_now = (member | (st == FState.OUT)) & (silent >= lost_ms)
-    back_now = (st == FState.LOST) & (silent < 2 * m.dt_ms) & (m.hb_T[1:] > m.lost_T)
+    lost_now = (member | (st == _OUT)) & (silent >= lost_ms)
+    back_now = (st == _LOST) & (silent < 2 * m.dt_ms) & (m.hb_T[1:] > m.lost_T)
     left_now = member & m.engaged & ~ob
     no_engage = member & ~m.engaged & (T - m.admitted_T > ENGAGE_TIMEOUT_MS)
-    in_now = (st == FState.OUT) & ob
+    in_now = (st == _OUT) & ob
     flagged = lost_now | back_now | left_now | no_engage | in_now
     if not flagged.any():
         return
@@ -146,7 +150,7 @@ def joined(m, done: list[int], T: int) -> None:
     them; the others keep flying to their slots directly until it does."""
     core = m.core
     for i in done:
-        trial = m.fstate == FState.ACTIVE
+        trial = m.fstate == _ACTIVE
         trial[i] = True
         if i in core.topology.restricted(trial).unreachable(trial):
             rows = np.zeros(m.n, dtype=bool)
@@ -167,7 +171,7 @@ def apply_graph(m, T: int) -> None:
     """Use only the active followers; those the leader can no longer reach through them fly to their slots
     directly (JOIN) until it can (Assumption 1)."""
     for _ in range(m.n):
-        unreachable = m.core.set_active(m.fstate == FState.ACTIVE)
+        unreachable = m.core.set_active(m.fstate == _ACTIVE)
         if not unreachable:
             break
         for j in unreachable:

@@ -33,6 +33,8 @@ class LinkHealth:
         miss = (watched & ~on_time).astype(float)
         self.missed = np.where(watched, self.missed + self.alpha * (miss - self.missed), self.missed)
         # judged only once the average spans its window (at the start a few late samples are 5 % of nothing)
+        if not self.degraded.any() and (t < WINDOW_S or not (watched & (self.missed > DEGRADED_FRACTION)).any()):
+            return []                   # nothing degraded, nothing getting worse (the usual tick)
         worse = watched & ~self.degraded & (self.missed > DEGRADED_FRACTION) & (t >= WINDOW_S)
         better = self.degraded & (self.missed < RECOVERED_FRACTION)
         changes = []

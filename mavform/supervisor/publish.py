@@ -98,8 +98,9 @@ class Publisher:
 
     def summarise(self, res) -> None:
         """Errors and estimate norms of the tick just computed."""
-        self.err = np.linalg.norm(res.h[:, :3], axis=1)
-        self.fhat_norm = np.linalg.norm(res.f_hat, axis=1)
+        h, f = res.h[:, :3], res.f_hat           # np.linalg.norm(., axis=1)'s own operations, without its checks
+        self.err = np.sqrt(np.add.reduce(h * h, axis=1))
+        self.fhat_norm = np.sqrt(np.add.reduce(f * f, axis=1))
 
     def values(self, outbox, T: int, tick: int) -> None:
         """NAMED_VALUE_FLOAT of this tick (telemetry time ``T`` ms, tick count ``tick``): each follower every

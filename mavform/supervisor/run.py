@@ -20,6 +20,10 @@ from mavform.supervisor import followers
 from mavform.supervisor.samples import propagate_samples
 from mavform.supervisor.state import Finished, FormationStarted, FState, Phase
 
+# the states as plain ints for the per-tick array comparisons (an IntEnum member is looked up through
+# EnumType.__getattr__ and converted by numpy every time; the same booleans)
+_ACTIVE, _LOST, _JOIN, _OUT = (int(s) for s in (FState.ACTIVE, FState.LOST, FState.JOIN, FState.OUT))
+
 ECHO_TOLERANCE_MPS2 = 1e-3         # echo vs command computed: beyond float32 rounding, the setpoint was late
 LATE_RELEASE_JOIN_STEPS = 5        # a follower released this many samples after T_r or later may have to join
 
@@ -100,7 +104,7 @@ class RunPhase:
                 self.counters.dropped_ticks += 1
                 self._core_tick(self._last_tick_T + dt_ms, blind=True)
         res = self._core_tick(T, blind=False)
-        flown = (self.fstate == FState.ACTIVE) | (self.fstate == FState.JOIN)
+        flown = (self.fstate == _ACTIVE) | (self.fstate == _JOIN)
         self.table.accel_enu[1:] = np.where(flown[:, None], res.u + (self.f_hat_control if self.estimator is not None
                                                                     else 0.0), 0.0)
         self._send_setpoints(T, enu_to_ned(res.u))
@@ -111,8 +115,8 @@ class RunPhase:
         datagram: its commands, then its setpoint (ACTIVE, JOIN: the command; OUT: zero, the stream that lets the
         operator switch it back to OFFBOARD)."""
         fs = self.fstate
-        out_ = fs == FState.OUT
-        sending = (fs == FState.ACTIVE) | (fs == FState.JOIN) | out_
+        out_ = fs == _OUT
+        sending = (fs == _ACTIVE) | (fs == _JOIN) | out_
         u = np.where(out_[:, None], 0.0, u_ned) if out_.any() else u_ned
         out = self.outbox
         framer = out.framer
@@ -190,7 +194,7 @@ class RunPhase:
             fresh = np.zeros(self.n, dtype=bool)
             la = None
         else:
-            active = (self.fstate == FState.ACTIVE) | (self.fstate == FState.JOIN)
+            active = (self.fstate == _ACTIVE) | (self.fstate == _JOIN)
             fresh = (table.last_tb[1:] == T) & active
             self.counters.samples_missing += int(np.count_nonzero(active & ~fresh))
             for i, worse, frac in self.link_health.update(t, fresh, active):
@@ -227,7 +231,7 @@ class RunPhase:
         self._prev_u = res.u
         self._last_tick_T = T
         self.last_result = res
-        self.publisher.state(self.outbox, t, res, core.detector.detected, self.fstate == FState.ACTIVE)
+        self.publisher.state(self.outbox, t, res, core.detector.detected, self.fstate == _ACTIVE)
         self.publisher.funnels(self.outbox, t, core.funnels)
         return res
 
@@ -236,7 +240,7 @@ class RunPhase:
         step of the past sample first (its f̂ and fault state are what the law compensates with now), then the
         control from the present state."""
         est, core = self.estimator, self.core
-        measurable = (self.fstate == FState.ACTIVE) | (self.fstate == FState.JOIN)
+        measurable = (self.fstate == _ACTIVE) | (self.fstate == _JOIN)
         est.begin_tick(T, measurable, xi[1:])        # (the launch rail: LaggedEstimator.release)
         detections, triggers, cleared = est.run(core, self.T_r)
         f_now = est.present_f_hat(core) if self.options.present_f_hat else None
@@ -274,7 +278,7 @@ class RunPhase:
             # an ARM lost on the link leaves a follower on the rail while the leader flies on: released far from
             # its slot, it joins first (as an admission does) instead of chasing it at the command cap
             h = prev_dr[1:] - prev_dr[0] - self.core.offsets
-            late = released & (self.fstate == FState.ACTIVE) & self.core.needs_join(h)
+            late = released & (self.fstate == _ACTIVE) & self.core.needs_join(h)
             if late.any():
                 for i in np.flatnonzero(late).tolist():
                     followers.start_join(self, i, T, h[i], " (released late)")
