@@ -297,8 +297,11 @@ class Supervisor:
                 self._discovered.set()
             elif isinstance(ev, Finished):
                 self._done.set()
+        # re-armed only when the machine needs it EARLIER than armed: a later wish (a tick closed the set's
+        # deadline, the next set opened 1 ms later) keeps the armed timer, which then fires early, finds nothing
+        # due and re-arms here (two call_at and cancels per tick in lockstep otherwise, for nothing)
         when = m.next_timer()
-        if when != self._timer_at and self._loop is not None and not self._loop.is_closed():
+        if when < self._timer_at and self._loop is not None and not self._loop.is_closed():
             if self._timer is not None:
                 self._timer.cancel()
             self._timer_at = when
