@@ -166,6 +166,7 @@ class SupervisorMachine(Receiving, RunPhase):
         self.formations = 0
         self.last_result = None                          # the core's last TickResult
         self.f_hat_control = None                        # with a lag: the f̂ its law compensated with (the present)
+        self._awaiting_first = np.zeros(n, dtype=bool)   # followers without their sample of T_r (run._first_samples)
         self._warm_start: int | None = None
         self._last_tick_T: int | None = None
         self._done_T = -1

@@ -225,6 +225,7 @@ class RunPhase:
             table.accel_enu[0] = la
         est = self.estimator
         if est is None:
+            self._first_samples(T, xi, fresh)
             res = core.tick(t, xi[1:], xi[0], leader_accel=la, fresh=fresh, applied=applied)
         else:
             res = self._lagged_tick(T, t, xi, la, blind)
@@ -234,6 +235,20 @@ class RunPhase:
         self.publisher.state(self.outbox, t, res, core.detector.detected, self.fstate == _ACTIVE)
         self.publisher.funnels(self.outbox, t, core.funnels)
         return res
+
+    def _first_samples(self, T: int, xi: np.ndarray, fresh: np.ndarray) -> None:
+        """A follower whose sample of T_r was lost starts the detector and the observer from its dead-reckoned
+        state, which runs ahead of a vehicle frozen on its launch rail by v·dt ≈ 0.4 m (a false alarm at the
+        next sample: 4 starts in 10 at 10 % telemetry loss); its rows restart at its first sample instead (as
+        the lagged estimator's do)."""
+        if T == self.T_r:
+            self._awaiting_first = ~fresh
+            return
+        first = self._awaiting_first & fresh
+        if first.any():
+            for i in np.flatnonzero(first).tolist():
+                self.core.readmit(i + 1, xi[1:])
+            self._awaiting_first = self._awaiting_first & ~first
 
     def _lagged_tick(self, T: int, t: float, xi: np.ndarray, la, blind: bool):
         """The tick with the estimator ``lag`` samples behind (:mod:`mavform.supervisor.lagged`): the estimator

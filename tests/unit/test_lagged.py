@@ -187,3 +187,14 @@ def test_compensating_with_the_present_estimate_shrinks_the_error_a_fault_leaves
     late = [jittery(PAPER, seed, present_f_hat=False)[1]["worst_after_5s_m"][0] for seed in (0, 2)]
     print(f"UAV 1 max error after 5 s: present f̂ {present}, lagged f̂ {late}")
     assert all(p < 0.85 * q for p, q in zip(present, late)), (present, late)
+
+
+@pytest.mark.parametrize("lag_ms", [0.0, LAG_MS], ids=["no lag", "lag"])
+def test_a_start_whose_first_sample_is_lost_raises_no_alarm(lag_ms):
+    """10 % telemetry loss from the first sample on, in lockstep: a follower whose sample of T_r is lost was
+    dead-reckoned v·dt ahead of where it sat frozen on its launch rail, and the detector started from there: a
+    false alarm (|z| ≈ 0.4 m) at the next sample in these four seeds (4 starts in 10 over seeds 0-29). Its rows
+    now restart at its first sample."""
+    for seed in (1, 4, 9, 12):
+        _, r = jittery(PAPER, seed, lag_ms=lag_ms, up=0, down=0, loss=0.1, jitter_from_s=0.0, duration_s=3.0)
+        assert r["false_alarms"] == [] and r["violations"] == 0, (seed, r)
