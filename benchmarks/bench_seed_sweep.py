@@ -57,7 +57,7 @@ def _fmt_dist(d: dict, unit: str) -> str:
 
 def worst_cases(rows: list[dict], count: int = 8) -> dict:
     """The seeds behind the tails: largest errors, slowest and missed detections, alarms, violations."""
-    from mavform.sweep import OTHER_DELAY_S, STEP_DELAY_S
+    from mavform.sweep import OTHER_DELAY_S, STEP_DELAY_S, authority_limited
 
     ok = [r for r in rows if r.get("error") is None]
     followers = sorted(((max(r["max_err_after_5s_m"]), r["seed"],
@@ -84,12 +84,18 @@ def worst_cases(rows: list[dict], count: int = 8) -> dict:
                           "dt_s": r["dt_s"], "d_bar_mps2": r["d_bar_mps2"]}
                          for r in ok if r["false_alarms"]],
         "funnel_violations": [{"seed": r["seed"], "samples": r["funnel_violations"], "n": r["n"],
-                               "graph": r["graph"], "faults": r["faults"]}
+                               "graph": r["graph"], "faults": r["faults"],
+                               "authority_limited": authority_limited(r)}
                               for r in ok if r["funnel_violations"]],
+        "authority_limited": [{"seed": r["seed"], "loss_saturated_fraction": r["loss_saturated_fraction"],
+                               "total_loss": r["total_loss"], "violations": r["funnel_violations"]}
+                              for r in ok if authority_limited(r)],
     }
 
 
 def print_table(summary: dict, worst: dict) -> None:
+    from mavform.sweep import AUTHORITY_SATURATED_FRACTION
+
     print(f"\nruns {summary['runs']}, failed {_fmt_rate(summary['runs_failed'])}")
     for e in summary["errors"]:
         print(f"  seed {e['seed']}: {e['error']}")
@@ -97,6 +103,17 @@ def print_table(summary: dict, worst: dict) -> None:
     print(f"runs with a false alarm        {_fmt_rate(summary['runs_with_false_alarm'])}")
     print(f"runs with a funnel violation   {_fmt_rate(summary['funnel_violation_runs'])}")
     print(f"  ... first one before 5 s     {_fmt_rate(summary['funnel_violation_runs_first_5s'])}")
+    print(f"  ... against the nominal funnel (the paper's, one for all)  "
+          f"{_fmt_rate(summary['funnel_violation_runs_nominal'])}")
+    print(f"runs with loss of authority    {_fmt_rate(summary['authority_limited_runs'])}"
+          f"  (a lossy follower at the command cap in ≥ {100 * AUTHORITY_SATURATED_FRACTION:g} % of its samples"
+          " after the loss)")
+    print(f"  ... of which with a violation {_fmt_rate(summary['funnel_violation_runs_authority_limited'])}")
+    print(f"  violation runs among the rest {_fmt_rate(summary['funnel_violation_runs_other'])}")
+    print(f"funnel start widened: {summary['funnel_start_widened_followers']} followers; max ρ0 per run: velocity "
+          f"{_fmt_dist(summary['funnel_rho0_velocity_max'], 'm/s')}; position "
+          f"{_fmt_dist(summary['funnel_rho0_position_max'], 'm')}")
+    print(f"(10) margin with those ρ0      {_fmt_dist(summary['separation_margin_m'], 'm')}")
     print(f"faults {summary['faults']} (already detected: {summary['already_detected']})")
     print(f"missed detections per fault    {_fmt_rate(summary['missed_per_fault'])}")
     print(f"detections within the limit    {_fmt_rate(summary['detected_within_limit'])}")

@@ -90,6 +90,8 @@ class Control:
     leader_accel: str = "published"     # "published" (leader's target) | "derivative" | "none"
     compensate: str = "always"           # "after_detection" | "always" | "never"
     neighbour_signal: str = "S_j eps_j"  # ERRATA 13: "S_j eps_j" (29) or "S_i eps_j" (25)
+    funnel_start: str = "predicted"     # "predicted" (each funnel holds its follower's predicted start-up
+    #                                     transient, mavform.core.ppc) | "measured" (first errors only: the paper's)
     threshold: str = "sampled"          # detection γ: "sampled" (bounds the sampled residual) | "paper" (ERRATA 4)
     output: str = "accel"               # what the supervisor sends (docs/autopilots.md): accel | px4-attitude |
     #                                     ardupilot-attitude | ardupilot-slew

@@ -40,6 +40,7 @@ CONTROL_CHOICES = {"gains": ("synthesized", "hand"),
                    "leader_accel": ("published", "derivative", "none"),
                    "compensate": ("after_detection", "always", "never"),
                    "neighbour_signal": ("S_j eps_j", "S_i eps_j"),
+                   "funnel_start": ("predicted", "measured"),
                    "threshold": ("sampled", "paper"),
                    "output": ("accel", "px4-attitude", "ardupilot-attitude", "ardupilot-slew"),
                    "design": ("envelope", "paper")}

@@ -59,15 +59,46 @@ ERROR_AFTER_5S_M = 0.5
 GAMMA_BINS = (0.6, 1.0, 2.0, 5.0, 20.0 + 1e-9)
 #: a funnel violation before this time is in the initial transient (every onset is ≥ ONSET_FIRST_S)
 AFTER_FAULT_FREE_S = 5.0
+#: loss of control authority (docs/robustness.md): a follower with a loss fault whose command sits at the cap
+#: u_max in at least this fraction of the samples from its first loss on — what the law asks is then more than the
+#: (1 − Σδ)·u_max the airframe has left. A class reported apart; its runs stay in the headline rates
+AUTHORITY_SATURATED_FRACTION = 0.10
+
+
+def authority_limited(row: dict) -> bool:
+    """The run has a follower in loss of control authority (:data:`AUTHORITY_SATURATED_FRACTION`)."""
+    return any(x is not None and x >= AUTHORITY_SATURATED_FRACTION
+               for x in row.get("loss_saturated_fraction", ()))
 
 
 # ----------------------------------------------------------------------------------------------------------
 # one run
 
-def _violations(log, scn: Scenario) -> tuple[float | None, list[int]]:
-    """(first time any follower leaves the nominal funnel M ρ(t), the followers that ever do)."""
-    spec = FunnelSpec.from_scenario(scn.funnel)
-    outside = np.any(np.abs(log.h) >= (spec.M * spec.rho(log.t))[:, None, :], axis=2)       # (K, N)
+def designed_bound(log, scn: Scenario, gains) -> np.ndarray:
+    """Each follower's funnel M ρ_i(t) (K, N, 6) as the law opened it at t = 0 (:meth:`FormationCore.start_rho0`,
+    ``control.funnel_start``), undecayed by nothing: the prescribed performance the run is held to. The offline
+    loop starts every follower in the graph, so this is the start of its first tick, recomputed from the log."""
+    from mavform.core.formation import FormationCore
+    from mavform.plant.trajectory import Reference, tracking_accel
+
+    core = FormationCore(scn, gains)
+    x0 = log.leader[0]
+    a0 = core.leader_accel.update(0.0, x0[3:], tracking_accel(Reference.from_leader(scn.leader), 0.0, x0[:3],
+                                                                x0[3:]))
+    funnels = core.funnels
+    funnels.start(log.h[0], rho0_min=core.start_rho0(0.0, log.h[0], a0))
+    spec = funnels.spec
+    excess = (funnels.rho0 - spec.rho_inf)[None] * np.exp(-spec.decay * log.t[:, None])[:, None, :]
+    return spec.M * (excess + spec.rho_inf)
+
+
+def _violations(log, scn: Scenario, bound: np.ndarray | None = None) -> tuple[float | None, list[int]]:
+    """(first time any follower leaves its funnel ``bound`` (K, N, 6), default the nominal M ρ(t), the followers
+    that ever do)."""
+    if bound is None:
+        spec = FunnelSpec.from_scenario(scn.funnel)
+        bound = (spec.M * spec.rho(log.t))[:, None, :]
+    outside = np.any(np.abs(log.h) >= bound, axis=2)       # (K, N)
     if not outside.any():
         return None, []
     return float(log.t[np.flatnonzero(outside.any(axis=1))[0]]), [int(i) + 1 for i in np.flatnonzero(
@@ -132,8 +163,23 @@ def run_one(seed: int, base: Scenario | None = None, *, duration_s: float = DURA
                     "faults": [dict(uav=f.uav, kind=f.kind, onset_s=f.onset_s) for f in scn.faults]})
         gains = default_gains(scn)
         log = simulate(scn, gains)
+        nominal_first, nominal_uavs = _violations(log, scn)
+        nominal_count = controller_metrics(log, scn)["funnel_violations"]
+        log.bound = designed_bound(log, scn, gains)
         m = controller_metrics(log, scn)
-        first_violation, violation_uavs = _violations(log, scn)
+        first_violation, violation_uavs = _violations(log, scn, log.bound)
+        spec = FunnelSpec.from_scenario(scn.funnel)
+        rho0 = log.bound[0] / spec.M
+        saturated = np.linalg.norm(log.u, axis=2) >= scn.command_limit_mps2 * (1 - 1e-9)       # (K, N)
+        loss_saturated = []
+        for i in range(scn.n_followers):
+            onsets = [f.onset_s for f in scn.faults if f.uav == i + 1 and f.delta > 0]
+            after = log.t >= min(onsets) if onsets else None
+            loss_saturated.append(float(saturated[after, i].mean()) if onsets and after.any() else None)
+        pos0 = spec.M[:3] * rho0[:, :3]
+        reach = np.linalg.norm(pos0[:, None] + pos0[None], axis=2)
+        dist = np.linalg.norm(scn.offsets_m[:, None] - scn.offsets_m[None], axis=2)
+        iu = np.triu_indices(scn.n_followers, 1)
         first_onset: dict[int, float] = {}
         for f in scn.faults:
             first_onset.setdefault(f.uav, f.onset_s)
@@ -160,6 +206,14 @@ def run_one(seed: int, base: Scenario | None = None, *, duration_s: float = DURA
                                                         >= scn.command_limit_mps2 * (1 - 1e-9))),
             "first_violation_s": first_violation,
             "violation_uavs": violation_uavs,
+            "funnel_violations_nominal": nominal_count,
+            "first_violation_nominal_s": nominal_first,
+            "violation_uavs_nominal": nominal_uavs,
+            "funnel_start_widened": int(np.any(rho0 > spec.rho0 * (1 + 1e-12), axis=1).sum()),
+            "funnel_rho0_max": [float(rho0[:, :3].max()), float(rho0[:, 3:].max())],
+            # condition (10) with each follower's own ρ0
+            "separation_margin_m": float((dist - reach)[iu].min() - scn.safe_distance_m),
+            "loss_saturated_fraction": loss_saturated,
             "depth": hop_depth(scn),
             "total_loss": [sum(f.delta for f in scn.faults if f.uav == i + 1)
                            for i in range(scn.n_followers)],
@@ -196,6 +250,7 @@ def summarise(rows: list[dict]) -> dict:
     kinds = sorted({e["kind"] for e in events})
     errors_5s = [x for r in ok for x in r["max_err_after_5s_m"]]
     detected = [e for e in first if e["detection"] == "detected"]
+    limited = [r for r in ok if authority_limited(r)]
     out = {
         "runs": len(rows),
         "runs_failed": wilson(len(rows) - len(ok), len(rows)),
@@ -207,6 +262,17 @@ def summarise(rows: list[dict]) -> dict:
         "funnel_violation_runs_first_5s": wilson(
             sum(1 for r in ok if r["funnel_violations"] and r.get("first_violation_s") is not None
                 and r["first_violation_s"] < AFTER_FAULT_FREE_S), len(ok)),
+        "funnel_violation_runs_nominal": wilson(sum(1 for r in ok if r.get("funnel_violations_nominal")), len(ok)),
+        "authority_limited_runs": wilson(len(limited), len(ok)),
+        "authority_limited_seeds": [r["seed"] for r in limited],
+        "funnel_violation_runs_authority_limited": wilson(sum(1 for r in limited if r["funnel_violations"]),
+                                                          len(limited)),
+        "funnel_violation_runs_other": wilson(
+            sum(1 for r in ok if not authority_limited(r) and r["funnel_violations"]), len(ok) - len(limited)),
+        "funnel_start_widened_followers": sum(r.get("funnel_start_widened", 0) for r in ok),
+        "funnel_rho0_velocity_max": distribution([r["funnel_rho0_max"][1] for r in ok if "funnel_rho0_max" in r]),
+        "funnel_rho0_position_max": distribution([r["funnel_rho0_max"][0] for r in ok if "funnel_rho0_max" in r]),
+        "separation_margin_m": distribution([r.get("separation_margin_m") for r in ok]),
         "faults": len(events),
         "already_detected": sum(1 for e in events if e["detection"] == "already_detected"),
         "missed_per_fault": wilson(sum(1 for e in first if e["detection"] == "not_detected"), len(first)),

@@ -27,7 +27,7 @@ from mavform.core.gains import G_PRINTED, GainSet
 from mavform.core.graph import Topology
 from mavform.core.join import JoinSpec, join_accel, join_done, needs_join
 from mavform.core.observer import EventTriggeredObserver, TriggerFired
-from mavform.core.ppc import Funnels, FunnelSpec, cap_for_factor
+from mavform.core.ppc import Funnels, FunnelSpec, cap_for_factor, predict_transient, transient_rho0
 
 VARIANTS = ("proposed", "baseline_hinf", "baseline_hinf_matched")
 
@@ -150,6 +150,24 @@ class FormationCore:
             f.t0[users] = t
         return users
 
+    def start_rho0(self, t: float, h: np.ndarray, a0: np.ndarray) -> np.ndarray | None:
+        """The start width each follower's funnel needs beyond the first errors (``control.funnel_start =
+        "predicted"``): :func:`~mavform.core.ppc.transient_rho0` of the start-up transient that (26)'s linear part
+        (y = h, the gain floor; the scenario's ΔK; the norm cap) gives on the nominal model from the errors h
+        (N, 6) of all followers. None with ``"measured"``, or when some follower is joining or out (its error is
+        not the start of a transient in the graph)."""
+        if (self.scn.control.funnel_start != "predicted" or self.variant != "proposed" or not self.active.all()
+                or self.joining.any()):
+            return None
+        g = self._graph
+
+        def feedback(tk: float, hk: np.ndarray) -> np.ndarray:
+            dK = np.sin(self.omega * tk) * self.WM
+            return network_feedback(self.K1 + dK, self.K2 + dK, g.pinning, g.adjacency, hk)
+
+        tau, env = predict_transient(h, feedback, dt=self.dt, u_max=self.u_max, a0=a0, t0=t)
+        return transient_rho0(self.funnels.spec, tau + t, env)       # the funnels' t0 is 0
+
     def begin_join(self, rows: np.ndarray) -> None:
         """Followers ``rows`` (N,) bool join: flown to their slots by the join guidance, outside the graph (the
         caller removes them with :meth:`set_active`) and the funnel, until inside the join box."""
@@ -230,6 +248,8 @@ class FormationCore:
         K1, K2 = self.K1 + dK, self.K2 + dK
         capped = None
         if self.variant == "proposed":
+            if not self.funnels.started:
+                self.funnels.start(h, rho0_min=self.start_rho0(t, h, a0))
             ppc = self.funnels.transform(t, h, self.active)
             y, bound, capped = ppc.y, ppc.bound, ppc.capped
             y_neigh = None

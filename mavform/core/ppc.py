@@ -10,6 +10,14 @@ The guard (ERRATA 15-16, docs/control.md):
   error (ρ0 := |h| / (M·r_restart), decay restarting now) and the event is recorded: the guarantee was lost;
 * while the command saturates, the follower's funnel decay is frozen;
 * a linear gain floor keeps the normalised signal y = D∞ S ε at least ``floor``·h (never softer than the PD).
+
+The start (``control.funnel_start``, docs/control.md): the paper's funnel is one ρ(t) for every follower. A
+follower deep in the graph tracks neighbours that are themselves converging from their initial errors, and its
+error grows on the way (a chain of second-order loops: the transient of follower i is driven by those of its
+neighbours). ``"predicted"`` (default) opens each follower's funnel around the start-up transient predicted by
+:func:`predict_transient` (the law's own linear part on the nominal model, from the measured errors of all
+followers) with :func:`transient_rho0`; ``"measured"`` opens it around the first errors only (the paper's funnel
+whenever those are inside it).
 """
 
 from __future__ import annotations
@@ -18,7 +26,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mavform.core.control import limit_norm
 from mavform.errors import FunnelError
+
+#: how far ahead the start-up transient is predicted, s (the funnel's excess is then down to e^{−l H})
+TRANSIENT_HORIZON_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -64,6 +76,41 @@ def check_separation(offsets_m: np.ndarray, spec: FunnelSpec, safe_distance_m: f
                     "shrink funnel.position_rho0_m or spread the offsets")
             worst = min(worst, margin)
     return float(worst)
+
+
+def predict_transient(h0: np.ndarray, feedback, *, dt: float, u_max: float, a0: np.ndarray, t0: float = 0.0,
+                      horizon_s: float = TRANSIENT_HORIZON_S) -> tuple[np.ndarray, np.ndarray]:
+    """The fault-free, wind-free start-up transient of the formation from the errors h0 (N, 6): (τ (K,), |ĥ(τ)|
+    (K, N, 6)), τ = 0 … horizon_s after t0.
+
+    The nominal model of every follower is the double integrator ḧ_i = u_i − a0 (exact over a sample, u held);
+    ``feedback(t, h)`` (N, 3) is the law's feedback, u = sat(a0 − feedback, u_max) with the norm cap of (26), and
+    the leader's acceleration a0 (3,) is held at its present value. Pure; a few ms for 12 followers.
+    """
+    h = np.array(h0, dtype=float)
+    a0 = np.asarray(a0, dtype=float)
+    steps = int(round(horizon_s / dt))
+    out = np.empty((steps + 1,) + h.shape)
+    out[0] = np.abs(h)
+    for k in range(steps):
+        u, _ = limit_norm(a0 - feedback(t0 + k * dt, h), u_max)
+        e = u - a0
+        p, v = h[:, :3], h[:, 3:]
+        h = np.hstack([p + dt * v + (0.5 * dt * dt) * e, v + dt * e])
+        out[k + 1] = np.abs(h)
+    return np.arange(steps + 1) * dt, out
+
+
+def transient_rho0(spec: FunnelSpec, tau: np.ndarray, env: np.ndarray, r_start: float = 0.8) -> np.ndarray:
+    """The smallest ρ0 (N, 6) whose funnel (ρ0 − ρ∞) e^{−l τ} + ρ∞ holds the predicted |ĥ(τ)| ``env``
+    (K, N, 6) at ``r_start`` of its width at every τ (K,) since the funnel started:
+    ρ0 = ρ∞ + max_τ (|ĥ|/(M r) − ρ∞)⁺ e^{l τ}.
+
+    At τ = 0 alone this is the start rule of :meth:`Funnels.start` (|h|/(M r)); components whose prediction stays
+    inside r·Mρ∞ get ρ∞ (the caller takes the maximum with the nominal ρ0)."""
+    need = np.maximum(env / (spec.M * r_start) - spec.rho_inf, 0.0)
+    weight = np.exp(np.outer(tau, spec.decay))[:, None, :]
+    return spec.rho_inf + (need * weight).max(axis=0)
 
 
 def barrier_factor(r_over_m: np.ndarray) -> np.ndarray:
@@ -117,13 +164,16 @@ class Funnels:
         self._capped = np.zeros((n, 6), dtype=bool)
         self.started = False
 
-    def start(self, h: np.ndarray, r_start: float = 0.8) -> None:
-        """Open the funnels around the first errors h (N, 6): ρ0 := max(ρ0, |h| / (M r_start)).
+    def start(self, h: np.ndarray, r_start: float = 0.8, rho0_min: np.ndarray | None = None) -> None:
+        """Open the funnels around the first errors h (N, 6): ρ0 := max(ρ0, |h| / (M r_start), ρ0_min).
 
         A funnel must contain the initial error (Definition 2 / (9)); for the paper's scenario the initial errors
         are inside ρ0 and nothing changes, but a supervisor that takes over a fleet in flight (a restart) needs it.
+        ``rho0_min`` (N, 6): a start width the caller requires besides (:func:`transient_rho0`).
         """
         self.rho0 = np.maximum(self.rho0, np.abs(h) / (self.spec.M * r_start))
+        if rho0_min is not None:
+            self.rho0 = np.maximum(self.rho0, rho0_min)
         self.started = True
 
     def rho(self, t: float) -> tuple[np.ndarray, np.ndarray]:

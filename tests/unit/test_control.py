@@ -115,3 +115,23 @@ def test_non_finite_sample_is_refused_and_no_state_changes():
         core.tick(0.02, bad, xi0)
     np.testing.assert_array_equal(core.observer.x, before[0])
     np.testing.assert_array_equal(core.detector.x_hat, before[1])
+
+
+def test_section5_starts_in_the_paper_funnel_under_the_predicted_start():
+    """The predicted start-up transient of Section 5 (depth 2) stays inside the paper's funnel: ρ0 is the
+    paper's, bit for bit (so is every command)."""
+    from mavform.gains_default import default_gains
+    from mavform.plant.trajectory import Reference, tracking_accel
+    from mavform.plant.world import initial_states
+
+    scn = load_scenario()
+    assert scn.control.funnel_start == "predicted"
+    core = FormationCore(scn, default_gains(scn))
+    leader, followers = initial_states(scn)
+    a0 = tracking_accel(Reference.from_leader(scn.leader), 0.0, leader[:3], leader[3:])     # as reproduce does
+    h = followers - leader - core.offsets
+    need = core.start_rho0(0.0, h, a0)
+    assert need is not None and np.all(need <= core.funnels.spec.rho0)
+    assert need[:, 3:].max() > 11.0                                  # close: UAV 4's vx needs 11.34 of the 12 m/s
+    core.tick(0.0, followers, leader, leader_accel=a0)
+    np.testing.assert_array_equal(core.funnels.rho0, np.tile(core.funnels.spec.rho0, (scn.n_followers, 1)))

@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from mavform.core.ppc import FunnelSpec, Funnels, barrier_factor, cap_for_factor, check_separation
+from mavform.core.ppc import (
+    FunnelSpec, Funnels, barrier_factor, cap_for_factor, check_separation, predict_transient, transient_rho0,
+)
 from mavform.errors import FunnelError
 from mavform.scenario import load_scenario
 
@@ -77,6 +79,33 @@ def test_start_opens_the_funnel_around_large_initial_errors():
     h = np.array([[20.0, 0, 0, 0, 0, 0]])
     f.transform(0.0, h)
     assert f.rho0[0, 0] == pytest.approx(20.0 / 0.8) and not f.violations
+
+
+def test_transient_start_holds_the_prediction_tightly_and_is_the_start_rule_at_zero():
+    rng = np.random.default_rng(3)
+    tau = np.arange(0.0, 5.0, 0.02)
+    env = np.abs(rng.normal(0.0, 6.0, (tau.size, 2, 6))) * np.exp(-0.3 * tau)[:, None, None]
+    rho0 = transient_rho0(SPEC, tau, env)
+    rho = (rho0 - SPEC.rho_inf)[None] * np.exp(-SPEC.decay * tau[:, None])[:, None, :] + SPEC.rho_inf
+    assert np.all(env <= 0.8 * SPEC.M * rho * (1 + 1e-12))                 # inside 0.8 of the funnel, always
+    touch = np.isclose(env, 0.8 * SPEC.M * rho).any(axis=0)                 # and no wider than it must be
+    assert touch[rho0 > SPEC.rho_inf].all()
+    h = env[:1]                                                             # τ = 0 alone: |h| / (M 0.8)
+    np.testing.assert_allclose(transient_rho0(SPEC, tau[:1], h), np.maximum(SPEC.rho_inf, h[0] / 0.8))
+    f = Funnels(SPEC, 2, r_cap=0.9, floor=1.0)
+    f.start(h[0], rho0_min=rho0)
+    np.testing.assert_array_equal(f.rho0, np.maximum(SPEC.rho0, rho0))
+
+
+def test_predicted_transient_is_the_capped_double_integrator():
+    h0 = np.array([[5.0, 0, 0, 3.0, 0, 0]])
+    K = np.array([[10.0, 0, 0, 5.0, 0, 0]])
+    tau, env = predict_transient(h0, lambda t, h: np.array([K[0] @ h[0], 0.0, 0.0])[None], dt=0.02,
+                                 u_max=30.0, a0=np.zeros(3), horizon_s=4.0)
+    assert tau[-1] == pytest.approx(4.0) and env.shape == (201, 1, 6)
+    np.testing.assert_array_equal(env[0], np.abs(h0))
+    assert env[1, 0, 3] == pytest.approx(3.0 - 30.0 * 0.02)                # 65 m/s² asked, 30 applied
+    assert env[-1].max() < 0.01                                             # it converges
 
 
 def test_barrier_factor_and_cap_are_inverse():

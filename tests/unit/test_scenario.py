@@ -40,6 +40,7 @@ def test_builtin_is_the_pinned_section5():
     (lambda d: d["control"].update(trigger="sometimes") if "control" in d else d.update(control={"trigger": "x"}),
      "control.trigger"),
     (lambda d: d["trigger"].update(eta=2), "trigger.eta"),
+    (lambda d: d.setdefault("control", {}).update(funnel_start="guessed"), "control.funnel_start"),
 ])
 def test_bad_input_names_the_field(mutate, field):
     d = doc()
@@ -218,3 +219,9 @@ def test_demo_help_describes_the_scenario_in_use(tmp_path, capsys):
         main(["demo", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "leader + 4 followers" in text and "(default: the scenario's, 40 s)" in text
+
+
+def test_funnel_start_defaults_to_predicted_and_the_paper_start_is_selectable(tmp_path):
+    assert load_scenario().control.funnel_start == "predicted"
+    s = load_scenario(write(tmp_path, "paper_start.toml", 'base = "paper"\n[control]\nfunnel_start = "measured"\n'))
+    assert s.control.funnel_start == "measured"

@@ -13,7 +13,7 @@ from mavform.scenario import load_scenario
 from mavform.scenario_schema import validate
 from mavform.sweep import (
     FAULT_MAGNITUDE_DBAR, GAMMA_RANGE, MIN_SPACING_M, ONSET_BEFORE_END_S, ONSET_FIRST_S, RAMP_END_MPS2,
-    distribution, draw_scenario, graph_label, run_one, scenario_doc, summarise, wilson,
+    distribution, designed_bound, draw_scenario, graph_label, run_one, scenario_doc, summarise, wilson,
 )
 
 BASE = load_scenario()
@@ -116,3 +116,37 @@ def test_summarise_counts_rates_and_distributions():
     assert s["by_gamma"]["1-2"]["within_limit"]["n"] == 2 and s["by_gamma"]["5-20"]["within_limit"]["k"] == 1
     d = distribution([1.0, 2.0, 3.0, None, math.nan])
     assert d["count"] == 3 and d["p50"] == 2.0
+
+
+def test_a_deep_chain_starts_inside_its_predicted_funnels():
+    """Seed 169 (a 12-follower chain, depth 12, no fault before 6 s): with the paper's one funnel for all
+    (``funnel_start = "measured"``) the start-up transient of followers 7-12 hops deep leaves it (velocity, by up to
+    3.5 m/s, the law re-opens the funnel); with each funnel opened around the predicted transient, it never does."""
+    from mavform.gains_default import default_gains
+    from mavform.reproduce import simulate
+
+    scn = draw_scenario(np.random.default_rng(169), BASE, seed=169)
+    gains = default_gains(scn)
+    log = simulate(scn, gains, duration_s=3.0)
+    bound = designed_bound(log, scn, gains)
+    assert log.funnel_reinits == 0 and not (np.abs(log.h) >= bound).any()
+    assert (bound[0, :, 3:] > 12.0 + 1e-9).any(axis=1).sum() >= 4                 # deep followers start wider
+    paper = replace(scn, control=replace(scn.control, funnel_start="measured"))
+    log_p = simulate(paper, gains, duration_s=3.0)
+    bound_p = designed_bound(log_p, paper, gains)
+    spec = FunnelSpec.from_scenario(scn.funnel)
+    np.testing.assert_allclose(bound_p[:, 0], spec.M * spec.rho(log_p.t), rtol=1e-12)
+    assert log_p.funnel_reinits > 0 and (np.abs(log_p.h) >= bound_p).any(axis=2).sum() > 50
+
+
+def test_loss_of_authority_is_a_class_apart_in_the_summary():
+    base = {"error": None, "n": 1, "gamma_gain": 3.0, "false_alarms": 0, "max_err_after_5s_m": [0.1],
+            "healthy_residual_peak_over_gamma": [0.5], "min_separation_m": 40.0, "wall_s": 1.0, "events": []}
+    rows = [dict(base, seed=0, funnel_violations=5, loss_saturated_fraction=[0.4]),     # at the cap 40 %
+            dict(base, seed=1, funnel_violations=0, loss_saturated_fraction=[0.02]),
+            dict(base, seed=2, funnel_violations=0, loss_saturated_fraction=[None])]     # no loss
+    s = summarise(rows)
+    assert s["funnel_violation_runs"]["k"] == 1                                 # still in the headline rate
+    assert (s["authority_limited_runs"]["k"], s["funnel_violation_runs_authority_limited"]["k"]) == (1, 1)
+    assert s["authority_limited_seeds"] == [0]
+    assert (s["funnel_violation_runs_other"]["k"], s["funnel_violation_runs_other"]["n"]) == (0, 2)
