@@ -39,9 +39,9 @@ MEMBERS = (FState.ACTIVE, FState.JOIN)
 
 def engaged_now(m) -> np.ndarray:
     """Followers (N,) whose latest HEARTBEAT says OFFBOARD (GUIDED on ArduPlane) and armed."""
-    modes = np.array([-1 if c is None else c for c in m.custom_mode[1:]], dtype=np.int64)
-    offboard = np.array([autopilots.offboard_mode(a) for a in m.autopilot[1:]], dtype=np.int64)
-    return (modes == offboard) & m.armed[1:]
+    off = autopilots.offboard_mode                  # > 0: a vehicle never heard (None) is never in it
+    return np.array([c is not None and c == off(a) for c, a in zip(m.custom_mode[1:], m.autopilot[1:])],
+                    dtype=bool) & m.armed[1:]
 
 
 def update(m, T: int) -> None:
@@ -53,9 +53,11 @@ def update(m, T: int) -> None:
         m.hold_followers("leader lost: followers hold (LOITER)")
         return
     st = m.fstate
-    silent = T - last_tb[1:]
     member = (st == _ACTIVE) | (st == _JOIN)
     ob = engaged_now(m)
+    if st.size and member.all() and ob.all() and m.engaged.all() and T - int(last_tb[1:].min()) < lost_ms:
+        return          # the usual tick: every follower flying, engaged, in OFFBOARD and heard (nothing below)
+    silent = T - last_tb[1:]
     m.engaged |= ob & member
     lost_now = (member | (st == _OUT)) & (silent >= lost_ms)
     back_now = (st == _LOST) & (silent < 2 * m.dt_ms) & (m.hb_T[1:] > m.lost_T)
