@@ -227,6 +227,33 @@ def discretise_double_integrator(dt: float) -> tuple[np.ndarray, np.ndarray]:
     return zoh(LAMBDA, PFRAK, dt)
 
 
+MAX_GAP_SAMPLES = 100      # a follower silent longer than this restarts its residual when it comes back
+
+
+def gap_margins(gamma_gain: float, d_bar: float, dt: float, gaps: int = MAX_GAP_SAMPLES) -> np.ndarray:
+    """m_g (g = 0 … ``gaps``, m): how far a residual can exceed γ at the first sample after g missing ones.
+
+    While a sample is missing the detector carries z open loop (z_k = A_z z_{k−1}) and its estimate without the
+    correction the sample would have made, so at the next sample z = (nominal residual) + Σ_{j=1..g}
+    (Φ^j − A_z^j) w_{k−j}, where w is a step's disturbance response ∫₀ᵀ e^{Λτ}𝔓 d(t − τ) dτ. The nominal part is
+    bounded by γ; the rest by (1 + margin)(d̄ + ε_u) Σ_j ∫₀ᵀ ‖(Φ^j − A_z^j) e^{Λτ}𝔓‖₂ dτ (the trapezoid over 4
+    panels bounds the convex integrand's integral from above, as in :func:`residual_gains`). It then decays as
+    the residual does (by ‖A_z‖₂ a step: :attr:`FaultDetector.margin`). With every sample present m = 0.
+    """
+    a_z = sl.expm((LAMBDA - gamma_gain * np.eye(6)) * dt)
+    phi, _ = zoh(LAMBDA, PFRAK, dt)
+    tau = np.linspace(0.0, dt, 5)
+    weights = np.full(5, dt / 4)
+    weights[[0, -1]] = dt / 8
+    e_tau = np.stack([sl.expm(LAMBDA * t) @ PFRAK for t in tau])                      # (5, 6, 3)
+    out = np.zeros(gaps + 1)
+    phi_j, a_j = np.eye(6), np.eye(6)
+    for g in range(1, gaps + 1):
+        phi_j, a_j = phi_j @ phi, a_j @ a_z
+        out[g] = out[g - 1] + np.linalg.norm((phi_j - a_j) @ e_tau, 2, axis=(1, 2)) @ weights
+    return (1.0 + THRESHOLD_MARGIN) * (d_bar + INPUT_ERROR_MPS2) * out
+
+
 class FaultDetector:
     """Residual generator and fault state of N followers; pure (sample times come in as arguments).
 
@@ -253,6 +280,13 @@ class FaultDetector:
         self.detect_time = np.full(n, np.nan)
         self.cleared: list[FaultCleared] = []          # the clearings of the last sample
         self._quiet_since = np.full(n, np.nan)        # since when a detected follower has been below the level
+        #: per follower, how much of ‖z‖ an applied command that was not known, only chosen among the candidates
+        #: consistent with the samples, can explain (mavform.supervisor.lagged); an alarm needs ‖z‖ > γ + margin.
+        #: It decays with the residual dynamics (by ‖e^{(Λ−Γ)T}‖₂ a step); 0 whenever every input is known.
+        self.margin = np.zeros(n)
+        self._az_norm = float(np.linalg.norm(self.a_z, 2))
+        self._gap_margin = gap_margins(gamma_gain, d_bar, dt)
+        self._gap = np.zeros(n, dtype=np.int64)       # samples missing in a row, per follower
 
     @classmethod
     def for_scenario(cls, scn) -> "FaultDetector":
@@ -278,13 +312,29 @@ class FaultDetector:
             z = np.where(fresh[:, None], z, self.z @ self.a_z.T)
         else:
             fresh = True
+        back = self._gap.any()
+        if back:                                   # the first sample after missing ones (gap_margins)
+            back = (self._gap > 0) & fresh
+            if back.any():
+                gap = self._gap[back]
+                self.margin[back] += self._gap_margin[np.minimum(gap, MAX_GAP_SAMPLES)]
+                long = back & (self._gap > MAX_GAP_SAMPLES)
+                if long.any():                      # silent for seconds: the residual restarts
+                    self.x_hat[long] = xi[long]
+                    z[long] = 0.0
+                    self.margin[long] = 0.0
+        if fresh is True:
+            if back is not False:
+                self._gap[:] = 0
+        else:
+            self._gap = np.where(fresh, 0, self._gap + 1)
         self.z = z
         res = np.sqrt(np.einsum("ij,ij->i", z, z))
         self._residual = res
         self.cleared = []
         if self.detected.any():
             self._clearings(t, res, fresh)
-        new = (res > self.gamma) & ~self.detected & fresh
+        new = (res > self.gamma + self.margin) & ~self.detected & fresh
         if not new.any():
             return []
         events = [FaultDetected(t, int(i) + 1, float(res[i]), self.gamma) for i in np.flatnonzero(new)]
@@ -306,6 +356,8 @@ class FaultDetector:
         """Propagate X̂ to the next sample with the command u (N, 3) held over the step."""
         xi_est = self.x_hat + self.z           # = Ξ_k for fresh followers, the open-loop estimate otherwise
         self.x_hat = xi_est @ self.phi.T + u @ self.gam_u.T - self.z @ self.a_z.T
+        if self.margin.any():
+            self.margin *= self._az_norm
 
     def correct_input(self, du: np.ndarray) -> None:
         """The command applied over the last step differed from the one predicted with by ``du`` (N, 3)."""

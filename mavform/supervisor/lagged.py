@@ -295,7 +295,9 @@ class LaggedEstimator:
         x_est = det.x_hat[i] + det.z[i]             # the detector's state at T after its measurement
         z_k = det.z[i]
         xi_target = _enu(steps[target].xi_ned[i + 1][None, :])[0]
-        best, best_res = None, np.inf
+        best, best_res, best_z = None, np.inf, None
+        fits = []                                   # the predicted target residual of every consistent choice
+        gamma2 = det.gamma * det.gamma
         for combo in itertools.product(*options):
             x = x_est
             it = iter(combo)
@@ -304,8 +306,14 @@ class LaggedEstimator:
                 x = x @ phi.T + u @ gam.T
             z = xi_target - x + z_k @ np.linalg.matrix_power(a_z, target).T
             r = float(z @ z)
+            if r <= gamma2:
+                fits.append(z)
             if r < best_res:
-                best, best_res = combo, r
+                best, best_res, best_z = combo, r, z
+        # the choice is one of the histories a fault-free vehicle could have flown; the residual may be off by as
+        # much as the others differ from it, so an alarm must clear that too (FaultDetector.margin)
+        spread = max((float(np.linalg.norm(z - best_z)) for z in fits), default=0.0)
+        det.margin[i] += spread
         for s, u in zip(slots, best):
             if s == 0:
                 applied[i] = u

@@ -198,3 +198,26 @@ def test_a_start_whose_first_sample_is_lost_raises_no_alarm(lag_ms):
     for seed in (1, 4, 9, 12):
         _, r = jittery(PAPER, seed, lag_ms=lag_ms, up=0, down=0, loss=0.1, jitter_from_s=0.0, duration_s=3.0)
         assert r["false_alarms"] == [] and r["violations"] == 0, (seed, r)
+
+
+@pytest.mark.parametrize("lag_ms", [0.0, LAG_MS], ids=["no lag", "lag"])
+def test_the_first_sample_after_lost_ones_is_judged_against_its_own_bound(lag_ms):
+    """A drawn scenario with a tight threshold (Γ = 12, γ = 0.033 m, 8 followers, no fault) and 10 % telemetry
+    loss in lockstep: every follower's residual came back from a missing sample above γ (7 of 8 false alarms, each
+    on the first sample after a gap, at 1.001-1.08 γ) since the open-loop residual over a gap is not what γ bounds.
+    Over a gap of g samples it can exceed it by at most m_g (detection.gap_margins), which decays as z does."""
+    scn = dataclasses.replace(draw_scenario(np.random.default_rng(16), PAPER, seed=16), faults=())
+    assert scn.n_followers == 8 and scn.gamma_gain > 10
+    pair, r = jittery(scn, 16, lag_ms=lag_ms, up=0, down=0, loss=0.1, duration_s=5.0)
+    assert pair.machine.counters.samples_missing > 100
+    assert r["false_alarms"] == [] and r["violations"] == 0, r
+
+
+def test_gap_margins_grow_with_the_gap_and_are_zero_without_one():
+    from mavform.core.detection import gap_margins, threshold
+
+    m = gap_margins(5.0, 0.6, 0.02, gaps=10)
+    assert m[0] == 0.0 and np.all(np.diff(m) > 0)
+    # the paper's scenario: a missing sample costs under 1 % of γ, four in a row under 10 %
+    gamma = threshold(5.0, 0.6, 0.02)
+    assert m[1] < 0.01 * gamma and m[4] < 0.1 * gamma
