@@ -94,9 +94,11 @@ class LaggedEstimator:
         """Follower i's first HEARTBEAT saying armed came with its sample ``T_armed``: it flew the step
         [T_armed − dt, T_armed], so it is measured from T_armed − dt on, where its rows restart (the frozen sample
         there is where the motion starts; the steps before it were frozen while the model said moving)."""
-        start = max(T_armed - self.dt_ms, self._T_r)
+        # sample times are whole ms and dt need not be (21-22 ms apart at 46 Hz): "the sample before T_armed" is
+        # the first one after T_armed − 1.5 dt, and a release after the first step is one seen 1.5 dt after T_r
+        start = max(T_armed - (3 * self.dt_ms) // 2, self._T_r)
         self._moving_from[i] = start
-        if start > self._T_r + self.dt_ms - 1:
+        if T_armed - self._T_r > (3 * self.dt_ms) // 2:
             self._readmit_from[i] = start
 
     # -- what arrives --------------------------------------------------------------------------------------

@@ -221,3 +221,14 @@ def test_gap_margins_grow_with_the_gap_and_are_zero_without_one():
     # the paper's scenario: a missing sample costs under 1 % of γ, four in a row under 10 %
     gamma = threshold(5.0, 0.6, 0.02)
     assert m[1] < 0.01 * gamma and m[4] < 0.1 * gamma
+
+
+def test_a_release_seen_a_step_late_restarts_the_rows_at_a_non_integer_ms_sample_period():
+    """46 Hz (dt = 21.74 ms, whole-ms sample times 0, 22, 43, …): a follower whose armed HEARTBEAT came with the
+    sample of 43 ms flew from the one of 22; the check 'released after the first step' compared 43 − 22 with
+    22 − 1 and missed it, so its residual started from the model's moving prediction of a vehicle that had sat
+    on its rail for a step (5 γ at 22 ms: a false alarm)."""
+    scn = dataclasses.replace(draw_scenario(np.random.default_rng(18), PAPER, seed=18), faults=())
+    assert round(scn.dt_s * 1000, 2) == 21.74
+    _, r = jittery(scn, 18, duration_s=1.0)
+    assert r["false_alarms"] == [] and r["violations"] == 0, r
