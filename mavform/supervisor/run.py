@@ -102,7 +102,8 @@ class RunPhase:
                 return
             for _ in range(missed):
                 self.counters.dropped_ticks += 1
-                self._core_tick(self._last_tick_T + dt_ms, blind=True)
+                T_blind = self._last_tick_T + dt_ms
+                self._tick_events(T_blind, self._core_tick(T_blind, blind=True))
         res = self._core_tick(T, blind=False)
         flown = (self.fstate == _ACTIVE) | (self.fstate == _JOIN)
         self.table.accel_enu[1:] = np.where(flown[:, None], res.u + (self.f_hat_control if self.estimator is not None
@@ -303,9 +304,20 @@ class RunPhase:
 
     def _after_tick(self, T: int, res) -> None:
         t = (T - self.T_r) / 1000.0
-        core = self.core
         pub = self.publisher
         pub.summarise(res)
+        self._tick_events(T, res, values=True)
+        followers.update(self, T)
+        if self.duration_s is not None and t >= self.duration_s - 1e-9:
+            self._events.append(Finished(t))
+
+    def _tick_events(self, T: int, res, *, values: bool = False) -> None:
+        """What a tick found, announced: detections, clearings, joins done. Also for a blind tick (a missed set
+        integrated without samples), where the lagged estimator still measures past samples and a join can end:
+        a join done there and not handed to :func:`followers.joined` left its follower neither joining nor in
+        the graph, with a zero command, for good (a take-over over a jittery link)."""
+        core = self.core
+        pub = self.publisher
         for ev in res.detections:
             i = ev.uav - 1
             self.counters.detections += 1
@@ -314,13 +326,11 @@ class RunPhase:
                 self.event(mavlink.MAV_SEVERITY_WARNING,
                            f"UAV {ev.uav}: fault detected |z|={float(res.residual[i]):.2f} > "
                            f"gamma={core.detector.gamma:.2f}")
-        pub.values(self.outbox, T, self.counters.ticks)
+        if values:
+            pub.values(self.outbox, T, self.counters.ticks)
         for ev in res.cleared:
             self.counters.clearings += 1
             pub.detected_reported[ev.uav - 1] = False
             self.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {ev.uav}: fault cleared |z|={ev.residual:.2f}")
         if res.joined:
             followers.joined(self, res.joined, T)
-        followers.update(self, T)
-        if self.duration_s is not None and t >= self.duration_s - 1e-9:
-            self._events.append(Finished(t))

@@ -17,7 +17,8 @@ from mavform.link.codec import mavlink
 from mavform.reproduce import simulate
 from mavform.scenario import load_scenario
 from mavform.supervisor.machine import SupervisorMachine
-from mavform.supervisor.state import Discovered, Finished, FormationStarted, FState, Phase, StatusText
+from mavform.supervisor.state import (Discovered, Finished, FormationStarted, FState, Phase, StatusText,
+                                      SupervisorOptions)
 from peer_pair import PeerPair
 from sitl.autopilot import Mode
 
@@ -366,3 +367,32 @@ def test_an_urgent_command_is_sent_every_sample_then_at_the_usual_timeout():
     q.add(4, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "ARM", 0, urgent=True)
     q.acked(4, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_ACCEPTED, 10)
     assert q.due(4, 40) == ([], [])
+
+
+def test_take_over_over_a_jittery_lossy_link():
+    """The take-over of a loitering fleet with telemetry and setpoints 0-2 steps late and 10 % of the telemetry
+    lost, the estimator 80 ms behind: every follower joins and flies in its funnel. A join that ended in a blind
+    tick (a missed set integrated without samples) was never handed to the follower table: that follower stayed
+    'joining' with a zero command and flew off (551 m after 30 s)."""
+    scn = short(45.0, faults=())
+    rng = np.random.default_rng(0)
+    pair = PeerPair(scn, GAINS, options=SupervisorOptions(set_timeout_s=0.004, estimator_lag_ms=80.0),
+                    telemetry_delay=lambda k, t: int(rng.integers(0, 3)), delay=lambda k, t: int(rng.integers(0, 3)),
+                    drop=lambda k, t: rng.random() < 0.1)
+    pair.stop_supervisor(clean=False)
+    pair.gcs_set_mode(0, "MISSION")
+    pair.gcs_arm(0)
+    for k in range(1, scn.n_followers + 1):
+        pair.gcs_set_mode(k, "LOITER")
+        pair.gcs_arm(k)
+    pair.run_until(5.0)
+    since = len(pair.events)
+    m = pair.start_supervisor()
+    while not any(isinstance(e, FormationStarted) for e in pair.events[since:]):
+        pair.step()
+    pair.run_until(pair.t_s + 1.0)
+    pair.reset_separation()
+    pair.run_until(40.0)
+    assert m.counters.dropped_ticks > 0                  # blind ticks happened
+    joins = assert_took_over(pair, m, scn, since)
+    assert len(joins) == scn.n_followers and pair.min_separation() >= scn.safe_distance_m
