@@ -165,7 +165,9 @@ class FormationCore:
             dK = np.sin(self.omega * tk) * self.WM
             return network_feedback(self.K1 + dK, self.K2 + dK, g.pinning, g.adjacency, hk)
 
-        tau, env = predict_transient(h, feedback, dt=self.dt, u_max=self.u_max, a0=a0, t0=t)
+        spec = self.funnels.spec
+        tau, env = predict_transient(h, feedback, dt=self.dt, u_max=self.u_max, a0=a0, t0=t,
+                                     settled=1e-3 * 0.8 * spec.M * spec.rho_inf)
         return transient_rho0(self.funnels.spec, tau + t, env)       # the funnels' t0 is 0
 
     def begin_join(self, rows: np.ndarray) -> None:

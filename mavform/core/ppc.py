@@ -79,13 +79,17 @@ def check_separation(offsets_m: np.ndarray, spec: FunnelSpec, safe_distance_m: f
 
 
 def predict_transient(h0: np.ndarray, feedback, *, dt: float, u_max: float, a0: np.ndarray, t0: float = 0.0,
-                      horizon_s: float = TRANSIENT_HORIZON_S) -> tuple[np.ndarray, np.ndarray]:
+                      horizon_s: float = TRANSIENT_HORIZON_S,
+                      settled: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The fault-free, wind-free start-up transient of the formation from the errors h0 (N, 6): (τ (K,), |ĥ(τ)|
     (K, N, 6)), τ = 0 … horizon_s after t0.
 
     The nominal model of every follower is the double integrator ḧ_i = u_i − a0 (exact over a sample, u held);
     ``feedback(t, h)`` (N, 3) is the law's feedback, u = sat(a0 − feedback, u_max) with the norm cap of (26), and
-    the leader's acceleration a0 (3,) is held at its present value. Pure; a few ms for 12 followers.
+    the leader's acceleration a0 (3,) is held at its present value. Pure. ``settled`` (6,): the prediction stops
+    once every |ĥ| is at or below it (the transient is over: a stable loop started that close to zero stays
+    there), which ends it after 1-3 s instead of the horizon's 10 (45 → 10 ms at 4 followers, on the supervisor's
+    first tick).
     """
     h = np.array(h0, dtype=float)
     a0 = np.asarray(a0, dtype=float)
@@ -98,6 +102,8 @@ def predict_transient(h0: np.ndarray, feedback, *, dt: float, u_max: float, a0: 
         p, v = h[:, :3], h[:, 3:]
         h = np.hstack([p + dt * v + (0.5 * dt * dt) * e, v + dt * e])
         out[k + 1] = np.abs(h)
+        if settled is not None and (out[k + 1] <= settled).all():
+            return np.arange(k + 2) * dt, out[:k + 2]
     return np.arange(steps + 1) * dt, out
 
 
