@@ -68,6 +68,16 @@ class RealisticFleet:
     def n(self) -> int:
         return self._n
 
+    def bind(self, fleet_model) -> None:
+        """Give each of ``fleet_model.vehicles`` its airframe's state (``Vehicle.airframe_probe``: airspeed,
+        height up, climb up, roll) and polar (``airframe_params``), which ArduPlane's guided speed/height loop
+        for the slew targets reads (sitl/tecs.py). The fleet model binds itself once its vehicles exist."""
+        af = self.airframe
+        for i, v in enumerate(fleet_model.vehicles[:self._n]):
+            v.airframe_params = af.params
+            v.airframe_probe = (lambda i=i: (float(af.airspeed[i]), float(-af.position_ned[i, 2]),
+                                             float(-af.velocity_ned[i, 2]), float(af.roll[i])))
+
     def step(self, u_enu: np.ndarray, targets: np.ndarray, faults: physics.Faults, wind: physics.Wind,
              tau: np.ndarray, released: np.ndarray, dt: float) -> physics.State:
         """One step of ``dt`` s: ``u_enu`` (n, 3) the commands in force, ``targets`` (n, 3) roll, pitch, throttle

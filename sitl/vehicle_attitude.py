@@ -16,7 +16,10 @@ the endpoint and this file the per-profile rules of :mod:`sitl.attitude_inputs`:
   altitude; ACCEPTED in GUIDED or with the CHANGE_MODE flag, else FAILED, as
   ``handle_command_int_do_reposition``), MAV_CMD_GUIDED_CHANGE_HEADING / _SPEED / _ALTITUDE (43000-43002) are
   validated by :class:`sitl.attitude_inputs.ArduPlaneSlew` and ACKed with its MAV_RESULT; the heading's bank
-  (``ArduPlaneSlew.roll``) is flown as the roll target. Anything else goes to the common command handler.
+  (``ArduPlaneSlew.roll``) is flown as the roll target; once a speed or altitude was ACCEPTED, pitch and
+  throttle come from ArduPlane's TECS on them (:class:`sitl.tecs.SlewTecs`), where the airframe wrapper gives
+  the vehicle its state (``airframe_probe``: the realistic airframe; elsewhere the guided loiter flies them).
+  Anything else goes to the common command handler.
 
 On the ideal airframe a SET_ATTITUDE_TARGET is refused (counted, a STATUSTEXT at most once a second): a point
 mass that takes accelerations has no attitude loop to give it to.
@@ -33,6 +36,7 @@ from sitl.attitude_inputs import (
     ArduPlaneInputs, ArduPlaneLimits, ArduPlaneSlew, Px4Limits, Px4OffboardInputs,
 )
 from sitl.autopilot import Mode
+from sitl.tecs import SlewTecs
 from sitl.telemetry import EARTH_RADIUS_M, ORIGIN_LAT_DEG, ORIGIN_LON_DEG
 
 STREAM_MAX_GAP_S = 0.5
@@ -58,6 +62,11 @@ class AttitudeEndpoint:
                 pitch_max_deg=p["PTCH_LIM_MAX_DEG"], throttle_min_pct=p["THR_MIN"], throttle_max_pct=p["THR_MAX"],
                 trim_throttle_pct=p["TRIM_THROTTLE"], guided_timeout_s=p["GUIDED_TIMEOUT"]))
             self.slew = ArduPlaneSlew(1, roll_limit_deg=p["ROLL_LIMIT_DEG"])
+        self.tecs = None                    # ArduPlane's speed/height loop for the slew targets (sitl/tecs.py)
+        #: () -> (airspeed, height up, climb up, roll) of this vehicle's airframe now, set by the airframe
+        #: wrapper that can tell (sitl/airframes.py RealisticFleet.bind); None: the slew's speed and altitude
+        #: are stored, and the guided loiter flies pitch and throttle
+        self.airframe_probe = None
         self.guided_centre_enu = None       # ArduPlane's guided point (DO_REPOSITION), None: where it entered
         self.guided_alt_m = None            # its altitude (up, m above home), None: the altitude of entry
         self.current_alt_m = 0.0            # the latest sample's altitude (up), set by the fleet model
@@ -164,11 +173,27 @@ class AttitudeEndpoint:
         guided heading (``course_rad``: the course over ground, rad from north)."""
         nan = (math.nan, math.nan, math.nan)
         if not self.guided or not self.flies_attitude:
+            if self.tecs is not None:
+                self.tecs.reset()
             return nan
         roll, pitch, thr = (float(x[0]) for x in self.att_inputs.targets(now))
         if self.slew is not None and math.isnan(roll) and not math.isnan(self.slew.heading_rad[0]):
             roll = float(self.slew.roll(np.array([course_rad]))[0])
+        if self.slew is not None and math.isnan(pitch) and math.isnan(thr):
+            pitch, thr = self._slew_speed_height(now, pitch, thr)
         return roll, pitch, thr
+
+    def _slew_speed_height(self, now: float, pitch: float, thr: float) -> tuple[float, float]:
+        """TECS on the slew's airspeed and altitude targets (:class:`sitl.tecs.SlewTecs`), once either was
+        ACCEPTED and where the airframe wrapper gives the state; else (NaN, NaN): the guided loiter flies them."""
+        s = self.slew
+        if self.airframe_probe is None or (math.isnan(s.airspeed_mps[0]) and math.isnan(s.altitude_m[0])):
+            return pitch, thr
+        if self.tecs is None:
+            self.tecs = SlewTecs(self.airframe_params)
+        airspeed, height, climb, roll = self.airframe_probe()
+        return self.tecs.update(now, float(s.airspeed_mps[0]), float(s.airspeed_slew_mps2[0]),
+                                float(s.altitude_m[0]), float(s.climb_rate_mps[0]), airspeed, height, climb, roll)
 
     def guided_overrides(self):
         """(loiter centre ENU or None, altitude or None) of ArduPlane's guided navigation."""

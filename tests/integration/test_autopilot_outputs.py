@@ -32,6 +32,12 @@ from sitl.telemetry import ORIGIN_LAT_DEG, ORIGIN_LON_DEG
 GAINS = hand_gains()
 PROFILE_OF = {"px4-attitude": "px4", "ardupilot-attitude": "ardupilot", "ardupilot-slew": "ardupilot"}
 REALISTIC = "scenarios/paper-realistic.toml"
+#: the closed-loop ardupilot-slew run (s of flight) and its bounds, measured with margin (docs/autopilots.md §5b):
+#: max error after 5 s 46.8-60.9 m, min separation 9.6 m (below d_s = 10 m: the supervisor flies the paper's
+#: law through this output, saturated all the time, and it does not hold the formation; not asserted as held)
+SLEW_RUN_S = 15.0
+SLEW_MAX_ERR_M = 100.0
+SLEW_MIN_SEPARATION_M = 4.0
 
 
 class TapRelay:
@@ -283,3 +289,25 @@ async def test_arduplane_over_udp_ignores_accel_and_reverts_axes_after_3_s(tmp_p
                 assert v.mode.value == "OFFBOARD"                               # still GUIDED
             finally:
                 client.close()
+
+
+async def test_ardupilot_slew_flies_the_formation_with_the_ardupilot_profile_in_lockstep(tmp_path):
+    """Issue 11's closed loop for the coarsest output: 43002 / 43000 / 43001 at ≤ 5/s, the heading flown through
+    the bank (guidedHeading P), the speed and altitude through the SITL's TECS (sitl/tecs.py), on the
+    realistic airframe. Soundness and a bounded error (measured: docs/autopilots.md §5b), not accuracy: the
+    supervisor flies the paper's law through this output (no envelope design for it, ``machine.py``), which
+    the output cannot realise, so the funnel and d_s are not held: the separation is bounded below (no
+    collision), not by d_s. Lockstep has nobody to wait for (a few commands a second), hence the speedup."""
+    scn, sup, fleet, relay = await fly("ardupilot-slew", tmp_path, SLEW_RUN_S, speedup=3.0)
+    num = numbers(scn, sup, fleet, tmp_path)
+    _sound(scn, sup, fleet, num, holds=False)
+    assert num["min_separation_m"] >= SLEW_MIN_SEPARATION_M, num
+    assert max(num["max_err_after_5s"]) <= SLEW_MAX_ERR_M, num
+    for k in range(1, scn.n_followers + 1):
+        v = fleet.model.vehicles[k]
+        acks = [m for m in parse(relay.up.get(k, [])) if m.get_type() == "COMMAND_ACK" and m.command >= 43000]
+        in_guided = [a for a in acks[next(i for i, a in enumerate(acks) if a.result == M.MAV_RESULT_ACCEPTED):]]
+        assert {a.result for a in in_guided} == {M.MAV_RESULT_ACCEPTED}          # every one once in GUIDED
+        assert {a.command for a in in_guided} == {43000, 43001, 43002}           # all three axes flown
+        assert v.tecs is not None and math.isfinite(v.tecs.v_dem) and math.isfinite(v.tecs.h_dem)
+        assert not math.isnan(v.slew.airspeed_mps[0]) and not math.isnan(v.slew.altitude_m[0])
