@@ -25,12 +25,21 @@ def slot(t, offset):
     return p, v, a
 
 
+#: the two followers' slot offsets (NED, m) from the leader's spiral
+OFFSETS = np.array([[-30.0, 30.0, 0.0], [-30.0, -30.0, 0.0]])
+
+
+def start_airframe(params):
+    """The followers' airframe at t = 0: off their slots by (4, -3, 2) m and (1, 1, 0) m/s."""
+    start = [slot(0.0, o) for o in OFFSETS]
+    return PointMassAirframe(np.array([s[0] + [4.0, -3.0, 2.0] for s in start]),
+                             np.array([s[1] + [1.0, 1.0, 0.0] for s in start]), params)
+
+
 def fly(output, params=AirframeParams(), profile=None, seconds=60.0, energy=0.5):
-    offsets = np.array([[-30.0, 30.0, 0.0], [-30.0, -30.0, 0.0]])
+    offsets = OFFSETS
     dt, n = 0.02, len(offsets)
-    start = [slot(0.0, o) for o in offsets]
-    af = PointMassAirframe(np.array([s[0] + [4.0, -3.0, 2.0] for s in start]),
-                           np.array([s[1] + [1.0, 1.0, 0.0] for s in start]), params)
+    af = start_airframe(params)
     options = {"energy_gain_per_s": energy}
     if profile is not None:
         options["profile"] = profile

@@ -9,28 +9,16 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 from mavform.adapters import make_adapter
 from mavform.adapters.base import FollowerStates
 from mavform.link import wire
-from mavform.plant.airframe import AirframeParams, PointMassAirframe
+from mavform.plant.airframe import AirframeParams
 from sitl.attitude_inputs import MAV_RESULT_ACCEPTED, ArduPlaneSlew
 from sitl.tecs import SlewTecs
-
-R_M, SPEED, CLIMB = 100.0, 16.0, 1.5
-OMEGA = SPEED / R_M
-
-
-def slot(t, offset):
-    c, s = np.cos(OMEGA * t), np.sin(OMEGA * t)
-    p = np.array([R_M * c, R_M * s, -100.0 - CLIMB * t]) + offset
-    v = np.array([-SPEED * s, SPEED * c, -CLIMB])
-    a = np.array([-SPEED * OMEGA * c, -SPEED * OMEGA * s, 0.0])
-    return p, v, a
+from test_adapters_loop import OFFSETS, slot, start_airframe
 
 
 def fly(seconds=60.0, kp=0.16, kv=0.8, **adapter_options):
-    offsets = np.array([[-30.0, 30.0, 0.0], [-30.0, -30.0, 0.0]])
+    offsets = OFFSETS
     dt, n, params = 0.02, len(offsets), AirframeParams()
-    start = [slot(0.0, o) for o in offsets]
-    af = PointMassAirframe(np.array([s[0] + [4.0, -3.0, 2.0] for s in start]),
-                           np.array([s[1] + [1.0, 1.0, 0.0] for s in start]), params)
+    af = start_airframe(params)
     adapter = make_adapter("ardupilot-slew", wire.Framer(1, 190), **adapter_options)
     slew, tecs = ArduPlaneSlew(n), [SlewTecs(params) for _ in range(n)]
     peer, errors, results = apm.MAVLink(None), [], []
