@@ -113,6 +113,18 @@ class ResidualGains(NamedTuple):
     noise: float              # G_n: from the measurement error n_k to z_k (ℓ1 bound)
 
 
+def _step_kernel(gamma_gain: float, dt: float):
+    """(A_z, Φ, Γ_u, e^{Λτ}𝔓 at τ = 0, T/4 … T (5, 6, 3), the trapezoid weights over those 4 panels (5,)): the
+    sampled residual's transition, the plant's ZOH step, and what the bounds below integrate over a step."""
+    a_z = sl.expm((LAMBDA - gamma_gain * np.eye(6)) * dt)
+    phi, gam_u = zoh(LAMBDA, PFRAK, dt)
+    tau = np.linspace(0.0, dt, 5)
+    weights = np.full(5, dt / 4)
+    weights[[0, -1]] = dt / 8
+    e_tau = np.stack([sl.expm(LAMBDA * t) @ PFRAK for t in tau])
+    return a_z, phi, gam_u, e_tau, weights
+
+
 @lru_cache(maxsize=64)
 def residual_gains(gamma_gain: float, dt: float, *, rel_tol: float = 1e-10) -> ResidualGains:
     """ℓ∞-induced gains of the sampled residual z_k from d (m/s² → m) and from a measurement error n_k (m → m).
@@ -136,12 +148,7 @@ def residual_gains(gamma_gain: float, dt: float, *, rel_tol: float = 1e-10) -> R
     """
     if not (gamma_gain > 0 and dt > 0):
         raise ValueError(f"residual_gains: expected gamma_gain > 0 and dt > 0, got {gamma_gain!r}, {dt!r}")
-    a_z = sl.expm((LAMBDA - gamma_gain * np.eye(6)) * dt)
-    phi, gam_u = zoh(LAMBDA, PFRAK, dt)
-    tau = np.linspace(0.0, dt, 5)
-    weights = np.full(5, dt / 4)
-    weights[[0, -1]] = dt / 8
-    e_tau = np.stack([sl.expm(LAMBDA * t) @ PFRAK for t in tau])                      # (5, 6, 3)
+    a_z, phi, gam_u, e_tau, weights = _step_kernel(gamma_gain, dt)
     b_n = a_z - phi
     p, power = 1, a_z.copy()
     while np.linalg.norm(power, 2) >= 1.0:
@@ -240,12 +247,7 @@ def gap_margins(gamma_gain: float, d_bar: float, dt: float, gaps: int = MAX_GAP_
     panels bounds the convex integrand's integral from above, as in :func:`residual_gains`). It then decays as
     the residual does (by ‖A_z‖₂ a step: :attr:`FaultDetector.margin`). With every sample present m = 0.
     """
-    a_z = sl.expm((LAMBDA - gamma_gain * np.eye(6)) * dt)
-    phi, _ = zoh(LAMBDA, PFRAK, dt)
-    tau = np.linspace(0.0, dt, 5)
-    weights = np.full(5, dt / 4)
-    weights[[0, -1]] = dt / 8
-    e_tau = np.stack([sl.expm(LAMBDA * t) @ PFRAK for t in tau])                      # (5, 6, 3)
+    a_z, phi, _, e_tau, weights = _step_kernel(gamma_gain, dt)
     out = np.zeros(gaps + 1)
     phi_j, a_j = np.eye(6), np.eye(6)
     for g in range(1, gaps + 1):
@@ -312,22 +314,8 @@ class FaultDetector:
             z = np.where(fresh[:, None], z, self.z @ self.a_z.T)
         else:
             fresh = True
-        back = self._gap.any()
-        if back:                                   # the first sample after missing ones (gap_margins)
-            back = (self._gap > 0) & fresh
-            if back.any():
-                gap = self._gap[back]
-                self.margin[back] += self._gap_margin[np.minimum(gap, MAX_GAP_SAMPLES)]
-                long = back & (self._gap > MAX_GAP_SAMPLES)
-                if long.any():                      # silent for seconds: the residual restarts
-                    self.x_hat[long] = xi[long]
-                    z[long] = 0.0
-                    self.margin[long] = 0.0
-        if fresh is True:
-            if back is not False:
-                self._gap[:] = 0
-        else:
-            self._gap = np.where(fresh, 0, self._gap + 1)
+        if fresh is not True or self._gap.any():
+            self._count_gaps(xi, z, fresh)
         self.z = z
         res = np.sqrt(np.einsum("ij,ij->i", z, z))
         self._residual = res
@@ -342,6 +330,18 @@ class FaultDetector:
         self.latched |= new
         self.detect_time = np.where(new & np.isnan(self.detect_time), t, self.detect_time)
         return events
+
+    def _count_gaps(self, xi: np.ndarray, z: np.ndarray, fresh) -> None:
+        """Samples missing in a row per follower; at the first one back, its bound grows by the gap's margin
+        (:func:`gap_margins`), and after more than :data:`MAX_GAP_SAMPLES` its residual restarts (``z`` in place)."""
+        back = (self._gap > 0) & fresh
+        if back.any():
+            self.margin[back] += self._gap_margin[np.minimum(self._gap[back], MAX_GAP_SAMPLES)]
+            long = back & (self._gap > MAX_GAP_SAMPLES)
+            self.x_hat[long] = xi[long]
+            z[long] = 0.0
+            self.margin[long] = 0.0
+        self._gap = np.where(fresh, 0, self._gap + 1)
 
     def _clearings(self, t: float, res: np.ndarray, fresh) -> None:
         quiet = self.detected & (res < CLEAR_FRACTION * self.gamma) & fresh
