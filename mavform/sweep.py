@@ -137,7 +137,7 @@ def run_one(seed: int, base: Scenario | None = None, *, duration_s: float = DURA
     the error as a string (``"Type: message"``), never raised.
     """
     from mavform.gains_default import default_gains
-    from mavform.metrics import controller_metrics
+    from mavform.metrics import controller_metrics, funnel_violations
     from mavform.reproduce import simulate
 
     start = clock() if clock else None
@@ -163,14 +163,15 @@ def run_one(seed: int, base: Scenario | None = None, *, duration_s: float = DURA
                     "faults": [dict(uav=f.uav, kind=f.kind, onset_s=f.onset_s) for f in scn.faults]})
         gains = default_gains(scn)
         log = simulate(scn, gains)
+        spec = FunnelSpec.from_scenario(scn.funnel)
         nominal_first, nominal_uavs = _violations(log, scn)
-        nominal_count = controller_metrics(log, scn)["funnel_violations"]
+        nominal_count = funnel_violations(log, spec)           # log.bound not set yet: the nominal funnel
         log.bound = designed_bound(log, scn, gains)
         m = controller_metrics(log, scn)
         first_violation, violation_uavs = _violations(log, scn, log.bound)
-        spec = FunnelSpec.from_scenario(scn.funnel)
         rho0 = log.bound[0] / spec.M
-        saturated = np.linalg.norm(log.u, axis=2) >= scn.command_limit_mps2 * (1 - 1e-9)       # (K, N)
+        u_norm = np.linalg.norm(log.u, axis=2)                                                  # (K, N)
+        saturated = u_norm >= scn.command_limit_mps2 * (1 - 1e-9)
         loss_saturated = []
         for i in range(scn.n_followers):
             onsets = [f.onset_s for f in scn.faults if f.uav == i + 1 and f.delta > 0]
@@ -201,9 +202,8 @@ def run_one(seed: int, base: Scenario | None = None, *, duration_s: float = DURA
             "funnel_reinitialisations": m["guard"]["funnel_reinitialisations"],
             "envelope_saturations": m["envelope_saturations"],
             "within_certified_range": m["within_certified_range"],
-            "max_command_mps2": float(np.linalg.norm(log.u, axis=2).max()),
-            "command_saturated_fraction": float(np.mean(np.linalg.norm(log.u, axis=2)
-                                                        >= scn.command_limit_mps2 * (1 - 1e-9))),
+            "max_command_mps2": float(u_norm.max()),
+            "command_saturated_fraction": float(np.mean(saturated)),
             "first_violation_s": first_violation,
             "violation_uavs": violation_uavs,
             "funnel_violations_nominal": nominal_count,
