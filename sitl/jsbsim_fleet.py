@@ -52,9 +52,10 @@ from mavform.adapters.attitude import AttitudeProfile, accel_to_attitude, profil
 from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.plant import physics
 from sitl.jsbsim_airframe import JsbsimAirframe, JsbsimConfig, additive_force_xml, load_jsbsim
+from sitl.params import SURFACE_PARAMS
 
 #: the surface-fault parameters (sitl/params.py adds them to a JSBSim scenario's table) and their healthy values
-SURFACE_DEFAULTS = {"SIM_FLT_AIL_EFF": 1.0, "SIM_FLT_ELV_EFF": 1.0, "SIM_FLT_AIL_BIAS": 0.0}
+SURFACE_DEFAULTS = {spec.name: spec.default for spec in SURFACE_PARAMS}
 
 
 def _with_additive_force(model: str, into: Path) -> str | None:
@@ -90,21 +91,20 @@ class JsbsimFleet:
         self.state = physics.State.from_position_velocity(ned_to_enu(self.airframe.position_ned),
                                                           ned_to_enu(self.airframe.velocity_ned))
         self.echo_enu = np.zeros((n, 3))
-        self._vehicles = None
+        self._vehicles: list = []                 # the fleet model's vehicles (bind), whose parameters are read
 
     def bind(self, fleet_model) -> None:
         """Read the surface-fault parameters from ``fleet_model.vehicles`` (the fleet model binds itself once its
         vehicles exist; unbound: no such faults)."""
-        self._vehicles = fleet_model
+        self._vehicles = fleet_model.vehicles[:self._n]
 
     @property
     def n(self) -> int:
         return self._n
 
     def _surface_params(self) -> dict[str, np.ndarray]:
-        vehicles = getattr(self._vehicles, "vehicles", None) or []
         out = {k: np.full(self._n, v) for k, v in SURFACE_DEFAULTS.items()}
-        for i, v in enumerate(vehicles[:self._n]):
+        for i, v in enumerate(self._vehicles):
             for k in SURFACE_DEFAULTS:
                 out[k][i] = v.params.get(k, SURFACE_DEFAULTS[k])
         return out
