@@ -86,7 +86,7 @@ class FleetModel:
                              config.signing_key, config.gcs_policy, config.signing_timestamp, config.autopilot,
                              self.airframe)
         self.vehicles = [Vehicle(k, scn, self.faults, self.wind, vcfg) for k in range(n)]
-        if hasattr(self.airframes, "bind"):          # JSBSim reads its surface-fault parameters from them
+        if self.airframes is not None:               # the wrappers give / read per-vehicle state (their bind)
             self.airframes.bind(self)
         self.step_index = 0
         self.released_steps = np.zeros(n, dtype=np.int64)
@@ -195,9 +195,8 @@ class FleetModel:
                 self._step_airframes(released, tau)
                 return
             new, saturated = physics.step(old, accel, self.dt)
-            touched = saturated & released
-            touched[0] = False                        # the leader's target is its feed-forward, not an echo
-            self._clamped_echo = self._healthy_clamped(old, u, touched)
+            clamped = saturated & released
+            self._clamped_echo = self._healthy_clamped(old, u, clamped)
             if not released.all():
                 frozen = ~released
                 new.position[frozen] = old.position[frozen]
@@ -205,7 +204,7 @@ class FleetModel:
                 new.phi[frozen] = old.phi[frozen]
                 new.mu[frozen] = old.mu[frozen]
             self.state = new
-            self.saturated_steps += saturated & released
+            self.saturated_steps += clamped
             self.wind.advance(self.dt, mask=released)
             self.released_steps += released
             for v, tau_i in zip(self.vehicles, self.flight_times().tolist()):
@@ -213,15 +212,16 @@ class FleetModel:
         self.step_index += 1
         self._sampled = False
 
-    def _healthy_clamped(self, old: physics.State, u: np.ndarray, touched: np.ndarray) -> dict | None:
-        """Rows whose step touched the envelope: the acceleration a healthy airframe (no fault, no wind) flew
+    def _healthy_clamped(self, old: physics.State, u: np.ndarray, clamped: np.ndarray) -> dict | None:
+        """Follower rows whose step touched the envelope (``clamped``; the leader's target is its feed-forward,
+        not an echo): the acceleration a healthy airframe (no fault, no wind) flew
         with their command from the same state — what their echo reports instead of the command, so that the
         supervisor's detector is told what was flown (the envelope clamped it), not what was asked. None: none
         touched it (the usual case; the echo is the command, byte for byte as before)."""
-        if not touched.any():
+        rows = np.flatnonzero(clamped[1:]) + 1
+        if not rows.size:
             return None
-        rows = np.flatnonzero(touched)
-        twin, _ = physics.step(physics.State.from_packed(old.x[rows].copy()), u[rows], self.dt)
+        twin, _ = physics.step(physics.State.from_packed(old.x[rows]), u[rows], self.dt)
         flown = (twin.velocity - old.velocity[rows]) / self.dt
         return dict(zip(rows.tolist(), flown))
 
