@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from mavform.adapters.attitude import AttitudeProfile, accel_bounds, clip_accel
-from mavform.frames import enu_to_ned, ned_to_enu
+from mavform.frames import G_MPS2, enu_to_ned, ned_to_enu
 
 
 class Realisable:
@@ -56,8 +56,6 @@ class Realisable:
         ``speed_mps``, m/s³: lateral g φ̇_max (a = g tan φ, near wings level) and normal (C_Lα q̄ / (W/S)) g θ̇_max
         (the lift's slope in angle of attack); the lateral one binds by far (12.0 against ≈ 250 m/s³ at
         16 m/s on the realistic airframe)."""
-        from mavform.frames import G_MPS2
-
         p = self.profile
         qbar = 0.5 * p.air_density_kgpm3 * speed_mps * speed_mps
         normal = p.cl_alpha_per_rad * qbar / p.wing_loading_npm2 * G_MPS2 * p.pitch_rate_max_radps
