@@ -44,7 +44,8 @@ class AttitudeLead:
         if not profile.attitude_lead or not sel.size:
             return cmd.roll, cmd.pitch
         p = profile
-        x = np.column_stack([cmd.roll[sel], cmd.alpha[sel] * np.cos(cmd.roll[sel])])
+        roll_sel = cmd.roll[sel]
+        x = np.column_stack([roll_sel, cmd.alpha[sel] * np.cos(roll_sel)])
         last = self.last_ms[sel]
         dt = (t_ms - last) / 1000.0
         fresh = (last < 0) | (dt <= 0.0) | (dt > GAP_S)
@@ -55,6 +56,6 @@ class AttitudeLead:
         self.prev[sel] = x
         self.last_ms[sel] = t_ms
         roll, pitch = cmd.roll.copy(), cmd.pitch.copy()
-        roll[sel] = np.clip(cmd.roll[sel] + p.roll_lead_s * rate[:, 0], -p.bank_limit_rad, p.bank_limit_rad)
+        roll[sel] = np.clip(roll_sel + p.roll_lead_s * rate[:, 0], -p.bank_limit_rad, p.bank_limit_rad)
         pitch[sel] = np.clip(cmd.pitch[sel] + p.pitch_lead_s * rate[:, 1], p.pitch_min_rad, p.pitch_max_rad)
         return roll, pitch
