@@ -167,6 +167,7 @@ class SupervisorMachine(Receiving, RunPhase):
         self.last_result = None                          # the core's last TickResult
         self.f_hat_control = None                        # with a lag: the f̂ its law compensated with (the present)
         self._awaiting_first = np.zeros(n, dtype=bool)   # followers without their sample of T_r (run._first_samples)
+        self._flown = np.zeros(n, dtype=bool)            # in the graph or joining at this tick (run._core_tick)
         self._warm_start: int | None = None
         self._last_tick_T: int | None = None
         self._done_T = -1

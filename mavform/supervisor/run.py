@@ -105,8 +105,7 @@ class RunPhase:
                 T_blind = self._last_tick_T + dt_ms
                 self._tick_events(T_blind, self._core_tick(T_blind, blind=True))
         res = self._core_tick(T, blind=False)
-        flown = (self.fstate == _ACTIVE) | (self.fstate == _JOIN)
-        self.table.accel_enu[1:] = np.where(flown[:, None], res.u + (self.f_hat_control if self.estimator is not None
+        self.table.accel_enu[1:] = np.where(self._flown[:, None], res.u + (self.f_hat_control if self.estimator is not None
                                                                     else 0.0), 0.0)
         self._send_setpoints(T, enu_to_ned(res.u))
         self._after_tick(T, res)
@@ -163,9 +162,7 @@ class RunPhase:
         xn = self.table.xi_ned[1:]
         vel = np.where(heard[:, None], xn[:, 3:], [15.0, 0.0, 0.0])      # rows never heard: not sent
         state = FollowerStates(np.arange(2, self.n + 2), xn[:, :3], vel)
-        by_row: dict = {}
-        for i, data in self.adapter.encode(np.zeros((self.n, 3)), state, T, mask=heard):
-            by_row.setdefault(i, []).append(data)
+        by_row = self._by_row(np.zeros((self.n, 3)), state, T, heard)
         out = self.outbox
         for i in np.flatnonzero(heard).tolist():
             self._retry_commands(i + 2, T)
@@ -180,8 +177,11 @@ class RunPhase:
         xi = self._xi
         state = FollowerStates(np.arange(2, self.n + 2), enu_to_ned(xi[1:, :3]), enu_to_ned(xi[1:, 3:]),
                                slot_ned=enu_to_ned(xi[0, :3] + self.core.offsets[:, :3]))
+        return self._by_row(u_ned, state, T, sending)
+
+    def _by_row(self, u_ned: np.ndarray, state: FollowerStates, T: int, mask: np.ndarray) -> dict:
         by_row: dict = {}
-        for i, data in self.adapter.encode(u_ned, state, T, mask=sending):
+        for i, data in self.adapter.encode(u_ned, state, T, mask=mask):
             by_row.setdefault(i, []).append(data)
         return by_row
 
@@ -191,11 +191,11 @@ class RunPhase:
         prev_dr = table.dr
         xi = self._xi = table.carry(T)
         applied = None
+        active = self._flown = (self.fstate == _ACTIVE) | (self.fstate == _JOIN)    # in the graph or joining
         if blind:
             fresh = np.zeros(self.n, dtype=bool)
             la = None
         else:
-            active = (self.fstate == _ACTIVE) | (self.fstate == _JOIN)
             fresh = (table.last_tb[1:] == T) & active
             self.counters.samples_missing += int(np.count_nonzero(active & ~fresh))
             for i, worse, frac in self.link_health.update(t, fresh, active):
@@ -256,8 +256,7 @@ class RunPhase:
         step of the past sample first (its f̂ and fault state are what the law compensates with now), then the
         control from the present state."""
         est, core = self.estimator, self.core
-        measurable = (self.fstate == _ACTIVE) | (self.fstate == _JOIN)
-        est.begin_tick(T, measurable, xi[1:])        # (the launch rail: LaggedEstimator.release)
+        est.begin_tick(T, self._flown, xi[1:])        # (the launch rail: LaggedEstimator.release)
         detections, triggers, cleared = est.run(core, self.T_r)
         f_now = est.present_f_hat(core) if self.options.present_f_hat else None
         res = core.tick(t, xi[1:], xi[0], leader_accel=la, estimate=False, f_hat=f_now)
