@@ -105,15 +105,11 @@ class AttitudeEndpoint:
             events = self.att_inputs.handle_set_attitude_target(0, q, msg.thrust, msg.type_mask, now)
         else:
             events = self.att_inputs.handle_set_attitude_target(0, q, msg.thrust, msg.type_mask, now, self.guided)
-        taken = [e for e in events if type(e).__name__ == "AttitudeApplied"]
+        taken = any(type(e).__name__ == "AttitudeApplied" for e in events)
+        # ArduPlane ignores it outside GUIDED (not a refusal), but the sample was answered: lockstep waits for the
+        # stream (the supervisor's warm-up), as it does for PX4's pre-OFFBOARD stream
         ignored_outside_guided = not self.profile.is_px4 and not self.guided
-        if ignored_outside_guided:
-            # ArduPlane ignores it outside GUIDED, but the sample was answered: lockstep waits for the stream
-            # (the supervisor's warm-up), as it does for PX4's pre-OFFBOARD stream
-            self.attitude_time_boot_ms = int(msg.time_boot_ms)
-            self._stream_alive(now)
-            return
-        if not taken:
+        if not taken and not ignored_outside_guided:
             self.attitude_refused += 1
             return
         self.attitude_time_boot_ms = int(msg.time_boot_ms)
@@ -180,15 +176,15 @@ class AttitudeEndpoint:
         if self.slew is not None and math.isnan(roll) and not math.isnan(self.slew.heading_rad[0]):
             roll = float(self.slew.roll(np.array([course_rad]))[0])
         if self.slew is not None and math.isnan(pitch) and math.isnan(thr):
-            pitch, thr = self._slew_speed_height(now, pitch, thr)
+            pitch, thr = self._slew_speed_height(now)
         return roll, pitch, thr
 
-    def _slew_speed_height(self, now: float, pitch: float, thr: float) -> tuple[float, float]:
+    def _slew_speed_height(self, now: float) -> tuple[float, float]:
         """TECS on the slew's airspeed and altitude targets (:class:`sitl.tecs.SlewTecs`), once either was
         ACCEPTED and where the airframe wrapper gives the state; else (NaN, NaN): the guided loiter flies them."""
         s = self.slew
         if self.airframe_probe is None or (math.isnan(s.airspeed_mps[0]) and math.isnan(s.altitude_m[0])):
-            return pitch, thr
+            return math.nan, math.nan
         if self.tecs is None:
             self.tecs = SlewTecs(self.airframe_params)
         airspeed, height, climb, roll = self.airframe_probe()
