@@ -447,3 +447,56 @@ def wait_monitor_table(out: ProcessOutput, predicate, timeout: float, what: str,
         if predicate(rows):
             return rows
         begin = end
+
+
+# ----------------------------------------------------------------------------------------------------------
+# a UDP relay between the fleet's supervisor links and the supervisor
+
+class UdpRelay:
+    """One inbound socket the fleet sends its supervisor traffic to, and one socket per vehicle toward the
+    supervisor (so the supervisor's replies, to the address it learned, come back to that socket and go to that
+    vehicle). What passes is the subclass's: :meth:`to_supervisor` / :meth:`to_vehicle` (default: everything,
+    at once). ``open()`` returns the inbound port; ``connect(vehicle_ports, sup_addr)`` once the fleet has bound."""
+
+    def __init__(self):
+        self.inbound = None
+        self.out: dict[tuple, asyncio.DatagramTransport] = {}      # vehicle address -> its socket
+        self.index: dict[tuple, int] = {}                          # vehicle address -> vehicle k
+        self.sup_addr = None
+
+    def to_supervisor(self, k: int, data: bytes, out) -> None:
+        out.sendto(data, self.sup_addr)
+
+    def to_vehicle(self, k: int, data: bytes, vehicle) -> None:
+        self.inbound.sendto(data, vehicle)
+
+    async def open(self) -> int:
+        loop, relay = asyncio.get_running_loop(), self
+
+        class In(asyncio.DatagramProtocol):                  # vehicles -> supervisor
+            def datagram_received(self, data, addr):
+                out = relay.out.get(addr)
+                if out is not None and relay.sup_addr is not None:
+                    relay.to_supervisor(relay.index[addr], data, out)
+
+        self.inbound, _ = await loop.create_datagram_endpoint(In, local_addr=(LOCALHOST, 0))
+        return self.inbound.get_extra_info("sockname")[1]
+
+    async def connect(self, vehicle_ports, sup_addr) -> None:
+        loop, relay = asyncio.get_running_loop(), self
+        for k, p in enumerate(vehicle_ports):
+            vehicle = (LOCALHOST, p)
+            self.index[vehicle] = k
+
+            class Out(asyncio.DatagramProtocol):            # supervisor -> this vehicle
+                def datagram_received(self, data, addr, vehicle=vehicle, k=k):
+                    relay.to_vehicle(k, data, vehicle)
+
+            t, _ = await loop.create_datagram_endpoint(Out, local_addr=(LOCALHOST, 0))
+            self.out[vehicle] = t
+        self.sup_addr = sup_addr
+
+    def close(self) -> None:
+        for t in [self.inbound, *self.out.values()]:
+            if t is not None:
+                t.close()

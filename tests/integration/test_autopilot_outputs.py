@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from conftest import LOCALHOST
+from conftest import LOCALHOST, UdpRelay
 from mavform.core.gains import hand_gains
 from mavform.metrics import controller_metrics
 from mavform.scenario import load_scenario
@@ -38,53 +38,29 @@ REALISTIC = "scenarios/paper-realistic.toml"
 SLEW_RUN_S = 15.0
 
 
-class TapRelay:
+class TapRelay(UdpRelay):
     """UDP pass-through between the fleet and the supervisor that keeps every datagram: ``down[k]`` what the
     supervisor sent vehicle k (with the fleet's sample time when it passed), ``up[k]`` what vehicle k sent."""
 
     def __init__(self):
-        self.inbound = None
-        self.out: dict = {}
-        self.sup_addr = None
+        super().__init__()
         self.fleet = None
         self.down: dict[int, list] = {}     # vehicle -> (fleet time, datagram, the supervisor's last tick T)
         self.sup = None
         self.up: dict[int, list] = {}
 
-    async def open(self) -> int:
-        loop, relay = asyncio.get_running_loop(), self
+    def to_supervisor(self, k: int, data: bytes, out) -> None:
+        self.up.setdefault(k, []).append(data)
+        super().to_supervisor(k, data, out)
 
-        class In(asyncio.DatagramProtocol):                  # vehicles -> supervisor
-            def datagram_received(self, data, addr):
-                out = relay.out.get(addr)
-                if out is not None and relay.sup_addr is not None:
-                    relay.up.setdefault(relay.index[addr], []).append(data)
-                    out.sendto(data, relay.sup_addr)
-
-        self.inbound, _ = await loop.create_datagram_endpoint(In, local_addr=(LOCALHOST, 0))
-        return self.inbound.get_extra_info("sockname")[1]
+    def to_vehicle(self, k: int, data: bytes, vehicle) -> None:
+        sup_T = self.sup.machine._last_tick_T if self.sup is not None else None
+        self.down.setdefault(k, []).append((self.fleet.model.time_boot_ms, data, sup_T))
+        super().to_vehicle(k, data, vehicle)
 
     async def connect(self, fleet, sup_addr) -> None:
-        loop, relay = asyncio.get_running_loop(), self
-        self.fleet, self.index = fleet, {}
-        for k, p in enumerate(fleet.sup_ports):
-            vehicle = (LOCALHOST, p)
-            self.index[vehicle] = k
-
-            class Out(asyncio.DatagramProtocol):            # supervisor -> this vehicle
-                def datagram_received(self, data, addr, vehicle=vehicle, k=k):
-                    sup_T = relay.sup.machine._last_tick_T if relay.sup is not None else None
-                    relay.down.setdefault(k, []).append((relay.fleet.model.time_boot_ms, data, sup_T))
-                    relay.inbound.sendto(data, vehicle)
-
-            t, _ = await loop.create_datagram_endpoint(Out, local_addr=(LOCALHOST, 0))
-            self.out[vehicle] = t
-        self.sup_addr = sup_addr
-
-    def close(self) -> None:
-        for t in [self.inbound, *self.out.values()]:
-            if t is not None:
-                t.close()
+        self.fleet = fleet
+        await super().connect(fleet.sup_ports, sup_addr)
 
 
 def parse(datagrams) -> list:

@@ -17,7 +17,7 @@ import random
 
 import numpy as np
 
-from conftest import LOCALHOST
+from conftest import LOCALHOST, UdpRelay
 from mavform.core.gains import hand_gains
 from mavform.scenario import load_scenario
 from mavform.supervisor import Supervisor, SupervisorOptions
@@ -27,15 +27,13 @@ LOSS = 0.10
 DELAY_S = (0.0, 0.050)
 
 
-class JitterRelay:
+class JitterRelay(UdpRelay):
     """UDP relay between the fleet and the supervisor: each datagram, either way, is lost with probability
     ``loss`` or delayed by U(DELAY_S) (so they also overtake each other). Seeded."""
 
     def __init__(self, loss: float, delay_s: tuple[float, float], seed: int):
+        super().__init__()
         self.loss, self.delay_s, self.rng = loss, delay_s, random.Random(seed)
-        self.inbound = None
-        self.out: dict[tuple, asyncio.DatagramTransport] = {}
-        self.sup_addr = None
         self.dropped = self.delayed = 0
 
     def _pass(self, transport, data: bytes, addr) -> None:
@@ -50,37 +48,11 @@ class JitterRelay:
         if not transport.is_closing():
             transport.sendto(data, addr)
 
-    async def open(self) -> int:
-        loop = asyncio.get_running_loop()
-        relay = self
+    def to_supervisor(self, k: int, data: bytes, out) -> None:
+        self._pass(out, data, self.sup_addr)
 
-        class In(asyncio.DatagramProtocol):            # vehicles -> supervisor
-            def datagram_received(self, data, addr):
-                out = relay.out.get(addr)
-                if out is not None and relay.sup_addr is not None:
-                    relay._pass(out, data, relay.sup_addr)
-
-        self.inbound, _ = await loop.create_datagram_endpoint(In, local_addr=(LOCALHOST, 0))
-        return self.inbound.get_extra_info("sockname")[1]
-
-    async def connect(self, vehicle_ports, sup_addr) -> None:
-        loop = asyncio.get_running_loop()
-        relay = self
-        for p in vehicle_ports:
-            vehicle = (LOCALHOST, p)
-
-            class Out(asyncio.DatagramProtocol):        # supervisor -> this vehicle
-                def datagram_received(self, data, addr, vehicle=vehicle):
-                    relay._pass(relay.inbound, data, vehicle)
-
-            t, _ = await loop.create_datagram_endpoint(Out, local_addr=(LOCALHOST, 0))
-            self.out[vehicle] = t
-        self.sup_addr = sup_addr
-
-    def close(self) -> None:
-        for t in [self.inbound, *self.out.values()]:
-            if t is not None:
-                t.close()
+    def to_vehicle(self, k: int, data: bytes, vehicle) -> None:
+        self._pass(self.inbound, data, vehicle)
 
 
 async def test_jitter_and_loss_between_fleet_and_supervisor_are_not_faults(tmp_path):
