@@ -70,6 +70,10 @@ class SlewTecs:
 
     def __init__(self, airframe, params: TecsParams = TecsParams()):
         self.af, self.p = airframe, params
+        # the per-call constants of the parameters: the energy-rate limits, throttle's gain, the pitch limits
+        self._ste_min, self._ste_max = -params.sink_min_mps * G_MPS2, params.climb_max_mps * G_MPS2
+        self._k_thr = 1.0 / (params.time_const_s * (self._ste_max - self._ste_min))
+        self._pitch_lo, self._pitch_hi = math.radians(params.pitch_min_deg), math.radians(params.pitch_max_deg)
         self.reset()
 
     def reset(self) -> None:
@@ -113,7 +117,7 @@ class SlewTecs:
         spedot_dem, skedot_dem = g * hdot_dem, self.v_dem * vdot_dem
         spedot_err, skedot_err = spedot_dem - g * climb, skedot_dem - airspeed * vdot
         w = p.spd_weight
-        ste_min, ste_max = -p.sink_min_mps * g, p.climb_max_mps * g
+        ste_min, ste_max = self._ste_min, self._ste_max
         stedot_dem = min(max(spedot_dem + skedot_dem, ste_min), ste_max)
         ste_err = spe_err + ske_err
         edot = stedot_dem + (ste_err + p.thr_damp * (spedot_err + skedot_err)) / p.time_const_s
@@ -122,8 +126,7 @@ class SlewTecs:
         qs = 0.5 * af.air_density_kgpm3 * v * v * af.wing_area_m2
         cl = min(max(af.mass_kg * g / (cos_r * qs), af.cl_min), af.cl_max)
         drag_w = qs * (af.cd0 + af.k_induced * cl * cl) / (af.mass_kg * g)
-        k_thr = 1.0 / (p.time_const_s * (ste_max - ste_min))
-        self.integ_thr = min(max(self.integ_thr + ste_err * p.integ_gain * dt * k_thr, -0.3), 0.3)
+        self.integ_thr = min(max(self.integ_thr + ste_err * p.integ_gain * dt * self._k_thr, -0.3), 0.3)
         thr = (edot / (v * g) + drag_w) / af.thrust_to_weight + self.integ_thr
         thr = min(max(thr, p.throttle_min), p.throttle_max)
         if not math.isnan(self.throttle):
@@ -138,7 +141,7 @@ class SlewTecs:
         self.integ_seb = min(max(self.integ_seb + seb_err * p.integ_gain * dt, -0.1 * gain_inv), 0.1 * gain_inv)
         gamma = ((sebdot_dem + w * stedot_dem) / (2.0 * g * v)
                  + (seb_err + p.ptch_damp * sebdot_err + self.integ_seb) / gain_inv)
-        lo, hi = math.radians(p.pitch_min_deg), math.radians(p.pitch_max_deg)
+        lo, hi = self._pitch_lo, self._pitch_hi
         gamma = min(max(gamma, lo), hi)
         if dt > 0.0:
             step = p.vert_acc_mps2 / v * dt
