@@ -4,7 +4,9 @@ A field is null only where it does not apply (docs/scenarios.md, "metrics.json")
 shorter than 5 s; ``settle_time_s`` when the error never stays below 1 m; ``min_interval_s`` with fewer than two
 observer events; a fault event's ``magnitude`` and estimates when the fault starts after the run or the true
 fault is unknown (a supervisor run without the simulator's truth), ``detect_delay_s`` unless ``detection`` is
-``"detected"``; ``threshold`` for an infinite γ; ``envelope_saturations`` when the log cannot know it (the
+``"detected"``, ``onset_run_s`` (the onset on the run's clock) when it is not known (a take-over that could not
+place the fault on its clock: ``fault_metrics``), ``active_at_start`` when not even that is known; ``threshold``
+for an infinite γ; ``envelope_saturations`` when the log cannot know it (the
 supervisor's tlog: only the SITL sees its envelope); ``within_certified_range`` when the run's log does not
 carry the controller's verdict.
 """
@@ -84,68 +86,124 @@ def controller_metrics(log: RunLog, scn) -> dict:
 
 
 class _Fault:
-    """A fault the metrics judge detection against: a scheduled one, or one injected live (by PARAM_SET)."""
+    """A fault the metrics judge detection against: a scheduled one, or one injected live (by PARAM_SET).
 
-    def __init__(self, uav: int, onset_s: float, kind: str):
-        self.uav, self.onset_s, self.kind = uav, onset_s, kind
+    ``onset_s`` is what the scenario (in the vehicle's flight time τ) or the log (live: in t) says; ``onset_run_s``
+    its onset on the run's clock t (negative: before the formation start; None: unknown); ``start_s`` the time
+    detection is judged from: ``max(onset_run_s, 0)``, 0 for a fault acting at the start, inf for one that cannot
+    have started by the end, None when unknown; ``clock`` how ``onset_run_s`` was placed."""
+
+    def __init__(self, uav: int, onset_s, kind: str, onset_run_s=None, active=None, clock="run", start_s=None):
+        self.uav, self.onset_s, self.kind, self.clock = uav, onset_s, kind, clock
+        self.onset_run_s, self.active_at_start = onset_run_s, active
+        if start_s is None and onset_run_s is not None:
+            start_s = max(onset_run_s, 0.0)
+        self.start_s = start_s
+
+
+_ACTIVE_PARAMS = ("SIM_FLT_AX", "SIM_FLT_AY", "SIM_FLT_AZ", "SIM_FLT_DELTA")
+
+
+def _scheduled(log: RunLog, f, t_end: float) -> _Fault:
+    """A scheduled fault placed on the run's clock (docs/supervisor.md "tlog and metrics"): its onset is in the
+    vehicle's flight time τ, which is t when this supervisor armed the fleet (or offline); at a take-over τ − t is
+    known from the vehicle's announcement of a scheduled fault's activation (``meta["flight_time_at_start_s"]``),
+    else the fault parameters it reported at the start tell whether a fault already acted; else the onset is
+    unknown, unless τ ≤ time_boot (τ counts only the flown steps) puts it after the run."""
+    meta = log.meta
+    if meta.get("armed_by_supervisor", True):
+        return _Fault(f.uav, f.onset_s, f.kind, f.onset_s, f.onset_s <= 0.0, "flight time = run time")
+    i = f.uav - 1
+    tau0 = (meta.get("flight_time_at_start_s") or [None] * log.n)[i]
+    if tau0 is not None:
+        o = round(f.onset_s - tau0, 6)
+        return _Fault(f.uav, f.onset_s, f.kind, o, o <= 0.0, "vehicle's activation announcement")
+    params = (meta.get("fault_params_at_start") or [None] * log.n)[i]
+    if params is not None and any(params.get(p, 0.0) for p in _ACTIVE_PARAMS) \
+            and f.onset_s <= params.get("SIM_FLT_START", math.inf) + 1e-3:     # (a REAL32 on the wire)
+        return _Fault(f.uav, f.onset_s, f.kind, None, True, "fault parameters at the start", start_s=0.0)
+    active = False if params is not None else None
+    t0_ms = meta.get("t0_ms")
+    if t0_ms is not None and f.onset_s > t0_ms / 1000.0 + t_end:
+        return _Fault(f.uav, f.onset_s, f.kind, None, False, "flight time <= time_boot", start_s=math.inf)
+    return _Fault(f.uav, f.onset_s, f.kind, None, active, "unknown")
 
 
 def _faults(log: RunLog, scn) -> list:
-    faults = [_Fault(f.uav, f.onset_s, f.kind) for f in scn.faults]
+    t_end = float(log.t[-1])
+    faults = [_scheduled(log, f, t_end) for f in scn.faults]
     for lf in log.meta.get("live_faults", ()):
         kind = "live loss" if lf["param"] == "SIM_FLT_DELTA" else "live step"
-        faults.append(_Fault(int(lf["uav"]), float(lf["onset_s"]), kind))
+        faults.append(_Fault(int(lf["uav"]), float(lf["onset_s"]), kind, float(lf["onset_s"]), False))
+    for i, params in enumerate(log.meta.get("fault_params_at_start") or ()):
+        # a fault acting at the start that no scheduled one explains (set by PARAM_SET before the start): onset_s
+        # 0, the start (when it began before is not known)
+        if params and any(params.get(p, 0.0) for p in _ACTIVE_PARAMS) and not any(
+                f.uav == i + 1 and f.active_at_start for f in faults):
+            kind = "live loss" if params.get("SIM_FLT_DELTA", 0.0) else "live step"
+            faults.append(_Fault(i + 1, 0.0, kind, None, True, "fault parameters at the start", start_s=0.0))
     return faults
 
 
 def fault_metrics(log: RunLog, scn) -> dict:
     """False alarms and one event per scheduled or live-injected fault (DESIGN §7).
 
-    The detector latches per UAV (``detect_time`` is its first detection), so an event's detection window is from
-    its onset to the onset of the UAV's next fault: a detection in it gives ``detect_delay_s`` from this fault's
-    onset; one before the onset, after an earlier fault of the UAV, is ``"detection": "already_detected"``
-    (delay null: no delay is invented); none in the window is ``"not_detected"`` (or ``"after_end"`` when the
-    fault starts after the run). A false alarm is a detection before the UAV's first fault (or with none).
+    Every fault is judged on the run's clock t from its ``start_s`` (:func:`_scheduled`: its onset in t, 0 for a
+    fault already acting at the formation start — ``active_at_start`` — whose delay is then from t = 0). The
+    detector latches per UAV (``detect_time`` is its first detection), so an event's detection window is from
+    its start to the start of the UAV's next fault: a detection in it gives ``detect_delay_s``; one before the
+    start, after an earlier fault of the UAV, is ``"detection": "already_detected"`` (delay null: no delay is
+    invented); none in the window is ``"not_detected"`` (or ``"after_end"`` when the fault starts after the run);
+    a fault whose onset cannot be placed on t is ``"onset_unknown"``. A false alarm is a detection before the
+    UAV's first fault (or with none); one before it on a UAV with a fault of unknown onset is neither a false alarm
+    nor a detection: ``unattributed_detections``.
     """
     t = log.t
     detect = log.detect_time if log.detect_time is not None else np.full(log.n, np.nan)
     faults = _faults(log, scn)
-    first_onset: dict[int, float] = {}
+    first_start: dict[int, float] = {}
+    unknown = {f.uav for f in faults if f.start_s is None}
     for f in faults:
-        first_onset[f.uav] = min(first_onset.get(f.uav, np.inf), f.onset_s)
-    false_alarms = sum(1 for i in range(log.n)
-                       if np.isfinite(detect[i]) and detect[i] < first_onset.get(i + 1, np.inf))
+        if f.start_s is not None:
+            first_start[f.uav] = min(first_start.get(f.uav, np.inf), f.start_s)
+    early = [i for i in range(log.n) if np.isfinite(detect[i]) and detect[i] < first_start.get(i + 1, np.inf)]
+    false_alarms = sum(1 for i in early if i + 1 not in unknown)
     events = []
     for spec in faults:
         i = spec.uav - 1
-        after = t >= spec.onset_s
-        next_onset = min((f.onset_s for f in faults if f.uav == spec.uav and f.onset_s > spec.onset_s),
-                         default=np.inf)
-        ev = {"uav": spec.uav, "kind": spec.kind, "onset_s": spec.onset_s, "magnitude": None,
+        ev = {"uav": spec.uav, "kind": spec.kind, "onset_s": spec.onset_s, "onset_run_s": spec.onset_run_s,
+              "active_at_start": spec.active_at_start, "onset_clock": spec.clock, "magnitude": None,
               "detection": "after_end", "detect_delay_s": None, "estimate_rms_after_detect": None,
               "estimate_rms_vs_fault": None}
-        if not after.any():
-            events.append(ev)
+        events.append(ev)
+        if spec.start_s is None:
+            ev["detection"] = "onset_unknown"
             continue
+        start = spec.start_s
+        after = t >= start
+        if not after.any():
+            continue
+        next_start = min((f.start_s for f in faults if f.uav == spec.uav and f.start_s is not None
+                          and f.start_s > start), default=np.inf)
         if log.f_true is not None:
             ev["magnitude"] = float(np.sqrt(np.mean(np.sum(log.f_true[after, i] ** 2, axis=1))))
         td = detect[i]
-        if np.isfinite(td) and spec.onset_s <= td < next_onset:
-            ev["detection"], ev["detect_delay_s"] = "detected", float(td - spec.onset_s)
-        elif np.isfinite(td) and td < spec.onset_s and first_onset[spec.uav] < spec.onset_s:
+        if np.isfinite(td) and start <= td < next_start:
+            ev["detection"], ev["detect_delay_s"] = "detected", float(td - start)
+        elif np.isfinite(td) and td < start and first_start[spec.uav] < start:
             ev["detection"] = "already_detected"
         else:
             ev["detection"] = "not_detected"
         if ev["detection"] != "not_detected":
-            window = t >= max(td, spec.onset_s) + 2.0
+            window = t >= max(td, start) + 2.0
             if window.any() and log.f_true is not None:
                 lumped = log.f_true[window, i] + (log.d_true[window, i] if log.d_true is not None else 0.0)
                 ev["estimate_rms_after_detect"] = float(
                     np.sqrt(np.mean(np.sum((lumped - log.f_hat[window, i]) ** 2, axis=1))))
                 ev["estimate_rms_vs_fault"] = float(
                     np.sqrt(np.mean(np.sum((log.f_true[window, i] - log.f_hat[window, i]) ** 2, axis=1))))
-        events.append(ev)
-    return {"false_alarms": false_alarms, "threshold": _finite(log.gamma), "events": events}
+    return {"false_alarms": false_alarms, "unattributed_detections": len(early) - false_alarms,
+            "threshold": _finite(log.gamma), "events": events}
 
 
 def trigger_metrics(log: RunLog, scn) -> dict:

@@ -18,6 +18,7 @@ from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.link.codec import mavlink
 from mavform.supervisor import followers
 from mavform.supervisor.samples import propagate_samples
+from mavform.supervisor.tlog import FAULT_STATE_PARAMS
 from mavform.supervisor.state import Finished, FormationStarted, FState, Phase
 
 # the states as plain ints for the per-tick array comparisons (an IntEnum member is looked up through
@@ -47,6 +48,8 @@ class RunPhase:
         if self.estimator is not None:
             self.estimator.reset(T, self._unreleased)
         lost = self.table.last_tb[1:] < T - self.options.lost_timeout_s * 1000
+        if self.takeover:
+            self._request_fault_state(lost)
         self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_t0", T))
         # the estimator's lag in samples: mf_state's estimator fields (f̂, ‖z‖, trigger, detected) are of that
         # many samples earlier (read_runlog shifts them back)
@@ -83,6 +86,15 @@ class RunPhase:
             for i in np.flatnonzero(lost):
                 self.fstate[i] = FState.LOST
             followers.apply_graph(self, T)
+
+    def _request_fault_state(self, lost: np.ndarray) -> None:
+        """A take-over's start: ask every follower heard for its fault parameters (SIM_FLT_*: non-zero while a
+        fault acts, SIM_FLT_START its onset in the vehicle's flight time, the clock of its scheduled faults). The
+        answers are only logged: read_runlog takes them as the faults acting at t = 0 (docs/supervisor.md "tlog
+        and metrics"). An autopilot without these parameters does not answer."""
+        for i in np.flatnonzero(~lost).tolist():
+            for name in FAULT_STATE_PARAMS:
+                self._send_vehicle(i + 2, mavlink.MAVLink_param_request_read_message(i + 2, 1, name.encode(), -1))
 
     def _follower_commands(self, i: int) -> None:
         for c in self._pre_commands.get(i, ()):

@@ -30,6 +30,14 @@ parses to its last record.
 * faults injected live: a vehicle broadcasts PARAM_VALUE on every link when a parameter changes (as ArduPilot
   does), so a non-zero ``SIM_FLT_AX/AY/AZ/DELTA`` in the tlog is a live fault whose onset is the vehicle's next
   step (``meta["live_faults"]``); the metrics count its detection as a detection, not a false alarm.
+* the vehicles' fault clock (their flight time τ, which schedules the scenario's faults; it equals t only when
+  this supervisor armed the fleet, ``mf_armed`` = 1): ``meta["flight_time_at_start_s"]`` is each follower's τ at
+  t = 0 (0 for all when armed here; at a take-over known only for a follower that announced a scheduled fault's
+  activation, STATUSTEXT ``scheduled fault active at τ s``, while this supervisor listened — its sample gives
+  τ − t; None otherwise), ``meta["fault_activations"]`` those announcements, and ``meta["fault_params_at_start"]``
+  each follower's ``SIM_FLT_*`` values in force at the start (the answers to the take-over's PARAM_REQUEST_READ,
+  or values broadcast before ``mf_t0``; None: no answer): non-zero while a fault acts, ``SIM_FLT_START`` its
+  onset in τ. The metrics map the scheduled onsets into t with them (mavform/metrics.py).
 
 Only the first formation segment (from the first ``mf_t0`` to the next) is read.
 """
@@ -37,6 +45,7 @@ Only the first formation segment (from the first ``mf_t0`` to the next) is read.
 from __future__ import annotations
 
 import os
+import re
 import struct
 import time
 from pathlib import Path
@@ -148,6 +157,12 @@ def iter_tlog(path):
 
 #: the fault parameters whose PARAM_VALUE (broadcast by a vehicle when set) marks a live fault's onset
 LIVE_FAULT_PARAMS = ("SIM_FLT_AX", "SIM_FLT_AY", "SIM_FLT_AZ", "SIM_FLT_DELTA")
+#: what a take-over asks every follower at its start (RunPhase._start): the fault acting now and its onset in τ
+FAULT_STATE_PARAMS = LIVE_FAULT_PARAMS + ("SIM_FLT_START",)
+#: a PARAM_VALUE later than this after the start answers no request of the start (a lost answer, then a change)
+ANSWER_MS = 1000
+#: the STATUSTEXT a SITL vehicle sends when its scheduled fault starts acting (sitl/vehicle.py check_timers)
+_ACTIVATION = re.compile(r"scheduled fault active at (-?[0-9.]+) s")
 
 
 def _name_id(msg) -> str:
@@ -183,6 +198,9 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     live: list[dict] = []                      # faults injected by PARAM_SET during the run (SIM_FLT_*)
     funnel_events: list[tuple] = []            # (t_us, follower, t0, ρ0 (6)): a follower's funnel changed
     lag = 0                                    # mf_lag: the estimator's lag, samples
+    requested: set[tuple[int, str]] = set()    # (sysid, name) of the take-over's PARAM_REQUEST_READs unanswered
+    at_start: list[dict | None] = [None] * n   # per follower: SIM_FLT_* in force at the start
+    activations: list[tuple[int, float, int]] = []   # (follower, τ announced, time_boot_ms of its sample)
     for _, msg in iter_tlog(path):
         mtype = msg.get_type()
         src = msg.get_srcSystem()
@@ -211,6 +229,8 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
                 k = min(FOLLOWERS_PER_CHUNK, n - lo)
                 if k > 0:
                     row[lo:lo + k] = np.asarray(msg.data[:k * STATE_FIELDS]).reshape(k, STATE_FIELDS)
+            elif mtype == "PARAM_REQUEST_READ" and 2 <= msg.target_system <= n + 1:
+                requested.add((msg.target_system, _name_id(msg)))
             elif mtype == "SET_POSITION_TARGET_LOCAL_NED" and 2 <= msg.target_system <= n + 1:
                 setpoints[msg.target_system - 2].setdefault(int(msg.time_boot_ms),
                                                             np.array([msg.afx, msg.afy, msg.afz]))
@@ -219,13 +239,23 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
                 samples[src - 1].setdefault(int(msg.time_boot_ms),
                                             np.array([msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz]))
                 last_tb[src - 1] = max(last_tb[src - 1], int(msg.time_boot_ms))
-            elif mtype == "PARAM_VALUE" and src >= 2 and t0_ms is not None and _name_id(msg) in LIVE_FAULT_PARAMS:
+            elif mtype == "PARAM_VALUE" and src >= 2 and _name_id(msg) in FAULT_STATE_PARAMS:
                 name, value = _name_id(msg), float(msg.param_value)
-                if value != param_seen.get((src, name), 0.0):
+                answer = (src, name) in requested and (t0_ms is None or last_tb[src - 1] - t0_ms <= ANSWER_MS)
+                if t0_ms is None or answer:         # the state at the start, not a change
+                    requested.discard((src, name))
+                    at_start[src - 2] = {**(at_start[src - 2] or {}), name: value}
+                    param_seen[(src, name)] = value
+                elif name in LIVE_FAULT_PARAMS and value != param_seen.get((src, name), 0.0):
                     param_seen[(src, name)] = value
                     if value != 0.0:            # a live fault's onset: it acts from the vehicle's next step
                         live.append({"uav": src - 1, "param": name, "value": value,
                                      "onset_s": round((last_tb[src - 1] - t0_ms) / 1000.0 + scn.dt_s, 6)})
+            elif mtype == "STATUSTEXT" and src >= 2 and last_tb[src - 1] >= 0:
+                text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) else msg.text
+                hit = _ACTIVATION.search(text)
+                if hit:                             # sent at the sample it acts from, before that sample
+                    activations.append((src - 2, float(hit.group(1)), last_tb[src - 1] + round(scn.dt_s * 1000)))
             elif mtype == "POSITION_TARGET_LOCAL_NED" and src == 1:
                 leader_acc.setdefault(int(msg.time_boot_ms), np.array([msg.afx, msg.afy, msg.afz]))
     if t0_ms is None or not ticks:
@@ -319,8 +349,25 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     gamma = threshold(scn.gamma_gain, scn.disturbance.d_bar_mps2, scn.dt_s, scn.control.threshold)
     return RunLog(t, leader, xi, u, h, f_hat, residual, triggers, f_true, d_true, detect_time, gamma,
                   guard, reinit, None, meta={"variant": "proposed", "source": str(path), "t0_ms": t0_ms,
-                                          "armed_by_supervisor": armed, "live_faults": live},
+                                          "armed_by_supervisor": armed, "live_faults": live,
+                                          **_fault_clock(n, t0_ms, armed, activations, at_start, scn.dt_s)},
                   bound=bound, in_funnel=in_funnel)
+
+
+def _fault_clock(n: int, t0_ms: int, armed: bool, activations, at_start, dt_s: float) -> dict:
+    """The meta fields of the vehicles' fault clock (module docstring): τ at t = 0 per follower, the activations
+    announced (τ and t), the SIM_FLT_* values at the start."""
+    tau0: list[float | None] = [0.0 if armed else None] * n
+    seen = []
+    for i, tau, tb in activations:
+        t_act = (tb - t0_ms) / 1000.0
+        offset = tau - t_act          # τ and t are whole samples: τ − t too (the text rounds τ to 10 ms)
+        if dt_s > 0.0105:
+            offset = round(offset / dt_s) * dt_s
+        seen.append({"uav": i + 1, "flight_time_s": tau, "t_s": round(t_act, 6)})
+        if not armed and tau0[i] is None:
+            tau0[i] = round(offset, 6)
+    return {"flight_time_at_start_s": tau0, "fault_activations": seen, "fault_params_at_start": at_start}
 
 
 def _funnel_bounds(t_us: np.ndarray, n: int, events: list[tuple], scn) -> np.ndarray | None:

@@ -168,6 +168,57 @@ async def test_stopped_supervisor_followers_loiter_then_restart_recovers(tmp_pat
     assert log.position_error[late].max() < 1.0
 
 
+
+async def test_takeover_counts_a_fault_active_before_it_as_a_detection(tmp_path):
+    """A supervisor restarted mid-flight: UAV 1's scheduled fault (τ = 4 s of the vehicle's flight time) acts
+    before the second supervisor exists, UAV 3's (τ = 11 s) after its formation start. The metrics place both on
+    the second run's clock: the first is detected, active at the start, no false alarm; the second's delay is
+    measured from its onset in the run (the vehicle's activation STATUSTEXT), not from 11 s of run time."""
+    paper = load_scenario()
+    faults = (dataclasses.replace(paper.faults[0], onset_s=4.0), dataclasses.replace(paper.faults[0], uav=3,
+                                                                                      onset_s=11.0))
+    scn = short(paper, 8.0, faults=faults)
+    relay = LossyRelay(0.0)
+    relay_port = await relay.open()
+    try:
+        async with asyncio.timeout(60):
+            fopts = FleetOptions(gcs_addr=(LOCALHOST, 9), gcs_base_port=0, sup_base_port=0,
+                                 sup_target_base_port=relay_port, sup_single_port=True, speedup=50.0, lockstep=True,
+                                 lockstep_timeout_s=0.1)
+            async with Fleet(scn, fopts) as fleet:
+                async with flying(scn, tmp_path, duration_s=3.0, fleet=fleet, name="first") as (sup, _):
+                    await relay.connect(fleet.sup_ports, (LOCALHOST, sup.ports[0]))
+                    await sup.run()                 # its hold-on-exit loiters the followers
+                # nobody listens (the fleet's datagrams go to the discard port, the relay's backlog is dropped)
+                # until UAV 1's fault has acted for 0.5 s: its activation STATUSTEXT is never heard
+                relay.sup_addr, aimed = None, list(fleet.sup_targets)
+                fleet.sup_targets[:] = [(LOCALHOST, 9)] * len(aimed)
+                await fleet.wait_time(fleet.t_s + 4.5 - float(fleet.model.flight_times()[1]))
+                await asyncio.sleep(0.05)
+                fleet.sup_targets[:] = aimed
+                tau = fleet.model.flight_times()
+                assert tau[1] > 4.4 and tau[3] < 9.0        # UAV 1's fault acts already, UAV 3's not yet
+                async with flying(scn, tmp_path, duration_s=7.0, fleet=fleet, name="second") as (sup2, _):
+                    relay.sup_addr = (LOCALHOST, sup2.ports[0])
+                    await sup2.run()
+                assert sup2.machine.takeover and not sup2.machine.armed_by_us
+    finally:
+        relay.close()
+    log = read_runlog(tmp_path / "second.tlog", scn)
+    fault = controller_metrics(log, scn)["fault"]
+    assert fault["false_alarms"] == 0
+    first, third = fault["events"]
+    assert first["detection"] == "detected" and first["active_at_start"] is True
+    assert first["onset_clock"] == "fault parameters at the start" and first["onset_run_s"] is None
+    assert fault["unattributed_detections"] == 0
+    start = log.meta["flight_time_at_start_s"]         # τ at t = 0, known for UAV 3 from its announcement
+    assert start[0] is None and tau[3] < start[2] < tau[3] + 3.0   # (discovery and warm-up since tau)
+    assert 0.0 <= first["detect_delay_s"] < 1.0                   # from the formation start
+    assert third["detection"] == "detected" and third["active_at_start"] is False
+    assert 0.0 < third["onset_run_s"] < log.t[-1] and abs(third["onset_run_s"] - (11.0 - start[2])) < 1e-6
+    assert 0.0 <= third["detect_delay_s"] < 0.5
+
+
 class LossyRelay:
     """UDP relay fleet -> supervisor that drops a fraction of the telemetry datagrams; replies pass through.
 
