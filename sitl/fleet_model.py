@@ -173,11 +173,12 @@ class FleetModel:
         return out
 
     def lockstep_waiting(self, wait_all: bool = False) -> list[int]:
-        """Followers that must answer the current sample in lockstep (streaming, or in PX4's OFFBOARD, which needs
-        a stream; all if asked). An ArduPlane in GUIDED without setpoints loiters on its own: nobody to wait for."""
+        """Followers that must answer the current sample in lockstep (streaming, answering with SYSTEM_TIME, or in
+        PX4's OFFBOARD, which needs a stream; all if asked). An ArduPlane in GUIDED without any of these loiters
+        on its own: nobody to wait for."""
         now = self.t_s
         return [i for i, v in enumerate(self.vehicles[1:], start=1)
-                if wait_all or v.streaming(now)
+                if wait_all or v.streaming(now) or v.ticking(now)
                 or (v.autopilot.mode is Mode.OFFBOARD and v.profile.offboard_needs_stream)]
 
     def advance(self) -> None:

@@ -136,8 +136,8 @@ class Vehicle(AttitudeEndpoint):
         return self.streaming(now) and now - self._sp_stream_start >= OFFBOARD_STREAM_MIN_S - 1e-9
 
     def answered(self, sample_ms: int) -> bool:
-        """Lockstep: the latest valid setpoint or attitude target answers the sample with this time_boot_ms."""
-        return self.setpoint_time_boot_ms == sample_ms or self.attitude_time_boot_ms == sample_ms
+        """Lockstep: the latest valid setpoint, attitude target or SYSTEM_TIME answer has this time_boot_ms."""
+        return sample_ms in (self.setpoint_time_boot_ms, self.attitude_time_boot_ms, self.tick_time_boot_ms)
 
     # -- receive -----------------------------------------------------------------------------------------
     def receive(self, data: bytes, link: Link, addr, now: float, now_ts: int | None = None) -> list[Outgoing]:
@@ -410,6 +410,7 @@ class Vehicle(AttitudeEndpoint):
         "PARAM_REQUEST_READ": _on_param_read,
         "PARAM_SET": _on_param_set,
         "MISSION_REQUEST_LIST": _on_mission_list,
+        "SYSTEM_TIME": AttitudeEndpoint._on_system_time,
     }
 
     # -- timers (called by the fleet model at every sample) ----------------------------------------------

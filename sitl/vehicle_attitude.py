@@ -20,6 +20,11 @@ the endpoint and this file the per-profile rules of :mod:`sitl.attitude_inputs`:
   throttle come from ArduPlane's TECS on them (:class:`sitl.tecs.SlewTecs`), where the airframe wrapper gives
   the vehicle its state (``airframe_probe``: the realistic airframe; elsewhere the guided loiter flies them).
   Anything else goes to the common command handler.
+* SYSTEM_TIME on the supervisor link with ``time_unix_usec`` 0 (no UTC: an autopilot sets its clock only from a
+  plausible one) answers the sample of its ``time_boot_ms`` in lockstep (:meth:`Vehicle.answered`). An output
+  that does not stream (``ardupilot-slew``: a few commands a second) sends it every sample when asked
+  (``SupervisorOptions.answer_samples``), so the fleet can wait for it as for a setpoint. It keeps no stream
+  alive and flies nothing; a GCS's SYSTEM_TIME (on the GCS link, or with a UTC time) answers nothing.
 
 On the ideal airframe a SET_ATTITUDE_TARGET is refused (counted, a STATUSTEXT at most once a second): a point
 mass that takes accelerations has no attitude loop to give it to.
@@ -37,7 +42,7 @@ from sitl.attitude_inputs import (
 )
 from sitl.autopilot import Mode
 from sitl.tecs import SlewTecs
-from sitl.telemetry import EARTH_RADIUS_M, ORIGIN_LAT_DEG, ORIGIN_LON_DEG
+from sitl.telemetry import EARTH_RADIUS_M, ORIGIN_LAT_DEG, ORIGIN_LON_DEG, Link
 
 STREAM_MAX_GAP_S = 0.5
 GUIDED_COMMANDS = (43000, 43001, 43002)
@@ -50,6 +55,8 @@ class AttitudeEndpoint:
         self.airframe_kind = airframe
         self.attitude_time_boot_ms = -1
         self.attitude_refused = 0
+        self.tick_time_boot_ms = -1         # the latest SYSTEM_TIME answer (lockstep without a stream)
+        self._tick_last = -math.inf
         p = self.params
         if self.profile.is_px4:
             self.att_inputs = Px4OffboardInputs(1, Px4Limits(
@@ -81,6 +88,16 @@ class AttitudeEndpoint:
     @property
     def guided(self) -> bool:
         return self.autopilot.mode is Mode.OFFBOARD
+
+    def ticking(self, now: float) -> bool:
+        """The supervisor answers samples with SYSTEM_TIME (the last at most 0.5 s ago): lockstep waits for it."""
+        return now - self._tick_last <= STREAM_MAX_GAP_S + 1e-9
+
+    def _on_system_time(self, msg, link, addr, now, out):
+        if link != Link.SUPERVISOR or msg.time_unix_usec != 0:       # a clock source answers nothing
+            return
+        self.tick_time_boot_ms = int(msg.time_boot_ms)
+        self._tick_last = now
 
     def _stream_alive(self, now: float) -> None:
         if self._sp_last is None or now - self._sp_last > STREAM_MAX_GAP_S + 1e-9:

@@ -192,6 +192,28 @@ def test_ardupilot_guided_without_stream_and_its_loiter():
     assert model.lockstep_waiting() == []                # nobody streams: lockstep has no one to wait for
 
 
+def test_a_system_time_from_the_supervisor_answers_lockstep_and_nothing_else():
+    """An output without a stream (ardupilot-slew) answers each sample with SYSTEM_TIME(0, time_boot_ms); the
+    fleet then waits for it. A GCS's SYSTEM_TIME, or one with a UTC time, answers nothing."""
+    model = _model("ardupilot")
+    peer = Peer(model)
+    v = model.vehicles[1]
+    peer.send(2, _command(2, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 15))
+    peer.send(2, _command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+    peer.sample()
+    T = model.time_boot_ms
+    assert model.lockstep_waiting() == [] and not v.answered(T)
+    peer.send(2, M.MAVLink_system_time_message(0, T), Link.GCS)              # a ground station's: ignored
+    peer.send(2, M.MAVLink_system_time_message(1_700_000_000_000_000, T), Link.SUPERVISOR)   # a clock source
+    assert not v.answered(T) and model.lockstep_waiting() == []
+    assert peer.send(2, M.MAVLink_system_time_message(0, T), Link.SUPERVISOR) == []   # no reply
+    assert v.answered(T) and model.lockstep_waiting() == [1]
+    assert not v.streaming(model.t_s) and not v.flies_setpoint(model.t_s)    # no stream, nothing flown
+    for _ in range(int(0.6 / model.dt)):                 # answers stop: after 0.5 s nobody to wait for
+        peer.sample()
+    assert model.lockstep_waiting() == []
+
+
 def test_px4_return_to_launch_and_hold_and_long_texts():
     model = _model("px4")
     peer = Peer(model)
