@@ -30,7 +30,7 @@ from mavform.adapters.attitude import AttitudeCommand, AttitudeProfile
 from mavform.link import wire
 
 __all__ = ["FollowerStates", "AdapterReport", "OutputAdapter", "GeodeticOrigin", "emit", "attitude_target",
-           "command_int", "ID_SET_ATTITUDE_TARGET", "ID_COMMAND_INT"]
+           "command_int", "sample_answer", "ID_SET_ATTITUDE_TARGET", "ID_COMMAND_INT"]
 
 ID_SET_ATTITUDE_TARGET = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET      # 82
 ID_COMMAND_INT = mavlink.MAVLINK_MSG_ID_COMMAND_INT                      # 75
@@ -41,7 +41,10 @@ ATTITUDE_TARGET = struct.Struct("<I4fffffBBB")
 #: COMMAND_INT payload: param1..4, x, y (int32), z, command, target_system, target_component, frame, current,
 #: autocontinue
 COMMAND_INT = struct.Struct("<ffffiifHBBBBB")
+#: SYSTEM_TIME payload: time_unix_usec, time_boot_ms
+SYSTEM_TIME = struct.Struct("<QI")
 assert mavlink.MAVLink_set_attitude_target_message.unpacker.format.lstrip("<") == "I4fffffBBB"
+assert mavlink.MAVLink_system_time_message.unpacker.format.lstrip("<") == "QI"
 assert mavlink.MAVLink_command_int_message.unpacker.format.lstrip("<") == "ffffiifHBBBBB"
 
 
@@ -138,6 +141,12 @@ def command_int(framer: wire.Framer, target_system: int, command: int, frame: in
     payload = COMMAND_INT.pack(p1, p2, p3, p4, int(x), int(y), float(z), command, target_system,
                                target_component, frame, 0, 0)
     return emit(framer, ID_COMMAND_INT, payload)
+
+
+def sample_answer(framer: wire.Framer, time_boot_ms: int) -> bytes:
+    """SYSTEM_TIME with ``time_unix_usec`` 0 (no UTC, so no autopilot takes it as a clock source) and the
+    sample's ``time_boot_ms``: the lockstep answer of an output that does not stream (sitl/vehicle_attitude.py)."""
+    return emit(framer, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, SYSTEM_TIME.pack(0, time_boot_ms & 0xFFFFFFFF))
 
 
 def rows(mask: np.ndarray | None, n: int) -> list[int]:

@@ -25,9 +25,8 @@ class Realisable:
 
     def clip(self, u_enu: np.ndarray, velocity_enu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """u (n, 3) ENU clipped into the box at the velocities (n, 3) ENU; (clipped u, saturated (n,))."""
-        v_ned = enu_to_ned(velocity_enu)
-        bounds = accel_bounds(v_ned, self.profile)
-        clipped, sat = clip_accel(enu_to_ned(u_enu), v_ned, bounds, margin_mps2=self.margin_mps2)
+        clipped, sat = clip_accel(enu_to_ned(u_enu), enu_to_ned(velocity_enu), self.bounds(velocity_enu),
+                                  margin_mps2=self.margin_mps2)
         return ned_to_enu(clipped), sat
 
     def bounds(self, velocity_enu: np.ndarray):
@@ -60,3 +59,65 @@ class Realisable:
         qbar = 0.5 * p.air_density_kgpm3 * speed_mps * speed_mps
         normal = p.cl_alpha_per_rad * qbar / p.wing_loading_npm2 * G_MPS2 * p.pitch_rate_max_radps
         return float(min(G_MPS2 * p.roll_rate_max_radps, normal))
+
+
+#: ArduPlane's TECS defaults that bound what the ``ardupilot-slew`` targets can realise (``AP_TECS.cpp``; SINK_MIN
+#: as the SITL plane is tuned, docs/autopilots.md §3): climb m/s, sink at idle m/s, vertical acceleration m/s²
+TECS_CLIMB_MAX_MPS = 5.0
+TECS_SINK_MIN_MPS = 6.0
+TECS_VERT_ACC_MPS2 = 7.0
+#: the slew path's time constant for the envelope design, s: targets a few times a second, a P heading loop,
+#: TECS. Chosen on the Section 5 scenario through ``ardupilot-slew`` (40 s, lockstep, seeds 0 / 1, funnel
+#: violations; docs/autopilots.md §5b): 0.6 s 2 / 3, 0.8 s – / 2, 1.0 s 1 / 2, 1.2 s 0 / 0 (a 6 m funnel end);
+#: seeds 2 / 3 are not held at any of them (UAV 3's sine fault, 74-546 violations)
+SLEW_TC_S = 1.2
+
+
+class SlewRealisable(Realisable):
+    """What ``ardupilot-slew`` (heading, airspeed and altitude targets to ArduPlane GUIDED) can realise: the
+    attitude box of :class:`Realisable`, narrowed on the two axes ArduPlane's TECS flies.
+
+    * along the path: the airspeed demand moves at most at the energy-rate share TECS gives it,
+      ``0.5·CLMB_MAX·g/V`` up and ``0.5·SINK_MIN·g/V`` down (``AP_TECS::_update_speed_demand``; +1.5 / −1.8 m/s²
+      at 16 m/s), which is what the speed target's slew can ask;
+    * normal to it: the flight path turns at most at ``VERT_ACC`` (the pitch demand's rate limit, V γ̇).
+
+    The heading keeps the bank limit (``atan(param3/g)`` ≤ ``ROLL_LIMIT_DEG``). The loop then has to be slow:
+    the tangential bound is the smallest by far (the design's a_min), and the targets reach the airframe at most
+    5 times a second per axis, through a P heading loop and a 5 s TECS, with no lead (:data:`SLEW_TC_S`)."""
+
+    def bounds(self, velocity_enu: np.ndarray):
+        """The attitude box at the velocities (n, 3) ENU, its tangential and normal bounds narrowed to TECS's."""
+        b = super().bounds(velocity_enu)
+        speed = np.maximum(np.linalg.norm(np.asarray(velocity_enu, dtype=float), axis=1), 1.0)
+        up = 0.5 * TECS_CLIMB_MAX_MPS * G_MPS2 / speed
+        down = 0.5 * TECS_SINK_MIN_MPS * G_MPS2 / speed
+        return type(b)(b.lateral_max, np.maximum(b.normal_min, -TECS_VERT_ACC_MPS2),
+                       np.minimum(b.normal_max, TECS_VERT_ACC_MPS2), np.maximum(b.tangential_min, -down),
+                       np.minimum(b.tangential_max, up))
+
+    def compensable(self, f_hat_enu: np.ndarray, velocity_enu: np.ndarray) -> np.ndarray:
+        """The part of the fault estimate the law compensates through this output: its horizontal component
+        across the path (the heading's bank). Along the path and vertically ArduPlane's TECS flies the speed and
+        height references of :class:`~mavform.adapters.ardupilot_slew.ArdupilotSlewAdapter` and rejects f + d
+        there itself (its energy feedback and integrator); the law's −f̂ on those axes would move the references
+        TECS holds the aircraft to, a second compensation. Measured on the Section 5 scenario (seed 1, 40 s,
+        τ 1.0 s, docs/autopilots.md §5b): compensating every axis 3 funnel violations (seeds 0 / 2: 218 / 354,
+        two aircraft 2.9 m apart), none 62, across the path only 2 (1 / 95)."""
+        v = np.asarray(velocity_enu, dtype=float)
+        hor = np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-9)
+        y = np.column_stack([-v[:, 1] / hor, v[:, 0] / hor, np.zeros(len(v))])
+        return np.einsum("ij,ij->i", f_hat_enu, y)[:, None] * y
+
+    def design(self, scn, gains_for=None, speed_mps: float | None = None):
+        """:meth:`Realisable.design` with this output's box and lag: targets as mapped (no lead, ω τ =
+        :data:`~mavform.core.envelope.OMEGA_TC`) with τ = :data:`SLEW_TC_S`."""
+        from mavform.core.envelope import envelope_design
+
+        if gains_for is None:
+            from mavform.gains_default import default_gains as gains_for
+        speed = scn.leader.speed_mps if speed_mps is None else speed_mps
+        b = self.bounds(np.array([[0.0, speed, 0.0]]))
+        a_min = float(min(b.lateral_max[0], b.normal_max[0], b.tangential_max[0]))
+        return envelope_design(scn, gains_for, attitude_tc_s=SLEW_TC_S, accel_min_mps2=a_min)
+

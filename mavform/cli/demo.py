@@ -79,7 +79,7 @@ async def fly(scn, gains, out_dir: Path, *, speedup: float = 1.0, lockstep: bool
     output, airframe, autopilot = resolve_output(scn, output, airframe)
     opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=gcs_addr, sysid=SUPERVISOR_SYSID,
                              hold_on_exit=True, set_timeout_s=set_timeout_s, estimator_lag_ms=estimator_lag_ms,
-                             output=output)
+                             output=output, lockstep=lockstep)
     out_dir.mkdir(parents=True, exist_ok=True)
     sup = Supervisor(scn, gains, opts, tlog_path=out_dir / SUPERVISOR_TLOG, duration_s=duration,
                      signing_key=signing_key)

@@ -63,6 +63,10 @@ def add_parser(sub) -> None:
     p.add_argument("--signing-key", metavar="FILE", default=None,
                    help="MAVLink 2 signing key (mavform keygen): sign everything, refuse unsigned (docs/security.md)")
     p.add_argument("--estimator-lag", type=lag_ms, default=f"{REAL_TIME_LAG_MS:g}", metavar="MS", help=LAG_HELP)
+    p.add_argument("--lockstep", action="store_true",
+                   help="the fleet runs mavform-sitl --lockstep: with --output ardupilot-slew, which sends a few "
+                        "commands a second, answer every sample with a SYSTEM_TIME so that the fleet steps (the "
+                        "other outputs answer with their setpoints anyway). Never for a real autopilot")
     add_output_options(p)
     p.set_defaults(func=run, parser_error=p.error)
 
@@ -80,7 +84,7 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
         opts = SupervisorOptions(bind_host=ns.bind, base_port=ns.base_port,
                                  shared_port=True if ns.single_port else None, gcs_addr=ns.gcs, sysid=ns.sysid,
                                  discover_timeout_s=ns.discover_timeout, hold_on_exit=not ns.no_hold_on_exit,
-                                 estimator_lag_ms=ns.estimator_lag, output=ns.output)
+                                 estimator_lag_ms=ns.estimator_lag, output=ns.output, lockstep=ns.lockstep)
         opts.check()
     except ValueError as exc:            # an option the supervisor refuses (the port plan, ...)
         raise MavformError(str(exc)) from None

@@ -70,7 +70,9 @@ class FormationCore:
         (:class:`mavform.core.envelope.PointMassEnvelope`), :class:`mavform.adapters.realisable.Realisable` for an
         attitude output, None for none (the paper: the command as computed, whatever the airframe does with it).
         The command is clipped into it after the norm cap, the funnels are frozen while it binds (as for the cap),
-        and the clipped command is what the detector and the observer integrate."""
+        and the clipped command is what the detector and the observer integrate. If it also has
+        ``compensable(f̂ (N, 3), velocity (N, 3)) -> f̂`` (:class:`mavform.adapters.realisable.SlewRealisable`),
+        the law compensates only that part of the fault estimate (the rest the autopilot's own loops reject)."""
         if variant not in VARIANTS:
             raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
         self.scn, self.gains, self.variant = scn, gains, variant
@@ -119,6 +121,7 @@ class FormationCore:
 
             realisable = PointMassEnvelope(self.join_spec, self.dt)
         self.realisable = realisable
+        self._compensable = getattr(realisable, "compensable", None)
 
     # -- graph changes (lost / re-admitted followers) ----------------------------------------------------
     def set_active(self, active: np.ndarray) -> list[int]:
@@ -245,6 +248,8 @@ class FormationCore:
             detections, triggers = [], []
         f_obs = self.observer.f_hat
         f_hat = f_obs if f_hat is None else f_hat
+        if self._compensable is not None:   # the part of f̂ the autopilot's own loops do not reject already
+            f_hat = self._compensable(f_hat, xi[:, 3:])
         g = self._graph
         dK = np.sin(self.omega * t) * self.WM          # ΔK = W F(t) M, F(t) = sin(ωt) I
         K1, K2 = self.K1 + dK, self.K2 + dK

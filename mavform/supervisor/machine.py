@@ -64,7 +64,7 @@ from mavform.core.formation import FormationCore
 from mavform.link.codec import MavCodec, mavlink, statustext
 from mavform.adapters import make_adapter
 from mavform.adapters.attitude import CLIP_MARGIN_MPS2, profile_for_airframe
-from mavform.adapters.realisable import Realisable
+from mavform.adapters.realisable import Realisable, SlewRealisable
 from mavform.supervisor import autopilots
 from mavform.link.ports import Address
 from mavform.link.signing import SigningState, Verifier
@@ -132,11 +132,13 @@ class SupervisorMachine(Receiving, RunPhase):
         if self.output != "accel":
             # the airframe's own profile where the scenario names one (docs/jsbsim.md), else the output's default
             profile = profile_for_airframe(scn.control.airframe)
-            self.adapter = make_adapter(self.output, self.outbox.framer,
-                                        **({} if profile is None else {"profile": profile}))
-            if self.output != "ardupilot-slew":
-                self.realisable = Realisable(self.adapter.profile,
-                                             **({} if profile is None else {"margin_mps2": CLIP_MARGIN_MPS2}))
+            extra = {} if profile is None else {"profile": profile}
+            if self.output == "ardupilot-slew" and options.lockstep:
+                extra["answer_samples"] = True
+            self.adapter = make_adapter(self.output, self.outbox.framer, **extra)
+            kind = SlewRealisable if self.output == "ardupilot-slew" else Realisable
+            self.realisable = kind(self.adapter.profile,
+                                   **({} if profile is None else {"margin_mps2": CLIP_MARGIN_MPS2}))
         #: the envelope-derived law and funnel for an attitude output (mavform.core.envelope; control.design);
         #: self.scn / self.gains are then the designed ones, which the run folder's metrics must use too
         self.design = None

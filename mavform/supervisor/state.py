@@ -74,6 +74,10 @@ class SupervisorOptions:
     #: what goes to the followers (mavform.adapters.OUTPUTS: accel | px4-attitude | ardupilot-attitude |
     #: ardupilot-slew); None: the scenario's control.output
     output: str | None = None
+    #: the fleet runs in lockstep (``mavform-sitl --lockstep``): an output that does not answer every sample
+    #: (``ardupilot-slew``) answers it with SYSTEM_TIME (mavform.adapters.base.sample_answer); the streaming
+    #: outputs answer with their setpoints anyway
+    lockstep: bool = False
 
     def check(self) -> None:
         for name in ("warmup_s", "lost_timeout_s", "set_timeout_s", "discover_timeout_s", "gcs_rate_hz"):

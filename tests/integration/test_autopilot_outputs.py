@@ -22,6 +22,7 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from conftest import LOCALHOST, UdpRelay
+from mavform.adapters.realisable import SLEW_TC_S
 from mavform.core.gains import hand_gains
 from mavform.metrics import controller_metrics
 from mavform.scenario import load_scenario
@@ -30,12 +31,14 @@ from sitl.fleet import Fleet, FleetOptions
 from sitl.telemetry import ORIGIN_LAT_DEG, ORIGIN_LON_DEG
 
 GAINS = hand_gains()
+
 PROFILE_OF = {"px4-attitude": "px4", "ardupilot-attitude": "ardupilot", "ardupilot-slew": "ardupilot"}
 REALISTIC = "scenarios/paper-realistic.toml"
-#: the closed-loop ardupilot-slew run (s of flight) and its bounds, measured with margin (docs/autopilots.md §5b):
-#: max error after 5 s 46.8-60.9 m, min separation 9.6 m (below d_s = 10 m: the supervisor flies the paper's
-#: law through this output, saturated all the time, and it does not hold the formation; not asserted as held)
-SLEW_RUN_S = 15.0
+#: the closed-loop ardupilot-slew run in lockstep, seed 1 (docs/autopilots.md §5b): measured 0 funnel violations
+#: (the envelope funnel, 6 m at its end), max error after 5 s 4.07 / 4.28 / 6.73 / 3.24 m, min separation 35.0 m;
+#: deterministic (lockstep). Seeds 2 and 3 are not held (UAV 3's sine fault): this pins the scenario's seed
+SLEW_RUN_S = 40.0
+SLEW_MAX_ERR_AFTER_5S_M = 8.0
 
 
 class TapRelay(UdpRelay):
@@ -79,7 +82,7 @@ async def fly(output: str, tmp_path, duration_s: float, scenario=REALISTIC, airf
     relay = TapRelay()
     relay_port = await relay.open()
     opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=(LOCALHOST, 9), set_timeout_s=1.0,
-                             output=output, estimator_lag_ms=estimator_lag_ms)
+                             output=output, estimator_lag_ms=estimator_lag_ms, lockstep=True)
     try:
         async with asyncio.timeout(120):
             async with Supervisor(scn, GAINS, opts, tlog_path=tmp_path / "sup.tlog", duration_s=duration_s) as sup:
@@ -193,16 +196,18 @@ async def test_ardupilot_attitude_on_the_wire_and_flown_by_the_ardupilot_profile
 
 
 async def test_ardupilot_slew_on_the_wire_accepted_by_the_ardupilot_profile(tmp_path):
-    # the slew commands do not answer every sample (a few a second): lockstep has nobody to wait for and paces
-    # at the speedup, which must stay one the supervisor keeps up with
-    scn, sup, fleet, relay = await fly("ardupilot-slew", tmp_path, 6.0, speedup=3.0)
+    # the slew commands go a few a second; in lockstep each sample is answered by a SYSTEM_TIME after them
+    scn, sup, fleet, relay = await fly("ardupilot-slew", tmp_path, 6.0)
     assert sup.counters.errors == 0 and fleet.stats.handler_errors == 0
+    assert fleet.stats.lockstep_timeouts == 0
     for k in range(1, scn.n_followers + 1):
         msgs = _follower_msgs(relay, k)
         types = {m.get_type() for _, m in msgs}
         assert "SET_POSITION_TARGET_LOCAL_NED" not in types and "SET_ATTITUDE_TARGET" not in types
+        answers = [m for _, m in msgs if m.get_type() == "SYSTEM_TIME"]
+        assert answers and all(m.time_unix_usec == 0 for m in answers)        # never a clock source
         cmds = [(t, m) for t, m in msgs if m.get_type() == "COMMAND_INT"]
-        assert {m.command for _, m in cmds} <= {43000, 43001, 43002} and {m.command for _, m in cmds} >= {43002}
+        assert {m.command for _, m in cmds} == {43000, 43001, 43002}
         for _, m in cmds:
             if m.command == 43002:
                 assert m.param1 == 0 and 0.0 <= m.param2 < 360.0 and m.param3 > 0
@@ -210,12 +215,11 @@ async def test_ardupilot_slew_on_the_wire_accepted_by_the_ardupilot_profile(tmp_
                 assert m.param1 == 0 and 9.0 <= m.param2 <= 22.0
             else:
                 assert m.frame == 3 and m.z not in (0.0, -1.0)
-        # the adapter's rate, in the supervisor's (telemetry) time: at most one per 200 ms. (In the fleet's time a
-        # supervisor that fell behind on a loaded machine delivers a backlog of ticks in a burst.)
-        sent = [T for T, m in _follower_msgs(relay, k, "supervisor")
-                if m.get_type() == "COMMAND_INT" and T is not None]
-        per_s = np.bincount(np.array(sent) // 1000)
-        assert per_s.max() <= 5 + 1
+        # the adapter's rate, in the supervisor's (telemetry) time: each axis at most every 200 ms
+        for cmd in (43000, 43001, 43002):
+            sent = [T for T, m in _follower_msgs(relay, k, "supervisor")
+                    if m.get_type() == "COMMAND_INT" and m.command == cmd and T is not None]
+            assert np.diff(sent).min() >= 200
         acks = [m for m in parse(relay.up.get(k, [])) if m.get_type() == "COMMAND_ACK" and m.command >= 43000]
         # never DENIED (every field as ArduPlane validates it); FAILED only before GUIDED, in the warm-up
         assert {a.result for a in acks} <= {M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_FAILED}
@@ -266,19 +270,19 @@ async def test_arduplane_over_udp_ignores_accel_and_reverts_axes_after_3_s(tmp_p
 
 
 async def test_ardupilot_slew_flies_the_formation_with_the_ardupilot_profile_in_lockstep(tmp_path):
-    """Issue 11's closed loop for the coarsest output: 43002 / 43000 / 43001 at ≤ 5/s, the heading flown through
-    the bank (guidedHeading P), the speed and altitude through the SITL's TECS (sitl/tecs.py), on the
-    realistic airframe. Soundness and a bounded error (measured: docs/autopilots.md §5b), not accuracy: the
-    supervisor flies the paper's law through this output (no envelope design for it, ``machine.py``), which
-    the output cannot realise, so the funnel and d_s are not held, and the formation diverges (§5b: 54-65 m
-    after 15 s, min separation 1.9-13.9 m). Lockstep has nobody to wait for (a few commands a second), so the
-    flight is in real time and depends on the scheduler: the supervisor runs its estimator 80 ms behind, as
-    over any real-time link (without it, at load, late echoes gave 4 false alarms in 1 run of 3); the test
-    asserts what does not depend on the scheduler — the wire, the vehicles' answers, soundness — and prints
-    the formation numbers; it asserts no error or separation bound."""
-    scn, sup, fleet, relay = await fly("ardupilot-slew", tmp_path, SLEW_RUN_S, speedup=3.0, estimator_lag_ms=80.0)
+    """Issue 11's closed loop for the coarsest output, in lockstep (each sample answered by a SYSTEM_TIME):
+    43002 / 43000 / 43001 at ≤ 5/s per axis, the heading flown through the bank (guidedHeading P), the speed
+    and altitude through the SITL's TECS (sitl/tecs.py) on the adapter's references, the law and funnel from
+    this output's envelope (mavform.adapters.realisable.SlewRealisable), f̂ compensated across the path only.
+    The Section 5 faults and wind, seed 1: sound (no false alarm, every fault detected, no stall), the
+    envelope funnel and d_s held, the errors bounded; on seeds 2-3 the funnel is not held (docs/autopilots.md
+    §5b)."""
+    scn, sup, fleet, relay = await fly("ardupilot-slew", tmp_path, SLEW_RUN_S)
     num = numbers(scn, sup, fleet, tmp_path)
-    _sound(scn, sup, fleet, num, holds=False)
+    _sound(scn, sup, fleet, num)
+    assert sup.machine.design is not None and sup.machine.design.attitude_tc_s == SLEW_TC_S
+    assert max(num["max_err_after_5s"]) <= SLEW_MAX_ERR_AFTER_5S_M
+    assert sorted(num["detect_delay_s"]) == sorted({f.uav for f in scn.faults})     # every fault detected
     for k in range(1, scn.n_followers + 1):
         v = fleet.model.vehicles[k]
         acks = [m for m in parse(relay.up.get(k, [])) if m.get_type() == "COMMAND_ACK" and m.command >= 43000]

@@ -44,9 +44,10 @@ def fly(seconds=60.0, kp=0.16, kv=0.8, **adapter_options):
     return np.array(errors), af, results
 
 
-#: measured 1.605 m (0.032 m through the attitude outputs: this is the coarsest output, a few targets a second
-#: and ArduPlane's 5 s TECS); 1.95 m with a 1 s lead
-SLEW_CHAIN_MAX_M = 2.5
+#: measured 0.748 m (0.032 m through the attitude outputs: this is the coarsest output, a few targets a second
+#: and ArduPlane's 5 s TECS). 1.605 m when one axis per vehicle went every 200 ms and the targets were anchored
+#: at the measured state (mavform/adapters/ardupilot_slew.py); deterministic, no socket
+SLEW_CHAIN_MAX_M = 1.0
 
 
 def test_slew_output_flies_the_slot_through_the_wire():

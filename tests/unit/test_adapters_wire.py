@@ -153,14 +153,16 @@ def test_ardupilot_guided_point_is_do_reposition_at_the_slot_every_2_s_staggered
 def test_slew_commands_fields_units_deadband_and_rate():
     ad = make_adapter("ardupilot-slew", wire.Framer(*SUPERVISOR))
     st = fleet()
-    a = np.array([[0.0, 3.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 0.0, 0.0]])
+    a = np.array([[0.0, 3.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -3.0], [0.0, 0.0, 0.0]])
     a[1] = st.velocity_ned[1] / 20.0        # 1 m/s² along the track
-    heading, speed, alt, rates, cmd, _ = ad.targets(a, st)
-    seen, per_row = [], {i: [] for i in range(4)}
+    seen, per_axis = [], {}
     for k in range(250):                                         # 5 s, the same command
-        for row, m in decode(ad.encode(a, st, 20 * k)):
+        packets = ad.encode(a, st, 20 * k)
+        # every value sent is the target built on the references the adapter holds now
+        heading, speed, alt, rates, cmd, _ = ad.targets(a, st, ad.references)
+        for row, m in decode(packets):
             assert m.get_type() == "COMMAND_INT" and (m.current, m.autocontinue) == (0, 0)
-            per_row[row].append(20 * k)
+            per_axis.setdefault((row, m.command), []).append(20 * k)
             seen.append((row, m.command))
             if m.command == 43002:                               # CHANGE_HEADING
                 assert m.param1 == 0 and 0.0 <= m.param2 < 360.0      # course over ground, degrees
@@ -174,22 +176,65 @@ def test_slew_commands_fields_units_deadband_and_rate():
                 assert m.z not in (0.0, -1.0) and m.z == pytest.approx(alt[row], abs=1e-4) and m.param3 > 0
     for row in range(4):
         first = [c for r, c in seen if r == row][:3]
-        assert sorted(first) == [43000, 43001, 43002]            # each axis once, then only refreshes
-        assert np.diff(per_row[row]).min() >= 200                # ≤ 5 commands/s per vehicle
-        assert len(per_row[row]) <= 3 + 5 * 3 // 2 + 1           # refresh: the stalest axis every 2 s
+        assert sorted(first) == [43000, 43001, 43002]            # each axis at once
+    for times in per_axis.values():
+        assert np.diff(times).min() >= 200                       # ≤ 5 commands/s per axis and vehicle
+    # the references: the accelerated row's airspeed reference ran ahead of the measured 20 m/s by its band
+    # (1.5 m/s), the climbing row's climb reference reached the 5 m/s limit and its height the 5 m band; the
+    # others stay at the measured state
+    assert ad.references[1, 0] == pytest.approx(21.5) and ad.references[0, 0] == pytest.approx(20.0)
+    assert ad.references[2, 2] == pytest.approx(5.0) and ad.references[2, 1] == pytest.approx(105.0)
+    assert ad.references[3] == pytest.approx([20.0, 100.0, 0.0])
+    # once the references sit at their bands an unchanged command is only refreshed, each axis every 2 s: in the
+    # last 2 s each axis of each follower once
+    assert all(len([t for t in ts if t >= 3000]) <= 1 for ts in per_axis.values())
     # the heading makes ArduPlane's guidedHeading PID (P = 5000 cd/rad) ask for the mapping's bank
     course = np.degrees(np.arctan2(st.velocity_ned[0, 1], st.velocity_ned[0, 0]))
     bank_cd = np.degrees(cmd.roll[0]) * 100.0
     assert np.deg2rad(heading[0] - course) * 5000.0 == pytest.approx(bank_cd, rel=1e-9)
-    # a changed command is sent at the next free slot, and only beyond its deadband
+    # a changed command is sent at the axis's next free slot, and only beyond its deadband
+    ad = make_adapter("ardupilot-slew", wire.Framer(*SUPERVISOR))
+    zero = np.zeros((4, 3))
+    assert len(decode(ad.encode(zero, st, 0))) == 12              # every axis of every follower at once
     x_hat = st.velocity_ned[1] / np.linalg.norm(st.velocity_ned[1])
-    before = len(seen)
-    b = a.copy()
-    b[1] = 0.9 * x_hat                     # speed target − 0.2 m/s (lead 2 s): inside the 0.3 m/s deadband
-    assert decode(ad.encode(b, st, 5000)) == []
-    b[1] = 0.5 * x_hat                     # − 1.0 m/s: beyond it
-    assert [(r, m.command) for r, m in decode(ad.encode(b, st, 5400))] == [(1, 43000)]
-    assert len(seen) == before
+    b = zero.copy()
+    b[1] = 0.1 * x_hat                     # speed target + 0.2 m/s (lead 2 s): inside the 0.3 m/s deadband
+    assert decode(ad.encode(b, st, 400)) == []
+    b[1] = 0.5 * x_hat                     # + 1.0 m/s: beyond it
+    assert [(r, m.command) for r, m in decode(ad.encode(b, st, 500))] == [(1, 43000)]
+    b[1] = 1.0 * x_hat                     # + 2.0 m/s, 60 ms later: at the next free slot, 200 ms after the last
+    assert decode(ad.encode(b, st, 560)) == []
+    assert [(r, m.command) for r, m in decode(ad.encode(b, st, 700))] == [(1, 43000)]
+
+
+def test_slew_references_restart_at_the_measured_state_after_a_gap():
+    ad = make_adapter("ardupilot-slew", wire.Framer(*SUPERVISOR))
+    st = fleet(2)
+    a = np.tile(st.velocity_ned[0] / 20.0, (2, 1))              # 1 m/s² along row 0's track
+    only0 = np.array([True, False])
+    for k in range(50):                                          # 1 s: row 0 only
+        ad.encode(a, st, 20 * k, mask=only0)
+    assert ad.references[0, 0] == pytest.approx(21.0, abs=0.05)
+    ad.encode(a, st, 2000)                                       # row 1 first seen; row 0 after a 1 s gap
+    assert ad.references[0, 0] == pytest.approx(20.0) and ad.references[1, 0] == pytest.approx(20.0)
+    assert ad.references[1, 1] == pytest.approx(100.0)
+
+
+def test_slew_answers_every_sample_in_lockstep_after_its_commands():
+    ad = make_adapter("ardupilot-slew", wire.Framer(*SUPERVISOR), answer_samples=True)
+    st = fleet(2)
+    for k in range(20):
+        by_row = {}
+        for row, data in ad.encode(commands(2), st, 20 * k):
+            by_row.setdefault(row, []).extend(apm.MAVLink(None).parse_buffer(data))
+        for row in (0, 1):
+            msgs = by_row[row]
+            assert msgs[-1].get_type() == "SYSTEM_TIME"
+            assert (msgs[-1].time_unix_usec, msgs[-1].time_boot_ms) == (0, 20 * k)
+            assert all(m.get_type() == "COMMAND_INT" for m in msgs[:-1])
+    plain = make_adapter("ardupilot-slew", wire.Framer(*SUPERVISOR))
+    assert all(apm.MAVLink(None).parse_buffer(d)[0].get_type() == "COMMAND_INT"
+               for _, d in plain.encode(commands(2), st, 0))
 
 
 def test_slew_clips_the_airspeed_into_its_limits_and_reports_it():

@@ -127,3 +127,32 @@ def test_the_point_mass_envelope_agrees_with_the_join_guidance_clip():
     ref = _inside_envelope(u, v, dataclasses.replace(JoinSpec(), load_margin_mps2=LOAD_MARGIN_MPS2))
     assert 0.2 < sat.mean() < 0.8
     assert np.abs(out - ref).max() < 1e-9
+
+
+def test_the_slew_output_realises_tecs_box_and_compensates_across_the_path_only():
+    from mavform.adapters.ardupilot_attitude import ARDUPLANE_LIMITS
+    from mavform.adapters.attitude import AttitudeProfile
+    from mavform.adapters.realisable import SLEW_TC_S, SlewRealisable
+
+    profile = AttitudeProfile(**ARDUPLANE_LIMITS)
+    slew, attitude = SlewRealisable(profile), Realisable(profile)
+    v = np.array([[0.0, 16.0, 0.0], [12.0, 0.0, 0.0]])          # ENU: north at 16 m/s, east at 12 m/s
+    b, a = slew.bounds(v), attitude.bounds(v)
+    # TECS's speed-demand rate: 0.5 CLMB_MAX g / V up, 0.5 SINK_MIN g / V down (or the idle drag, whichever
+    # binds: at 12 m/s the airframe decelerates at only 2.2 m/s²); VERT_ACC normal; the bank as the attitude box
+    speed = np.array([16.0, 12.0])
+    assert b.tangential_max == pytest.approx(0.5 * 5.0 * 9.80665 / speed)
+    assert b.tangential_min == pytest.approx(np.maximum(a.tangential_min, -0.5 * 6.0 * 9.80665 / speed))
+    assert b.tangential_min[0] == pytest.approx(-0.5 * 6.0 * 9.80665 / 16.0)
+    assert np.all(b.normal_max <= 7.0) and np.all(b.normal_min >= -7.0)
+    assert b.lateral_max == pytest.approx(a.lateral_max) and np.all(b.tangential_max < a.tangential_max)
+    u = np.array([[0.0, 5.0, 0.0], [0.0, 0.0, 0.0]])              # 5 m/s² along the first path
+    clipped, sat = slew.clip(u, v)
+    assert sat.tolist() == [True, False] and clipped[0, 1] == pytest.approx(b.tangential_max[0] - 0.5)
+    # f̂ across the path passes, along it and vertically TECS rejects it: nothing compensated there
+    f = np.array([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0]])
+    comp = slew.compensable(f, v)
+    assert comp == pytest.approx(np.array([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]]))
+    scn2, _, design = slew.design(load_scenario("scenarios/paper-realistic.toml"), default_gains)
+    assert design.attitude_tc_s == SLEW_TC_S and design.accel_min_mps2 == pytest.approx(b.tangential_max[0])
+    assert scn2.funnel.position_rho_inf_m == pytest.approx(5.0 * SLEW_TC_S)
