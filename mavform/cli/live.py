@@ -285,7 +285,7 @@ def supervisor_run_folder(out_dir: Path, scn, *, sup: Supervisor, sysid: int, ga
 
 
 def print_summary(doc: dict, out: Path, wall_s: float) -> None:
-    print(summary_table({"proposed": doc["controllers"]["proposed"]}))
+    print(summary_table({"proposed": doc["controllers"]["proposed"]}, doc.get("detect_time_s")))
     link = doc["link"]
     figures = doc.get("figures")
     print(f"\nflew {doc['t_final_s']:.1f} s in {wall_s:.1f} s wall; {link['ticks']} ticks, "

@@ -19,6 +19,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
 from conftest import LOCALHOST, MavClient
+from mavform.cli.runfolder import summary_table, write_run_folder
 from mavform.core.gains import hand_gains
 from mavform.metrics import controller_metrics
 from mavform.reproduce import simulate
@@ -217,6 +218,15 @@ async def test_takeover_counts_a_fault_active_before_it_as_a_detection(tmp_path)
     assert third["detection"] == "detected" and third["active_at_start"] is False
     assert 0.0 < third["onset_run_s"] < log.t[-1] and abs(third["onset_run_s"] - (11.0 - start[2])) < 1e-6
     assert 0.0 <= third["detect_delay_s"] < 0.5
+    # the summary printed at the end of the run (print_summary) says the same
+    doc = write_run_folder(tmp_path / "folder", scn, {"proposed": log}, gains_source="test", extra={},
+                           figures=False)
+    summary = summary_table({"proposed": doc["controllers"]["proposed"]}, doc["detect_time_s"])
+    assert "false alarms 0\n" in summary and "after the end of the run" not in summary
+    assert (f"UAV 1 step      (active at the start, onset before it, at 4.0 s of its flight time): detected "
+            f"after {first['detect_delay_s']:.2f} s") in summary
+    assert (f"UAV 3 step      at {third['onset_run_s']:5.1f} s on the run's clock (11.0 s of its flight time): "
+            f"detected after {third['detect_delay_s']:.2f} s") in summary
 
 
 class LossyRelay:

@@ -1,0 +1,96 @@
+"""The summary printed at the end of a run (mavform/cli/runfolder.py ``summary_table``) says what metrics.json's
+fault events say: a normal run's lines as they always were, a take-over's faults on the run's clock (active at
+the start, an onset not placed, unattributed detections) — docs/supervisor.md "Fault onsets at a take-over"."""
+
+from mavform.cli.runfolder import summary_table
+
+
+def _metrics(events: list, false_alarms: int = 0, unattributed: int = 0) -> dict:
+    return {"proposed": {
+        "per_uav": [{"id": i + 1, "mean_abs_err_m": 0.01, "max_abs_err_m": 0.03, "mean_abs_err_after_5s_m": 0.004,
+                     "max_abs_err_after_5s_m": 0.028} for i in range(4)],
+        "settle_time_s": 0.94, "min_separation_m": 36.6, "funnel_violations": 0,
+        "fault": {"false_alarms": false_alarms, "unattributed_detections": unattributed, "threshold": 0.1333,
+                  "events": events},
+        "event_trigger": {"fraction_of_samples": [0.2, 0.19, 0.17, 0.2], "rule": "dynamic", "min_interval_s": 0.04}}}
+
+
+def _event(uav, kind, onset_s, detection, delay=None, *, onset_run_s=None, active=None, clock, magnitude=None,
+           rms=None):
+    return {"uav": uav, "kind": kind, "onset_s": onset_s, "onset_run_s": onset_run_s, "active_at_start": active,
+            "onset_clock": clock, "magnitude": magnitude, "detection": detection, "detect_delay_s": delay,
+            "estimate_rms_after_detect": rms, "estimate_rms_vs_fault": rms}
+
+
+def _fault_lines(text: str) -> list[str]:
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("fault detection"))
+    return lines[start:-1]
+
+
+RUN = "flight time = run time"
+
+
+def test_a_normal_run_prints_what_it_always_printed():
+    events = [_event(1, "step", 10.0, "detected", 0.02, onset_run_s=10.0, active=False, clock=RUN,
+                     magnitude=2.69, rms=0.104),
+              _event(2, "loss", 20.0, "after_end", onset_run_s=20.0, active=False, clock=RUN),
+              _event(3, "loss+sine", 15.0, "already_detected", onset_run_s=15.0, active=False, clock=RUN,
+                     magnitude=2.1, rms=0.137),
+              _event(4, "live step", 3.5, "not_detected", onset_run_s=3.5, active=False, clock="run",
+                     magnitude=0.0)]
+    assert _fault_lines(summary_table(_metrics(events, false_alarms=1))) == [
+        "fault detection (γ = 0.133): false alarms 1",
+        "  UAV 1 step      at  10.0 s: detected after 0.02 s; estimate RMS vs f+d 0.104 m/s² (4% of 2.69)",
+        "  UAV 2 loss      at  20.0 s: after the end of the run",
+        "  UAV 3 loss+sine at  15.0 s: already detected (an earlier fault of this UAV); "
+        "estimate RMS vs f+d 0.137 m/s² (7% of 2.10)",
+        "  UAV 4 live step at   3.5 s: never detected; estimate RMS vs f+d n/a"]
+
+
+def test_metrics_without_the_take_over_fields_print_as_before():
+    old = {"uav": 2, "kind": "loss", "onset_s": 20.0, "magnitude": None, "detect_delay_s": None,
+           "estimate_rms_after_detect": None, "estimate_rms_vs_fault": None}
+    assert _fault_lines(summary_table(_metrics([old])))[1] == "  UAV 2 loss      at  20.0 s: after the end of the run"
+
+
+TAKEOVER = [
+    _event(1, "step", 4.0, "detected", 0.06, onset_run_s=-12.3, active=True, clock="vehicle's activation announcement"),
+    _event(2, "step", 4.0, "detected", 0.04, active=True, clock="fault parameters at the start"),
+    _event(3, "step", 11.0, "detected", 0.05, onset_run_s=3.2, active=False, clock="vehicle's activation announcement"),
+    _event(4, "loss", 15.0, "onset_unknown", clock="unknown"),
+    _event(4, "loss+sine", 40.0, "onset_unknown", clock="unknown"),
+    _event(2, "loss", 90.0, "after_end", active=False, clock="flight time <= time_boot"),
+    _event(1, "live step", 0.0, "detected", 0.0, active=True, clock="fault parameters at the start"),
+]
+
+
+def test_a_take_over_prints_its_faults_on_the_run_clock():
+    """No fault reads "after the end of the run" but the one after the end, none is a false alarm; the take-over's
+    run has no true fault (magnitude None), so no estimate RMS."""
+    assert _fault_lines(summary_table(_metrics(TAKEOVER, unattributed=1))) == [
+        "fault detection (γ = 0.133): false alarms 0, unattributed detections 1 (a fault onset unknown)",
+        "  UAV 1 step      (active at the start, onset −12.3 s on the run's clock): detected after 0.06 s",
+        "  UAV 2 step      (active at the start, onset before it, at 4.0 s of its flight time): detected after 0.04 s",
+        "  UAV 3 step      at   3.2 s on the run's clock (11.0 s of its flight time): detected after 0.05 s",
+        "  UAV 4 loss      at  15.0 s of its flight time: onset unknown (no fault clock)",
+        "  UAV 4 loss+sine at  40.0 s of its flight time: onset unknown (no fault clock)",
+        "  UAV 2 loss      at  90.0 s of its flight time: after the end of the run",
+        "  UAV 1 live step (active at the start, onset before it): detected after 0.00 s"]
+
+
+def test_an_unattributed_detection_is_named_with_its_time():
+    """With the detection times (write_run_folder's document, as print_summary passes them): UAV 4's detection
+    at 1.2 s is on its first unplaced fault's line only; a UAV with no detection says so."""
+    lines = _fault_lines(summary_table(_metrics(TAKEOVER, unattributed=1),
+                                       {"proposed": [0.06, 0.04, 3.25, 1.2]}))
+    assert lines[4] == ("  UAV 4 loss      at  15.0 s of its flight time: onset unknown (no fault clock): "
+                        "a detection at 1.2 s not attributed")
+    assert lines[5] == "  UAV 4 loss+sine at  40.0 s of its flight time: onset unknown (no fault clock)"
+    unknown_late = [_event(1, "step", 4.0, "detected", 0.06, onset_run_s=2.0, active=False,
+                           clock="vehicle's activation announcement"),
+                    _event(1, "loss", 30.0, "onset_unknown", clock="unknown"),
+                    _event(2, "loss", 30.0, "onset_unknown", clock="unknown")]
+    lines = _fault_lines(summary_table(_metrics(unknown_late), {"proposed": [2.06, None, None, None]}))
+    assert lines[2] == "  UAV 1 loss      at  30.0 s of its flight time: onset unknown (no fault clock)"
+    assert lines[3] == "  UAV 2 loss      at  30.0 s of its flight time: onset unknown (no fault clock): no detection"
