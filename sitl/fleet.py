@@ -44,6 +44,7 @@ import logging
 import math
 import os
 import select
+import socket
 import time
 
 from mavform import keyfile
@@ -59,15 +60,59 @@ LEAD_SLACK_S = 0.0025          # lead = recent compute time + this (asyncio's sl
 FINE_WAIT_S = 0.001            # the last part of the wait onto a tick is a spin on the clock (at most this)
 
 
-class _Endpoint(asyncio.DatagramProtocol):
-    def __init__(self, fleet: "Fleet", index: int, link: Link):
-        self.fleet, self.index, self.link = fleet, index, link
+MAX_DRAIN = 64                 # datagrams read from one socket per reader callback (then the loop gets a turn)
+RECV_SIZE = 65535
 
-    def datagram_received(self, data: bytes, addr) -> None:
-        self.fleet._on_datagram(self.index, self.link, data, addr)
 
-    def error_received(self, exc: Exception) -> None:
-        self.fleet.stats.socket_errors += 1
+class _Endpoint:
+    """One bound, non-blocking UDP socket of a vehicle's link, read by an event-loop reader that drains it.
+
+    Not an ``asyncio.DatagramProtocol``: its transport costs one selector round trip and ~20-30 µs of Python per
+    datagram, and 250 followers' setpoints arrive within a few milliseconds. The fleet's step also reads every
+    socket that epoll says is readable directly (:meth:`Fleet._drain`), without yielding to the loop. ``sendto``
+    goes straight to the socket: a refusal (a full buffer, ICMP unreachable) is a counted drop, as the transport
+    counted it through ``error_received``."""
+
+    __slots__ = ("fleet", "index", "link", "sock", "fd", "port")
+
+    def __init__(self, fleet: "Fleet", index: int, link: Link, sock: socket.socket):
+        self.fleet, self.index, self.link, self.sock = fleet, index, link, sock
+        self.fd = sock.fileno()
+        self.port = sock.getsockname()[1]
+
+    def read(self) -> int:
+        """Handle every datagram waiting (at most MAX_DRAIN); how many were read."""
+        recv, on, stats = self.sock.recvfrom, self.fleet._on_datagram, self.fleet.stats
+        index, link = self.index, self.link
+        for count in range(MAX_DRAIN):
+            try:
+                data, addr = recv(RECV_SIZE)
+            except (BlockingIOError, InterruptedError):
+                return count
+            except OSError:         # ICMP port unreachable from an earlier sendto, etc.: counted, not fatal
+                stats.socket_errors += 1
+                continue
+            on(index, link, data, addr)
+        return MAX_DRAIN
+
+    def sendto(self, data: bytes, addr) -> None:
+        self.sock.sendto(data, addr)
+
+    def close(self) -> None:
+        if self.sock.fileno() >= 0:
+            self.sock.close()
+
+
+def _open_socket(host: str, port: int) -> socket.socket:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        sock.setblocking(False)
+        sock.bind((host, port))
+    except OSError:
+        sock.close()
+        raise
+    return sock
 
 
 class Fleet:
@@ -108,7 +153,9 @@ class Fleet:
         self.sup_targets = [(host, ports.supervisor_port(base, k, self.single_sup_port)) for k in range(n)]
         self.gcs_targets = [tuple(options.gcs_addr)] * n
         self._targets = {Link.GCS: self.gcs_targets, Link.SUPERVISOR: self.sup_targets}
-        self._transports: dict[Link, list] = {Link.GCS: [], Link.SUPERVISOR: []}
+        self._transports: dict[Link, list[_Endpoint]] = {Link.GCS: [], Link.SUPERVISOR: []}
+        self._by_fd: dict[int, _Endpoint] = {}
+        self._loop = None
         self.gcs_ports: list[int] = []
         self.sup_ports: list[int] = []
         self.stats = FleetStats()
@@ -131,7 +178,7 @@ class Fleet:
 
     # -- lifetime ----------------------------------------------------------------------------------------
     async def __aenter__(self) -> "Fleet":
-        loop = asyncio.get_running_loop()
+        loop = self._loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
         try:
             for link, base, bound in ((Link.GCS, self.options.gcs_base_port, self.gcs_ports),
@@ -139,14 +186,14 @@ class Fleet:
                 for k in range(len(self.model)):
                     port = 0 if base == 0 else base + k
                     try:
-                        transport, _ = await loop.create_datagram_endpoint(
-                            lambda k=k, link=link: _Endpoint(self, k, link),
-                            local_addr=(self.options.bind_host, port))
+                        ep = _Endpoint(self, k, link, _open_socket(self.options.bind_host, port))
                     except OSError as exc:
                         raise FleetError(f"--bind / base port: cannot bind {self.options.bind_host}:{port} "
                                          f"({exc.strerror})") from None
-                    self._transports[link].append(transport)
-                    bound.append(transport.get_extra_info("sockname")[1])
+                    self._transports[link].append(ep)
+                    self._by_fd[ep.fd] = ep
+                    loop.add_reader(ep.fd, ep.read)
+                    bound.append(ep.port)
             self._open_poller()
             self._set_rt_priority()
             self._tg = asyncio.TaskGroup()
@@ -176,8 +223,11 @@ class Fleet:
         if self._watchdog is not None:
             self._watchdog.cancel()
             self._watchdog = None
+        loop = self._loop
         for transports in self._transports.values():
             for t in transports:
+                if loop is not None and not loop.is_closed() and t.sock.fileno() >= 0:
+                    loop.remove_reader(t.fd)
                 t.close()
         if self._poller is not None:
             self._poller.close()
@@ -219,11 +269,7 @@ class Fleet:
         self._poller = select.epoll()
         for transports in self._transports.values():
             for t in transports:
-                self._poller.register(t.get_extra_info("socket").fileno(), select.EPOLLIN)
-
-    def _readable(self) -> bool:
-        """Something is waiting in a socket (or unknown: no poller)."""
-        return self._poller is None or bool(self._poller.poll(0))
+                self._poller.register(t.fd, select.EPOLLIN)
 
     def stop(self) -> None:
         """Stop the clock (the fleet keeps its sockets until the ``async with`` block exits)."""
@@ -310,12 +356,25 @@ class Fleet:
                 self._answered.set_result(True)
 
     async def _drain(self) -> None:
-        """Let every datagram already in the socket buffers be processed (one per loop iteration per socket).
+        """Let every datagram already in the socket buffers be processed.
 
-        One non-blocking poll of the fleet's sockets first: when nothing is waiting (the usual case) the step
-        does not yield to the loop at all."""
+        With epoll (Linux), the readable sockets are read here directly, until none is: the step does not yield to
+        the loop at all (the usual case, nothing waiting, is one non-blocking poll). Elsewhere, by yielding to the
+        loop's readers until a turn brings nothing new."""
+        poller = self._poller
+        if poller is not None:
+            by_fd = self._by_fd
+            for _ in range(1000):           # bounded: a flood cannot hold the step forever
+                ready = poller.poll(0)
+                if not ready:
+                    return
+                for fd, _ev in ready:
+                    ep = by_fd.get(fd)
+                    if ep is not None:
+                        ep.read()
+            return
         stats = self.stats
-        while self._readable():
+        while True:
             seen = stats.datagrams_in + stats.socket_errors
             await asyncio.sleep(0)
             await asyncio.sleep(0)
