@@ -55,9 +55,10 @@ class DatagramEndpoint:
     straight to the socket (UDP never queues in user space here: a full socket buffer is a counted drop).
     """
 
-    def __init__(self, name: str, index: int, on_datagram, sock: socket.socket):
+    def __init__(self, name: str, index: int, on_datagram, sock: socket.socket, on_drained=None):
         self.name, self.index = name, index
         self._on_datagram = on_datagram
+        self._on_drained = on_drained         # called once after each drain that read something
         self.sock = sock
         self.counters = EndpointCounters()
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -68,23 +69,34 @@ class DatagramEndpoint:
 
     def _read_ready(self) -> None:
         sock, c, handler = self.sock, self.counters, self._on_datagram
+        recv = sock.recvfrom
+        read = 0
         for _ in range(MAX_DRAIN):
             try:
-                data, addr = sock.recvfrom(RECV_SIZE)
+                data, addr = recv(RECV_SIZE)
             except (BlockingIOError, InterruptedError):
-                return
+                break
             except OSError:          # ICMP port unreachable from an earlier sendto, etc.: counted, not fatal
                 c.socket_errors += 1
                 continue
+            read += 1
             c.rx_datagrams += 1
             c.rx_bytes += len(data)
             try:
                 handler(data, addr, self)
             except Exception:  # noqa: BLE001 - a bad packet or a bug in a handler must never stop the loop
-                c.handler_errors += 1
-                if c.handler_errors <= 10 or c.handler_errors % 1000 == 0:
-                    log.exception("%s: error handling a datagram from %s (count %d)", self.name, addr,
-                                  c.handler_errors)
+                self._handler_error(addr)
+        if read and self._on_drained is not None:
+            try:
+                self._on_drained()
+            except Exception:  # noqa: BLE001 - as above
+                self._handler_error(None)
+
+    def _handler_error(self, addr) -> None:
+        c = self.counters
+        c.handler_errors += 1
+        if c.handler_errors <= 10 or c.handler_errors % 1000 == 0:
+            log.exception("%s: error handling a datagram from %s (count %d)", self.name, addr, c.handler_errors)
 
     @property
     def local_address(self) -> Address:
@@ -110,8 +122,10 @@ class DatagramEndpoint:
             self.sock.close()
 
 
-async def open_endpoint(name: str, index: int, host: str, port: int, on_datagram) -> DatagramEndpoint:
-    """Bind ``host:port`` (0 = any free port) and return the endpoint, reading in the running loop."""
+async def open_endpoint(name: str, index: int, host: str, port: int, on_datagram,
+                        on_drained=None) -> DatagramEndpoint:
+    """Bind ``host:port`` (0 = any free port) and return the endpoint, reading in the running loop
+    (``on_drained``: called after each drain of the socket that read something)."""
     loop = asyncio.get_running_loop()
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_DGRAM)
@@ -123,7 +137,7 @@ async def open_endpoint(name: str, index: int, host: str, port: int, on_datagram
     except OSError as exc:
         sock.close()
         raise OSError(exc.errno, f"{name}: cannot bind udp {host}:{port}: {exc.strerror}") from None
-    ep = DatagramEndpoint(name, index, on_datagram, sock)
+    ep = DatagramEndpoint(name, index, on_datagram, sock, on_drained)
     ep.start(loop)
     return ep
 
@@ -167,6 +181,9 @@ class Supervisor:
         self._done = asyncio.Event()
         self._discovered = asyncio.Event()
         self._ticks_seen = 0
+        self._tick_rx_s: float | None = None
+        self._sent_s = np.zeros(self.machine.n)     # wall time each follower's datagram left this tick (benchmarks)
+        self.machine.outbox.sink = self._send_now
         #: wall-clock latencies (µs), recorded when ``record_latency`` is set (benchmarks): first datagram of a
         #: set -> its last setpoint sent, datagram completing a set -> the same, and per tick per follower its
         #: sample received -> its setpoint sent
@@ -206,8 +223,9 @@ class Supervisor:
                 self.tlog = TlogWriter(self.tlog_path)
             for index, port in enumerate(self.plan.ports):
                 self.endpoints.append(await open_endpoint(f"supervisor:{port}", index, self.plan.bind_host, port,
-                                                          self._on_datagram))
-            self.gcs = await open_endpoint("gcs", GCS_LINK, self.plan.bind_host, 0, self._on_datagram)
+                                                          self._on_datagram, self._on_drained))
+            self.gcs = await open_endpoint("gcs", GCS_LINK, self.plan.bind_host, 0, self._on_datagram,
+                                           self._on_drained)
         except BaseException:
             self._close()
             raise
@@ -268,9 +286,18 @@ class Supervisor:
 
     # -- driving the machine -----------------------------------------------------------------------------
     def _on_datagram(self, data: bytes, addr: Address, ep: DatagramEndpoint) -> None:
+        """One datagram into the machine; what it queued goes out when the socket is drained (:meth:`_on_drained`):
+        a sample set that arrived in one burst costs one pump, not one per datagram."""
         now_s = self._loop.time()
-        self.machine.receive_datagram(data, addr, now_s, ep.index, self._now_ts())
-        self._pump(now_s)
+        m = self.machine
+        ticks = m.counters.ticks
+        m.receive_datagram(data, addr, now_s, ep.index, self._now_ts())
+        if m.counters.ticks != ticks:
+            self._tick_rx_s = now_s          # the datagram that completed (or forced) the last tick
+
+    def _on_drained(self) -> None:
+        rx_s, self._tick_rx_s = self._tick_rx_s, None
+        self._pump(rx_s)
 
     def _on_timer(self) -> None:
         self._timer, self._timer_at = None, float("inf")
@@ -283,7 +310,7 @@ class Supervisor:
         m = self.machine
         self._save_timestamp(keyfile.SAVE_PERIOD_S)
         out = m.datagrams_to_send()
-        if out:
+        if out or (self.record_latency and m.counters.ticks != self._ticks_seen):
             self._send(out, rx_s)
         if self.tlog is not None:
             packets = m.packets_to_log()
@@ -307,11 +334,16 @@ class Supervisor:
             self._timer_at = when
             self._timer = self._loop.call_at(max(when, 0.0), self._on_timer)
 
+    def _send_now(self, data: bytes, addr: Address, via: int, sysid: int) -> None:
+        """The outbox's sink: one datagram sent at once (a tick's setpoints, as they are made)."""
+        (self.gcs if via == GCS_LINK else self.endpoints[via]).sendto(data, addr)
+        if self.record_latency and sysid >= 2:
+            self._sent_s[sysid - 2] = self._loop.time()
+
     def _send(self, out, rx_s: float | None) -> None:
         endpoints, gcs = self.endpoints, self.gcs
         rec = self.record_latency and self.machine.counters.ticks != self._ticks_seen
-        if rec:
-            sent = np.zeros(self.machine.n)
+        sent = self._sent_s
         for d in out:
             ep = gcs if d.via == GCS_LINK else endpoints[d.via]
             ep.sendto(d.data, d.addr)
@@ -324,3 +356,5 @@ class Supervisor:
                 self.latencies_us.append((now - m.set_opened_s) * 1e6)
             self.processing_us.append((now - rx_s) * 1e6)
             self.vehicle_latency_us.append((sent - m.sample_rx_s[1:]) * 1e6)
+        if rec:
+            self._sent_s = np.zeros(self.machine.n)

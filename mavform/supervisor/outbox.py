@@ -45,6 +45,10 @@ class Outbox:
         self._log: list[bytes] = []
         self._batch: dict[int, list[bytes]] | None = None
         self._gcs: list[bytes] = []
+        #: the edge's send-now, ``sink(data, addr, via, sysid)``, or None (everything is queued for :meth:`take`).
+        #: With a sink, a tick's vehicle datagrams (:meth:`send_with`) go out as they are made, each after what was
+        #: queued before it: the wire order is the same, the first setpoint leaves before the last is computed.
+        self.sink = None
 
     # -- routes ------------------------------------------------------------------------------------------
     def learn(self, sysid: int, via: int, addr: Address) -> None:
@@ -111,8 +115,18 @@ class Outbox:
     def send_with(self, sysid: int, held: list[bytes] | None, data: bytes) -> None:
         """One datagram to ``sysid``: the ``held`` packets then ``data`` (during a batch, bypassing it)."""
         route = self.routes.get(sysid)
-        if route is not None:
-            self._out.append(Datagram(b"".join(held) + data if held else data, route[1], route[0], sysid))
+        if route is None:
+            return
+        data = b"".join(held) + data if held else data
+        sink = self.sink
+        if sink is None:
+            self._out.append(Datagram(data, route[1], route[0], sysid))
+            return
+        if self._out:                      # what was queued before goes first
+            queued, self._out = self._out, []
+            for d in queued:
+                sink(d.data, d.addr, d.via, d.sysid)
+        sink(data, route[1], route[0], sysid)
 
     def end_batch(self) -> None:
         batch, self._batch = self._batch, None

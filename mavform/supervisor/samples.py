@@ -74,6 +74,10 @@ class SampleTable:
         self.v = v
         self.last_tb = np.full(v, -1, dtype=np.int64)
         self.xi_ned = np.zeros((v, 6))                  # latest sample as on the wire (NED), written per datagram
+        # the same as Python numbers for the per-datagram checks (numpy scalars cost ~0.1 µs per operation there):
+        # the latest time and position (x, y, z) of each vehicle (None: none yet), written with the arrays
+        self._last_tb: list[int] = [-1] * v
+        self._last_pos: list[tuple | None] = [None] * v
         self.echo_ned = np.zeros((v, 3))                # latest POSITION_TARGET_LOCAL_NED acceleration (NED)
         self.echo_tb = np.full(v, -1, dtype=np.int64)
         self.accel_enu = np.zeros((v, 3))               # in force: leader's target, followers' last command
@@ -115,10 +119,10 @@ class SampleTable:
           future time must not move the formation's clock.
         """
         tb = vals[0]
-        last = self.last_tb[k]
+        last = self._last_tb[k]
         if tb <= last:
             return "dropped"
-        if not plausible(vals, self.xi_ned[k] if last >= 0 else None, last):
+        if not plausible(vals, self._last_pos[k], last):
             return "invalid"
         if self.clock_ms >= 0 and tb > self.clock_ms + future_tol_ms:
             cand = self._candidate[k]
@@ -134,6 +138,8 @@ class SampleTable:
         tb = vals[0]
         self.last_tb[k] = tb
         self.xi_ned[k] = vals[1:]
+        self._last_tb[k] = tb
+        self._last_pos[k] = vals[1:4]
         if tb > self.clock_ms:
             self.clock_ms = tb
         if tb == self.pending_T and self._need[k]:
