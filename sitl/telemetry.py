@@ -238,24 +238,31 @@ class Telemetry:
         hb_now = self.heartbeat_now
         self.heartbeat_now = False
         dues = []
-        needs_row = False
+        needs_row = has_hb = has_sys = False
         link_next = self._link_next
         for link, items in self._stream_items:
             due = []
             if t_ms >= link_next[link] - 1e-6:      # else no stream of this link is due (the earliest is later)
                 nxt = math.inf
                 for mid, stream in items:
-                    if stream.interval_ms is None:
+                    interval = stream.interval_ms
+                    if interval is None:
                         continue
-                    if t_ms >= stream.next_ms - 1e-6:
+                    next_ms = stream.next_ms
+                    if t_ms >= next_ms - 1e-6:
                         due.append(mid)
                         if mid not in _CHEAP:
                             needs_row = True
-                        stream.next_ms += stream.interval_ms
-                        if stream.next_ms <= t_ms:
-                            stream.next_ms = t_ms + stream.interval_ms
-                    if stream.next_ms < nxt:
-                        nxt = stream.next_ms
+                        elif mid == _HB:
+                            has_hb = True
+                        elif mid == _SYS:
+                            has_sys = True
+                        next_ms += interval
+                        if next_ms <= t_ms:
+                            next_ms = t_ms + interval
+                        stream.next_ms = next_ms
+                    if next_ms < nxt:
+                        nxt = next_ms
                 link_next[link] = nxt
             if hb_now and _HB not in due:
                 due.insert(0, _HB)
@@ -264,20 +271,19 @@ class Telemetry:
         if not dues:
             return []
         self._fill(t_ms, row() if needs_row else row.basic, accel_ned, needs_row)
-        if hb_now or any(_HB in due for _, due in dues):
+        if hb_now or has_hb:
             self._fill_heartbeat()
-        if any(_SYS in due for _, due in dues):
+        if has_sys:
             self._fill_sys_status()
         values = self.stream_values
         out = []
         for link, due in dues:
-            enc = self._enc[link]
+            encode = self._enc[link].encode_values
             if len(due) == 1:
                 mid = due[0]
-                out.append(Outgoing(link, enc.encode_values(TEMPLATES[mid], values[mid])))
+                out.append(Outgoing(link, encode(TEMPLATES[mid], values[mid])))
             else:
-                out.append(Outgoing(link, b"".join([enc.encode_values(TEMPLATES[mid], values[mid])
-                                                    for mid in due])))
+                out.append(Outgoing(link, b"".join([encode(TEMPLATES[mid], values[mid]) for mid in due])))
         return out
 
     def _fill(self, t_ms: int, row: list, accel_ned, full: bool) -> None:

@@ -121,7 +121,7 @@ class PacketTemplate:
     bytes, without a message object. Byte-identical to pymavlink's ``msg.pack`` (unsigned, trailing zero bytes
     of the payload stripped as MAVLink 2 does, at least one byte kept)."""
 
-    __slots__ = ("msg_cls", "msg_id", "crc_extra", "fieldnames", "_struct")
+    __slots__ = ("msg_cls", "msg_id", "crc_extra", "fieldnames", "_struct", "_extra", "_id_lo", "_id_hi")
 
     def __init__(self, msg_cls):
         self.msg_cls = msg_cls
@@ -131,11 +131,22 @@ class PacketTemplate:
         if getattr(msg_cls, "array_lengths", None) and any(msg_cls.array_lengths):
             raise ValueError(f"PacketTemplate: {msg_cls.__name__} has array fields (not supported)")
         self._struct = msg_cls.unpacker
+        self._extra = bytes((self.crc_extra,))
+        self._id_lo, self._id_hi = self.msg_id & 0xFFFF, self.msg_id >> 16
 
     def pack(self, seq: int, system_id: int, component_id: int, values,
              signer: signing.SigningState | None = None, now_ts: int | None = None) -> bytes:
-        """The packet (signed when given a ``signer``: :func:`frame_v2`)."""
-        return frame_v2(seq, system_id, component_id, self.msg_id, self._struct.pack(*values), signer, now_ts)
+        """The packet (signed when given a ``signer``: :func:`frame_v2`). Unsigned, :func:`frame_v2` inlined (the
+        fleet frames ~3.5 packets per vehicle per step: two calls fewer each)."""
+        payload = self._struct.pack(*values)
+        if signer is not None:
+            return frame_v2(seq, system_id, component_id, self.msg_id, payload, signer, now_ts)
+        if not payload[-1]:
+            payload = payload.rstrip(b"\0") or b"\0"
+        header = _HEADER.pack(MAGIC_V2, len(payload), 0, 0, seq & 0xFF, system_id, component_id, self._id_lo,
+                              self._id_hi)
+        crc = mcrf4xx(self._extra, mcrf4xx(header[1:] + payload))
+        return header + payload + bytes((crc & 0xFF, crc >> 8))
 
     def values_of(self, msg) -> tuple:
         """The field values of a message object in wire order."""
