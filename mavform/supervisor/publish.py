@@ -10,10 +10,11 @@
   ``time_usec`` = t. With the scenario's ρ∞, l and M the reader rebuilds every follower's bound M ρ_i(t).
 * NAMED_VALUE_FLOAT ``err<i>``, ``fhat<i>``, ``trig<i>`` per follower i at ``gcs_rate_hz``, spread over the ticks.
 
-``mf_state`` (every tick) is packed from the message's own struct and framed by
-:meth:`mavform.link.wire.Framer.packet` (the same bytes as pymavlink's ``msg.pack``); the others by pymavlink
-(:meth:`mavform.link.wire.Framer.pack_msg`) from message objects made once and mutated per tick. A NAMED_VALUE_FLOAT's name is fixed at construction
-(pymavlink packs ``_name_raw``; assigning ``.name`` does not change the bytes), hence one object per name.
+Every packet here is packed from the message's own struct and framed by
+:meth:`mavform.link.wire.Framer.packet` (the same bytes as pymavlink's ``msg.pack``, signed or not: a test):
+pymavlink's ``pack`` is ~20-25 µs of Python per message, and at 250 followers a tick can carry hundreds of them
+(``mf_funnel`` for every follower whose funnel is frozen or restarted, NAMED_VALUE_FLOAT). A NAMED_VALUE_FLOAT's
+name is fixed per follower and key.
 """
 
 from __future__ import annotations
@@ -33,7 +34,12 @@ FOLLOWERS_PER_CHUNK = CHUNK_FLOATS // STATE_FIELDS   # 8
 _DFA = mavlink.MAVLink_debug_float_array_message.unpacker
 _DFA_ID = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
 _STATE_RAW = STATE_NAME.encode()
+_FUNNEL_RAW = FUNNEL_NAME.encode()
 _ZEROS = [0.0] * CHUNK_FLOATS
+_FUNNEL_PAD = [0.0] * (CHUNK_FLOATS - 7)
+# NAMED_VALUE_FLOAT the same way (time_boot_ms, value, name[10]): 3 per follower every ``every`` ticks
+_NVF = mavlink.MAVLink_named_value_float_message.unpacker
+_NVF_ID = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
 
 
 class Publisher:
@@ -49,14 +55,8 @@ class Publisher:
         self.trig_rate = np.zeros(n)             # fraction of samples with a trigger event (last window)
         self.detected_reported = np.zeros(n, dtype=bool)
         self._trig_window = np.zeros(n)
-        # reused pymavlink messages: mf_funnel (array_id, time_usec, data set per change), three named values
-        # per follower (time_boot_ms, value set per tick); mf_state is packed from its struct (_DFA)
-        self._funnel_msg = mavlink.MAVLink_debug_float_array_message(0, FUNNEL_NAME.encode(), 0,
-                                                                     [0.0] * CHUNK_FLOATS)
         self._funnel_sent: tuple | None = None       # (t0, ρ0) last published, and their bytes
-        self._value_msgs = [tuple(mavlink.MAVLink_named_value_float_message(0, f"{key}{i + 1}".encode(), 0.0)
-                                  for key in ("err", "fhat", "trig"))
-                            for i in range(n)]
+        self._value_names = [tuple(f"{key}{i + 1}".encode() for key in ("err", "fhat", "trig")) for i in range(n)]
 
     def state(self, outbox, t_s: float, res, detected: np.ndarray, in_funnel: np.ndarray) -> None:
         """The ``mf_state`` chunks of one core tick at formation time ``t_s``."""
@@ -87,13 +87,12 @@ class Publisher:
                    else (t0 != sent[0]).any(axis=1) | (rho0 != sent[1]).any(axis=1))
         if not changed.any():
             return
-        msg = self._funnel_msg
-        msg.time_usec = int(round(t_s * 1e6))
-        pack = outbox.framer.pack_msg
-        for i in np.flatnonzero(changed).tolist():
-            msg.array_id = i
-            msg.data = [float(t0[i, 0])] + rho0[i].tolist() + [0.0] * (CHUNK_FLOATS - 7)
-            outbox.queue_gcs(pack(msg))
+        t_us = int(round(t_s * 1e6))
+        packet, struct_pack = outbox.framer.packet, _DFA.pack
+        t0_first = t0[:, 0].tolist()
+        for i in np.flatnonzero(changed).tolist():     # the bytes pymavlink packs from _funnel_msg (a test)
+            outbox.queue_gcs(packet(_DFA_ID, struct_pack(t_us, i, _FUNNEL_RAW, t0_first[i], *rho0[i].tolist(),
+                                                          *_FUNNEL_PAD)))
         self._funnel_sent = (t0.copy(), rho0.copy(), t0.tobytes(), rho0.tobytes())
 
     def summarise(self, res) -> None:
@@ -111,9 +110,8 @@ class Publisher:
             self.trig_rate = self._trig_window / every
             self._trig_window[:] = 0.0
         t_ms = T & 0xFFFFFFFF
-        pack, msgs = outbox.framer.pack_msg, self._value_msgs
+        packet, struct_pack, names = outbox.framer.packet, _NVF.pack, self._value_names
         err, fhat, trig = self.err, self.fhat_norm, self.trig_rate
-        for i in range(phase, self.n, every):
-            for msg, value in zip(msgs[i], (err[i], fhat[i], trig[i])):
-                msg.time_boot_ms, msg.value = t_ms, float(value)
-                outbox.queue_gcs(pack(msg))
+        for i in range(phase, self.n, every):       # the bytes pymavlink packs from a message per name (a test)
+            for name, value in zip(names[i], (err[i], fhat[i], trig[i])):
+                outbox.queue_gcs(packet(_NVF_ID, struct_pack(t_ms, float(value), name)))
