@@ -114,3 +114,18 @@ def test_metrics_fields_not_applicable_are_null(two_on_one):
     assert m["within_certified_range"] is None and m["envelope_saturations"] is None
     for ev in m["fault"]["events"]:                     # every fault starts after the run
         assert ev["detection"] == "after_end" and ev["magnitude"] is None and ev["detect_delay_s"] is None
+
+
+
+def test_a_fault_at_the_last_sample_is_after_the_end_not_missed(two_on_one):
+    """`mavform supervise --duration 20` on the paper's scenario ends at UAV 2's onset (20 s): with no sample
+    after it, the fault cannot have been seen, and it is not a missed detection."""
+    onset = two_on_one.faults[0].onset_s
+    scn = dataclasses.replace(two_on_one, duration_s=onset)
+    log = simulate(scn, default_gains(scn, "hand"))
+    assert log.t[-1] == pytest.approx(onset)
+    ev = fault_metrics(log, scn)["events"][0]
+    assert ev["detection"] == "after_end" and ev["detect_delay_s"] is None
+    longer = dataclasses.replace(two_on_one, duration_s=onset + 0.1)
+    ev = fault_metrics(simulate(longer, default_gains(longer, "hand")), longer)["events"][0]
+    assert ev["detection"] in ("detected", "not_detected")             # judged once samples follow the onset
