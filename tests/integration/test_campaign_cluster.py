@@ -20,7 +20,7 @@ import time
 import pyarrow.compute as pc
 import pytest
 
-from conftest import ProcessOutput, stop_process, wait_until
+from processes import ProcessOutput, stop_process, wait_until
 from mavform.campaign.family import parse_family
 from mavform.campaign.progress import Progress
 from mavform.campaign.rows import comparable, to_table

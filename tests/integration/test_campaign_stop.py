@@ -13,7 +13,7 @@ import sys
 
 import pytest
 
-from conftest import ProcessOutput, stop_process, wait_until
+from processes import ProcessOutput, stop_process, wait_until
 from mavform.campaign.store import CampaignDir
 
 FAMILY_TOML = """[family]

@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from conftest import ProcessOutput, stop_process, wait_monitor_table, wait_until
+from processes import ProcessOutput, stop_process, wait_monitor_table, wait_until
 from mavform.cli.runfolder import SUPERVISOR_TLOG
 
 ROOT = Path(__file__).resolve().parents[2]

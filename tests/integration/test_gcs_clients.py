@@ -21,7 +21,8 @@ from pathlib import Path
 
 import pytest
 
-from conftest import LOCALHOST, MavClient, ProcessOutput, accel_responder, stop_process, udp_port_bound_by
+from conftest import LOCALHOST, MavClient, accel_responder
+from processes import ProcessOutput, stop_process, udp_port_bound_by
 from sitl.autopilot import Mode
 from sitl.fleet import Fleet, FleetOptions
 from sitl.profiles import profile

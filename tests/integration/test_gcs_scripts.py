@@ -29,7 +29,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from conftest import ProcessOutput, stop_process, udp_port_bound_by, wait_monitor_table
+from processes import ProcessOutput, stop_process, udp_port_bound_by, wait_monitor_table
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = ROOT / "gcs_scripts"

@@ -15,7 +15,8 @@ import sys
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from conftest import LOCALHOST, MavClient, udp_port_bound_by
+from conftest import LOCALHOST, MavClient
+from processes import udp_port_bound_by
 from sitl.fleet import Fleet, FleetError, FleetOptions
 
 MAVPROXY = shutil.which("mavproxy.py")

@@ -29,7 +29,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
-from conftest import LOCALHOST, MavClient, ProcessOutput
+from conftest import LOCALHOST, MavClient
+from processes import ProcessOutput
 from mavform.core.gains import hand_gains
 from mavform.metrics import controller_metrics
 from mavform.scenario import load_scenario
