@@ -146,8 +146,7 @@ class ArdupilotSlewAdapter:
         a = np.asarray(accel_ned, dtype=float)
         x_hat, _, _, airspeed = flight_path_axes(v, state.wind_ned)
         measured = np.column_stack([airspeed, -np.asarray(state.position_ned, dtype=float)[:, 2], -v[:, 2]])
-        sel = np.zeros(len(v), dtype=bool)
-        sel[rows(mask, len(v))] = True
+        sel = np.ones(len(v), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         age = t_ms - self._ref_ms
         restart = sel & ((age > REFERENCE_RESTART_MS) | (age < 0))
         dt = np.where(sel & ~restart, age, 0) / 1000.0

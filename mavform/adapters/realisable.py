@@ -35,10 +35,9 @@ class Realisable:
 
     def design(self, scn, gains_for=None, speed_mps: float | None = None):
         """The envelope-derived law and funnel (:func:`mavform.core.envelope.envelope_design`) for this output:
-        τ = the profile's attitude time constant, a_min = the smallest of the lateral, upward and forward bounds
+        τ and the jerk bound of :meth:`lag`, a_min = the smallest of the lateral, upward and forward bounds
         in level flight at ``speed_mps`` (default: the scenario's leader speed). (Braking is left out: a small
-        airframe without airbrakes decelerates at ≈ 1 m/s², and the funnel never asks for it alone.) With the
-        profile's ``attitude_lead``, the jerk bound of :meth:`jerk_max` at that speed sizes the loop."""
+        airframe without airbrakes decelerates at ≈ 1 m/s², and the funnel never asks for it alone.)"""
         from mavform.core.envelope import envelope_design
 
         if gains_for is None:
@@ -46,9 +45,14 @@ class Realisable:
         speed = scn.leader.speed_mps if speed_mps is None else speed_mps
         b = self.bounds(np.array([[speed, 0.0, 0.0]]))
         a_min = float(min(b.lateral_max[0], b.normal_max[0], b.tangential_max[0]))
-        jerk = self.jerk_max(speed) if self.profile.attitude_lead else None
-        return envelope_design(scn, gains_for, attitude_tc_s=self.profile.pitch_lead_s, accel_min_mps2=a_min,
-                               jerk_max_mps3=jerk)
+        tc, jerk = self.lag(speed)
+        return envelope_design(scn, gains_for, attitude_tc_s=tc, accel_min_mps2=a_min, jerk_max_mps3=jerk)
+
+    def lag(self, speed_mps: float) -> tuple[float, float | None]:
+        """(τ, jerk bound or None) of the output for :meth:`design`: the profile's attitude time constant, and,
+        with the profile's ``attitude_lead``, the jerk bound of :meth:`jerk_max` at that speed (the led loop)."""
+        p = self.profile
+        return p.pitch_lead_s, (self.jerk_max(speed_mps) if p.attitude_lead else None)
 
     def jerk_max(self, speed_mps: float) -> float:
         """The smallest rate of change of acceleration the attitude loops' rate limits allow in level flight at
@@ -102,22 +106,14 @@ class SlewRealisable(Realisable):
         height references of :class:`~mavform.adapters.ardupilot_slew.ArdupilotSlewAdapter` and rejects f + d
         there itself (its energy feedback and integrator); the law's −f̂ on those axes would move the references
         TECS holds the aircraft to, a second compensation. Measured on the Section 5 scenario (seed 1, 40 s,
-        τ 1.0 s, docs/autopilots.md §5b): compensating every axis 3 funnel violations (seeds 0 / 2: 218 / 354,
-        two aircraft 2.9 m apart), none 62, across the path only 2 (1 / 95)."""
+        docs/autopilots.md §5b): compensating every axis 222 funnel violations (seed 2: 500, two aircraft 2.0 m
+        apart), none 96, across the path only 0."""
         v = np.asarray(velocity_enu, dtype=float)
         hor = np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-9)
         y = np.column_stack([-v[:, 1] / hor, v[:, 0] / hor, np.zeros(len(v))])
         return np.einsum("ij,ij->i", f_hat_enu, y)[:, None] * y
 
-    def design(self, scn, gains_for=None, speed_mps: float | None = None):
-        """:meth:`Realisable.design` with this output's box and lag: targets as mapped (no lead, ω τ =
-        :data:`~mavform.core.envelope.OMEGA_TC`) with τ = :data:`SLEW_TC_S`."""
-        from mavform.core.envelope import envelope_design
-
-        if gains_for is None:
-            from mavform.gains_default import default_gains as gains_for
-        speed = scn.leader.speed_mps if speed_mps is None else speed_mps
-        b = self.bounds(np.array([[0.0, speed, 0.0]]))
-        a_min = float(min(b.lateral_max[0], b.normal_max[0], b.tangential_max[0]))
-        return envelope_design(scn, gains_for, attitude_tc_s=SLEW_TC_S, accel_min_mps2=a_min)
-
+    def lag(self, speed_mps: float) -> tuple[float, None]:
+        """Targets as mapped (no lead, ω τ = :data:`~mavform.core.envelope.OMEGA_TC`) with τ =
+        :data:`SLEW_TC_S`; :meth:`Realisable.design` then sizes the loop with this output's box."""
+        return SLEW_TC_S, None
