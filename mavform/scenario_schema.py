@@ -83,9 +83,12 @@ def _required_array(table: dict, key: str, shape: tuple[int, ...], where: str) -
 
 
 def _check_keys(table: dict, allowed, where: str) -> None:
+    """An unknown key is ``where.key: unknown key``; at the top of the file (``where`` empty) it is
+    ``key: unknown table or key``."""
     unknown = sorted(set(table) - set(allowed))
     if unknown:
-        raise ScenarioError(f"{where}.{unknown[0]}: unknown key (expected one of: {', '.join(sorted(allowed))})")
+        name, what = (f"{where}.{unknown[0]}", "unknown key") if where else (unknown[0], "unknown table or key")
+        raise ScenarioError(f"{name}: {what} (expected one of: {', '.join(sorted(allowed))})")
 
 
 def _table(doc: dict, key: str) -> dict | None:
@@ -240,7 +243,7 @@ def _control(doc: dict) -> Control:
 
 def validate(doc: dict, source: str, default_name: str) -> Scenario:
     """A complete document (no ``base`` left) into a :class:`Scenario`, then :func:`preflight`."""
-    _check_keys(doc, REQUIRED_TABLES + OPTIONAL_TABLES, "scenario file")
+    _check_keys(doc, REQUIRED_TABLES + OPTIONAL_TABLES, "")
     for key in REQUIRED_TABLES + ("perturbation", "control"):
         _table(doc, key)
     _missing_tables(doc)

@@ -225,3 +225,13 @@ def test_funnel_start_defaults_to_predicted_and_the_paper_start_is_selectable(tm
     assert load_scenario().control.funnel_start == "predicted"
     s = load_scenario(write(tmp_path, "paper_start.toml", 'base = "paper"\n[control]\nfunnel_start = "measured"\n'))
     assert s.control.funnel_start == "measured"
+
+
+def test_an_unknown_table_is_named_as_the_files_own(tmp_path):
+    """Not 'scenario file.bogus ... (scenario comes from base 'paper': this file does not set it ...)'."""
+    for text in ('base = "paper"\n[bogus]\nx = 1\n', '[bogus]\nx = 1\n', 'base = "paper"\nfoo = 1\n'):
+        with pytest.raises(ScenarioError) as exc:
+            load_scenario(write(tmp_path, "typo.toml", text))
+        msg = str(exc.value)
+        assert msg.split(":")[0] in ("bogus", "foo") and "unknown table or key (expected one of: control" in msg
+        assert "comes from base" not in msg
