@@ -53,6 +53,9 @@ def _read_toml(path: Path) -> dict:
         text = path.read_text()
     except OSError as exc:
         raise ScenarioError(f"scenario file {str(path)!r}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:     # TOML is UTF-8 text
+        raise ScenarioError(f"scenario file {str(path)!r}: not UTF-8 text (byte {exc.start}); "
+                            f"a scenario is a TOML file") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

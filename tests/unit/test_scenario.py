@@ -235,3 +235,10 @@ def test_an_unknown_table_is_named_as_the_files_own(tmp_path):
         msg = str(exc.value)
         assert msg.split(":")[0] in ("bogus", "foo") and "unknown table or key (expected one of: control" in msg
         assert "comes from base" not in msg
+
+
+def test_a_file_that_is_not_utf8_is_one_error_line(tmp_path):
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"\xff\xfe\x00[scenario]\n")
+    with pytest.raises(ScenarioError, match=r"binary\.toml': not UTF-8 text \(byte 0\)"):
+        load_scenario(binary)
