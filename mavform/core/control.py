@@ -21,13 +21,14 @@ import numpy as np
 
 
 def network_feedback(K1: np.ndarray, K2: np.ndarray, pinning: np.ndarray, adjacency: np.ndarray,
-                     y_self: np.ndarray, y_neigh: np.ndarray | None = None) -> np.ndarray:
+                     y_self: np.ndarray, y_neigh: np.ndarray | None = None, *,
+                     degree: np.ndarray | None = None) -> np.ndarray:
     """K₁ c_i0 y_i + K₂ Σ_j c_ij (y_i − y_j) for all i, shape (N, 3).
 
     ``y_neigh`` is what neighbour j contributes (y_j, or S_iε_j for the (25) convention, shape (N, N, 6));
-    by default y_j.
+    by default y_j. ``degree``: the row sums of ``adjacency``, if the caller has them (:attr:`Topology.degree`).
     """
-    deg = adjacency.sum(axis=1)
+    deg = adjacency.sum(axis=1) if degree is None else degree
     if y_neigh is None:
         coupled = deg[:, None] * y_self - adjacency @ y_self
     else:
@@ -72,6 +73,6 @@ class LeaderAccel:
             a = dt / (self.tau + dt)
             self._filtered = self._filtered + a * (raw - self._filtered)
         self._last = (t, velocity)
-        if self.mode == "published" and published is not None and np.all(np.isfinite(published)):
+        if self.mode == "published" and published is not None and np.isfinite(published).all():
             return np.asarray(published, dtype=float)
         return self._filtered.copy()

@@ -309,8 +309,7 @@ class FaultDetector:
         if self.x_hat is None:
             self.x_hat = np.array(xi, dtype=float)
         z = xi - self.x_hat
-        if fresh is not None and not np.all(fresh):
-            fresh = np.asarray(fresh, dtype=bool)
+        if fresh is not None and not (fresh := np.asarray(fresh, dtype=bool)).all():
             z = np.where(fresh[:, None], z, self.z @ self.a_z.T)
         else:
             fresh = True

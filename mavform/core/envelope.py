@@ -42,6 +42,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from mavform.frames import G_MPS2
+
 OMEGA_TC = 0.4
 RHO_INF_POSITION_PER_TC = 5.0          # m per s of attitude time constant
 RHO_INF_VELOCITY_PER_TC = 10.0         # m/s per s
@@ -122,15 +124,35 @@ class PointMassEnvelope:
         self._mu_near = s.mu_max_rad - s.mu_margin_rad
         self._v_lo = s.speed_min_mps + SPEED_MARGIN_MPS
         self._v_hi = s.speed_max_mps - SPEED_MARGIN_MPS
+        # the quick test of :meth:`clip`: no row can reach a limit when ‖u + g‖ is inside every load limit, the
+        # speed is far enough inside its band that one step's a_x bound is the load limit, and |μ| is below the
+        # flight-path bound (each with a margin far above the rounding of the full test)
+        dt = self.dt
+        load = min(-self._ax[0], self._ax[1], self._ay, -self._az[0], self._az[1])
+        self._w_max2 = (0.999 * load) ** 2 if load > 0 else -1.0
+        self._s_lo2 = (self._v_lo + dt * (G_MPS2 - self._ax[0]) + 1e-6) ** 2
+        self._s_hi = self._v_hi - dt * (self._ax[1] + G_MPS2) - 1e-6
+        self._s_hi2 = self._s_hi ** 2 if self._s_hi > 0 else -1.0
+        self._sin_mu2 = math.sin(max(self._mu_near - 1e-6, 0.0)) ** 2
+        self._g = np.array([0.0, 0.0, G_MPS2])
 
     def clip(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """u (N, 3) ENU clipped into the envelope at the velocities v (N, 3); (u, clipped (N,)).
 
         One pass over every row in the airframe axes of (3) (e_v along the velocity, e_y horizontal left,
         e_n normal), as :func:`mavform.core.join._inside_envelope` (a test checks they agree); only rows beyond
-        a limit are rebuilt."""
-        from mavform.frames import G_MPS2
+        a limit are rebuilt. Before it, a quick test (a few whole-array operations) returns ``u`` itself when no
+        row can be near any limit, as in cruise."""
+        if u.shape[0]:
+            w = u + self._g
+            s2 = np.einsum("ij,ij->i", v, v)
+            if (np.einsum("ij,ij->i", w, w).max() <= self._w_max2 and s2.min() >= self._s_lo2
+                    and s2.max() <= self._s_hi2 and (v[:, 2] * v[:, 2] <= self._sin_mu2 * s2).all()):
+                return u, np.zeros(u.shape[0], dtype=bool)
+        return self._clip(u, v)
 
+    def _clip(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`clip` without its quick test."""
         vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
         hor2 = vx * vx + vy * vy
         speed = np.sqrt(hor2 + vz * vz)

@@ -264,14 +264,14 @@ class FormationCore:
                 # (25): S_i ε_j, i.e. follower i's own factor on the neighbour's transformed error
                 scale = self.normaliser * ppc.S
                 y_neigh = scale[:, None, :] * ppc.epsilon[None, :, :]
-            u = a0 - network_feedback(K1, K2, g.pinning, g.adjacency, y, y_neigh)
+            u = a0 - network_feedback(K1, K2, g.pinning, g.adjacency, y, y_neigh, degree=g.degree)
             if self.compensate == "always":
                 u = u - f_hat
             elif self.compensate == "after_detection":
                 u = u - self.detector.latched[:, None] * f_hat
         else:
             bound = self.funnels.rho(t)[0] * self.funnels.spec.M
-            u = a0 - network_feedback(K1, K2, g.pinning, g.adjacency, h)
+            u = a0 - network_feedback(K1, K2, g.pinning, g.adjacency, h, degree=g.degree)
         if not self.active.all():
             u = np.where(self.active[:, None], u, 0.0)
         u, sat = limit_norm(u, self.u_max)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -42,6 +43,11 @@ class Topology:
     @property
     def n(self) -> int:
         return self.pinning.shape[0]
+
+    @cached_property
+    def degree(self) -> np.ndarray:
+        """The in-degrees Σ_j c_ij (N,), the diagonal of H (computed once: the law needs them every tick)."""
+        return self.adjacency.sum(axis=1)
 
     @property
     def laplacian(self) -> np.ndarray:

@@ -62,6 +62,8 @@ class EventTriggeredObserver:
         self.pert_amp, self.pert_omega = perturbation_amplitude, perturbation_omega
         self.dyn_lambda, self.dyn_theta = dyn_lambda, dyn_theta
         self.A0, self.A1, self.B = self._system()
+        self._eye = np.eye(15)
+        self._GT = self.G.T
         self.x: np.ndarray | None = None
         self.last_event = np.full(n, -np.inf)
         self.eta_d = np.zeros(n)
@@ -107,7 +109,7 @@ class EventTriggeredObserver:
         """f̂ = ξ̂ + GΞ̂ (ERRATA 9), shape (N, 3)."""
         if self.x is None:
             return np.zeros((self.n, 3))
-        return self.x[:, 6:9] + self.x[:, :6] @ self.G.T
+        return self.x[:, 6:9] + self.x[:, :6] @ self._GT
 
     def reset(self, xi: np.ndarray, rows: np.ndarray | None = None) -> None:
         """Initialise (or re-admit) followers at the sample Ξ: Ξ̂ = Ξ* = Ξ, f̂ = 0."""
@@ -153,7 +155,7 @@ class EventTriggeredObserver:
         h = self.dt
         p = self.pert_amp * np.sin(self.pert_omega * (t + h / 2))
         M = h * (self.A0 + p * self.A1)
-        eye = np.eye(15)
+        eye = self._eye
         psi = eye + M / 2 @ (eye + M / 3 @ (eye + M / 4))
         return eye + M @ psi, h * psi @ self.B
 

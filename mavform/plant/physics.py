@@ -239,9 +239,11 @@ class Faults:
         started = t >= self.onset
         if not started.any():
             return np.zeros(self.amplitude.shape)
+        shape = self.shape
+        if not shape.any():                  # every axis constant: value 1 (amplitude · 1 = amplitude exactly)
+            return np.where(started[:, None], self.amplitude, 0.0)
         tau = np.maximum(t - self.onset, 0.0)[:, None]
         wt = self.omega * tau
-        shape = self.shape
         value = np.where(shape == 0, 1.0, np.where(shape == 1, np.sin(wt),
                                                    np.where(shape == 2, tau, 1.0 - np.cos(wt))))
         return np.where(started[:, None], self.amplitude * value, 0.0)
@@ -320,7 +322,7 @@ class Wind:
         slow = self.sine_amplitude * np.sin(self.sine_omega * t + self.phases[:, :3])
         fast = self.fast_amplitude * np.sin(self.fast_omega * t + self.phases[:, 3:])
         d = slow + fast + self.noise
-        norm = np.linalg.norm(d, axis=1)
+        norm = np.sqrt(np.add.reduce(d * d, axis=1))          # np.linalg.norm(d, axis=1), without its checks
         scale = np.where(norm > self.d_bar, self.d_bar / np.maximum(norm, 1e-12), 1.0)
         return d * scale[:, None]
 
@@ -331,6 +333,10 @@ class Wind:
         """
         a = np.exp(-dt / self.noise_tau)
         b = self.noise_std * np.sqrt(1.0 - a * a)
-        idx = np.arange(len(self.rngs)) if mask is None else np.flatnonzero(mask)
+        if mask is None:                     # every vehicle (the usual case): whole-array operations
+            if len(self.rngs):
+                self.noise = a * self.noise + b * self._take(np.arange(len(self.rngs)))
+            return
+        idx = np.flatnonzero(mask)
         if idx.size:
             self.noise[idx] = a * self.noise[idx] + b * self._take(idx)

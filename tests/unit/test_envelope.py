@@ -79,6 +79,38 @@ def test_the_point_mass_envelope_clips_what_the_airframe_would_and_leaves_the_re
     assert out[3, 1] == pytest.approx(4.0 * 9.80665 - 0.5)
 
 
+def test_the_point_mass_envelopes_quick_test_passes_only_rows_the_full_one_leaves_alone():
+    """The quick test of PointMassEnvelope.clip returns u untouched without the full test: every row it passes
+    must be one the full test leaves alone, bit for bit, also just inside its margins (rows drawn around every
+    limit: load, the speed band, the flight-path bound)."""
+    from mavform.core.envelope import PointMassEnvelope
+    from mavform.core.join import JoinSpec
+
+    rng = np.random.default_rng(5)
+    for dt in (0.02, 0.025, 0.1):
+        env = PointMassEnvelope(JoinSpec(), dt)
+        full_calls = []
+        full_clip = env._clip
+        env._clip = lambda u, v: full_calls.append(1) or full_clip(u, v)
+        passed = 0
+        for _ in range(4000):
+            w = rng.normal(0.0, 1.0, 3)               # u + g, around the smallest load limit (-2 g + margin)
+            w *= rng.uniform(0.5, 1.1) * 19.1 / np.linalg.norm(w)
+            u = w - [0.0, 0.0, 9.80665]
+            edge = rng.choice([env._s_lo2 ** 0.5, env._s_hi])  # the quick test's speed bounds
+            speed = rng.uniform(12.0, 40.0) if rng.random() < 0.5 else edge + rng.uniform(-1.0, 1.0)
+            mu = rng.uniform(-1.1, 1.1) * env._mu_near
+            heading = rng.uniform(-np.pi, np.pi)
+            v = speed * np.array([np.cos(mu) * np.cos(heading), np.cos(mu) * np.sin(heading), np.sin(mu)])
+            row_u, row_v = u[None, :], v[None, :]
+            calls = len(full_calls)
+            out, sat = env.clip(row_u, row_v)
+            passed += len(full_calls) == calls                   # the quick test answered
+            full, full_sat = full_clip(row_u, row_v)
+            assert sat.tolist() == full_sat.tolist() and out.tobytes() == full.tobytes()
+        assert 1000 < passed < 4000            # the quick test took some rows and left others to the full one
+
+
 def test_the_speed_band_holds_on_a_climb_and_a_dive():
     """The band is on v̇ = u·e_v (gravity is not the law's to fight): a follower at the floor climbing at 30° may
     keep its speed but not lose it; one at the ceiling diving may not gain."""
