@@ -141,13 +141,14 @@ class EventTriggeredObserver:
                 slack = q_obs - q_star
                 fire = allowed & (self.eta_d + self.dyn_theta * slack < 0)
                 self.eta_d = np.maximum(self.eta_d + self.dt * (slack - self.dyn_lambda * self.eta_d), 0.0)
-        if fire.any():
-            gap = t - self.last_event
-            self.min_gap = np.where(fire & np.isfinite(gap), np.minimum(self.min_gap, gap), self.min_gap)
-            self.x[fire, 9:] = xi[fire]
-            self.last_event = np.where(fire, t, self.last_event)
-            self.event_count += fire
         self.sample_count += fresh
+        if not fire.any():
+            return []
+        gap = t - self.last_event
+        self.min_gap = np.where(fire & np.isfinite(gap), np.minimum(self.min_gap, gap), self.min_gap)
+        self.x[fire, 9:] = xi[fire]
+        self.last_event = np.where(fire, t, self.last_event)
+        self.event_count += fire
         return [TriggerFired(t, int(i) + 1) for i in np.flatnonzero(fire)]
 
     def transition(self, t: float) -> tuple[np.ndarray, np.ndarray]:

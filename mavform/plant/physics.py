@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mavform.frames import G_MPS2, airframe_components
+from mavform.frames import G_MPS2
 
 FAULT_SHAPE_CODES = {"const": 0, "sin": 1, "ramp": 2, "one_minus_cos": 3}
 
@@ -123,18 +123,24 @@ class State:
         return self.x.shape[0]
 
 
-def _derivatives(x: np.ndarray, w: np.ndarray, env: Envelope, clamp_inputs: bool, clamp_band: bool
+def _derivatives(x: np.ndarray, w: tuple, env: Envelope, clamp_inputs: bool, clamp_band: bool
                  ) -> tuple[np.ndarray, np.ndarray | None]:
     """RHS of (1)-(2) for the packed state x = [ϖ (3), v, φ, μ] (n, 6) with the inner loop ς = Dᵀ w.
 
-    ``w = u + g e_z`` is the produced inertial acceleration plus gravity (n, 3). The columns of D (3) are the
-    velocity axis e_v = (cμcφ, cμsφ, sμ), the lateral axis (−sφ, cφ, 0) and the normal axis (−sμcφ, −sμsφ, cμ),
-    so ς is three dot products; the envelope then clamps ς (only evaluated when a vehicle can reach it:
+    ``w = u + g e_z`` is the produced inertial acceleration plus gravity, as its three columns (n,) each. The
+    columns of D (3) are the velocity axis e_v = (cμcφ, cμsφ, sμ), the lateral axis (−sφ, cφ, 0) and the normal
+    axis (−sμcφ, −sμsφ, cμ), so ς is three dot products (:func:`~mavform.frames.airframe_components`, written out
+    here: this runs four times a step); the envelope then clamps ς (only evaluated when a vehicle can reach it:
     ``clamp_inputs`` / ``clamp_band``, decided once per step by :func:`step`). Returns (ẋ, touched mask or None).
     """
-    v, phi, mu = x[:, 3], x[:, 4], x[:, 5]
-    cp, sp, cm, sm = np.cos(phi), np.sin(phi), np.cos(mu), np.sin(mu)
-    ax, ay, az = airframe_components(w[:, 0], w[:, 1], w[:, 2], cp, sp, cm, sm)
+    v, mu = x[:, 3], x[:, 5]
+    cos, sin = np.cos(x[:, 4:6]), np.sin(x[:, 4:6])
+    cp, cm, sp, sm = cos[:, 0], cos[:, 1], sin[:, 0], sin[:, 1]
+    wx, wy, wz = w
+    horizontal = wx * cp + wy * sp
+    ax = cm * horizontal + sm * wz
+    ay = wy * cp - wx * sp
+    az = cm * wz - sm * horizontal
     g_sm, g_cm = G_MPS2 * sm, G_MPS2 * cm
     touched = None
     if clamp_inputs or clamp_band:
@@ -189,10 +195,11 @@ def step(state: State, accel: np.ndarray, dt: float, env: Envelope = Envelope())
         state.speed.min() <= env.speed_min_mps + _SPEED_MARGIN_MPS
         or state.speed.max() >= env.speed_max_mps - _SPEED_MARGIN_MPS
         or np.abs(state.mu).max() >= env.mu_max_rad - _MU_MARGIN_RAD)
-    k1, t1 = _derivatives(x, w, env, clamp_inputs, clamp_band)
-    k2, t2 = _derivatives(x + (dt / 2) * k1, w, env, clamp_inputs, clamp_band)
-    k3, t3 = _derivatives(x + (dt / 2) * k2, w, env, clamp_inputs, clamp_band)
-    k4, t4 = _derivatives(x + dt * k3, w, env, clamp_inputs, clamp_band)
+    wc = (w[:, 0], w[:, 1], w[:, 2])
+    k1, t1 = _derivatives(x, wc, env, clamp_inputs, clamp_band)
+    k2, t2 = _derivatives(x + (dt / 2) * k1, wc, env, clamp_inputs, clamp_band)
+    k3, t3 = _derivatives(x + (dt / 2) * k2, wc, env, clamp_inputs, clamp_band)
+    k4, t4 = _derivatives(x + dt * k3, wc, env, clamp_inputs, clamp_band)
     x = x + (dt / 6) * (k1 + 2 * (k2 + k3) + k4)
     v, phi, mu = x[:, 3], x[:, 4], x[:, 5]
     np.minimum(np.maximum(v, env.speed_min_mps, out=v), env.speed_max_mps, out=v)
