@@ -47,6 +47,7 @@ class StopSignals:
         self.first: float | None = None      # its monotonic time
         self._task: asyncio.Task | None = None
         self._sup: Supervisor | None = None
+        self._loop_closed = False            # after run_loop: the run is over, the run folder is being written
 
     @property
     def stopped(self) -> bool:
@@ -105,8 +106,9 @@ class StopSignals:
     # -- outside it --------------------------------------------------------------------------------------
     @contextlib.contextmanager
     def outside_loop(self):
-        """Before the loop (loading, synthesis) and after it (the run folder): the first stop signal raises
-        KeyboardInterrupt; repeats within the grace period are ignored. Run the loop itself with
+        """Before the loop (loading, synthesis): the first stop signal raises KeyboardInterrupt; after it (the
+        run folder), the first one is noted (the exit status) and the run folder is finished; repeats within the
+        grace period are ignored, later ones abort. Run the loop itself with
         :meth:`run_loop`, which puts these handlers back when the loop closes."""
         previous = {sig: signal.signal(sig, self._outside) for sig in STOP_SIGNALS}
         try:
@@ -118,6 +120,10 @@ class StopSignals:
     def _outside(self, signum, frame) -> None:
         if self.signum is None:
             self._note_first(signum)
+            if self._loop_closed:            # the flight is over: finish the run folder it flew for
+                print(f"mavform {self.cmd}: {signal.Signals(signum).name}: writing the run folder first; a "
+                      f"signal again after {self.grace_s:g} s aborts", file=sys.stderr, flush=True)
+                return
             raise KeyboardInterrupt
         if not self._repeat_within_grace():
             raise KeyboardInterrupt
@@ -134,6 +140,7 @@ class StopSignals:
                 raise
             return None
         finally:
+            self._loop_closed = True
             for sig in STOP_SIGNALS:
                 signal.signal(sig, self._outside)
 
