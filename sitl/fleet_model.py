@@ -32,6 +32,7 @@ from mavform.plant import physics
 from mavform.plant.world import fleet_faults, fleet_state, fleet_wind
 from sitl.airframes import RealisticFleet, check_airframe
 from sitl.autopilot import Mode
+from sitl.fleet_options import FleetError
 from sitl.telemetry import Link, Outgoing, Row, basic_rows, telemetry_rows
 from sitl.vehicle import Vehicle, VehicleConfig
 
@@ -60,6 +61,10 @@ class FleetConfig:
     airframe: str | None = None                # ideal | realistic | jsbsim:<model>; None: the scenario's
 
 
+#: the most followers a fleet has: every vehicle is a MAVLink system id, 1..255
+MAX_FOLLOWERS = 254
+
+
 class FleetModel:
     """The fleet's vehicles, their vectorised physics and the simulation clock (pure).
 
@@ -70,6 +75,8 @@ class FleetModel:
     def __init__(self, scn, config: FleetConfig = FleetConfig()):
         if config.followers is not None:
             scn = scn.with_followers(int(config.followers))
+        if scn.n_followers > MAX_FOLLOWERS:        # the leader is sysid 1, follower i is sysid i + 1
+            raise FleetError(f"followers: at most {MAX_FOLLOWERS} (MAVLink sysids 2..255), got {scn.n_followers}")
         self.scenario = scn
         self.config = config
         self.dt = float(scn.dt_s)
