@@ -38,13 +38,33 @@ def _port(text: str) -> int:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+class _Parser(argparse.ArgumentParser):
+    """Errors in one line, ``mavform-sitl: error: MESSAGE (see mavform-sitl --help)``, exit code 2 — as the
+    ``mavform`` commands (:class:`mavform.cli.options.OneLineParser`, not imported: it loads every command)."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """``(default: VALUE)`` after an option's help, as typed, unless the default is None or False (the help
+    says in words what happens then) or the help already states it (as :class:`mavform.cli.options.HelpFormatter`)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if (not action.option_strings or "(default" in text or action.default in (None, False)
+                or action.default is argparse.SUPPRESS):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="mavform-sitl",
         description="A fleet of simulated fixed-wing MAVLink 2 vehicles (leader sysid 1, followers 2..N+1). "
                     "Every vehicle starts DISARMED, frozen on its scenario initial state, and streams telemetry; "
                     "arm it (and set a mode) from a ground station or the supervisor. See docs/sitl.md.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_HelpFormatter)
     p.add_argument("--scenario", metavar="FILE", default=None,
                    help="scenario TOML file (default: the built-in paper scenario)")
     p.add_argument("--followers", metavar="N", type=int, default=None,
@@ -61,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="in lockstep, wait for every follower from t=0 (start the supervisor first; makes the "
                         "whole run, start-up included, deterministic)")
     p.add_argument("--bind", metavar="ADDR", default=ports.DEFAULT_HOST, help="address the vehicles' sockets bind to")
-    p.add_argument("--gcs", metavar="HOST:PORT", type=_host_port, default=ports.DEFAULT_GCS,
+    p.add_argument("--gcs", metavar="HOST:PORT", type=_host_port, default=ports.format_host_port(ports.DEFAULT_GCS),
                    help="where every vehicle sends its GCS-link telemetry (QGroundControl / MAVProxy)")
     p.add_argument("--gcs-base-port", metavar="PORT", type=_port, default=ports.VEHICLE_GCS_BASE,
                    help="vehicle k binds its GCS link to PORT+k (0: ephemeral ports; the start-up line "
@@ -69,7 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sup-base-port", metavar="PORT", type=_port, default=ports.VEHICLE_SUP_BASE,
                    help="vehicle k binds its supervisor link to PORT+k (0: ephemeral ports, listed as for "
                         "--gcs-base-port)")
-    p.add_argument("--sup-target", metavar="HOST:PORT", type=_host_port, default=ports.DEFAULT_SUP_TARGET,
+    p.add_argument("--sup-target", metavar="HOST:PORT", type=_host_port,
+                   default=ports.format_host_port(ports.DEFAULT_SUP_TARGET),
                    help="supervisor address base: vehicle k sends to HOST:PORT+k; above "
                         f"{ports.MAX_PER_VEHICLE_PORTS} vehicles (or with "
                         "--sup-single-port) all send to HOST:PORT and the supervisor demultiplexes by sysid")

@@ -14,3 +14,20 @@ def test_more_followers_than_mavlink_sysids_is_one_line(followers, capsys):
     assert main(["--followers", followers, *EPHEMERAL]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "at most 254" in err and "Traceback" not in err, err
+
+
+def test_a_bad_option_is_one_line_naming_it(capsys):
+    """Not argparse's usage block of ten lines before the error."""
+    for argv in (["--bogus"], ["--gcs", "foo"], ["--followers", "x"]):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and err.count("\n") == 1 and err.startswith("mavform-sitl: error: "), err
+
+
+def test_help_shows_defaults_as_typed_and_no_none(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "(default: None)" not in text and "(default: False)" not in text and "('127.0.0.1'" not in text
+    assert "(default: 127.0.0.1:14550)" in text and "(default: 127.0.0.1:14540)" in text
