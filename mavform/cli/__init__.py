@@ -84,7 +84,7 @@ def _user_error(exc: BaseException) -> bool:
     return isinstance(exc, (MavformError, OSError))
 
 
-def _fail(command: str | None, exc: BaseException) -> int:
+def _fail(command: str | None, exc: BaseException | str) -> int:
     print(f"mavform{' ' + command if command else ''}: error: {' '.join(str(exc).split())}", file=sys.stderr)
     return EXIT_USAGE
 
@@ -103,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     except (MavformError, OSError) as exc:
         return _fail(ns.command, exc)
+    except MemoryError as exc:                   # a run too long to hold (reproduce --duration 1e12: 364 TiB)
+        return _fail(ns.command, f"out of memory ({exc or 'MemoryError'}); a shorter --duration "
+                                 f"(scenario.duration_s) or fewer followers needs less")
     except BaseExceptionGroup as group:          # an error raised inside a TaskGroup (supervise, demo)
         errors = [e for e in _leaves(group) if not isinstance(e, asyncio.CancelledError)]
         if not errors or not all(_user_error(e) for e in errors):

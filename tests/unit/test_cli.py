@@ -255,3 +255,17 @@ def test_supervise_on_a_terminal_shows_the_status_block(tmp_path):
     assert "UAV 1 (sysid 2)" in text and "UAV 4 (sysid 5)" in text
     errors = [line for line in err.splitlines() if "error" in line]
     assert len(errors) == 1 and "no HEARTBEAT" in errors[0] and "Traceback" not in err
+
+
+def test_a_run_too_long_to_hold_in_memory_is_one_line(monkeypatch, capsys):
+    """``reproduce --duration 1e12`` asked numpy for 364 TiB: a MemoryError traceback, exit 1."""
+    import mavform.cli.reproduce
+
+    def too_big(ns):
+        raise MemoryError("Unable to allocate 364. TiB for an array with shape (50000000000001,)")
+
+    monkeypatch.setattr(mavform.cli.reproduce, "run", too_big)
+    assert main(["reproduce", "--duration", "1e12"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mavform reproduce: error: out of memory (Unable to allocate 364. TiB") and "--duration" in err
+    assert err.count("\n") == 1
