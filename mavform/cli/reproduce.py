@@ -1,8 +1,8 @@
 """``mavform reproduce``: the paper's Section 5 offline (no sockets), the proposed law and both H∞ baselines.
 
 The gains come from the gains cache unless it has none for the scenario (:mod:`mavform.gaincache`). On a machine
-with two cores the two baselines fly in forked worker processes while this one flies the proposed law and loads
-matplotlib for the figures (the closed loops are independent, deterministic functions of the scenario and the
+with two cores the two baselines fly side by side in a forked process while this one flies the proposed law and
+loads matplotlib for the figures (the closed loops are independent, deterministic functions of the scenario and the
 gains: the logs are the same as in one process).
 """
 
@@ -14,13 +14,12 @@ import os
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 from mavform.cli.options import (CACHE_HELP, add_command, add_gains_option, add_run_folder_options,
                                  add_scenario_options, load_inputs)
-from mavform.cli.runfolder import GAINS_JSON, METRICS_JSON, new_run_dir, summary_table, write_run_folder
+from mavform.cli.runfolder import GAINS_JSON, METRICS_JSON, make_run_dir, summary_table, write_run_folder
 from mavform.gainsfile import write_gains
-from mavform.reproduce import simulate
+from mavform.reproduce import simulate, simulate_many
 
 VARIANTS = ("proposed", "baseline_hinf", "baseline_hinf_matched")
 
@@ -44,28 +43,26 @@ def _can_fork() -> bool:
 
 def simulate_variants(scn, gains, *, figures: bool = False, workers: int | None = None) -> dict:
     """variant → RunLog for :data:`VARIANTS`. ``workers`` (default: 2 on two cores or more, if this process may
-    fork) > 1: the baselines in that many forked processes, the proposed law here; ``figures``: meanwhile, load
-    the figure module (matplotlib) here."""
+    fork) > 1: the two baselines side by side (:func:`~mavform.reproduce.simulate_many`: one plant step for both)
+    in a forked process, the proposed law here; ``figures``: meanwhile, load the figure module (matplotlib) here.
+    With one worker the three fly side by side here."""
     if workers is None:
         workers = 2 if (os.cpu_count() or 1) >= 2 else 1
     if workers < 2 or not _can_fork():
-        return {variant: simulate(scn, gains, variant) for variant in VARIANTS}
-    others = VARIANTS[1:]
-    with ProcessPoolExecutor(max_workers=min(workers, len(others)),
-                             mp_context=multiprocessing.get_context("fork")) as pool:
-        futures = {variant: pool.submit(simulate, scn, gains, variant) for variant in others}
+        return simulate_many(scn, gains, VARIANTS)
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork")) as pool:
+        baselines = pool.submit(simulate_many, scn, gains, VARIANTS[1:])
         logs = {VARIANTS[0]: simulate(scn, gains, VARIANTS[0])}
         if figures:
             import mavform.report  # noqa: F401  (matplotlib loaded while the baselines fly)
-        logs.update((variant, future.result()) for variant, future in futures.items())
+        logs.update(baselines.result())
     return logs
 
 
 def run(ns: argparse.Namespace) -> int:
     inputs = load_inputs(ns)
+    out = make_run_dir(ns.out, "reproduce")             # a bad --out before the synthesis, not after it
     scn, gains = inputs.scn, inputs.gains()
-    out = Path(ns.out) if ns.out else new_run_dir("reproduce")
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     logs = simulate_variants(scn, gains, figures=not ns.no_figures)
     t_sim = time.perf_counter() - t0

@@ -15,6 +15,7 @@ import math
 import time
 from pathlib import Path
 
+from mavform.errors import MavformError
 from mavform.metrics import controller_metrics
 from mavform.runlog import RunLog
 
@@ -34,6 +35,23 @@ def new_run_dir(kind: str, root: Path = Path("runs")) -> Path:
     return path
 
 
+def make_run_dir(out: str | Path | None, kind: str) -> Path:
+    """The folder ``out`` (without it, :func:`new_run_dir`), created if need be; an ``out`` that is a file, or that
+    cannot be created, is an error naming ``--out``."""
+    path = new_run_dir(kind) if out is None else Path(out)
+    _check_out(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MavformError(f"--out {path}: cannot create the folder ({exc.strerror})") from None
+    return path
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise MavformError(f"--out {out}: exists and is not a folder")
+
+
 def claim_run_dir(out: str | Path | None, kind: str) -> tuple[Path, str | None]:
     """The folder of a new run, created: ``out`` if it does not exist or is empty, else — a run folder is never
     overwritten — ``out-2``, ``out-3`` … (the first that does not exist yet); without ``out``
@@ -43,23 +61,27 @@ def claim_run_dir(out: str | Path | None, kind: str) -> tuple[Path, str | None]:
         path.mkdir(parents=True, exist_ok=True)
         return path, None
     out = Path(out)
+    _check_out(out)
     if out.is_dir() and not any(out.iterdir()):
         return out, None
-    if not out.exists():
-        try:
-            out.mkdir(parents=True)
-            return out, None
-        except FileExistsError:         # another run took it meanwhile
-            pass
-    k = 2
-    while True:
-        path = out.with_name(f"{out.name}-{k}")
-        try:
-            path.mkdir(parents=True)
-        except FileExistsError:
-            k += 1
-            continue
-        return path, f"--out {out} is not empty (a run folder is never overwritten): this run is in {path}"
+    try:
+        if not out.exists():
+            try:
+                out.mkdir(parents=True)
+                return out, None
+            except FileExistsError:         # another run took it meanwhile
+                pass
+        k = 2
+        while True:
+            path = out.with_name(f"{out.name}-{k}")
+            try:
+                path.mkdir(parents=True)
+            except FileExistsError:
+                k += 1
+                continue
+            return path, f"--out {out} is not empty (a run folder is never overwritten): this run is in {path}"
+    except OSError as exc:
+        raise MavformError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
 
 
 def write_run_folder(out_dir: Path, scn, logs: dict[str, RunLog], *, gains_source: str, extra: dict,

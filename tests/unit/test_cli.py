@@ -269,3 +269,16 @@ def test_a_run_too_long_to_hold_in_memory_is_one_line(monkeypatch, capsys):
     err = capsys.readouterr().err
     assert err.startswith("mavform reproduce: error: out of memory (Unable to allocate 364. TiB") and "--duration" in err
     assert err.count("\n") == 1
+
+
+@pytest.mark.parametrize("command", ["reproduce", "supervise", "demo"])
+def test_an_out_that_is_a_file_is_one_line_naming_out(command, tmp_path, capsys):
+    """``supervise --out /etc/passwd`` said 'is not empty' and wrote /etc/passwd-2/; reproduce said
+    '[Errno 17] File exists' after the synthesis."""
+    afile = tmp_path / "notes.txt"
+    afile.write_text("mine\n")
+    assert main([command, "--gains", "hand", "--out", str(afile)]) == 2
+    assert capsys.readouterr().err == f"mavform {command}: error: --out {afile}: exists and is not a folder\n"
+    assert not (tmp_path / "notes.txt-2").exists() and afile.read_text() == "mine\n"
+    assert main([command, "--gains", "hand", "--out", str(afile / "run")]) == 2
+    assert "cannot create the folder" in capsys.readouterr().err
