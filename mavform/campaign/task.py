@@ -20,7 +20,7 @@ from mavform.campaign.rows import controller_rows, draw_params, error_rows
 from mavform.campaign.tomlout import dumps
 from mavform.gains_default import default_gains
 from mavform.metrics import controller_metrics
-from mavform.reproduce import simulate
+from mavform.reproduce import simulate_many
 from mavform.scenario import parse_scenario
 
 
@@ -56,8 +56,9 @@ def run_draw(family: Family, base, index: int, *, clock=None) -> dict:
         scn = parse_scenario(tomllib.loads(text), f"{key['run_id']}.toml")
         params = draw_params(scn, kind, unit)
         gains = default_gains(scn)
+        logs = simulate_many(scn, gains, tuple(family.controllers))     # side by side: one plant step for all
         for controller in family.controllers:
-            log = simulate(scn, gains, controller)
+            log = logs[controller]
             out["rows"] += controller_rows(key, params, scn, controller, log, controller_metrics(log, scn))
     except Exception as exc:            # recorded, never raised: one bad draw must not end the campaign
         out["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"

@@ -89,3 +89,48 @@ def test_wind_per_vehicle_times_and_masked_advance():
     ref.advance(0.02)
     np.testing.assert_array_equal(w.noise[1], ref.noise[1])
     assert not np.array_equal(w.noise[0], ref.noise[0])      # vehicle 0 drew nothing
+
+
+def _textbook_step(x: np.ndarray, accel: np.ndarray, dt: float, env: Envelope = Envelope()) -> np.ndarray:
+    """RK4 of (1)-(2) as first written: ς = Dᵀ(u + g) by frames.airframe_components from each angle's own cos
+    and sin, every envelope clamp evaluated at every stage. The reference the fused step must equal, bit for bit."""
+    from mavform.frames import airframe_components
+
+    def rhs(x):
+        v, phi, mu = x[:, 3], x[:, 4], x[:, 5]
+        cp, sp, cm, sm = np.cos(phi), np.sin(phi), np.cos(mu), np.sin(mu)
+        w = accel + [0.0, 0.0, G_MPS2]
+        ax, ay, az = airframe_components(w[:, 0], w[:, 1], w[:, 2], cp, sp, cm, sm)
+        ax = np.minimum(np.maximum(ax, env.ax_min_mps2), env.ax_max_mps2)
+        ay = np.minimum(np.maximum(ay, -env.ay_max_mps2), env.ay_max_mps2)
+        az = np.minimum(np.maximum(az, env.az_min_mps2), env.az_max_mps2)
+        g_sm, g_cm = G_MPS2 * sm, G_MPS2 * cm
+        ax = np.where(((v <= env.speed_min_mps) & (ax < g_sm)) | ((v >= env.speed_max_mps) & (ax > g_sm)), g_sm, ax)
+        az = np.where(((mu >= env.mu_max_rad) & (az > g_cm)) | ((mu <= -env.mu_max_rad) & (az < g_cm)), g_cm, az)
+        return np.column_stack([v * cm * cp, v * cm * sp, v * sm, ax - g_sm, ay / (v * cm), (az - g_cm) / v])
+
+    k1 = rhs(x)
+    k2 = rhs(x + (dt / 2) * k1)
+    k3 = rhs(x + (dt / 2) * k2)
+    k4 = rhs(x + dt * k3)
+    x = x + (dt / 6) * (k1 + 2 * (k2 + k3) + k4)
+    x[:, 3] = np.clip(x[:, 3], env.speed_min_mps, env.speed_max_mps)
+    x[:, 4] = np.mod(x[:, 4] + np.pi, 2 * np.pi) - np.pi
+    x[:, 5] = np.clip(x[:, 5], -env.mu_max_rad, env.mu_max_rad)
+    return x
+
+
+@pytest.mark.parametrize("n", [1, 5, 21])
+def test_the_step_is_the_textbook_rk4_bit_for_bit(n):
+    """physics.step skips the clamps when no vehicle can reach them and shares the trigonometry between the
+    angles; none of it may change a bit: random states and commands, in cruise and at every envelope limit."""
+    rng = np.random.default_rng(n)
+    for case in range(300):
+        near_limits = case % 3 == 0
+        x = np.column_stack([rng.normal(0.0, 200.0, (n, 3)),
+                             rng.uniform(11.0, 41.0, n) if near_limits else rng.uniform(15.0, 30.0, n),
+                             rng.uniform(-np.pi, np.pi, n),
+                             rng.uniform(-1.1, 1.1, n) if near_limits else rng.uniform(-0.4, 0.4, n)])
+        accel = rng.normal(0.0, 40.0 if near_limits else 4.0, (n, 3))
+        new, _ = physics.step(State.from_packed(x.copy()), accel, 0.02)
+        assert new.x.tobytes() == _textbook_step(x, accel, 0.02).tobytes()

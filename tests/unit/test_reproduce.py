@@ -81,3 +81,25 @@ def test_same_seed_same_run_other_seed_other_run():
     c = simulate(dataclasses.replace(SCN, seed=7), g, duration_s=2.0)
     np.testing.assert_array_equal(a.xi, b.xi)
     assert not np.allclose(a.xi, c.xi)
+
+
+def test_controllers_flown_side_by_side_are_the_runs_flown_alone_bit_for_bit():
+    """simulate_many steps the fleets of several controllers as one plant (one wind, one fault schedule, one RK4
+    step): each controller's run must be the one it flies alone, every array and count, bit for bit — on a drawn
+    scenario with several fault kinds, a random graph and its own sampling rate, as well as on Section 5."""
+    from mavform.campaign.draw import draw_scenario
+    from mavform.reproduce import simulate_many
+
+    variants = ("proposed", "baseline_hinf", "baseline_hinf_matched")
+    for scn in (SCN, draw_scenario(np.random.default_rng(11), SCN, seed=11)):
+        gains = default_gains(scn, "hand")
+        together = simulate_many(scn, gains, variants, duration_s=12.0)
+        for variant in variants:
+            alone = simulate(scn, gains, variant, duration_s=12.0)
+            for name, value in vars(alone).items():
+                other = getattr(together[variant], name)
+                if isinstance(value, np.ndarray):
+                    assert value.tobytes() == other.tobytes(), (variant, name)
+                else:
+                    assert value == other, (variant, name)
+        assert together["proposed"].xi.tobytes() != together["baseline_hinf"].xi.tobytes()
