@@ -54,8 +54,8 @@ def add_parser(sub) -> None:
                         f"{ports.MAX_PER_VEHICLE_PORTS} vehicles)")
     add_gcs_option(p, help="where STATUSTEXT / NAMED_VALUE_FLOAT go")
     p.add_argument("--sysid", type=sysid, default=SUPERVISOR_SYSID, metavar="ID",
-                   help="the supervisor's own MAVLink sysid, 1..255: neither 255, the usual GCS id, nor 245, "
-                        "MAVSDK's ground-station one")
+                   help="the supervisor's own MAVLink sysid, 1..255: not a vehicle's (1..N+1, refused), neither 255, "
+                        "the usual GCS id, nor 245, MAVSDK's ground-station one")
     p.add_argument("--discover-timeout", type=positive_float, default="30", metavar="S",
                    help="wall time to wait for the leader and every follower, s")
     p.add_argument("--no-hold-on-exit", action="store_true",

@@ -160,6 +160,9 @@ class Supervisor:
     def __init__(self, scn, gains=None, options: SupervisorOptions = SupervisorOptions(), *,
                  tlog_path=None, duration_s: float | None = None, variant: str = "proposed", signing_key=None):
         options.check()
+        if 1 <= options.sysid <= scn.n_followers + 1:     # vehicle k is sysid k + 1 (DESIGN §4)
+            raise SupervisorError(f"--sysid {options.sysid}: that is a vehicle's (the fleet is sysids "
+                                  f"1..{scn.n_followers + 1}); give the supervisor one of its own")
         gains = gains if gains is not None else default_gains(scn)
         self.signing_key = signing_key
         signer = None

@@ -282,3 +282,11 @@ def test_an_out_that_is_a_file_is_one_line_naming_out(command, tmp_path, capsys)
     assert not (tmp_path / "notes.txt-2").exists() and afile.read_text() == "mine\n"
     assert main([command, "--gains", "hand", "--out", str(afile / "run")]) == 2
     assert "cannot create the folder" in capsys.readouterr().err
+
+
+def test_a_supervisor_sysid_that_is_a_vehicles_is_refused(tmp_path, capsys):
+    """``--sysid 3`` flew with UAV 2's sysid: its STATUSTEXTs and commands looked like UAV 2's to a GCS."""
+    assert main(["supervise", "--gains", "hand", "--sysid", "3", "--base-port", "0", "--single-port",
+                 "--discover-timeout", "0.1", "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mavform supervise: error: --sysid 3: that is a vehicle's (the fleet is sysids 1..5)"), err
