@@ -52,6 +52,9 @@ def read_family(path: Path) -> tuple[Family, str]:
         text = path.read_text()
     except OSError as exc:
         raise FamilyError(f"family file {str(path)!r}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:     # TOML is UTF-8 text
+        raise FamilyError(f"family file {str(path)!r}: not UTF-8 text (byte {exc.start}); a family is a TOML "
+                          f"file") from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -86,6 +86,15 @@ def test_bad_family_file_on_the_command_line_is_one_line_and_exit_2(tmp_path, ca
     assert "--family 'papr': expected a built-in family (paper) or a family file" in capsys.readouterr().err
 
 
+def test_a_family_file_that_is_not_utf8_is_one_line(tmp_path, capsys):
+    """It was a UnicodeDecodeError traceback, exit 1."""
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"\xff\xfe\x00[family]\n")
+    assert main(["campaign", "--family", str(binary), "--runs", "2", "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "binary.toml': not UTF-8 text (byte 0)" in err, err
+
+
 # ---------------------------------------------------------------------------------------------- draws
 def test_draws_are_deterministic_per_seed_and_differ_between_seeds():
     family = short()
