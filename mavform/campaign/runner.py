@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from mavform.campaign.family import Family, run_id, run_seed
 from mavform.campaign.progress import Progress
 from mavform.campaign.rows import error_rows, to_table
-from mavform.campaign.store import CampaignDir
+from mavform.campaign.store import CampaignDir, CampaignError
 from mavform.campaign.task import run_draw
 
 #: seconds the driver waits for a result before it looks at the stop flag again
@@ -52,7 +52,10 @@ def open_client(scheduler: str | None, workers: int | None):
     from distributed import Client, LocalCluster
 
     if scheduler:
-        return Client(scheduler, timeout="30s"), None
+        try:
+            return Client(scheduler, timeout="30s"), None
+        except ValueError as exc:           # not an address: 'missing port number in address ...'
+            raise CampaignError(f"--scheduler {scheduler!r}: {exc} (expected tcp://HOST:8786)") from None
     cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
                            dashboard_address=":0")
     return Client(cluster), cluster

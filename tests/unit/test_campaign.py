@@ -249,3 +249,11 @@ def test_report_has_every_section_and_its_figures(tmp_path):
         assert section in text, section
     assert "| traditional H∞ (50) |" in text and "ScenarioError" in text
     assert all((cdir.root / name).stat().st_size > 10_000 for name in (FIG_DELAY, FIG_ERROR, FIG_RATES))
+
+
+def test_a_scheduler_that_is_not_an_address_is_one_line(tmp_path, capsys):
+    """``--scheduler foo`` was a ValueError traceback from distributed, exit 1."""
+    assert main(["campaign", "--runs", "1", "--out", str(tmp_path / "c"), "--scheduler", "foo"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1] == ("mavform campaign: error: --scheduler 'foo': missing port number in address 'foo' "
+                       "(expected tcp://HOST:8786)"), err
