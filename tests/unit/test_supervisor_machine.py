@@ -255,6 +255,34 @@ def test_take_over_of_a_loitering_fleet(loiter_s, followers):
     assert joins and max(joins) < 40.0
 
 
+@pytest.mark.parametrize("seed", [7, 23])
+def test_take_over_of_a_loitering_drawn_formation(seed):
+    """The take-over off the paper's scenario: a drawn formation (the sweep's draw: 12 followers at 41 Hz, 3 at
+    42 Hz; random pinned digraphs, offsets, Γ and wind, gains synthesized for it) loitering 30 s."""
+    from mavform.campaign.draw import draw_scenario
+    from mavform.gains_default import default_gains
+
+    scn = short(90.0, faults=(), scn=draw_scenario(np.random.default_rng(seed), load_scenario(), seed=seed))
+    pair = PeerPair(scn, default_gains(scn))
+    pair.stop_supervisor(clean=False)
+    pair.gcs_set_mode(0, "MISSION")
+    assert pair.gcs_arm(0) == [0]
+    for k in range(1, scn.n_followers + 1):
+        pair.gcs_set_mode(k, "LOITER")
+        assert pair.gcs_arm(k) == [0]
+    pair.run_until(30.0)
+    since = len(pair.events)
+    m = pair.start_supervisor()
+    while not any(isinstance(e, FormationStarted) for e in pair.events[since:]):
+        pair.step()
+    pair.run_until(pair.t_s + 1.0)
+    pair.reset_separation()
+    pair.run_until(80.0)
+    joins = assert_took_over(pair, m, scn, since)
+    assert pair.min_separation() >= scn.safe_distance_m
+    assert len(joins) == scn.n_followers and max(joins) < 40.0
+
+
 def test_fresh_starts_with_late_release_raise_no_false_alarm():
     """50 fresh starts whose followers' ARM (and first setpoints) arrive 0-3 steps late, as over a loaded
     real-time link: the late release is recognised, never a fault."""
