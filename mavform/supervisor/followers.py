@@ -84,7 +84,12 @@ def update(m, T: int) -> None:
                 m.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {uav}: back in {_mode(m, i)}: out of the formation "
                         "until it is switched to OFFBOARD")
         elif left_now[i] or no_engage[i]:
-            why = "did not enter OFFBOARD" if no_engage[i] else "left OFFBOARD (operator or failsafe)"
+            if no_engage[i]:
+                why = "did not enter OFFBOARD"
+            elif not m.armed[i + 1] and m.custom_mode[i + 1] == autopilots.offboard_mode(m.autopilot[i + 1]):
+                why = "disarmed (operator or failsafe)"              # still in OFFBOARD: it did not leave it
+            else:
+                why = "left OFFBOARD (operator or failsafe)"
             leave(m, i, FState.OUT)
             m.counters.out_events += 1
             m.event(mavlink.MAV_SEVERITY_WARNING, f"UAV {uav}: out of the formation: {why}, now {_mode(m, i)}")

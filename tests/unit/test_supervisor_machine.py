@@ -131,6 +131,7 @@ def test_operator_takes_a_follower_and_gives_it_back(how):
     out = pair.texts_about(3, "out of the formation")[0]
     assert out.t_s + t0 == pytest.approx(t_op + DT, abs=DT + 1e-9)
     assert ("disarmed" in out.text) == (how == "disarm")
+    assert ("left OFFBOARD" in out.text) == (how == "loiter"), out.text     # disarmed, it is still in OFFBOARD
     assert m.fstate[2] == FState.OUT and not m.core.active[2]
     others = [0, 1, 3]
     res = m.last_result
