@@ -9,8 +9,11 @@ gains: the logs are the same as in one process).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import multiprocessing
 import os
+import signal
+import sys
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -41,6 +44,25 @@ def _can_fork() -> bool:
     return "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
 
 
+@contextlib.contextmanager
+def _sigterm_unwinds():
+    """While the forked worker lives, SIGTERM is ``SystemExit(143)`` here, so that leaving the pool's ``with``
+    shuts the worker down: a parent killed outright left it waiting for work for ever, an orphan."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _exit(signum, frame):
+        print("mavform reproduce: terminated", file=sys.stderr, flush=True)
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, _exit)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def simulate_variants(scn, gains, *, figures: bool = False, workers: int | None = None) -> dict:
     """variant → RunLog for :data:`VARIANTS`. ``workers`` (default: 2 on two cores or more, if this process may
     fork) > 1: the two baselines side by side (:func:`~mavform.reproduce.simulate_many`: one plant step for both)
@@ -50,7 +72,8 @@ def simulate_variants(scn, gains, *, figures: bool = False, workers: int | None 
         workers = 2 if (os.cpu_count() or 1) >= 2 else 1
     if workers < 2 or not _can_fork():
         return simulate_many(scn, gains, VARIANTS)
-    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork")) as pool:
+    with _sigterm_unwinds(), ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork")) \
+            as pool:
         baselines = pool.submit(simulate_many, scn, gains, VARIANTS[1:])
         logs = {VARIANTS[0]: simulate(scn, gains, VARIANTS[0])}
         if figures:

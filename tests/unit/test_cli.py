@@ -290,3 +290,35 @@ def test_a_supervisor_sysid_that_is_a_vehicles_is_refused(tmp_path, capsys):
                  "--discover-timeout", "0.1", "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("mavform supervise: error: --sysid 3: that is a vehicle's (the fleet is sysids 1..5)"), err
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            return [int(c) for c in f.read().split()]
+    except OSError:
+        return []
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="needs Linux /proc")
+def test_sigterm_on_reproduce_leaves_no_orphan_worker(tmp_path):
+    """``kill -TERM`` on reproduce killed it outright while its forked baseline worker waited for work for ever
+    (orphans sleeping under init, one per interrupted run)."""
+    proc = subprocess.Popen([sys.executable, "-m", "mavform.cli", "reproduce", "--gains", "hand", "--no-figures",
+                             "--duration", "40", "--out", str(tmp_path / "r")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not (kids := _children(proc.pid)) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert kids, "the baselines' worker never started"
+    time.sleep(0.3)
+    proc.terminate()
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143 and "Traceback" not in err, err
+    gone = time.monotonic() + 30
+    while any(os.path.exists(f"/proc/{k}") for k in kids) and time.monotonic() < gone:
+        time.sleep(0.05)
+    left = [k for k in kids if os.path.exists(f"/proc/{k}")]
+    for k in left:
+        os.kill(k, 15)
+    assert not left, f"orphan worker(s) {left}"
