@@ -8,9 +8,13 @@ docs/campaigns.md has the measured numbers).
    (:func:`mavform.campaign.task.run_serial`, the same function the workers call), with an empty gains cache.
 2. The campaign: ``mavform campaign --family FAMILY --runs N --workers W --out DIR`` as a subprocess (LocalCluster
    start-up included), with another empty gains cache, so that neither run reads gains the other solved.
+3. The ceiling: the serial loop's draws split over ``--workers`` plain processes at once (no Dask; spawned
+   fresh, each with its own empty gains cache): what this machine gives that many CPU-bound processes (a
+   shared or hyper-threaded 2-core machine gives less than 2×).
 
-Reported: both wall times, both throughputs (runs/s; the serial loop's on its subset) and their ratio (the target
-of the issue: ≥ 1.8 with 2 workers), the load average before and after. BLAS threads are 1 everywhere.
+Reported: the wall times, the throughputs (runs/s; the serial loop's on its subset) and the ratios to the serial
+loop (the target of the issue: ≥ 1.8 with 2 workers; the ceiling's beside it), the load average before and after.
+BLAS threads are 1 everywhere.
 """
 
 from __future__ import annotations
@@ -43,6 +47,35 @@ def serial(family_arg: str, runs: int, cache: Path) -> dict:
             "errors": sum(r["error"] is not None for r in results)}
 
 
+def _half(args: tuple) -> float:
+    """One process of the ceiling baseline: draws ``indices`` with the gains cache ``cache``; its wall time."""
+    family_arg, indices, cache = args
+    os.environ["MAVFORM_CACHE_DIR"] = str(cache)
+    from mavform.campaign.store import open_family
+    from mavform.campaign.task import run_serial
+
+    family, _, base = open_family(family_arg)
+    t0 = time.perf_counter()
+    run_serial(family, base, indices)
+    return time.perf_counter() - t0
+
+
+def ceiling(family_arg: str, runs: int, workers: int, cache: Path) -> dict:
+    """The machine's own parallel ceiling for this work, no Dask: the serial loop's draws split over ``workers``
+    plain processes started together, each a fresh interpreter (spawned, as a Dask worker is: it pays its own
+    imports and first solves) with its own empty gains cache. A shared or hyper-threaded 2-core machine gives
+    less than 2x here; the campaign's ratio is to be read against this one."""
+    import multiprocessing
+
+    parts = [list(range(runs))[k::workers] for k in range(workers)]
+    ctx = multiprocessing.get_context("spawn")
+    t0 = time.perf_counter()
+    with ctx.Pool(workers) as pool:
+        walls = pool.map(_half, [(family_arg, part, cache / f"part{k}") for k, part in enumerate(parts)])
+    wall = time.perf_counter() - t0
+    return {"runs": runs, "workers": workers, "wall_s": wall, "runs_per_s": runs / wall, "process_walls_s": walls}
+
+
 def campaign(family_arg: str, runs: int, workers: int, out: Path, cache: Path) -> dict:
     """``mavform campaign`` as a subprocess with the gains cache in ``cache``."""
     env = {**os.environ, "MAVFORM_CACHE_DIR": str(cache)}
@@ -73,6 +106,11 @@ def main() -> int:
     doc["serial"] = serial(args.family, args.serial, caches / "serial")
     print(f"serial: {doc['serial']['runs']} draws in {doc['serial']['wall_s']:.1f} s = "
           f"{doc['serial']['runs_per_s']:.3f} runs/s", flush=True)
+    doc["ceiling"] = ceiling(args.family, args.serial, args.workers, caches / "ceiling")
+    doc["ceiling"]["speedup"] = doc["ceiling"]["runs_per_s"] / doc["serial"]["runs_per_s"]
+    print(f"ceiling: the same {args.serial} draws on {args.workers} plain processes in "
+          f"{doc['ceiling']['wall_s']:.1f} s = {doc['ceiling']['speedup']:.2f}x the serial loop (no Dask)",
+          flush=True)
     doc["load_between"] = os.getloadavg()
     doc["campaign"] = campaign(args.family, args.runs, args.workers, out, caches / "campaign")
     doc["load_after"] = os.getloadavg()
@@ -80,7 +118,8 @@ def main() -> int:
     doc["out"] = str(out)
     print(f"campaign: {args.runs} draws on {args.workers} workers in {doc['campaign']['wall_s']:.1f} s = "
           f"{doc['campaign']['runs_per_s']:.3f} runs/s; throughput {doc['speedup']:.2f}x the serial loop "
-          f"(target >= 1.8x); load average before {doc['load_before'][0]:.2f}, between "
+          f"(target >= 1.8x; the machine's ceiling in this run {doc['ceiling']['speedup']:.2f}x); load average "
+          f"before {doc['load_before'][0]:.2f}, between "
           f"{doc['load_between'][0]:.2f}, after {doc['load_after'][0]:.2f}; folder {out}", flush=True)
     if args.json:
         args.json.write_text(json.dumps(doc, indent=2))
