@@ -15,9 +15,13 @@ import asyncio
 import signal
 import sys
 
-from mavform.errors import MavformError
-from mavform.link import ports
-from mavform.scenario import load_scenario
+try:                         # Ctrl-C while the fleet starts (numpy loads): no traceback
+    from mavform.errors import MavformError
+    from mavform.link import ports
+    from mavform.scenario import load_scenario
+except KeyboardInterrupt:
+    sys.stderr.write("mavform-sitl: interrupted\n")
+    raise SystemExit(0) from None           # as a Ctrl-C once it runs (main)
 
 EXIT_USAGE = 2
 
@@ -162,9 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from dataclasses import replace
 
-    from sitl.fleet import FleetOptions
-
     try:
+        from sitl.fleet import FleetOptions
+
         scn = load_scenario(args.scenario)
         if args.seed is not None:
             if args.seed < 0:

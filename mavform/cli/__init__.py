@@ -29,12 +29,16 @@ def _single_threaded_blas() -> None:
 
 _single_threaded_blas()      # here, before the subcommands below import numpy (the console script imports us first)
 
-import asyncio  # noqa: E402
+try:                         # Ctrl-C while the command starts (numpy, the subcommands load): no traceback
+    import asyncio  # noqa: E402
 
-from mavform import gaincache  # noqa: E402
-from mavform.cli import campaign, demo, keygen, reproduce, supervise, synthesize  # noqa: E402
-from mavform.cli.options import CACHE_HELP, OneLineParser, add_command  # noqa: E402
-from mavform.errors import MavformError  # noqa: E402
+    from mavform import gaincache  # noqa: E402
+    from mavform.cli import campaign, demo, keygen, reproduce, supervise, synthesize  # noqa: E402
+    from mavform.cli.options import CACHE_HELP, OneLineParser, add_command  # noqa: E402
+    from mavform.errors import MavformError  # noqa: E402
+except KeyboardInterrupt:
+    sys.stderr.write("mavform: interrupted\n")
+    raise SystemExit(130) from None
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130

@@ -31,3 +31,29 @@ def test_help_shows_defaults_as_typed_and_no_none(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "(default: None)" not in text and "(default: False)" not in text and "('127.0.0.1'" not in text
     assert "(default: 127.0.0.1:14550)" in text and "(default: 127.0.0.1:14540)" in text
+
+
+CTRL_C_IN_NUMPY = """
+import sys
+
+class CtrlC:                                   # Ctrl-C while numpy is being imported
+    def find_spec(self, name, path=None, target=None):
+        if name == "numpy":
+            raise KeyboardInterrupt
+        return None
+
+sys.meta_path.insert(0, CtrlC())
+from {module} import main
+sys.exit(main(["--help"]))
+"""
+
+
+@pytest.mark.parametrize("module, status", [("sitl.cli", 0), ("mavform.cli", 130)])
+def test_ctrl_c_while_the_command_starts_is_one_line_not_a_traceback(module, status):
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", CTRL_C_IN_NUMPY.replace("{module}", module)], capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == status and "Traceback" not in res.stderr, (res.returncode, res.stderr)
+    assert res.stderr.endswith("interrupted\n") and res.stderr.count("\n") == 1, res.stderr
