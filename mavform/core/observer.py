@@ -63,6 +63,7 @@ class EventTriggeredObserver:
         self.dyn_lambda, self.dyn_theta = dyn_lambda, dyn_theta
         self.A0, self.A1, self.B = self._system()
         self._eye = np.eye(15)
+        self.substeps = self._substeps_needed()
         self._GT = self.G.T
         self.x: np.ndarray | None = None
         self.last_event = np.full(n, -np.inf)
@@ -151,14 +152,45 @@ class EventTriggeredObserver:
         self.event_count += fire
         return [TriggerFired(t, int(i) + 1) for i in np.flatnonzero(fire)]
 
-    def transition(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """(Φ, Γ) of one step from t: x⁺ = Φx + Γu, RK4 (Taylor-4) with A at mid-step."""
-        h = self.dt
-        p = self.pert_amp * np.sin(self.pert_omega * (t + h / 2))
-        M = h * (self.A0 + p * self.A1)
+    def _taylor(self, M: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Φ, Γ) of one RK4 step of length h with A frozen: M = h A, Φ = I + M ψ, Γ = h ψ B."""
         eye = self._eye
         psi = eye + M / 2 @ (eye + M / 3 @ (eye + M / 4))
         return eye + M @ psi, h * psi @ self.B
+
+    def _substeps_needed(self) -> int:
+        """RK4 sub-steps per sample so that one sub-step is stable for every gain perturbation p ∈ [−a, a].
+
+        One Taylor-4 step is Φ = R(hA), R(z) = 1 + z + z²/2 + z³/6 + z⁴/24, whose eigenvalues are R(hλ) for the
+        eigenvalues λ of A (spectral mapping). The observer's fastest modes (|λ| ≈ 39 s⁻¹ with the designed L)
+        leave RK4's stability region (|hλ| up to ≈ 2.8 on the negative axis) for sample periods above ≈ 0.07 s:
+        one step then grows (spectral radius 1.05 at 0.07 s, 1.88 at 0.08 s, while the exact transition's is 1)
+        and f̂ diverges. m sub-steps of T/m keep every |R(Tλ/m)| ≤ 1; at the paper's T = 0.02 s m = 1 (the step
+        is the same, bit for bit). The double integrators (Λ in the hold and the estimate) give λ = 0, R = 1
+        exactly; computed, those defective eigenvalues scatter by up to ≈ 1e-4 s⁻¹, so only modes faster than
+        0.01 s⁻¹ are tested."""
+        amps = np.linspace(-self.pert_amp, self.pert_amp, 9) if self.pert_amp else np.zeros(1)
+        lam = np.concatenate([np.linalg.eigvals(self.A0 + p * self.A1) for p in amps])
+        lam = lam[np.abs(lam) > 1e-2]
+        for m in range(1, 65):
+            z = (self.dt / m) * lam
+            if not z.size or np.abs(1 + z * (1 + z / 2 * (1 + z / 3 * (1 + z / 4)))).max() <= 1.0 + 1e-12:
+                return m
+        raise ValueError(f"observer: no RK4 sub-step of T = {self.dt} s is stable for these gains (L, G)")
+
+    def transition(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Φ, Γ) of one step from t: x⁺ = Φx + Γu, RK4 (Taylor-4) with A at mid-step; in :attr:`substeps`
+        sub-steps when one step of T would be unstable (:meth:`_substeps_needed`)."""
+        h = self.dt
+        p = self.pert_amp * np.sin(self.pert_omega * (t + h / 2))
+        m = self.substeps
+        if m == 1:
+            return self._taylor(h * (self.A0 + p * self.A1), h)
+        step, gam_step = self._taylor((h / m) * (self.A0 + p * self.A1), h / m)
+        phi, gam = step, gam_step
+        for _ in range(m - 1):            # x_m = P^m x_0 + (P^(m−1) + … + I) Γ_sub u
+            phi, gam = step @ phi, step @ gam + gam_step
+        return phi, gam
 
     def propagate(self, t: float, u: np.ndarray) -> None:
         """Integrate (21) from t to t + dt with the command u (N, 3) held."""

@@ -86,3 +86,35 @@ def test_reset_rows_readmits_one_follower():
     np.testing.assert_array_equal(ob.x[0], before)
     np.testing.assert_allclose(ob.x[1, :6], xi2[1])
     np.testing.assert_allclose(ob.f_hat[1], 0, atol=1e-12)
+
+
+def test_a_long_sample_period_is_integrated_in_stable_substeps():
+    """One RK4 step of the observer leaves RK4's stability region above T ≈ 0.07 s (its fastest modes, ≈ 39 s⁻¹
+    with the designed gains): f̂ then grew without bound and the formation diverged (3-follower chain at 0.08 s:
+    430 m of error, 335 funnel violations), though validation accepts T ≤ 0.1 s. The step is split where needed,
+    and left alone where not (the paper's 0.02 s)."""
+    import dataclasses
+
+    from mavform.gains_default import default_gains
+    from mavform.metrics import controller_metrics
+    from mavform.reproduce import simulate
+    from mavform.scenario import load_scenario
+
+    base = load_scenario()
+    gains = default_gains(base)
+    for dt, substeps in ((0.02, 1), (0.05, 1), (0.08, 2), (0.1, 2)):
+        scn = dataclasses.replace(base, dt_s=dt)
+        obs = EventTriggeredObserver(4, L=gains.L, G=gains.G, dt=dt, eta=scn.eta, pi_gain=scn.pi_gain,
+                                     min_interval_s=scn.min_interval_s, perturbation_amplitude=1.0,
+                                     perturbation_omega=1.0)
+        assert obs.substeps == substeps
+        for t in np.linspace(0.0, 2 * np.pi, 17):
+            assert np.abs(np.linalg.eigvals(obs.transition(t)[0])).max() <= 1.0 + 1e-4
+    scn = dataclasses.replace(base, dt_s=0.08, duration_s=30.0, name="chain-0.08",
+                              adjacency=np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]),
+                              pinning=np.array([1.0, 0, 0]), offsets_m=np.array([[-50.0, 0, 0], [-100, 0, 0],
+                                                                                  [-150, 0, 0]]),
+                              faults=base.faults)
+    m = controller_metrics(simulate(scn, default_gains(scn)), scn)
+    assert m["funnel_violations"] == 0 and m["fault"]["false_alarms"] == 0
+    assert max(u["max_abs_err_after_5s_m"] for u in m["per_uav"]) < 0.5
