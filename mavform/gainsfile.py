@@ -17,7 +17,7 @@ def read_gains(path: str | Path) -> GainSet:
     """The gain set stored at ``path`` (its source is ``"file:<path>"``); a typed error names the file."""
     try:
         return GainSet.from_json(json.loads(Path(path).read_text()), source=f"file:{path}")
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, MavformError) as exc:      # ValueError: not JSON; MavformError: not gains
         raise MavformError(f"gains file {str(path)!r}: {exc}") from None
 
 

@@ -65,12 +65,24 @@ class GainSet:
     def from_json(cls, d: dict, source: str = "file") -> "GainSet":
         """The gain set of a gains.json document (DESIGN §9) already parsed; reading the file is
         :func:`mavform.gainsfile.read_gains`'s job (core does no I/O)."""
-        try:
-            return cls(np.asarray(d["K1"]), np.asarray(d["K2"]), np.asarray(d["L"]), np.asarray(d["G"]),
-                       tuple(d["s_range"]), source, d.get("rho"), d.get("verified_hinf"),
-                       d.get("rho_composite"), d.get("solver"), d.get("status"), d.get("solve_time_s"))
-        except KeyError as exc:
-            raise MavformError(f"gains file: missing key {exc.args[0]!r}") from None
+        if not isinstance(d, dict):
+            raise MavformError(f"expected a JSON object with K1, K2, L, G, s_range, got a {type(d).__name__}")
+        missing = [k for k in ("K1", "K2", "L", "G", "s_range") if k not in d]
+        if missing:
+            raise MavformError(f"missing key {missing[0]!r}")
+        arrays = {}
+        for name in ("K1", "K2", "L", "G"):
+            try:
+                arrays[name] = np.asarray(d[name], dtype=float)
+            except (TypeError, ValueError):
+                raise MavformError(f"gains.{name}: expected a matrix of numbers, got {d[name]!r:.60}") from None
+        s_range = d["s_range"]
+        if not (isinstance(s_range, (list, tuple)) and len(s_range) == 2
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in s_range)):
+            raise MavformError(f"gains.s_range: expected [lo, hi] (two numbers), got {s_range!r:.60}")
+        return cls(arrays["K1"], arrays["K2"], arrays["L"], arrays["G"], (float(s_range[0]), float(s_range[1])),
+                   source, d.get("rho"), d.get("verified_hinf"), d.get("rho_composite"), d.get("solver"),
+                   d.get("status"), d.get("solve_time_s"))
 
 
 def observer_error_matrix(L: np.ndarray, G: np.ndarray) -> np.ndarray:

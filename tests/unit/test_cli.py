@@ -322,3 +322,30 @@ def test_sigterm_on_reproduce_leaves_no_orphan_worker(tmp_path):
     for k in left:
         os.kill(k, 15)
     assert not left, f"orphan worker(s) {left}"
+
+
+@pytest.mark.parametrize("doc, says", [
+    ([1, 2], "expected a JSON object with K1, K2, L, G, s_range, got a list"),
+    ({"K1": "a", "K2": [], "L": [], "G": [], "s_range": 5}, "gains.K1: expected a matrix of numbers"),
+    ("s_range=[1, 'x']", "gains.s_range: expected [lo, hi] (two numbers)"),
+    ("K1=[[1, 2], [3, 4]]", "gains.K1: expected shape (3, 6), got (2, 2)"),
+    ("s_range=[2, 1]", "gains.s_range: expected 0 <= lo <= hi"),
+    ("-K2", "missing key 'K2'"),
+])
+def test_a_gains_file_that_is_not_a_gain_set_is_one_line(doc, says, tmp_path, capsys):
+    """``--gains list.json`` (a JSON list, or wrong types) ended in a TypeError traceback."""
+    import json
+
+    if isinstance(doc, str):                 # a change to a valid gains.json
+        good = hand_gains().to_json()
+        key, _, value = doc.lstrip("-").partition("=")
+        if doc.startswith("-"):
+            del good[key]
+        else:
+            good[key] = eval(value)          # noqa: S307  (the test's own literals)
+        doc = {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in good.items()}
+    path = tmp_path / "gains.json"
+    path.write_text(json.dumps(doc))
+    assert main(["reproduce", "--gains", str(path), "--out", str(tmp_path / "run"), "--no-figures"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"mavform reproduce: error: gains file {str(path)!r}: {says}") and err.count("\n") == 1
