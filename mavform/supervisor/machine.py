@@ -89,6 +89,7 @@ START_SLACK_STEPS = 2      # the formation starts on a set in which every vehicl
 MAX_DATAGRAM_BYTES = 1472
 HEARTBEAT_PERIOD_S = 1.0           # wall
 SILENCE_WARNING_S = 2.0            # wall time without any datagram before the GCS is told
+SILENCE_REPEAT_S = 30.0            # and again every this long while the silence lasts (the supervisor waits)
 
 
 class SupervisorMachine(Receiving, RunPhase):
@@ -184,7 +185,7 @@ class SupervisorMachine(Receiving, RunPhase):
         self._deadline_T: int | None = None
         self._next_hb_s = float("-inf")                  # the first HEARTBEAT goes out at the first timer call
         self._last_rx_s: float | None = None
-        self._silence_warned = False
+        self._silence_next_s = SILENCE_WARNING_S      # the silence (wall s) at which it is reported next
         self.set_opened_s: float | None = None           # wall time of the datagram that opened the last set
         self.sample_rx_s = np.zeros(v)                   # wall time of the datagram with each vehicle's sample
 
@@ -347,11 +348,14 @@ class SupervisorMachine(Receiving, RunPhase):
             self._send_gcs(mavlink.MAVLink_named_value_int_message(T, b"mf_reinit", len(f.violations)))
         self._report_signing()
         silent = now_s - self._last_rx_s if self._last_rx_s is not None else 0.0
-        if silent > SILENCE_WARNING_S and self.phase in (Phase.RUN, Phase.HOLD) and not self._silence_warned:
-            self.event(mavlink.MAV_SEVERITY_CRITICAL, f"no telemetry for {silent:.0f} s (wall)")
-            self._silence_warned = True
+        if silent > self._silence_next_s and self.phase in (Phase.RUN, Phase.HOLD):
+            again = self._silence_next_s > SILENCE_WARNING_S
+            self.event(mavlink.MAV_SEVERITY_CRITICAL, f"no telemetry for {silent:.0f} s (wall)" + (
+                ": still waiting for the fleet (the formation's clock is stopped; SIGTERM or Ctrl-C stops)"
+                if again else ""))
+            self._silence_next_s = silent + SILENCE_REPEAT_S
         elif silent < SILENCE_WARNING_S:
-            self._silence_warned = False
+            self._silence_next_s = SILENCE_WARNING_S
 
     def _tick_pending(self) -> None:
         missing = self.table.missing

@@ -425,3 +425,16 @@ def test_take_over_over_a_jittery_lossy_link():
     assert m.counters.dropped_ticks > 0                  # blind ticks happened
     joins = assert_took_over(pair, m, scn, since)
     assert len(joins) == scn.n_followers and pair.min_separation() >= scn.safe_distance_m
+
+
+def test_a_silent_fleet_is_reported_again_while_the_supervisor_waits():
+    """The fleet goes silent (killed, unplugged): the supervisor waits for it (a restarted fleet is taken over),
+    so its formation clock stops and ``--duration`` cannot end the run; it said so once, after 3 s, and then
+    nothing. It now repeats it every 30 s, saying that it waits and how to stop it."""
+    scn = short(200.0, faults=())
+    pair = PeerPair(scn, GAINS, drop=lambda k, t: t > 5.0)
+    pair.run_until(75.0)
+    silent = [e.text for e in pair.texts() if e.text.startswith("no telemetry for")]
+    assert len(silent) == 3 and silent[0] == "no telemetry for 3 s (wall)"
+    assert all("still waiting for the fleet" in text and "SIGTERM" in text for text in silent[1:])
+    assert [int(text.split()[3]) for text in silent[1:]] == [34, 65]
