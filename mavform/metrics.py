@@ -153,13 +153,16 @@ def fault_metrics(log: RunLog, scn) -> dict:
     detector latches per UAV (``detect_time`` is its first detection), so an event's detection window is from
     its start to the start of the UAV's next fault: a detection in it gives ``detect_delay_s``; one before the
     start, after an earlier fault of the UAV, is ``"detection": "already_detected"`` (delay null: no delay is
-    invented); none in the window is ``"not_detected"`` (or ``"after_end"`` when the fault starts after the run, or at its last
-    sample, which no sample after it could show);
+    invented); none in the window is ``"not_detected"`` (or ``"after_end"`` when the fault starts after the run,
+    or so close to its end that the detector saw no sample after it: at its last sample, or within the lagged
+    estimator's ``meta["estimator_lag_s"]`` of it);
     a fault whose onset cannot be placed on t is ``"onset_unknown"``. A false alarm is a detection before the
     UAV's first fault (or with none); one before it on a UAV with a fault of unknown onset is neither a false alarm
     nor a detection: ``unattributed_detections``.
     """
     t = log.t
+    lag = float(log.meta.get("estimator_lag_s") or 0.0)       # the supervisor's detector runs this far behind
+    seen = t[t <= t[-1] - lag + 1e-9] if t.size else t          # the samples the detector has taken
     detect = log.detect_time if log.detect_time is not None else np.full(log.n, np.nan)
     faults = _faults(log, scn)
     first_start: dict[int, float] = {}
@@ -182,7 +185,7 @@ def fault_metrics(log: RunLog, scn) -> dict:
             continue
         start = spec.start_s
         after = t >= start
-        if not (t > start).any():         # no sample after the onset: a fault at the run's last sample is not judged
+        if not (seen > start).any():      # no sample the detector saw after the onset: not judged
             continue
         next_start = min((f.start_s for f in faults if f.uav == spec.uav and f.start_s is not None
                           and f.start_s > start), default=np.inf)

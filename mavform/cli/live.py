@@ -284,6 +284,8 @@ def supervisor_run_folder(out_dir: Path, scn, *, sup: Supervisor, sysid: int, ga
     log = read_runlog(out_dir / SUPERVISOR_TLOG, scn, supervisor_sysid=sysid, truth=truth)
     if sup.core is not None:
         log.meta["within_certified_range"] = sup.core.within_certified_range
+    est = sup.machine.estimator          # the detector runs this far behind: the run's last samples it never saw
+    log.meta["estimator_lag_s"] = 0.0 if est is None else est.lag * scn.dt_s
     extra = {"source": "MAVLink SITL (supervisor tlog)", **extra,
              "link": {k: int(v) for k, v in vars(sup.counters).items()},
              "events": [{"t_s": (None if t != t else t), "text": text} for t, text in sup.events]}

@@ -129,3 +129,16 @@ def test_a_fault_at_the_last_sample_is_after_the_end_not_missed(two_on_one):
     longer = dataclasses.replace(two_on_one, duration_s=onset + 0.1)
     ev = fault_metrics(simulate(longer, default_gains(longer, "hand")), longer)["events"][0]
     assert ev["detection"] in ("detected", "not_detected")             # judged once samples follow the onset
+
+
+def test_a_fault_inside_the_estimators_lag_at_the_end_is_after_the_end(two_on_one):
+    """Over the wire the detector runs ``estimator_lag_s`` behind (80 ms in real time): a fault 1-3 samples before
+    the end of a supervisor run was reported 'never detected' (an attitude output, --duration 10), though the
+    detector never took a sample after it. It is judged only where the detector has seen one."""
+    onset = two_on_one.faults[0].onset_s
+    scn = dataclasses.replace(two_on_one, duration_s=onset + 0.06)          # 3 samples after the onset
+    log = simulate(scn, default_gains(scn, "hand"))
+    log.meta["estimator_lag_s"] = 0.08
+    assert fault_metrics(log, scn)["events"][0]["detection"] == "after_end"
+    log.meta["estimator_lag_s"] = 0.04                                      # it saw the onset's next sample
+    assert fault_metrics(log, scn)["events"][0]["detection"] in ("detected", "not_detected")
