@@ -52,9 +52,26 @@ def generate_key(path, *, overwrite: bool = False) -> Path:
     return path
 
 
+def check_key(path) -> None:
+    """Raise what :func:`load_key` would for ``path`` (unreadable, empty), warning of nothing: for a command to
+    refuse a bad ``--signing-key`` before it creates its run folder."""
+    _key(Path(path))
+
+
 def load_key(path) -> bytes:
     """The 32-byte key of a key file (raw, 64 hex digits, or a passphrase: see the module docstring)."""
     path = Path(path)
+    key = _key(path)
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        mode = 0
+    if mode & 0o077:
+        log.warning("--signing-key %s: readable by others (mode %o); chmod 600 it", path, mode & 0o777)
+    return key
+
+
+def _key(path: Path) -> bytes:
     try:
         data = path.read_bytes()
     except OSError as exc:
@@ -71,12 +88,6 @@ def load_key(path) -> bytes:
             if not text:
                 raise KeyFileError(f"--signing-key {path}: empty (expected 32 bytes, 64 hex digits or a passphrase)")
             key = hashlib.sha256(text).digest()
-    try:
-        mode = path.stat().st_mode
-    except OSError:
-        mode = 0
-    if mode & 0o077:
-        log.warning("--signing-key %s: readable by others (mode %o); chmod 600 it", path, mode & 0o777)
     return key
 
 

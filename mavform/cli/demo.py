@@ -25,10 +25,13 @@ from mavform.cli.options import (LAG_HELP, REAL_TIME_LAG_MS, add_command, add_ga
                                  add_output_options, add_run_folder_options, add_scenario_options, lag_ms,
                                  positive_float, resolve_output)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
+from mavform.keyfile import check_key
 from mavform.link.ports import DEFAULT_GCS, Address, format_host_port
 from mavform.supervisor import SUPERVISOR_SYSID, Supervisor, SupervisorOptions
+from sitl.airframes import JSBSIM_PREFIX, check_airframe
 from sitl.autopilot import Mode
 from sitl.fleet import Fleet, FleetOptions
+from sitl.jsbsim_airframe import load_jsbsim
 
 
 def add_parser(sub) -> None:
@@ -122,6 +125,12 @@ def run(ns: argparse.Namespace) -> int:
         return stop.exit_status()
     inputs, gains = loaded
     scn = inputs.scn
+    _, airframe, _ = resolve_output(scn, ns.output, ns.airframe)
+    check_airframe(airframe)             # these refused before the run folder is made
+    if airframe.startswith(JSBSIM_PREFIX):
+        load_jsbsim()
+    if ns.signing_key is not None:
+        check_key(ns.signing_key)
     out, note = claim_run_dir(ns.out, "demo")
     if note:
         print(f"mavform demo: {note}", file=sys.stderr, flush=True)

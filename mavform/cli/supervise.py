@@ -20,6 +20,7 @@ from mavform.cli.options import (LAG_HELP, REAL_TIME_LAG_MS, add_command, add_ga
                                  positive_float, sysid)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.errors import MavformError
+from mavform.keyfile import check_key
 from mavform.link import ports
 from mavform.supervisor import SUPERVISOR_SYSID, Supervisor, SupervisorOptions
 
@@ -88,6 +89,8 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
         opts.check()
     except ValueError as exc:            # an option the supervisor refuses (the port plan, ...)
         raise MavformError(str(exc)) from None
+    if ns.signing_key is not None:
+        check_key(ns.signing_key)        # refused before the run folder is made
     out, note = claim_run_dir(ns.out, "supervise")
     if note:
         print(f"mavform supervise: {note}", file=sys.stderr, flush=True)

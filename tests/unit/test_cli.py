@@ -349,3 +349,16 @@ def test_a_gains_file_that_is_not_a_gain_set_is_one_line(doc, says, tmp_path, ca
     assert main(["reproduce", "--gains", str(path), "--out", str(tmp_path / "run"), "--no-figures"]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"mavform reproduce: error: gains file {str(path)!r}: {says}") and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("command, option", [("demo", ["--airframe", "foo"]), ("demo", ["--signing-key", "NOKEY"]),
+                                             ("supervise", ["--signing-key", "NOKEY"])])
+def test_a_bad_airframe_or_key_is_refused_before_the_run_folder_is_made(command, option, tmp_path, capsys):
+    """``demo --airframe foo`` and ``--signing-key /nonexist`` were refused after the run folder was created,
+    leaving it empty."""
+    option = [str(tmp_path / "missing.key") if o == "NOKEY" else o for o in option]
+    out = tmp_path / "run"
+    assert main([command, "--gains", "hand", "--out", str(out), *option]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and ("--airframe" in err or "cannot read" in err)
+    assert not out.exists()
