@@ -88,8 +88,15 @@ def _user_error(exc: BaseException) -> bool:
     return isinstance(exc, (MavformError, OSError))
 
 
+def _message(exc: BaseException | str) -> str:
+    """What to tell the user: an OSError's own text without Python's ``[Errno N]`` prefix (its file kept)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror + (f": {exc.filename}" if exc.filename else "")
+    return str(exc)
+
+
 def _fail(command: str | None, exc: BaseException | str) -> int:
-    print(f"mavform{' ' + command if command else ''}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+    print(f"mavform{' ' + command if command else ''}: error: {' '.join(_message(exc).split())}", file=sys.stderr)
     return EXIT_USAGE
 
 

@@ -362,3 +362,17 @@ def test_a_bad_airframe_or_key_is_refused_before_the_run_folder_is_made(command,
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and ("--airframe" in err or "cannot read" in err)
     assert not out.exists()
+
+
+def test_a_port_in_use_is_one_line_without_pythons_errno(tmp_path, capsys):
+    """``supervise`` on a port another program holds: one line, without Python's '[Errno 98]' prefix."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+        assert main(["supervise", "--gains", "hand", "--bind", "127.0.0.1", "--base-port", str(port),
+                     "--single-port", "--discover-timeout", "0.1", "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mavform supervise: error: ") and err.count("\n") == 1
+    assert f"cannot bind udp 127.0.0.1:{port}" in err and "Errno" not in err
