@@ -109,7 +109,12 @@ def run(ns: argparse.Namespace) -> int:
         cdir.write_state(state)
         print(f"mavform campaign: {family.name}, {len(todo)} of {state['runs']} draws to run "
               f"({len(done)} done), controllers {','.join(family.controllers)}, into {cdir.root}", file=sys.stderr)
-        client, cluster = open_client(ns.scheduler, ns.workers) if todo and not stop.is_set() else (None, None)
+        try:
+            client, cluster = open_client(ns.scheduler, ns.workers) if todo and not stop.is_set() else (None, None)
+        except BaseException:            # no scheduler (a bad --scheduler, a refused connection): nothing ran
+            state["status"] = "interrupted"
+            cdir.write_state(state)
+            raise
         try:
             progress = Progress(state["runs"], len(done), sys.stderr, time.monotonic())
             outcome = run_campaign(client, family, base, cdir, todo, stop=stop, progress=progress) if client \

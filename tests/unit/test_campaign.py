@@ -257,3 +257,5 @@ def test_a_scheduler_that_is_not_an_address_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.splitlines()
     assert err[-1] == ("mavform campaign: error: --scheduler 'foo': missing port number in address 'foo' "
                        "(expected tcp://HOST:8786)"), err
+    state = json.loads((tmp_path / "c" / "campaign.json").read_text())
+    assert state["status"] == "interrupted"                   # not "running": nothing runs, --resume starts it
