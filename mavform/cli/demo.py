@@ -96,7 +96,7 @@ async def fly(scn, gains, out_dir: Path, *, speedup: float = 1.0, lockstep: bool
                                  airframe=airframe,
                                  signing_key=None if signing_key is None else str(signing_key))
             fleet = await fleet_stack.enter_async_context(Fleet(scn, fopts))
-            with routed_logs(not quiet and is_tty(stream)) as logs:
+            with routed_logs(not quiet and is_tty(stream), plain=not quiet and not is_tty(stream)) as logs:
                 display = None if quiet else StatusDisplay(stream, logs)
                 await run_with_status(sup, display, fleet)
             sup.airframe_events = {"stalls": fleet.stats.stalls, "overbanks": fleet.stats.overbanks}

@@ -185,10 +185,29 @@ class LogBuffer(logging.Handler):
 
 
 @contextlib.contextmanager
-def routed_logs(enabled: bool):
-    """While the block is refreshed in place: log records into a :class:`LogBuffer` instead of stderr."""
+def routed_logs(enabled: bool, *, plain: bool = False):
+    """While the block is refreshed in place: log records into a :class:`LogBuffer` instead of stderr.
+
+    ``plain`` (not enabled: not on a terminal): the supervisor's events, INFO and up (join starts / done, a fault
+    cleared, a follower back), printed one per line on stderr, unless logging is configured already (without it
+    Python prints only warnings)."""
     if not enabled:
-        yield None
+        if not plain or logging.getLogger().handlers:
+            yield None
+            return
+        sup_log = logging.getLogger("mavform.supervisor")
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        saved = sup_log.level, sup_log.propagate
+        sup_log.addHandler(handler)
+        sup_log.setLevel(logging.INFO)
+        sup_log.propagate = False
+        try:
+            yield None
+        finally:
+            sup_log.removeHandler(handler)
+            sup_log.setLevel(saved[0])
+            sup_log.propagate = saved[1]
         return
     buf = LogBuffer()
     root, sup_log = logging.getLogger(), logging.getLogger("mavform.supervisor")

@@ -2,8 +2,10 @@
 
 Discover, arm, OFFBOARD, fly the formation until ``--duration``, Ctrl-C or SIGTERM (the same clean stop:
 :class:`mavform.cli.live.StopSignals`); then the followers hold (LOITER) and the run folder is written from the
-tlog — a fresh one: a non-empty ``--out`` is never overwritten (:func:`mavform.cli.runfolder.claim_run_dir`). On a terminal the status block of :mod:`mavform.cli.live` is refreshed
-in place, with the supervisor's events (vehicles found, take-over, formation start, faults) scrolling above it.
+tlog — a fresh one: a non-empty ``--out`` is never overwritten (:func:`mavform.cli.runfolder.claim_run_dir`).
+On a terminal the status block of :mod:`mavform.cli.live` is refreshed in place, with the supervisor's events
+(vehicles found, take-over, formation start, joins, faults) scrolling above it; otherwise the events are
+printed one per line on stderr.
 """
 
 from __future__ import annotations
@@ -107,7 +109,7 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
             print(f"mavform supervise: listening on udp {ns.bind}:{','.join(map(str, sup.ports))} for "
                   f"{scn.n_followers + 1} vehicles; GCS {ports.format_host_port(ns.gcs)}; run folder {out}; "
                   f"Ctrl-C to stop", file=stream, flush=True)
-            with routed_logs(tty) as logs:
+            with routed_logs(tty, plain=not tty) as logs:
                 await run_with_status(sup, StatusDisplay(stream, logs, period_plain=None))
 
     t0 = time.perf_counter()

@@ -376,3 +376,21 @@ def test_a_port_in_use_is_one_line_without_pythons_errno(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("mavform supervise: error: ") and err.count("\n") == 1
     assert f"cannot bind udp 127.0.0.1:{port}" in err and "Errno" not in err
+
+
+def test_off_a_terminal_the_supervisors_events_are_printed_one_per_line(capsys, monkeypatch):
+    """Not on a terminal (a log file, a pipe) only warnings reached stderr: a take-over's `join starts` / `join
+    done` and a fault's clearing (INFO) were never seen. They are printed, unless logging is configured."""
+    import logging
+
+    from mavform.cli.live import routed_logs
+
+    monkeypatch.setattr(logging.getLogger(), "handlers", [])      # as in the command (pytest adds its own)
+    log = logging.getLogger("mavform.supervisor.machine")
+    with routed_logs(False, plain=True):
+        log.info("UAV 2: join done in 7.9 s")
+        log.warning("UAV 1: fault detected")
+    log.info("after: not printed")
+    with routed_logs(False):                     # plain not asked (demo --quiet, benchmarks): as before
+        log.info("quiet: not printed")
+    assert capsys.readouterr().err == "UAV 2: join done in 7.9 s\nUAV 1: fault detected\n"
