@@ -62,7 +62,7 @@ def _add_cache_parser(sub) -> None:
                     description=f"The {CACHE_HELP}. An entry is one file gains-<sha256>.json; a corrupt one is "
                                 "solved again and overwritten. --no-cache on reproduce, supervise and demo solves "
                                 "without the cache.")
-    p.add_argument("action", choices=("path", "clear"),
+    p.add_argument("action", choices=("path", "clear"), metavar="{path,clear}",
                    help="path: print the cache folder; clear: remove every entry")
     p.set_defaults(func=_cache)
 
