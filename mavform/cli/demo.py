@@ -27,7 +27,7 @@ from mavform.cli.options import (LAG_HELP, REAL_TIME_LAG_MS, add_command, add_ga
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.keyfile import check_key
 from mavform.link.ports import DEFAULT_GCS, Address, format_host_port
-from mavform.supervisor import SUPERVISOR_SYSID, Supervisor, SupervisorOptions
+from mavform.supervisor import Supervisor, SupervisorOptions
 from sitl.airframes import JSBSIM_PREFIX, check_airframe
 from sitl.autopilot import Mode
 from sitl.fleet import Fleet, FleetOptions
@@ -80,7 +80,7 @@ async def fly(scn, gains, out_dir: Path, *, speedup: float = 1.0, lockstep: bool
     if estimator_lag_ms is None:
         estimator_lag_ms = 0.0 if lockstep else REAL_TIME_LAG_MS
     output, airframe, autopilot = resolve_output(scn, output, airframe)
-    opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=gcs_addr, sysid=SUPERVISOR_SYSID,
+    opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=gcs_addr,
                              hold_on_exit=True, set_timeout_s=set_timeout_s, estimator_lag_ms=estimator_lag_ms,
                              output=output, lockstep=lockstep)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -148,7 +148,8 @@ def run(ns: argparse.Namespace) -> int:
             print(f"mavform demo: stopped before the formation started; tlog in {out}", file=sys.stderr)
             return stop.exit_status()
         wall = time.perf_counter() - t0
-        doc = supervisor_run_folder(out, sup.machine.scn, sup=sup, sysid=SUPERVISOR_SYSID,  # the designed scenario
+        doc = supervisor_run_folder(out, sup.machine.scn, sup=sup,      # the designed scenario
+                                    sysid=sup.machine.options.sysid,
                                     gains_source=sup.machine.gains.source,
                                     extra={"departures": inputs.departures, "wall_time_s": wall,
                                            "speedup": ns.speedup, "lockstep": ns.lockstep,

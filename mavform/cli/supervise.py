@@ -56,9 +56,10 @@ def add_parser(sub) -> None:
                    help=f"listen on PORT only and demultiplex by sysid (automatic above "
                         f"{ports.MAX_PER_VEHICLE_PORTS} vehicles)")
     add_gcs_option(p, help="where STATUSTEXT / NAMED_VALUE_FLOAT go")
-    p.add_argument("--sysid", type=sysid, default=SUPERVISOR_SYSID, metavar="ID",
-                   help="the supervisor's own MAVLink sysid, 1..255: not a vehicle's (1..N+1, refused), neither 255, "
-                        "the usual GCS id, nor 245, MAVSDK's ground-station one")
+    p.add_argument("--sysid", type=sysid, default=None, metavar="ID",
+                   help=f"the supervisor's own MAVLink sysid, 1..255: not a vehicle's (1..N+1, refused), neither 255, "
+                        f"the usual GCS id, nor 245, MAVSDK's ground-station one (default: {SUPERVISOR_SYSID}; N+2 "
+                        f"for a fleet that reaches {SUPERVISOR_SYSID})")
     p.add_argument("--discover-timeout", type=positive_float, default="30", metavar="S",
                    help="wall time to wait for the leader and every follower, s")
     p.add_argument("--no-hold-on-exit", action="store_true",
@@ -118,7 +119,8 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
         if sup.t_s is None:
             print(f"mavform supervise: stopped before the formation started; tlog in {out}", file=sys.stderr)
             return stop.exit_status(otherwise=1)
-        doc = supervisor_run_folder(out, sup.machine.scn, sup=sup, sysid=ns.sysid,  # the designed scenario
+        doc = supervisor_run_folder(out, sup.machine.scn, sup=sup,      # the designed scenario
+                                    sysid=sup.machine.options.sysid,
                                     gains_source=sup.machine.gains.source,
                                     extra={"departures": inputs.departures, "interrupted": stop.stopped,
                                            "output": sup.machine.output,

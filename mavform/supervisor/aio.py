@@ -25,7 +25,8 @@ from mavform.gains_default import default_gains
 from mavform.link.signing import SigningState, timestamp_of_unix_s
 from mavform.link.ports import Address, PortPlan
 from mavform.supervisor.machine import SupervisorMachine
-from mavform.supervisor.state import GCS_LINK, Discovered, Finished, SupervisorError, SupervisorOptions
+from mavform.supervisor.state import (GCS_LINK, Discovered, Finished, SupervisorError, SupervisorOptions,
+                                     supervisor_sysid)
 from mavform.supervisor.tlog import TlogWriter
 
 log = logging.getLogger(__name__)
@@ -160,9 +161,7 @@ class Supervisor:
     def __init__(self, scn, gains=None, options: SupervisorOptions = SupervisorOptions(), *,
                  tlog_path=None, duration_s: float | None = None, variant: str = "proposed", signing_key=None):
         options.check()
-        if 1 <= options.sysid <= scn.n_followers + 1:     # vehicle k is sysid k + 1 (DESIGN §4)
-            raise SupervisorError(f"--sysid {options.sysid}: that is a vehicle's (the fleet is sysids "
-                                  f"1..{scn.n_followers + 1}); give the supervisor one of its own")
+        supervisor_sysid(options.sysid, scn.n_followers)    # not a vehicle's (DESIGN §4): one line, before anything
         gains = gains if gains is not None else default_gains(scn)
         self.signing_key = signing_key
         signer = None
@@ -171,7 +170,7 @@ class Supervisor:
         self._ts_saved_at = -float("inf")
         self.machine = SupervisorMachine(scn, gains, options, duration_s=duration_s, variant=variant,
                                          signer=signer)
-        self.scn, self.options, self.gains = scn, options, gains
+        self.scn, self.options, self.gains = scn, self.machine.options, gains     # the sysid resolved
         self.plan = PortPlan(options.bind_host, options.base_port, self.machine.v, options.shared_port)
         self.tlog_path = Path(tlog_path) if tlog_path is not None else None
         self.tlog: TlogWriter | None = None

@@ -55,6 +55,7 @@ GCS packets (:mod:`mavform.supervisor.publish`).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 
@@ -77,7 +78,7 @@ from mavform.supervisor.run import RunPhase
 from mavform.supervisor.samples import SampleTable
 from mavform.supervisor.state import (
     GCS_LINK, Datagram, Discovered, FollowerStatus, FState, Phase, StatusText,
-    SupervisorCounters, SupervisorOptions,
+    SupervisorCounters, SupervisorOptions, supervisor_sysid,
 )
 
 log = logging.getLogger(__name__)
@@ -110,6 +111,7 @@ class SupervisorMachine(Receiving, RunPhase):
     def __init__(self, scn, gains, options: SupervisorOptions = SupervisorOptions(), *,
                  duration_s: float | None = None, variant: str = "proposed", signer: SigningState | None = None):
         options.check()
+        options = dataclasses.replace(options, sysid=supervisor_sysid(options.sysid, scn.n_followers))
         self.scn, self.gains, self.options, self.variant = scn, gains, options, variant
         self.n = n = scn.n_followers
         self.v = v = n + 1

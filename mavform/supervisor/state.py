@@ -44,6 +44,24 @@ class FState(enum.IntEnum):
     OUT = 3             # not in OFFBOARD (or disarmed): the operator's or a failsafe's; zero setpoints streamed
 
 
+def supervisor_sysid(requested: int | None, n_followers: int) -> int:
+    """The supervisor's sysid for a fleet of ``n_followers`` (its vehicles are sysids 1 … N + 1, DESIGN §4):
+    ``requested``, refused if it is a vehicle's; None: :data:`SUPERVISOR_SYSID`, or N + 2 when the fleet
+    reaches 200 (a fleet of 254 followers leaves none)."""
+    vehicles = n_followers + 1
+    if requested is None:
+        if SUPERVISOR_SYSID > vehicles:
+            return SUPERVISOR_SYSID
+        if vehicles + 1 > 255:
+            raise SupervisorError(f"a fleet of {n_followers} followers has sysids 1..{vehicles}: no sysid is left "
+                                  "for the supervisor (at most 253 followers)")
+        return vehicles + 1
+    if 1 <= requested <= vehicles:
+        raise SupervisorError(f"--sysid {requested}: that is a vehicle's (the fleet is sysids 1..{vehicles}); "
+                              "give the supervisor one of its own")
+    return requested
+
+
 @dataclass(frozen=True)
 class SupervisorOptions:
     """Network, identity and timing options (the ``mavform supervise`` options).
@@ -56,7 +74,7 @@ class SupervisorOptions:
     base_port: int = SUP_BASE
     shared_port: bool | None = None            # None: automatic (more than 10 vehicles)
     gcs_addr: Address = DEFAULT_GCS
-    sysid: int = SUPERVISOR_SYSID
+    sysid: int | None = None                   # None: SUPERVISOR_SYSID, or the first above a larger fleet
     compid: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER   # 191
     warmup_s: float = 1.2                       # setpoints streamed before OFFBOARD (PX4 needs >= 1 s)
     lost_timeout_s: float = 1.0                 # telemetry time without a sample -> lost
@@ -87,7 +105,7 @@ class SupervisorOptions:
         lag = self.estimator_lag_ms
         if not (isinstance(lag, (int, float)) and math.isfinite(lag) and 0 <= lag <= 1000):
             raise SupervisorError(f"estimator lag: expected 0..1000 ms, got {lag!r}")
-        if not 1 <= self.sysid <= 255:
+        if self.sysid is not None and not 1 <= self.sysid <= 255:
             raise SupervisorError(f"sysid: expected 1..255, got {self.sysid}")
         if self.output is not None and self.output not in OUTPUT_NAMES:
             raise SupervisorError(f"output: expected one of {', '.join(OUTPUT_NAMES)}, got {self.output!r}")

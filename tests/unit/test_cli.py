@@ -394,3 +394,19 @@ def test_off_a_terminal_the_supervisors_events_are_printed_one_per_line(capsys, 
     with routed_logs(False):                     # plain not asked (demo --quiet, benchmarks): as before
         log.info("quiet: not printed")
     assert capsys.readouterr().err == "UAV 2: join done in 7.9 s\nUAV 1: fault detected\n"
+
+
+def test_the_supervisors_default_sysid_leaves_a_large_fleet_alone():
+    """A fleet of 199 followers or more holds sysid 200: refusing it (to keep the supervisor off a vehicle's
+    sysid) refused every such fleet by default (the 250-follower benchmark). The default is then N + 2."""
+    from mavform.supervisor.state import SupervisorError, supervisor_sysid
+
+    assert supervisor_sysid(None, 4) == 200 and supervisor_sysid(None, 198) == 200
+    assert supervisor_sysid(None, 199) == 201 and supervisor_sysid(None, 250) == 252
+    assert supervisor_sysid(None, 253) == 255 and supervisor_sysid(220, 4) == 220
+    for requested, followers in ((None, 254), (200, 250), (5, 4)):
+        with pytest.raises(SupervisorError):
+            supervisor_sysid(requested, followers)
+    scn = load_scenario().with_followers(250)
+    sup = Supervisor(scn, hand_gains(), SupervisorOptions(base_port=0, shared_port=True))
+    assert sup.options.sysid == sup.machine.options.sysid == 252
