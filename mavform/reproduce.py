@@ -69,7 +69,7 @@ def simulate_many(scn, gains: GainSet, variants=("proposed",), *, duration_s: fl
             u_log[j, k], h_log[j, k], fhat_log[j, k], res_log[j, k] = res.u, res.h, res.f_hat, res.residual
             for ev in res.triggers:
                 trig_log[j, k, ev.uav - 1] = True
-        f = -faults.loss(t)[:, None] * u_all + faults.additive(t)          # Faults.total, for every fleet
+        f = faults.total(u_all, t)                # (m, N + 1, 3): the schedule broadcast over the fleets
         d = wind.value(t)
         leader[:, k], xi_log[:, k], f_log[:, k], d_log[k] = xi_all[:, 0], xi_all[:, 1:], f[:, 1:], d[1:]
         state, sat = physics.step(state, (u_all + f + d).reshape(m * (n + 1), 3), dt)

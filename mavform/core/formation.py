@@ -166,7 +166,7 @@ class FormationCore:
 
         def feedback(tk: float, hk: np.ndarray) -> np.ndarray:
             dK = np.sin(self.omega * tk) * self.WM
-            return network_feedback(self.K1 + dK, self.K2 + dK, g.pinning, g.adjacency, hk)
+            return network_feedback(self.K1 + dK, self.K2 + dK, g.pinning, g.adjacency, hk, degree=g.degree)
 
         spec = self.funnels.spec
         tau, env = predict_transient(h, feedback, dt=self.dt, u_max=self.u_max, a0=a0, t0=t,

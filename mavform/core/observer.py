@@ -64,7 +64,6 @@ class EventTriggeredObserver:
         self.A0, self.A1, self.B = self._system()
         self._eye = np.eye(15)
         self.substeps = self._substeps_needed()
-        self._GT = self.G.T
         self.x: np.ndarray | None = None
         self.last_event = np.full(n, -np.inf)
         self.eta_d = np.zeros(n)
@@ -110,7 +109,7 @@ class EventTriggeredObserver:
         """f̂ = ξ̂ + GΞ̂ (ERRATA 9), shape (N, 3)."""
         if self.x is None:
             return np.zeros((self.n, 3))
-        return self.x[:, 6:9] + self.x[:, :6] @ self._GT
+        return self.x[:, 6:9] + self.x[:, :6] @ self.G.T
 
     def reset(self, xi: np.ndarray, rows: np.ndarray | None = None) -> None:
         """Initialise (or re-admit) followers at the sample Ξ: Ξ̂ = Ξ* = Ξ, f̂ = 0."""

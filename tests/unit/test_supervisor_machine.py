@@ -229,6 +229,27 @@ def assert_took_over(pair, m, scn, since: int) -> list[float]:
     return [float(e.text.split(" in ")[1].split(" s")[0]) for e in joins]
 
 
+def loiter_then_take_over(pair: PeerPair, scn, loiter_s: float) -> tuple[SupervisorMachine, int, list[int]]:
+    """A ground station arms the fleet, the leader on its mission, the followers loitering; a supervisor starts at
+    ``loiter_s`` and takes it over. Returns once the formation's first commands have acted for 1 s (two loitering
+    aircraft closing faster than any command can part them within it are the fleet's own: the separation is
+    measured from there): (the machine, the index of its first event, the GCS's ARM results)."""
+    pair.stop_supervisor(clean=False)
+    pair.gcs_set_mode(0, "MISSION")
+    acks = pair.gcs_arm(0)
+    for k in range(1, scn.n_followers + 1):
+        pair.gcs_set_mode(k, "LOITER")
+        acks += pair.gcs_arm(k)
+    pair.run_until(loiter_s)
+    since = len(pair.events)
+    m = pair.start_supervisor()
+    while not any(isinstance(e, FormationStarted) for e in pair.events[since:]):
+        pair.step()
+    pair.run_until(pair.t_s + 1.0)
+    pair.reset_separation()
+    return m, since, acks
+
+
 @pytest.mark.parametrize("loiter_s, followers", [(5.0, None), (30.0, None), (120.0, None), (30.0, 8)])
 def test_take_over_of_a_loitering_fleet(loiter_s, followers):
     """The fleet is armed by a ground station, the followers loiter, the leader flies its mission; the supervisor
@@ -237,19 +258,8 @@ def test_take_over_of_a_loitering_fleet(loiter_s, followers):
     if followers:
         scn = scn.with_followers(followers)
     pair = PeerPair(scn, GAINS)
-    pair.stop_supervisor(clean=False)
-    pair.gcs_set_mode(0, "MISSION")
-    assert pair.gcs_arm(0) == [0]
-    for k in range(1, scn.n_followers + 1):
-        pair.gcs_set_mode(k, "LOITER")
-        assert pair.gcs_arm(k) == [0]
-    pair.run_until(loiter_s)
-    since = len(pair.events)
-    m = pair.start_supervisor()
-    while not any(isinstance(e, FormationStarted) for e in pair.events[since:]):
-        pair.step()
-    pair.run_until(pair.t_s + 1.0)      # its first commands act; two loitering aircraft closing faster than any
-    pair.reset_separation()             # command can part them within the first second are the fleet's own
+    m, since, acks = loiter_then_take_over(pair, scn, loiter_s)
+    assert acks == [0] * (scn.n_followers + 1)
     pair.run_until(loiter_s + 50.0)
     joins = assert_took_over(pair, m, scn, since)
     assert pair.min_separation() >= scn.safe_distance_m
@@ -265,19 +275,8 @@ def test_take_over_of_a_loitering_drawn_formation(seed):
 
     scn = short(90.0, faults=(), scn=draw_scenario(np.random.default_rng(seed), load_scenario(), seed=seed))
     pair = PeerPair(scn, default_gains(scn))
-    pair.stop_supervisor(clean=False)
-    pair.gcs_set_mode(0, "MISSION")
-    assert pair.gcs_arm(0) == [0]
-    for k in range(1, scn.n_followers + 1):
-        pair.gcs_set_mode(k, "LOITER")
-        assert pair.gcs_arm(k) == [0]
-    pair.run_until(30.0)
-    since = len(pair.events)
-    m = pair.start_supervisor()
-    while not any(isinstance(e, FormationStarted) for e in pair.events[since:]):
-        pair.step()
-    pair.run_until(pair.t_s + 1.0)
-    pair.reset_separation()
+    m, since, acks = loiter_then_take_over(pair, scn, 30.0)
+    assert acks == [0] * (scn.n_followers + 1)
     pair.run_until(80.0)
     joins = assert_took_over(pair, m, scn, since)
     assert pair.min_separation() >= scn.safe_distance_m
@@ -408,19 +407,7 @@ def test_take_over_over_a_jittery_lossy_link():
     pair = PeerPair(scn, GAINS, options=SupervisorOptions(set_timeout_s=0.004, estimator_lag_ms=80.0),
                     telemetry_delay=lambda k, t: int(rng.integers(0, 3)), delay=lambda k, t: int(rng.integers(0, 3)),
                     drop=lambda k, t: rng.random() < 0.1)
-    pair.stop_supervisor(clean=False)
-    pair.gcs_set_mode(0, "MISSION")
-    pair.gcs_arm(0)
-    for k in range(1, scn.n_followers + 1):
-        pair.gcs_set_mode(k, "LOITER")
-        pair.gcs_arm(k)
-    pair.run_until(5.0)
-    since = len(pair.events)
-    m = pair.start_supervisor()
-    while not any(isinstance(e, FormationStarted) for e in pair.events[since:]):
-        pair.step()
-    pair.run_until(pair.t_s + 1.0)
-    pair.reset_separation()
+    m, since, _ = loiter_then_take_over(pair, scn, 5.0)
     pair.run_until(40.0)
     assert m.counters.dropped_ticks > 0                  # blind ticks happened
     joins = assert_took_over(pair, m, scn, since)
