@@ -3,7 +3,7 @@
 Each record is an 8-byte big-endian timestamp (µs since the Unix epoch, wall clock) followed by ONE raw MAVLink
 packet. The supervisor writes everything it receives (split into packets) and everything it sends, and flushes
 whole records every tick (:class:`TlogWriter`), so a run killed by a signal — even ``kill -9`` — leaves a log that
-parses to its last record.
+parses to its last whole record (``kill -9`` in the middle of a write can tear the last record: see the writer).
 
 :func:`read_runlog` rebuilds a :class:`~mavform.runlog.RunLog` from a supervisor tlog, for the metrics
 (DESIGN §7) and the figures, from what is on the wire only:
@@ -67,10 +67,17 @@ class TlogWriter:
 
     Records are collected in memory and written by :meth:`flush` with one ``os.write`` of whole records (the
     shell flushes every tick), never through a buffered file that empties itself when *its* buffer is full — that
-    cut records in two, so a ``kill -9`` left half a record at the end of the file. A kill now loses at most the
-    records not yet flushed (the current tick) and the file always ends on a record boundary. Between flushes the
-    buffer is written by itself when it holds :data:`AUTO_FLUSH_BYTES` or its oldest record is
+    cut records anywhere, at every buffer boundary. A kill now loses at most the records not yet flushed (the
+    current tick), and a caught signal (SIGTERM, SIGINT) always leaves the file on a record boundary. Between
+    flushes the buffer is written by itself when it holds :data:`AUTO_FLUSH_BYTES` or its oldest record is
     :data:`AUTO_FLUSH_AGE_US` old (before the formation starts nobody flushes per tick).
+
+    ``kill -9`` *during* a write is the one exception, and no tlog writer can avoid it without padding records:
+    Linux checks for a fatal signal before it copies each page (folio) of a ``write`` and returns what it has
+    copied (``generic_perform_write``), so the last record can be cut where it crosses a page boundary. The file
+    then ends on a page boundary with less than one record torn off, and readers stop there cleanly, as with the
+    torn tail of any append-only log: :func:`iter_tlog` and pymavlink's tlog reader (so ``mavlogdump.py``) yield
+    every whole record and no BAD_DATA (a test cuts a log at every byte of its last records).
     """
 
     AUTO_FLUSH_BYTES = 1 << 16

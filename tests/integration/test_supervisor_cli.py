@@ -61,3 +61,36 @@ def test_tlog_writer_writes_whole_records_in_one_write_per_flush(tmp_path, monke
     w.close()
     assert path.stat().st_size == (15 + 600) * (8 + len(packet)) == w.records * (8 + len(packet))
     assert len(list(iter_tlog(path))) == w.records
+
+
+def test_a_tlog_cut_anywhere_reads_to_its_last_whole_record(tmp_path):
+    """kill -9 during a write can tear the last record (Linux stops a write at a page boundary): iter_tlog and
+    pymavlink's tlog reader (mavlogdump.py) must then yield every whole record before the cut, and no BAD_DATA."""
+    from pymavlink import mavutil
+
+    mav = M.MAVLink(None, 200, 191)
+    packets = [M.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3).pack(mav),
+               M.MAVLink_named_value_float_message(5, b"mf_x", 1.5).pack(mav),
+               M.MAVLink_statustext_message(6, b"UAV 2: out of the formation (LOITER)").pack(mav)]
+    with TlogWriter(tmp_path / "whole.tlog") as w:
+        for i in range(30):
+            w.write(packets[i % 3], t_us=1000 * i)
+    data = (tmp_path / "whole.tlog").read_bytes()
+    ends, at = [], 0                                  # the byte where each record ends
+    for i in range(30):
+        at += 8 + len(packets[i % 3])
+        ends.append(at)
+    cut_path = tmp_path / "cut.tlog"
+    for cut in range(ends[-4], len(data) + 1):       # every byte of the last three records
+        cut_path.write_bytes(data[:cut])
+        whole = sum(e <= cut for e in ends)
+        assert [t for t, _ in iter_tlog(cut_path)] == [1000 * i for i in range(whole)], cut
+        conn = mavutil.mavlink_connection(str(cut_path), dialect="common")
+        try:
+            types = []
+            while (msg := conn.recv_match()) is not None:
+                types.append(msg.get_type())
+        finally:
+            conn.close()
+        assert "BAD_DATA" not in types and len(types) == whole, (cut, types[-3:])
+
