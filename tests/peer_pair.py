@@ -21,6 +21,7 @@ from mavform.link.codec import MavCodec, mavlink
 from mavform.link.modes import PX4_MODES
 from mavform.supervisor.machine import SupervisorMachine
 from mavform.supervisor.state import GCS_LINK, StatusText, SupervisorOptions
+from mavform.supervisor.tlog import TlogWriter
 from sitl.autopilot import Mode
 from sitl.fleet_model import FleetConfig, FleetModel, Link
 
@@ -46,8 +47,10 @@ class PeerPair:
     telemetry_delay: object = None   # (k, t_s) -> int: steps vehicle k's telemetry to the machine is late
     drop_down: object = None         # (k, t_s, data) -> bool: the machine's datagram to vehicle k is lost
     followers: int | None = None
+    tlog: object = None              # a path: every supervisor's log packets written there (read_runlog reads it)
 
     def __post_init__(self):
+        self._tlog = TlogWriter(self.tlog) if self.tlog is not None else None
         self.fleet = FleetModel(self.scn, FleetConfig(self.followers))
         self.machine: SupervisorMachine | None = None
         self.start_supervisor()
@@ -63,6 +66,7 @@ class PeerPair:
     # -- the peers ---------------------------------------------------------------------------------------
     def start_supervisor(self, machine: SupervisorMachine | None = None) -> SupervisorMachine:
         self.machine = machine or SupervisorMachine(self.scn, self.gains, self.options, duration_s=self.duration_s)
+        self.machine.outbox.logging = self._tlog is not None
         return self.machine
 
     def stop_supervisor(self, *, clean: bool) -> None:
@@ -149,11 +153,19 @@ class PeerPair:
             if state != self._last[k]:
                 self.modes.append(ModeChange(fleet.t_s, k, v.mode, v.autopilot.armed))
                 self._last[k] = state
+        if self._tlog is not None and m is not None:
+            self._tlog.write_many(m.packets_to_log(), int(round(now_s * 1e6)))
         fleet.advance()
         p = fleet.state.position
         d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
         d[np.diag_indices(len(p))] = np.inf
         np.minimum(self.min_pair_m, d, out=self.min_pair_m)
+
+    def close_tlog(self) -> None:
+        if self._tlog is not None:
+            if self.machine is not None:
+                self._tlog.write_many(self.machine.packets_to_log(), int(round(self.t_s * 1e6)))
+            self._tlog.close()
 
     def run_until(self, t_s: float) -> None:
         while self.fleet.t_s < t_s - 1e-9:

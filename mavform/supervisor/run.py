@@ -319,6 +319,7 @@ class RunPhase:
         pub.summarise(res)
         self._tick_events(T, res, values=True)
         followers.update(self, T)
+        self._publish_funnel_changes(T)
         if self.duration_s is not None and t >= self.duration_s - 1e-9:
             self._events.append(Finished(t))
 
@@ -345,3 +346,11 @@ class RunPhase:
             self.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {ev.uav}: fault cleared |z|={ev.residual:.2f}")
         if res.joined:
             followers.joined(self, res.joined, T)
+            self._publish_funnel_changes(T)
+
+    def _publish_funnel_changes(self, T: int) -> None:
+        """``mf_funnel`` for the funnels opened after the tick's core step (a join done, an entry): in the tick
+        they were opened, as those the core step opened. Published with the next tick's, they were read as applying
+        one tick late, and the entry tick was counted against the old funnel: a false violation per join in the
+        metrics (9 in a real-time take-over of 9 followers), never in the supervisor's own count."""
+        self.publisher.funnels(self.outbox, (T - self.T_r) / 1000.0, self.core.funnels)

@@ -267,20 +267,30 @@ def test_take_over_of_a_loitering_fleet(loiter_s, followers):
 
 
 @pytest.mark.parametrize("seed", [7, 23])
-def test_take_over_of_a_loitering_drawn_formation(seed):
+def test_take_over_of_a_loitering_drawn_formation(seed, tmp_path):
     """The take-over off the paper's scenario: a drawn formation (the sweep's draw: 12 followers at 41 Hz, 3 at
-    42 Hz; random pinned digraphs, offsets, Γ and wind, gains synthesized for it) loitering 30 s."""
+    42 Hz; random pinned digraphs, offsets, Γ and wind, gains synthesized for it) loitering 30 s. The metrics read
+    back from the machine's tlog say what the machine counted: no funnel violation (a funnel opened at a join's
+    end used to be published a tick late, so each entry tick was read against the old funnel), no false alarm."""
     from mavform.campaign.draw import draw_scenario
     from mavform.gains_default import default_gains
+    from mavform.metrics import controller_metrics
+    from mavform.supervisor.tlog import read_runlog
 
     scn = short(90.0, faults=(), scn=draw_scenario(np.random.default_rng(seed), load_scenario(), seed=seed))
-    pair = PeerPair(scn, default_gains(scn))
+    pair = PeerPair(scn, default_gains(scn), tlog=tmp_path / "sup.tlog")
     m, since, acks = loiter_then_take_over(pair, scn, 30.0)
     assert acks == [0] * (scn.n_followers + 1)
     pair.run_until(80.0)
     joins = assert_took_over(pair, m, scn, since)
     assert pair.min_separation() >= scn.safe_distance_m
     assert len(joins) == scn.n_followers and max(joins) < 40.0
+    pair.close_tlog()
+    log = read_runlog(tmp_path / "sup.tlog", scn, supervisor_sysid=m.options.sysid or 200)
+    metrics = controller_metrics(log, scn)
+    entered = int((log.in_funnel[1:] & ~log.in_funnel[:-1]).sum())
+    assert entered >= scn.n_followers                       # every join's end is in the log
+    assert metrics["funnel_violations"] == 0 and metrics["fault"]["false_alarms"] == 0
 
 
 def test_fresh_starts_with_late_release_raise_no_false_alarm():
