@@ -36,10 +36,10 @@ def _init_worker() -> None:
     _BASE = load_scenario()
 
 
-def _run(seed: int, duration_s: float) -> dict:
+def _run(seed: int, duration_s: float, within_authority: bool) -> dict:
     from mavform.sweep import run_one
 
-    return run_one(seed, _BASE, duration_s=duration_s, clock=time.perf_counter)
+    return run_one(seed, _BASE, duration_s=duration_s, clock=time.perf_counter, within_authority=within_authority)
 
 
 def _fmt_rate(r: dict) -> str:
@@ -87,15 +87,15 @@ def worst_cases(rows: list[dict], count: int = 8) -> dict:
                                "graph": r["graph"], "faults": r["faults"],
                                "authority_limited": authority_limited(r)}
                               for r in ok if r["funnel_violations"]],
-        "authority_limited": [{"seed": r["seed"], "loss_saturated_fraction": r["loss_saturated_fraction"],
+        "authority_limited": [{"seed": r["seed"], "beyond_authority": r["beyond_authority"],
+                               "authority_margin_mps2": r["authority_margin_mps2"],
+                               "loss_saturated_fraction": r["loss_saturated_fraction"],
                                "total_loss": r["total_loss"], "violations": r["funnel_violations"]}
                               for r in ok if authority_limited(r)],
     }
 
 
 def print_table(summary: dict, worst: dict) -> None:
-    from mavform.sweep import AUTHORITY_SATURATED_FRACTION
-
     print(f"\nruns {summary['runs']}, failed {_fmt_rate(summary['runs_failed'])}")
     for e in summary["errors"]:
         print(f"  seed {e['seed']}: {e['error']}")
@@ -105,9 +105,8 @@ def print_table(summary: dict, worst: dict) -> None:
     print(f"  ... first one before 5 s     {_fmt_rate(summary['funnel_violation_runs_first_5s'])}")
     print(f"  ... against the nominal funnel (the paper's, one for all)  "
           f"{_fmt_rate(summary['funnel_violation_runs_nominal'])}")
-    print(f"runs with loss of authority    {_fmt_rate(summary['authority_limited_runs'])}"
-          f"  (a lossy follower at the command cap in ≥ {100 * AUTHORITY_SATURATED_FRACTION:g} % of its samples"
-          " after the loss)")
+    print(f"runs beyond the authority      {_fmt_rate(summary['authority_limited_runs'])}"
+          "  (mavform.authority: a follower's (1 - δ) u_max < ‖a_L - f_a‖ + d̄ at some t)")
     print(f"  ... of which with a violation {_fmt_rate(summary['funnel_violation_runs_authority_limited'])}")
     print(f"  violation runs among the rest {_fmt_rate(summary['funnel_violation_runs_other'])}")
     print(f"funnel start widened: {summary['funnel_start_widened_followers']} followers; max ρ0 per run: velocity "
@@ -157,6 +156,10 @@ def main() -> int:
                         help="scenario duration, s (default: the sweep's 40)")
     parser.add_argument("--out", default="sweep_summary.json",
                         help="JSON summary (and every row) written here")
+    parser.add_argument("--any-authority", action="store_true",
+                        help="draw faults of any size, also those that leave a follower less control authority "
+                             "than the formation needs (mavform.authority; the draws of the sweeps before it); "
+                             "default: such fault sets are redrawn")
     args = parser.parse_args()
 
     from mavform.sweep import DURATION_S, summarise
@@ -164,11 +167,12 @@ def main() -> int:
     duration = DURATION_S if args.duration is None else args.duration
     seeds = range(args.seed, args.seed + args.runs)
     print(f"load {os.getloadavg()[0]:.2f}, cores {os.cpu_count()}, jobs {args.jobs}, runs {args.runs}, "
-          f"seeds {seeds.start}…{seeds.stop - 1}, duration {duration:g} s", flush=True)
+          f"seeds {seeds.start}…{seeds.stop - 1}, duration {duration:g} s, "
+          f"faults {'of any size' if args.any_authority else 'within the control authority'}", flush=True)
     t0 = time.perf_counter()
     rows = []
     with ProcessPoolExecutor(max_workers=args.jobs, initializer=_init_worker) as pool:
-        futures = {pool.submit(_run, s, duration): s for s in seeds}
+        futures = {pool.submit(_run, s, duration, not args.any_authority): s for s in seeds}
         for fut in as_completed(futures):
             try:
                 row = fut.result()
@@ -184,6 +188,7 @@ def main() -> int:
     summary = summarise(rows)
     worst = worst_cases(rows)
     summary.update({"seeds": [seeds.start, seeds.stop - 1], "duration_s": duration, "jobs": args.jobs,
+                    "within_authority": not args.any_authority,
                     "elapsed_s": time.perf_counter() - t0})
     print_table(summary, worst)
     with open(args.out, "w") as fh:

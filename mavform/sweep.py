@@ -26,7 +26,8 @@ paper's Section 5):
   (uniform). Additive magnitudes U[2.5, 5]·d̄, above the ≈ 2.03 d̄ a constant fault needs to be guaranteed
   visible (ERRATA 6); a sine peaks at that magnitude (ω U[0.5, 2] rad/s, ``sin`` or ``one_minus_cos``); a ramp
   grows at U[1, 3]·d̄ per s, slowed so that it ends at ≤ RAMP_END_MPS2; δ U[0.2, 0.5] (a follower's losses
-  ≤ 0.9, else the loss part is dropped).
+  ≤ 0.9, else the loss part is dropped). By default (``run_one(within_authority=True)``) a fault set that takes
+  a follower beyond its control authority (:mod:`mavform.authority`) is redrawn from the same generator.
 
 A loss δ has ‖f‖ = δ‖u‖, which may stay below the detectable level when the follower's command is small: each
 fault event therefore also records the peak of the true ‖f‖ and when it first exceeded d̄ + γ/G_d (the level a
@@ -59,16 +60,14 @@ ERROR_AFTER_5S_M = 0.5
 GAMMA_BINS = (0.6, 1.0, 2.0, 5.0, 20.0 + 1e-9)
 #: a funnel violation before this time is in the initial transient (every onset is ≥ ONSET_FIRST_S)
 AFTER_FAULT_FREE_S = 5.0
-#: loss of control authority (docs/robustness.md): a follower with a loss fault whose command sits at the cap
-#: u_max in at least this fraction of the samples from its first loss on — what the law asks is then more than the
-#: (1 − Σδ)·u_max the airframe has left. A class reported apart; its runs stay in the headline rates
-AUTHORITY_SATURATED_FRACTION = 0.10
 
 
 def authority_limited(row: dict) -> bool:
-    """The run has a follower in loss of control authority (:data:`AUTHORITY_SATURATED_FRACTION`)."""
-    return any(x is not None and x >= AUTHORITY_SATURATED_FRACTION
-               for x in row.get("loss_saturated_fraction", ()))
+    """The run's faults take a follower beyond its control authority (:mod:`mavform.authority`: a negative
+    margin (1 − δ) u_max − ‖a_L − f_a‖ − d̄ at some t, derived from the scenario, not from the run). With the
+    sweep's default draw (``within_authority``) no run is; with ``--any-authority`` these are a class reported
+    apart, their runs still in the headline rates."""
+    return bool(row.get("beyond_authority"))
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -129,13 +128,18 @@ def _event_rows(log, scn: Scenario, metrics: dict, level: float) -> list[dict]:
     return rows
 
 
-def run_one(seed: int, base: Scenario | None = None, *, duration_s: float = DURATION_S, clock=None) -> dict:
+def run_one(seed: int, base: Scenario | None = None, *, duration_s: float = DURATION_S, clock=None,
+            within_authority: bool = True) -> dict:
     """Draw the scenario of ``seed`` (``default_rng(seed)``), synthesize its gains, fly it offline, summarise.
 
     ``base`` defaults to the built-in scenario. ``clock`` (a callable returning seconds, e.g.
-    ``time.perf_counter``) times the run; without it ``wall_s`` is None. A run that raises is recorded with
-    the error as a string (``"Type: message"``), never raised.
+    ``time.perf_counter``) times the run; without it ``wall_s`` is None. ``within_authority``: the draw's
+    faults are redrawn until every follower keeps the authority the formation needs (``DrawSpec``; False:
+    faults of any size, the draws of earlier sweeps). A run that raises is recorded with the error as a string
+    (``"Type: message"``), never raised.
     """
+    from mavform.authority import authority
+    from mavform.campaign.draw import DrawSpec
     from mavform.gains_default import default_gains
     from mavform.metrics import controller_metrics, funnel_violations
     from mavform.reproduce import simulate
@@ -146,7 +150,9 @@ def run_one(seed: int, base: Scenario | None = None, *, duration_s: float = DURA
         if base is None:
             from mavform.scenario import load_scenario
             base = load_scenario()
-        scn = draw_scenario(np.random.default_rng(seed), base, seed=seed, duration_s=duration_s)
+        scn = draw_scenario(np.random.default_rng(seed), base, seed=seed, duration_s=duration_s,
+                            spec=DrawSpec(within_authority=within_authority))
+        auth = authority(scn)
         kind, unit = graph_label(scn)
         th = sampled_threshold(scn.gamma_gain, scn.disturbance.d_bar_mps2, scn.dt_s)
         level = scn.disturbance.d_bar_mps2 + th.gamma / th.disturbance_gain
@@ -214,6 +220,8 @@ def run_one(seed: int, base: Scenario | None = None, *, duration_s: float = DURA
             # condition (10) with each follower's own ρ0
             "separation_margin_m": float((dist - reach)[iu].min() - scn.safe_distance_m),
             "loss_saturated_fraction": loss_saturated,
+            "authority_margin_mps2": [round(float(x), 4) for x in auth.margin_mps2],
+            "beyond_authority": auth.beyond,
             "depth": hop_depth(scn),
             "total_loss": [sum(f.delta for f in scn.faults if f.uav == i + 1)
                            for i in range(scn.n_followers)],

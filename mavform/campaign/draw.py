@@ -61,6 +61,7 @@ OMEGA_RANGE_RADPS = (0.5, 2.0)
 ONSET_FIRST_S = 6.0
 ONSET_BEFORE_END_S = 8.0
 DURATION_S = 40.0
+AUTHORITY_TRIES = 100
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,10 @@ class DrawSpec:
     leader_speed_mps: tuple[float, float] | None = None
     leader_climb_mps: tuple[float, float] | None = None
     wind_omega_scale: tuple[float, float] | None = None
+    #: redraw a draw's faults (up to :data:`AUTHORITY_TRIES` times) until every follower keeps the control
+    #: authority the formation needs (``mavform.authority``: (1 − δ) u_max ≥ ‖a_L − f_a‖ + d̄ at every t);
+    #: False: faults may exceed it (the sweep's ``--any-authority``; campaigns unless their family says so)
+    within_authority: bool = False
 
 
 def _unit_vector(rng: np.random.Generator) -> np.ndarray:
@@ -240,6 +245,17 @@ def draw_scenario(rng: np.random.Generator, base: Scenario, *, seed: int = 0, du
     ``sweep:<graph kind>:<unit|random>`` (:func:`graph_label`)."""
     doc, kind, unit = draw_doc(rng, base, seed=seed, duration_s=duration_s, spec=spec, name=name)
     drawn = validate(doc, f"<sweep seed {seed}>", doc["scenario"]["name"])
+    if spec.within_authority:
+        from mavform.authority import authority
+
+        tries = 0
+        while authority(drawn).beyond:     # the same rng goes on: a seed still gives one scenario
+            tries += 1
+            if tries > AUTHORITY_TRIES:
+                raise ValueError(f"draw of seed {seed}: no fault set within the control authority in "
+                                 f"{AUTHORITY_TRIES} draws (faults.within_authority)")
+            doc["faults"] = _draw_faults(rng, drawn.n_followers, drawn.disturbance.d_bar_mps2, duration_s, spec)
+            drawn = validate(doc, f"<sweep seed {seed}>", doc["scenario"]["name"])
     return replace(drawn, source=f"sweep:{kind}:{'unit' if unit else 'random'}")
 
 

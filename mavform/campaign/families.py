@@ -64,6 +64,8 @@ ramp_end_mps2 = 10.0
 delta = [0.2, 0.5]                   # loss of effectiveness
 max_loss_per_uav = 0.9               # a follower's losses add up to at most this
 omega_radps = [0.5, 2.0]             # a sine fault's frequency
+within_authority = false             # true: redraw fault sets that leave a follower less command than the
+                                     # formation needs (mavform/authority.py)
 """
 
 BUILTIN = {"paper": PAPER}

@@ -29,7 +29,8 @@ class FamilyError(ScenarioError):
 
 
 #: how a key's value is read: an integer range, a float range, a number, a probability, a list of choices
-INT_RANGE, RANGE, NUMBER, PROBABILITY, CHOICES = "int range", "range", "number", "probability", "choices"
+INT_RANGE, RANGE, NUMBER, PROBABILITY, CHOICES, BOOL = ("int range", "range", "number", "probability", "choices",
+                                                        "boolean")
 
 #: (table, key) -> (DrawSpec field, kind[, allowed choices]); the tables a family may have besides [family]
 KEYS: dict[tuple[str, str], tuple] = {
@@ -60,6 +61,7 @@ KEYS: dict[tuple[str, str], tuple] = {
     ("faults", "delta"): ("delta", RANGE),
     ("faults", "max_loss_per_uav"): ("max_loss_per_uav", NUMBER),
     ("faults", "omega_radps"): ("omega_radps", RANGE),
+    ("faults", "within_authority"): ("within_authority", BOOL),
 }
 #: ranges drawn log-uniformly (their lower end must be > 0)
 LOG_UNIFORM = ("gamma_gain",)
@@ -97,6 +99,10 @@ def _number(value, where: str) -> float:
 
 
 def _value(kind: str, value, where: str, choices=()):
+    if kind == BOOL:
+        if not isinstance(value, bool):
+            raise FamilyError(f"{where}: expected true or false, got {value!r}")
+        return value
     if kind in (RANGE, INT_RANGE):
         if not isinstance(value, list) or len(value) != 2:
             raise FamilyError(f"{where}: expected a range [lo, hi], got {value!r}")

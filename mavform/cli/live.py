@@ -93,11 +93,12 @@ class StopSignals:
     def load(self, ns):
         """The run's inputs (:class:`~mavform.cli.options.RunInputs`) and gains, loaded (and synthesized on a cache
         miss) outside the loop; None if a stop signal came first (the caller returns :meth:`exit_status`)."""
-        from mavform.cli.options import load_inputs
+        from mavform.cli.options import load_inputs, warn_beyond_authority
 
         try:
             with self.outside_loop():
                 inputs = load_inputs(ns)
+                warn_beyond_authority(inputs.scn, self.cmd)
                 return inputs, inputs.gains()
         except KeyboardInterrupt:
             print(f"mavform {self.cmd}: stopped before the run started", file=sys.stderr)

@@ -295,6 +295,18 @@ def load_inputs(ns: argparse.Namespace) -> RunInputs:
     return RunInputs(scn, departures(scn, gains_file), gains_file, use_cache=not getattr(ns, "no_cache", False))
 
 
+def warn_beyond_authority(scn: Scenario, cmd: str) -> list[str]:
+    """One stderr line per follower whose scheduled faults leave it less control authority than the formation
+    needs (:mod:`mavform.authority`); the run goes on (a user may mean to fly a collapse). Returns the lines."""
+    from mavform.authority import authority
+
+    found = authority(scn)
+    lines = [f"mavform {cmd}: warning: {found.describe(uav)}" for uav in found.beyond]
+    for line in lines:
+        print(line, file=sys.stderr, flush=True)
+    return lines
+
+
 def departures(scn: Scenario, gains_file: str | None = None) -> dict:
     """What this run does differently from the built-in scenario: seed, duration, ``control.*``, the scenario
     file and a gains file."""

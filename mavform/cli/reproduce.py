@@ -19,7 +19,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 
 from mavform.cli.options import (CACHE_HELP, add_command, add_gains_option, add_run_folder_options,
-                                 add_scenario_options, load_inputs)
+                                 add_scenario_options, load_inputs, warn_beyond_authority)
 from mavform.cli.runfolder import GAINS_JSON, METRICS_JSON, make_run_dir, summary_table, write_run_folder
 from mavform.gainsfile import write_gains
 from mavform.reproduce import simulate, simulate_many
@@ -85,6 +85,7 @@ def simulate_variants(scn, gains, *, figures: bool = False, workers: int | None 
 def run(ns: argparse.Namespace) -> int:
     inputs = load_inputs(ns)
     out = make_run_dir(ns.out, "reproduce")             # a bad --out before the synthesis, not after it
+    warn_beyond_authority(inputs.scn, "reproduce")
     scn, gains = inputs.scn, inputs.gains()
     t0 = time.perf_counter()
     logs = simulate_variants(scn, gains, figures=not ns.no_figures)

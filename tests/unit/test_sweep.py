@@ -142,9 +142,9 @@ def test_a_deep_chain_starts_inside_its_predicted_funnels():
 def test_loss_of_authority_is_a_class_apart_in_the_summary():
     base = {"error": None, "n": 1, "gamma_gain": 3.0, "false_alarms": 0, "max_err_after_5s_m": [0.1],
             "healthy_residual_peak_over_gamma": [0.5], "min_separation_m": 40.0, "wall_s": 1.0, "events": []}
-    rows = [dict(base, seed=0, funnel_violations=5, loss_saturated_fraction=[0.4]),     # at the cap 40 %
-            dict(base, seed=1, funnel_violations=0, loss_saturated_fraction=[0.02]),
-            dict(base, seed=2, funnel_violations=0, loss_saturated_fraction=[None])]     # no loss
+    rows = [dict(base, seed=0, funnel_violations=5, beyond_authority=[1]),     # a negative authority margin
+            dict(base, seed=1, funnel_violations=0, beyond_authority=[]),
+            dict(base, seed=2, funnel_violations=0)]                            # (an older row: no field)
     s = summarise(rows)
     assert s["funnel_violation_runs"]["k"] == 1                                 # still in the headline rate
     assert (s["authority_limited_runs"]["k"], s["funnel_violation_runs_authority_limited"]["k"]) == (1, 1)

@@ -1,0 +1,86 @@
+"""Control authority: whether any law can keep a follower in formation under its scenario's faults (pure).
+
+In formation every follower flies the leader's acceleration a_L(t): the offsets are fixed in ENU, so ḧ = 0
+needs p̈_i = p̈_0. Follower i realises (1 − δ_i(t)) u_i + f_a,i(t) + d_i(t) — the faults of (2) as the plant
+applies them, f = −δu + f_a (``mavform.plant.physics.Faults.total``), and the wind with ‖d_i‖ ≤ d̄
+(Assumption 3) — with its command capped, ‖u_i‖ ≤ u_max (``control.command_limit_mps2``). Holding the
+formation against every admissible wind therefore needs, at every t,
+
+    margin_i(t) = (1 − δ_i(t)) · u_max − ‖a_L(t) − f_a,i(t)‖ − d̄  ≥  0.
+
+This is a necessary condition only: the error feedback, the leader's own correction and the airframe's
+envelope ask for more. A negative margin means that no control law can keep that follower on the formation's
+acceleration for every wind the scenario admits; the run need not fail (a wind below its bound can leave
+room), but its funnel is no longer a guarantee. Over the seed sweep's 300 draws the 7 runs with a funnel
+violation are 7 of the 8 with a negative margin, and no run with a positive one violated (docs/robustness.md).
+
+a_L is the leader's reference acceleration (``mavform.plant.trajectory.Reference``); δ_i and f_a,i are the
+scenario's scheduled faults (``mavform.plant.world.fleet_faults``) on the run's sample grid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mavform.plant.trajectory import Reference
+from mavform.plant.world import fleet_faults
+
+
+@dataclass(frozen=True)
+class Authority:
+    """Per follower (index i = UAV i + 1): the smallest margin over the run (m/s²), when it is reached (s), the
+    authority left and needed there (``available = (1 − δ) u_max``, ``needed = ‖a_L − f_a‖ + d̄``), and when the
+    margin first goes negative (``first_negative_s``, NaN: never)."""
+
+    margin_mps2: np.ndarray
+    t_s: np.ndarray
+    first_negative_s: np.ndarray
+    loss: np.ndarray
+    available_mps2: np.ndarray
+    needed_mps2: np.ndarray
+    command_limit_mps2: float
+
+    @property
+    def beyond(self) -> list[int]:
+        """UAV numbers (1-based) whose margin goes negative."""
+        return [int(i) + 1 for i in np.flatnonzero(self.margin_mps2 < 0.0)]
+
+    def describe(self, uav: int) -> str:
+        i = uav - 1
+        return (f"UAV {uav} is beyond its control authority from {self.first_negative_s[i]:.1f} s: at "
+                f"{self.t_s[i]:.1f} s its faults leave (1 - {self.loss[i]:.2f}) x {self.command_limit_mps2:g} = "
+                f"{self.available_mps2[i]:.1f} m/s2 of command, less than the {self.needed_mps2[i]:.1f} m/s2 that "
+                f"the leader's acceleration, its "
+                f"additive fault and the wind bound need: no law can hold its funnel for every admissible wind "
+                f"(docs/robustness.md, 'Control authority')")
+
+
+def authority(scn) -> Authority:
+    """The margin of every follower of ``scn`` over its run, on the sample grid t = k·dt, k = 0 … duration/dt."""
+    n = scn.n_followers
+    faults = fleet_faults(scn)
+    ref = Reference.from_leader(scn.leader)
+    u_max, d_bar = float(scn.command_limit_mps2), float(scn.disturbance.d_bar_mps2)
+    steps = int(round(scn.duration_s / scn.dt_s))
+    worst = np.full(n, np.inf)
+    at = np.zeros(n)
+    first = np.full(n, np.nan)
+    loss_at, avail_at, need_at = np.zeros(n), np.full(n, u_max), np.zeros(n)
+    for k in range(steps + 1):
+        t = k * scn.dt_s
+        delta = np.asarray(faults.loss(t), dtype=float)[1:]
+        additive = np.asarray(faults.additive(t), dtype=float)[1:]
+        available = (1.0 - delta) * u_max
+        needed = np.linalg.norm(ref.at(t)[2][None, :] - additive, axis=1) + d_bar
+        margin = available - needed
+        first = np.where(np.isnan(first) & (margin < 0.0), t, first)
+        lower = margin < worst
+        if lower.any():
+            worst = np.where(lower, margin, worst)
+            at = np.where(lower, t, at)
+            loss_at = np.where(lower, delta, loss_at)
+            avail_at = np.where(lower, available, avail_at)
+            need_at = np.where(lower, needed, need_at)
+    return Authority(worst, at, first, loss_at, avail_at, need_at, u_max)

@@ -1,0 +1,85 @@
+"""The control-authority margin (mavform/authority.py) against hand numbers, the draw that keeps within it, and
+the warning the flying commands print."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from mavform.authority import authority
+from mavform.campaign.draw import DrawSpec, draw_scenario
+from mavform.cli.options import warn_beyond_authority
+from mavform.scenario import load_scenario
+
+PAPER = load_scenario()
+A_LEADER = 20.0 ** 2 / 100.0           # the spiral's centripetal acceleration v²/R: 4 m/s²
+
+
+def with_faults(*faults, scn=PAPER):
+    return dataclasses.replace(scn, faults=tuple(faults))
+
+
+def loss(uav: int, delta: float, onset_s: float, amplitude=(0.0, 0.0, 0.0)):
+    return dataclasses.replace(PAPER.faults[1], uav=uav, delta=delta, onset_s=onset_s, amplitude_mps2=amplitude)
+
+
+def test_section_5_keeps_every_follower_within_its_authority():
+    a = authority(PAPER)
+    assert a.beyond == []
+    d_bar, u_max = PAPER.disturbance.d_bar_mps2, PAPER.command_limit_mps2
+    # UAV 2's δ = 0.4 from 20 s, no additive part: (1 − 0.4)·30 − 4 − d̄, exactly
+    assert a.margin_mps2[1] == pytest.approx(0.6 * u_max - A_LEADER - d_bar, abs=1e-9)
+    assert a.t_s[1] >= 20.0 and a.loss[1] == pytest.approx(0.4)
+    # UAV 4 has no fault: the whole cap less the leader's acceleration and the wind bound
+    assert a.margin_mps2[3] == pytest.approx(u_max - A_LEADER - d_bar, abs=1e-9)
+    assert math.isnan(a.first_negative_s[3])
+
+
+def test_a_loss_that_leaves_less_than_the_leader_needs_is_beyond_from_its_onset():
+    scn = with_faults(loss(2, 0.9, 12.5))
+    a = authority(scn)
+    assert a.beyond == [2]
+    assert a.first_negative_s[1] == pytest.approx(12.5)
+    assert a.available_mps2[1] == pytest.approx(0.1 * 30.0)
+    assert a.needed_mps2[1] == pytest.approx(A_LEADER + scn.disturbance.d_bar_mps2, abs=1e-9)
+    text = a.describe(2)
+    assert "UAV 2" in text and "12.5 s" in text and "3.0 m/s2" in text
+
+
+def test_an_additive_fault_counts_by_its_direction_against_the_leaders_acceleration():
+    """‖a_L − f_a‖: a constant fault along +x is worst where the spiral's acceleration points along −x."""
+    base = with_faults(loss(1, 0.6, 6.0, amplitude=(8.0, 0.0, 0.0)))
+    a = authority(base)
+    worst_needed = A_LEADER + 8.0 + base.disturbance.d_bar_mps2
+    assert a.needed_mps2[0] == pytest.approx(worst_needed, rel=1e-4)       # reached on the circle, to the grid
+    assert a.margin_mps2[0] == pytest.approx(0.4 * 30.0 - worst_needed, rel=1e-3)
+    assert a.beyond == [1]
+    assert authority(with_faults(loss(1, 0.5, 6.0, amplitude=(8.0, 0.0, 0.0)))).beyond == []
+
+
+def test_the_draw_within_authority_redraws_only_the_faults():
+    spec_any, spec_within = DrawSpec(), DrawSpec(within_authority=True)
+    beyond = draw_scenario(np.random.default_rng(195), PAPER, seed=195, spec=spec_any)
+    assert authority(beyond).beyond == [3]
+    within = draw_scenario(np.random.default_rng(195), PAPER, seed=195, spec=spec_within)
+    assert authority(within).beyond == [] and within.faults != beyond.faults
+    for field in ("adjacency", "pinning", "offsets_m"):
+        np.testing.assert_array_equal(getattr(within, field), getattr(beyond, field))
+    assert (within.gamma_gain, within.dt_s, within.disturbance) == (beyond.gamma_gain, beyond.dt_s,
+                                                                    beyond.disturbance)
+    again = draw_scenario(np.random.default_rng(195), PAPER, seed=195, spec=spec_within)
+    assert again.faults == within.faults                                   # a seed still gives one scenario
+    ok = draw_scenario(np.random.default_rng(7), PAPER, seed=7, spec=spec_any)
+    assert draw_scenario(np.random.default_rng(7), PAPER, seed=7, spec=spec_within).faults == ok.faults
+
+
+def test_the_flying_commands_warn_in_one_line_per_follower(capsys):
+    assert warn_beyond_authority(PAPER, "demo") == []
+    assert capsys.readouterr().err == ""
+    lines = warn_beyond_authority(with_faults(loss(2, 0.9, 12.5), loss(4, 0.95, 20.0)), "supervise")
+    err = capsys.readouterr().err.splitlines()
+    assert err == lines and len(err) == 2
+    assert err[0].startswith("mavform supervise: warning: UAV 2 ") and "UAV 4" in err[1]
