@@ -116,6 +116,9 @@ def print_table(summary: dict, worst: dict) -> None:
     print(f"faults {summary['faults']} (already detected: {summary['already_detected']})")
     print(f"missed detections per fault    {_fmt_rate(summary['missed_per_fault'])}")
     print(f"detections within the limit    {_fmt_rate(summary['detected_within_limit'])}")
+    print(f"steps within their guaranteed time (mavform.core.detection.step_detection_time)  "
+          f"{_fmt_rate(summary['steps_within_guaranteed_time'])}; delay / guaranteed "
+          f"{_fmt_dist(summary['step_delay_over_guaranteed'], '')}")
     print(f"followers max err after 5 s ≤ 0.5 m  {_fmt_rate(summary['followers_err_within_limit'])}")
     print(f"max err after 5 s per follower {_fmt_dist(summary['max_err_after_5s_m'], 'm')}")
     print(f"healthy residual peak / γ      {_fmt_dist(summary['healthy_residual_peak_over_gamma'], '')}")

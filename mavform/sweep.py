@@ -47,7 +47,7 @@ from mavform.campaign.draw import (  # noqa: F401  (the draw's ranges and helper
     draw_scenario, graph_label, hop_depth, scenario_doc, wind_level,
 )
 from mavform.campaign.stats import Z_95, distribution, wilson  # noqa: F401  (re-exported)
-from mavform.core.detection import sampled_threshold
+from mavform.core.detection import sampled_threshold, step_detection_time
 from mavform.core.ppc import FunnelSpec
 from mavform.scenario_model import Scenario
 
@@ -115,7 +115,12 @@ def _event_rows(log, scn: Scenario, metrics: dict, level: float) -> list[dict]:
                "omega_radps": spec.omega_radps[0], "shape": spec.shape[0],
                "magnitude_rms_mps2": ev["magnitude"], "detection": ev["detection"],
                "detect_delay_s": ev["detect_delay_s"], "peak_f_mps2": None, "detectable_after_s": None,
-               "delay_from_detectable_s": None}
+               "delay_from_detectable_s": None,
+               # a step's detection time guaranteed for every wind ‖d‖ ≤ d̄ (mavform.core.detection)
+               "guaranteed_s": (step_detection_time(scn.gamma_gain, scn.disturbance.d_bar_mps2, scn.dt_s,
+                                                    float(np.linalg.norm(spec.amplitude_mps2)),
+                                                    rule=scn.control.threshold)
+                                if spec.kind == "step" else None)}
         if norm_f is not None and window.any():
             f_i = norm_f[window, spec.uav - 1]
             row["peak_f_mps2"] = float(f_i.max())
@@ -287,6 +292,13 @@ def summarise(rows: list[dict]) -> dict:
         "detected_within_limit": wilson(sum(1 for e in detected
                                             if e["detect_delay_s"] <= _delay_limit(e["kind"]) + 1e-9),
                                         len(detected)),
+        "steps_within_guaranteed_time": wilson(
+            sum(1 for e in detected if e["kind"] == "step" and e.get("guaranteed_s") is not None
+                and e["detect_delay_s"] <= e["guaranteed_s"] + 1e-9),
+            sum(1 for e in detected if e["kind"] == "step" and e.get("guaranteed_s") is not None)),
+        "step_delay_over_guaranteed": distribution(
+            [e["detect_delay_s"] / e["guaranteed_s"] for e in detected
+             if e["kind"] == "step" and e.get("guaranteed_s") and math.isfinite(e["guaranteed_s"])]),
         "per_kind": {},
         "by_gamma": {},
         "max_err_after_5s_m": distribution(errors_5s),

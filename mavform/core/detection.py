@@ -205,6 +205,37 @@ def sampled_threshold(gamma_gain: float, d_bar: float, dt: float, *,
     return SampledThreshold(float((1.0 + margin) * bound), float(bound), *map(float, gains), paper, margin)
 
 
+def step_detection_time(gamma_gain: float, d_bar: float, dt: float, magnitude_mps2: float, *,
+                        rule: str = "sampled", horizon_s: float = 600.0) -> float:
+    """The time within which a constant fault of ``magnitude_mps2`` is detected for every wind ‖d(t)‖ ≤ d̄ (s from
+    its onset; inf when it is not guaranteed to be seen at all).
+
+    The residual is linear in f + d (module docstring): a constant f from the sample t_j on adds
+    S_k f = Σ_{m<k} ∫₀ᵀ A_z^m e^{Λτ}𝔓 dτ f = [a_k I; b_k I] f after k samples, whatever the wind adds is at most
+    ``bound`` = sup ‖z‖ without a fault (:func:`sampled_threshold`, wind, command error and rounding, whatever
+    the state at the onset), so ‖z_k‖ ≥ √(a_k² + b_k²) ‖f‖ − bound, and the fault is seen at the first k with
+    √(a_k² + b_k²) ‖f‖ > γ + bound. An onset between two samples acts for less than the first step: one sample
+    period is added. As k → ∞ √(a_k² + b_k²) → G_d, hence the guaranteed level ‖f‖ > (γ + bound) / G_d ≈ 2.03 d̄
+    (ERRATA 6). At the paper's Γ = 5, T = 0.02 s: 0.38 s for ‖f‖ = 2.5 d̄, 0.14 s for 5 d̄; it scales about as
+    1/Γ (Γ ≥ 3.8 keeps 2.5 d̄ within 0.5 s at T = 0.02 s; Γ = 0.6 needs 4.6 s)."""
+    if magnitude_mps2 <= 0:
+        return math.inf
+    th = sampled_threshold(gamma_gain, d_bar, dt)
+    gamma = threshold(gamma_gain, d_bar, dt, rule)
+    need = (gamma + th.bound) / magnitude_mps2
+    if th.disturbance_gain <= need:
+        return math.inf
+    a_z, _, _, e_tau, weights = _step_kernel(float(gamma_gain), float(dt))
+    per_step = np.einsum("q,qij->ij", weights, e_tau)        # ∫₀ᵀ e^{Λτ}𝔓 dτ (exact: the integrand is affine)
+    total, power = np.zeros((6, 3)), np.eye(6)
+    for k in range(1, int(horizon_s / dt) + 1):
+        total += power @ per_step
+        power = power @ a_z
+        if np.linalg.norm(total[:, 0]) > need:                   # [a_k; 0; 0; b_k; 0; 0]: the gain √(a_k² + b_k²)
+            return (k + 1) * dt
+    return math.inf
+
+
 def threshold(gamma_gain: float, d_bar: float, dt: float, rule: str = "sampled") -> float:
     """The threshold γ (m) in use: ``"sampled"`` → :func:`sampled_threshold`, ``"paper"`` → ERRATA 4."""
     if rule == "sampled":

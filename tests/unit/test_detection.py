@@ -8,7 +8,7 @@ import pytest
 import scipy.linalg as sl
 
 from mavform.core.detection import (FaultDetector, check_threshold, discretise_double_integrator, paper_threshold,
-                                    residual_gains, sampled_threshold, threshold)
+                                    residual_gains, sampled_threshold, step_detection_time, threshold)
 from mavform.core.gains import LAMBDA
 from mavform.errors import ScenarioError
 from mavform.gains_default import default_gains
@@ -243,3 +243,44 @@ def test_section5_detection_delays_unchanged():
     assert fault["false_alarms"] == 0
     for kind, before in {"step": 0.02, "loss": 0.06, "loss+sine": 0.88}.items():
         assert delays[kind] <= 1.1 * before + 1e-9, (kind, delays[kind])
+
+
+def step_against_the_wind(g: float, dt: float, ratio: float, d_bar: float = 0.6) -> float:
+    """Detection delay (s) of a step fault of ratio·d̄ against a constant wind at d̄ in the opposite direction,
+    the wind on from t = 0 (its residual settled at the onset); inf: not detected within 20 s."""
+    phi, gam = discretise_double_integrator(dt)
+    det = FaultDetector(1, gamma_gain=g, d_bar=d_bar, dt=dt)
+    e = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+    x = np.array([[0, 0, 100, 20, 0, 1.5]], float)
+    onset = int(round(max(12.0 / g, 2.0) / dt))
+    for k in range(onset + int(20 / dt)):
+        if det.measure(k * dt, x, None):
+            return (k - onset) * dt
+        acc = (ratio * (k >= onset) - 1.0) * d_bar * e
+        det.predict(x, np.zeros((1, 3)))
+        x = x @ phi.T + acc[None] @ gam.T
+    return np.inf
+
+
+@pytest.mark.parametrize("g, dt, ratio", [(0.6, 0.025, 2.5), (1.0, 0.02, 3.0), (5.0, 0.02, 2.5), (5.0, 0.02, 2.1),
+                                          (20.0, 0.02, 4.0), (2.0, 0.025, 5.0)])
+def test_a_step_is_detected_within_its_guaranteed_time_and_the_bound_is_tight(g, dt, ratio):
+    """The guarantee holds against a wind that works against the fault, and that wind nearly attains it (the
+    bound adds one sample for an onset between samples)."""
+    guaranteed = step_detection_time(g, 0.6, dt, ratio * 0.6)
+    flown = step_against_the_wind(g, dt, ratio)
+    assert flown <= guaranteed + 1e-9
+    assert flown >= guaranteed - 6 * dt, (flown, guaranteed)
+
+
+def test_below_the_guaranteed_level_a_step_is_not_guaranteed_and_the_wind_can_hide_it():
+    th = sampled_threshold(5.0, 0.6, DT)
+    level = (th.gamma + th.bound) / th.disturbance_gain            # ≈ 2.03 d̄ (ERRATA 6)
+    assert 2.0 * 0.6 < level < 2.1 * 0.6
+    assert step_detection_time(5.0, 0.6, DT, 0.99 * level) == np.inf
+    assert step_detection_time(5.0, 0.6, DT, 1.01 * level) < np.inf
+    assert step_against_the_wind(5.0, DT, 0.97 * level / 0.6) == np.inf
+    # the paper's Γ = 5, T = 0.02 s: 2.5 d̄ within 0.38 s; Γ ≥ 3.8 keeps it within 0.5 s, Γ = 3.7 does not
+    assert step_detection_time(5.0, 0.6, DT, 1.5) == pytest.approx(0.38)
+    assert step_detection_time(3.8, 0.6, DT, 1.5) <= 0.5 < step_detection_time(3.7, 0.6, DT, 1.5)
+
