@@ -57,10 +57,13 @@ class ProcessOutput:
         self._thread.start()
 
     def _read(self) -> None:
-        for line in iter(self.proc.stdout.readline, ""):
-            with self._cond:
-                self.lines.append(line.rstrip("\n"))
-                self._cond.notify_all()
+        try:
+            for line in iter(self.proc.stdout.readline, ""):
+                with self._cond:
+                    self.lines.append(line.rstrip("\n"))
+                    self._cond.notify_all()
+        except (ValueError, OSError):       # the pipe closed under us (communicate() or the test's cleanup)
+            pass
         with self._cond:
             self.eof = True
             self._cond.notify_all()
