@@ -129,4 +129,7 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
                                                       if sup.machine.design else "paper")},
                                     figures=not ns.no_figures)
     print_summary(doc, out, time.perf_counter() - t0)
+    if sup.abort_reason is not None:
+        print(f"mavform supervise: error: {sup.abort_reason}", file=sys.stderr, flush=True)
+        return stop.exit_status(otherwise=1)
     return stop.exit_status()

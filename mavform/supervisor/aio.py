@@ -25,7 +25,7 @@ from mavform.gains_default import default_gains
 from mavform.link.signing import SigningState, timestamp_of_unix_s
 from mavform.link.ports import Address, PortPlan
 from mavform.supervisor.machine import SupervisorMachine
-from mavform.supervisor.state import (GCS_LINK, Discovered, Finished, SupervisorError, SupervisorOptions,
+from mavform.supervisor.state import (GCS_LINK, Aborted, Discovered, Finished, SupervisorError, SupervisorOptions,
                                      supervisor_sysid)
 from mavform.supervisor.tlog import TlogWriter
 
@@ -174,6 +174,7 @@ class Supervisor:
         self.plan = PortPlan(options.bind_host, options.base_port, self.machine.v, options.shared_port)
         self.tlog_path = Path(tlog_path) if tlog_path is not None else None
         self.tlog: TlogWriter | None = None
+        self.abort_reason: str | None = None      # the machine's Aborted: why the formation stopped
         self.machine.outbox.logging = self.tlog_path is not None
         self.endpoints: list[DatagramEndpoint] = []
         self.gcs: DatagramEndpoint | None = None
@@ -275,6 +276,8 @@ class Supervisor:
         except TimeoutError:
             raise SupervisorError(self._missing_text()) from None
         await self._done.wait()
+        if self.abort_reason is not None and self.machine.t_s is None:
+            raise SupervisorError(self.abort_reason)      # nothing flown: one line (a run that flew is written)
 
     def stop(self) -> None:
         self._done.set()
@@ -325,6 +328,10 @@ class Supervisor:
             if isinstance(ev, Discovered):
                 self._discovered.set()
             elif isinstance(ev, Finished):
+                self._done.set()
+            elif isinstance(ev, Aborted):
+                self.abort_reason = ev.reason
+                self._discovered.set()
                 self._done.set()
         # re-armed only when the machine needs it EARLIER than armed: a later wish (a tick closed the set's
         # deadline, the next set opened 1 ms later) keeps the armed timer, which then fires early, finds nothing

@@ -8,7 +8,7 @@ re-admission, and what is published to the GCS; it never touches a socket or a c
     machine.handle_timer(now_s)                         # when machine.next_timer() is due (wall time)
     machine.datagrams_to_send() -> [Datagram]           # send these, in order
     machine.packets_to_log() -> [bytes]                 # write these to the tlog, in order
-    machine.events() -> [StatusText | Discovered | FormationStarted | Finished]
+    machine.events() -> [StatusText | Discovered | FormationStarted | Finished | Aborted]
 
 Two clocks, never mixed in one function: telemetry time ``T`` (int ms, the vehicles' ``time_boot_ms``), which
 drives everything about the formation, and wall time ``now_s`` (float s, the edge's monotonic clock), which only
@@ -77,7 +77,7 @@ from mavform.supervisor.receive import Receiving
 from mavform.supervisor.run import RunPhase
 from mavform.supervisor.samples import SampleTable
 from mavform.supervisor.state import (
-    GCS_LINK, Datagram, Discovered, FollowerStatus, FState, Phase, StatusText,
+    GCS_LINK, Aborted, Datagram, Discovered, FollowerStatus, FState, Phase, StatusText,
     SupervisorCounters, SupervisorOptions, supervisor_sysid,
 )
 
@@ -131,6 +131,7 @@ class SupervisorMachine(Receiving, RunPhase):
         #: the output (docs/autopilots.md): None for ``accel`` (the framer's setpoint, as always), else the
         #: adapter, and what it can realise, which the control law clips into (FormationCore realisable=)
         self.output = options.output or scn.control.output
+        self.aborted: str | None = None      # why the formation cannot be flown (output_refused), once
         self.adapter = self.realisable = None
         if self.output != "accel":
             # the airframe's own profile where the scenario names one (docs/jsbsim.md), else the output's default
@@ -327,6 +328,23 @@ class SupervisorMachine(Receiving, RunPhase):
             self.counters.commands_sent += 1
             self._send_vehicle(sysid, msg)
 
+    def output_refused(self, k: int, text: str) -> None:
+        """Vehicle ``k`` says it does not fly this output (``receive.OUTPUT_REFUSED``): every follower of such a
+        fleet would fly its own guidance under a formation that believes it flies the law (a test pairing the
+        ideal airframe with an attitude output flew to 8.5 m of separation). Stop, once: hold the followers if
+        the formation runs, and say what to do."""
+        if self.aborted is not None:
+            return
+        self.aborted = (f"UAV {k}: its airframe refuses SET_ATTITUDE_TARGET (the fleet flies the ideal airframe, "
+                        f"which takes acceleration setpoints): start mavform-sitl with --airframe realistic (or "
+                        f"jsbsim:MODEL), or use --output accel; not flying --output {self.output}")
+        if self.phase is Phase.RUN:
+            self.phase = Phase.HOLD
+            self.hold_followers(f"UAV {k} refuses SET_ATTITUDE_TARGET: followers hold (LOITER)")
+        else:
+            self.event(mavlink.MAV_SEVERITY_CRITICAL, f"UAV {k} refuses SET_ATTITUDE_TARGET: not starting")
+        self._events.append(Aborted(self.aborted))
+
     def hold_followers(self, why: str, which=None) -> None:
         self.event(mavlink.MAV_SEVERITY_CRITICAL, why)
         for i in range(self.n) if which is None else which:
@@ -383,6 +401,8 @@ class SupervisorMachine(Receiving, RunPhase):
     # the tick (telemetry time)
     def _tick(self, T: int) -> None:
         self.counters.ticks += 1
+        if self.aborted is not None:         # output_refused: nothing more is started or streamed
+            return
         phase = self.phase
         if phase is Phase.DISCOVER:
             if self.hb_seen.all():

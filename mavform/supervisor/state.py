@@ -207,6 +207,14 @@ class FormationStarted:
 
 
 @dataclass(frozen=True)
+class Aborted:
+    """The formation cannot be flown as asked (one line: what, and what to do); the followers were told to hold.
+    Before the formation start nothing was armed by the supervisor."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
 class Finished:
     """``duration_s`` of formation time has been flown."""
 

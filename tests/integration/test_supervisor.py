@@ -15,6 +15,7 @@ import dataclasses
 import random
 
 import numpy as np
+import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
@@ -357,3 +358,18 @@ async def test_non_finite_telemetry_is_refused_never_integrated(tmp_path):
     assert np.isfinite(sup.core.observer.x).all() and np.isfinite(sup.core.detector.x_hat).all()
     assert len(sup.core.funnels.violations) == 0
     assert not sup.core.detector.detected[1:].any()          # only UAV 1's scheduled fault (10 s) may show
+
+
+async def test_an_attitude_output_against_the_ideal_airframe_is_one_error_and_nothing_armed(tmp_path):
+    """Over UDP: the fleet's ideal airframe refuses SET_ATTITUDE_TARGET; the supervisor's run ends in one
+    SupervisorError that says what to do, before the formation starts, and no vehicle was armed."""
+    from mavform.supervisor.state import SupervisorError
+
+    scn = short(load_scenario(), 10.0)
+    async with asyncio.timeout(60):
+        async with flying(scn, tmp_path, output="px4-attitude") as (sup, fleet):
+            with pytest.raises(SupervisorError, match="--airframe realistic") as exc:
+                await sup.run()
+            assert "\n" not in str(exc.value)
+            assert sup.t_s is None
+            assert not any(v.autopilot.armed for v in fleet.model.vehicles)

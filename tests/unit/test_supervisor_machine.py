@@ -435,3 +435,20 @@ def test_a_silent_fleet_is_reported_again_while_the_supervisor_waits():
     assert len(silent) == 3 and silent[0] == "no telemetry for 3 s (wall)"
     assert all("still waiting for the fleet" in text and "SIGTERM" in text for text in silent[1:])
     assert [int(text.split()[3]) for text in silent[1:]] == [34, 65]
+
+
+@pytest.mark.parametrize("output", ["px4-attitude", "ardupilot-attitude"])
+def test_an_attitude_output_refused_by_the_fleet_stops_before_arming(output):
+    """The ideal airframe refuses SET_ATTITUDE_TARGET (it takes accelerations): a supervisor that flew on would
+    command a formation of aircraft flying their own guidance (8.5 m of separation in a real-time trial). It
+    stops at the first refusal, before arming anything, with one line saying what to do."""
+    from mavform.supervisor.state import Aborted
+
+    scn = short(10.0, faults=())
+    pair = PeerPair(scn, GAINS, options=SupervisorOptions(set_timeout_s=0.01, output=output))
+    pair.run_until(3.0)
+    aborted = [e for e in pair.events if isinstance(e, Aborted)]
+    assert len(aborted) == 1
+    assert "--airframe realistic" in aborted[0].reason and "--output accel" in aborted[0].reason
+    assert pair.machine.phase is not Phase.RUN and pair.machine.t_s is None
+    assert not any(v.autopilot.armed for v in pair.fleet.vehicles)
