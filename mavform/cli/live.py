@@ -299,8 +299,11 @@ def supervisor_run_folder(out_dir: Path, scn, *, sup: Supervisor, sysid: int, ga
     and the events) and the figures.
 
     The true faults and wind (for the estimate figures and metrics) are the SITL fleet's for ``scn``: what
-    ``mavform demo`` flies, and ``mavform-sitl`` with the same scenario."""
-    truth = (fleet_faults(scn), fleet_wind(scn))
+    ``mavform demo`` flies, and ``mavform-sitl`` with the same scenario. Not with a loss fault under an attitude
+    or slew output: the replay's f = −δu needs the acceleration command u, and such an airframe takes δ as a loss
+    of thrust and attitude effectiveness instead (docs/autopilots.md), so the true f is unknown (None), not 0."""
+    lossy = any(f.delta > 0 for f in scn.faults)
+    truth = None if lossy and sup.machine.output != "accel" else (fleet_faults(scn), fleet_wind(scn))
     log = read_runlog(out_dir / SUPERVISOR_TLOG, scn, supervisor_sysid=sysid, truth=truth)
     if sup.core is not None:
         log.meta["within_certified_range"] = sup.core.within_certified_range

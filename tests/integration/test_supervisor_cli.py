@@ -94,3 +94,26 @@ def test_a_tlog_cut_anywhere_reads_to_its_last_whole_record(tmp_path):
             conn.close()
         assert "BAD_DATA" not in types and len(types) == whole, (cut, types[-3:])
 
+
+
+def test_a_loss_fault_under_an_attitude_output_has_no_made_up_truth(tmp_path):
+    """The truth replay's f = −δu needs the acceleration command, which an attitude output does not send: the
+    metrics must say 'unknown' (magnitude None), not compare the estimate with a fault of size 0; the detection
+    itself is still counted."""
+    import asyncio
+    import dataclasses
+
+    from mavform.cli.demo import fly
+    from mavform.cli.live import supervisor_run_folder
+    from mavform.core.gains import hand_gains
+    from mavform.scenario import load_scenario
+
+    paper = load_scenario()
+    loss = dataclasses.replace(paper.faults[1], uav=2, onset_s=2.0, delta=0.5)
+    scn = dataclasses.replace(paper, duration_s=5.0, faults=(loss,))
+    sup = asyncio.run(fly(scn, hand_gains(), tmp_path, lockstep=True, quiet=True, output="px4-attitude"))
+    doc = supervisor_run_folder(tmp_path, sup.machine.scn, sup=sup, sysid=sup.machine.options.sysid,
+                                gains_source="hand", extra={}, figures=False)
+    event = doc["controllers"]["proposed"]["fault"]["events"][0]
+    assert event["uav"] == 2 and event["magnitude"] is None
+    assert event["detection"] in ("detected", "not_detected")
