@@ -178,6 +178,7 @@ LAG_HELP = ("telemetry ms the fault detector and the fault observer run behind t
             "and late setpoints are used as what they are instead of looking like faults (docs/supervisor.md, "
             "'Link jitter'); detections are announced that much later; 0: at the present")
 non_negative_int = _argument_type(_non_negative_int, "non_negative_int")
+follower_count = _argument_type(_int_in(1, 253), "follower_count")      # sysids 2..254 (255: the GCS's)
 sysid = _argument_type(_int_in(1, 255), "sysid")
 port = _argument_type(lambda text: ports.parse_port(text, allow_zero=False), "port")
 host_port = _argument_type(ports.parse_host_port, "host_port")
@@ -189,6 +190,9 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
                    help="scenario TOML file (default: the built-in paper Section 5 scenario)")
     p.add_argument("--seed", type=non_negative_int, default=None, metavar="N",
                    help="override the scenario's seed (initial errors, wind phases and noise)")
+    p.add_argument("--followers", type=follower_count, default=None, metavar="N",
+                   help="number of followers (default: the scenario's); extra followers extend the graph as "
+                        "mavform-sitl --followers does (give both the same N)")
 
 
 #: what --help says about the gains cache (``mavform.gaincache``)
@@ -280,6 +284,8 @@ def load_inputs(ns: argparse.Namespace) -> RunInputs:
     (those a subcommand has). A design name (``hand``, ``synthesized``) becomes the scenario's ``control.gains``;
     anything else is a gains.json path."""
     scn = load_scenario(ns.scenario)
+    if getattr(ns, "followers", None) is not None:
+        scn = scn.with_followers(ns.followers)
     seed, duration, gains = (getattr(ns, k, None) for k in ("seed", "duration", "gains"))
     if seed is not None:
         scn = dataclasses.replace(scn, seed=seed)
@@ -316,6 +322,8 @@ def departures(scn: Scenario, gains_file: str | None = None) -> dict:
         out["seed"] = scn.seed
     if scn.duration_s != ref.duration_s:
         out["duration_s"] = scn.duration_s
+    if scn.n_followers != ref.n_followers:
+        out["followers"] = scn.n_followers
     for f in dataclasses.fields(Control):
         if getattr(scn.control, f.name) != getattr(Control(), f.name):
             out[f"control.{f.name}"] = getattr(scn.control, f.name)

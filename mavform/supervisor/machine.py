@@ -120,6 +120,7 @@ class SupervisorMachine(Receiving, RunPhase):
         self._route_candidate: dict[int, tuple[int, Address, int]] = {}   # sysid -> (via, addr, samples)
         self.duration_s = duration_s
         self.counters = SupervisorCounters()
+        self.extra_vehicles: set[int] = set()      # sysids of vehicles heard beyond the scenario's (not flown)
         self.table = SampleTable(v)
         lag = math.ceil(options.estimator_lag_ms / self.dt_ms - 1e-9) if options.estimator_lag_ms > 0 else 0
         self.estimator = LaggedEstimator(v, self.dt_ms, lag) if lag else None

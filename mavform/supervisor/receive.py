@@ -93,6 +93,9 @@ class Receiving:
             src = msg.get_srcSystem()
             if not 1 <= src <= v:
                 self.counters.unknown_sysid += 1
+                if (src != self.options.sysid and msg.get_type() == "HEARTBEAT"
+                        and msg.type not in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)):
+                    self.extra_vehicles.add(src)        # a vehicle the scenario does not have (said at the start)
                 continue
             mtype = msg.get_type()
             k = src - 1

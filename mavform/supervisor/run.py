@@ -34,6 +34,11 @@ class RunPhase:
 
     def _start(self, T: int) -> None:
         """Sample set T is the formation's t = 0: arm / switch modes and send the first commands."""
+        if self.extra_vehicles and self.formations == 0:
+            extra = sorted(self.extra_vehicles)
+            self.event(mavlink.MAV_SEVERITY_WARNING,
+                       f"{len(extra)} more vehicle(s) heard (sysid {extra[0]}..{extra[-1]}) than the scenario's "
+                       f"{self.v} vehicles: not flown (supervise --followers {extra[-1] - 1} flies a fleet that large)")
         self.core = FormationCore(self.scn, self.gains, self.variant, realisable=self.realisable)
         self.T_r = T
         self._last_tick_T = None

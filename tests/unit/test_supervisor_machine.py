@@ -452,3 +452,27 @@ def test_an_attitude_output_refused_by_the_fleet_stops_before_arming(output):
     assert "--airframe realistic" in aborted[0].reason and "--output accel" in aborted[0].reason
     assert pair.machine.phase is not Phase.RUN and pair.machine.t_s is None
     assert not any(v.autopilot.armed for v in pair.fleet.vehicles)
+
+
+def test_a_fleet_larger_than_the_scenario_is_said_once_and_its_extra_vehicles_left_alone():
+    """mavform-sitl --followers 8 against a supervisor of the 4-follower scenario: one warning naming the extra
+    sysids and the option that flies them; the four scenario followers fly, the others stay disarmed."""
+    scn = short(6.0, faults=())
+    pair = PeerPair(scn, GAINS, followers=8)
+    pair.run_until(4.0)
+    said = [e.text for e in pair.texts() if "more vehicle" in e.text]
+    assert said == ["4 more vehicle(s) heard (sysid 6..9) than the scenario's 5 vehicles: not flown "
+                    "(supervise --followers 8 flies a fleet that large)"]
+    armed = [v.autopilot.armed for v in pair.fleet.vehicles]
+    assert all(armed[:5]) and not any(armed[5:])
+
+
+def test_followers_option_extends_the_scenario_as_the_fleet_does():
+    import argparse
+
+    from mavform.cli.options import load_inputs
+
+    ns = argparse.Namespace(scenario=None, seed=None, duration=None, gains="hand", followers=8)
+    inputs = load_inputs(ns)
+    assert inputs.scn.n_followers == 8 and inputs.departures["followers"] == 8
+    np.testing.assert_array_equal(inputs.scn.offsets_m, load_scenario().with_followers(8).offsets_m)
