@@ -48,10 +48,12 @@ class PeerPair:
     drop_down: object = None         # (k, t_s, data) -> bool: the machine's datagram to vehicle k is lost
     followers: int | None = None
     tlog: object = None              # a path: every supervisor's log packets written there (read_runlog reads it)
+    fleet_signing_key: bytes | None = None     # the fleet signs and refuses unsigned commands (FleetConfig)
 
     def __post_init__(self):
         self._tlog = TlogWriter(self.tlog) if self.tlog is not None else None
-        self.fleet = FleetModel(self.scn, FleetConfig(self.followers))
+        self.fleet = FleetModel(self.scn, FleetConfig(self.followers, signing_key=self.fleet_signing_key,
+                                                      signing_timestamp=1 << 40 if self.fleet_signing_key else 0))
         self.machine: SupervisorMachine | None = None
         self.start_supervisor()
         self.modes: list[ModeChange] = []

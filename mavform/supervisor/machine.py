@@ -334,17 +334,31 @@ class SupervisorMachine(Receiving, RunPhase):
         fleet would fly its own guidance under a formation that believes it flies the law (a test pairing the
         ideal airframe with an attitude output flew to 8.5 m of separation). Stop, once: hold the followers if
         the formation runs, and say what to do."""
+        self.abort(f"UAV {k}: its airframe refuses SET_ATTITUDE_TARGET (the fleet flies the ideal airframe, "
+                   f"which takes acceleration setpoints): start mavform-sitl with --airframe realistic (or "
+                   f"jsbsim:MODEL), or use --output accel; not flying --output {self.output}",
+                   f"UAV {k} refuses SET_ATTITUDE_TARGET")
+
+    def signed_fleet(self, sysid: int) -> None:
+        """A vehicle signs its packets and this supervisor has no key: the vehicle refuses every unsigned command
+        (ARM, modes, setpoints), so nothing could be flown; a test flew 'the formation' with no follower armed,
+        exit 0. Stop before anything is sent as a command, once."""
+        who = "the leader" if sysid == 1 else f"UAV {sysid - 1}"
+        self.abort(f"{who} (sysid {sysid}) signs its MAVLink 2 packets and refuses unsigned commands: start "
+                   f"supervise with the fleet's --signing-key FILE", f"sysid {sysid} signs, no key here")
+
+    def abort(self, reason: str, short: str) -> None:
+        """The formation cannot be flown (:class:`Aborted`, once): hold the followers if it runs, else do not
+        start; nothing more is streamed (``_tick``)."""
         if self.aborted is not None:
             return
-        self.aborted = (f"UAV {k}: its airframe refuses SET_ATTITUDE_TARGET (the fleet flies the ideal airframe, "
-                        f"which takes acceleration setpoints): start mavform-sitl with --airframe realistic (or "
-                        f"jsbsim:MODEL), or use --output accel; not flying --output {self.output}")
+        self.aborted = reason
         if self.phase is Phase.RUN:
             self.phase = Phase.HOLD
-            self.hold_followers(f"UAV {k} refuses SET_ATTITUDE_TARGET: followers hold (LOITER)")
+            self.hold_followers(f"{short}: followers hold (LOITER)")
         else:
-            self.event(mavlink.MAV_SEVERITY_CRITICAL, f"UAV {k} refuses SET_ATTITUDE_TARGET: not starting")
-        self._events.append(Aborted(self.aborted))
+            self.event(mavlink.MAV_SEVERITY_CRITICAL, f"{short}: not starting")
+        self._events.append(Aborted(reason))
 
     def hold_followers(self, why: str, which=None) -> None:
         self.event(mavlink.MAV_SEVERITY_CRITICAL, why)

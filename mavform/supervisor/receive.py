@@ -101,6 +101,10 @@ class Receiving:
             k = src - 1
             if mtype != "LOCAL_POSITION_NED" and not self._from_route(src, via, addr):
                 continue
+            if (mtype == "HEARTBEAT" and self.verifier is None and self.aborted is None
+                    and msg.get_msgbuf()[0] == mavlink.PROTOCOL_MARKER_V2
+                    and msg.get_msgbuf()[2] & mavlink.MAVLINK_IFLAG_SIGNED):
+                self.signed_fleet(src)
             if mtype == "HEARTBEAT":
                 self._on_heartbeat(k, msg)
             elif mtype == "COMMAND_ACK":

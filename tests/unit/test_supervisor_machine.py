@@ -476,3 +476,17 @@ def test_followers_option_extends_the_scenario_as_the_fleet_does():
     inputs = load_inputs(ns)
     assert inputs.scn.n_followers == 8 and inputs.departures["followers"] == 8
     np.testing.assert_array_equal(inputs.scn.offsets_m, load_scenario().with_followers(8).offsets_m)
+
+
+def test_a_signed_fleet_and_a_supervisor_without_the_key_stop_before_any_command():
+    """The vehicles sign and refuse unsigned commands: without the key nothing can be armed. One Aborted that
+    names the option, nothing armed (a supervisor that went on 'flew' a formation of disarmed aircraft)."""
+    from mavform.supervisor.state import Aborted
+
+    scn = short(6.0, faults=())
+    pair = PeerPair(scn, GAINS, fleet_signing_key=bytes(range(32)))
+    pair.run_until(3.0)
+    aborted = [e for e in pair.events if isinstance(e, Aborted)]
+    assert len(aborted) == 1 and "--signing-key" in aborted[0].reason
+    assert pair.machine.t_s is None and not any(v.autopilot.armed for v in pair.fleet.vehicles)
+    assert pair.setpoints_to == {}                           # not one command went to a vehicle
