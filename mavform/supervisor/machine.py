@@ -66,7 +66,7 @@ from mavform.link.codec import MavCodec, mavlink, statustext
 from mavform.adapters import make_adapter
 from mavform.adapters.attitude import CLIP_MARGIN_MPS2, profile_for_airframe
 from mavform.adapters.realisable import Realisable, SlewRealisable
-from mavform.supervisor import autopilots
+from mavform.supervisor import autopilots, followers
 from mavform.link.ports import Address
 from mavform.link.signing import SigningState, Verifier
 from mavform.supervisor.lagged import LaggedEstimator
@@ -121,6 +121,9 @@ class SupervisorMachine(Receiving, RunPhase):
         self.duration_s = duration_s
         self.counters = SupervisorCounters()
         self.extra_vehicles: set[int] = set()      # sysids of vehicles heard beyond the scenario's (not flown)
+        self.restarted = np.zeros(self.v, dtype=bool)          # vehicle k restarted under us (its clock reset)
+        self._restart_run = [(0, -1)] * self.v                  # (old samples in a row, the last one's time)
+        self._rx_from: tuple | None = None                       # (via, addr) of the datagram being read
         self.table = SampleTable(v)
         lag = math.ceil(options.estimator_lag_ms / self.dt_ms - 1e-9) if options.estimator_lag_ms > 0 else 0
         self.estimator = LaggedEstimator(v, self.dt_ms, lag) if lag else None
@@ -338,6 +341,25 @@ class SupervisorMachine(Receiving, RunPhase):
                    f"which takes acceleration setpoints): start mavform-sitl with --airframe realistic (or "
                    f"jsbsim:MODEL), or use --output accel; not flying --output {self.output}",
                    f"UAV {k} refuses SET_ATTITUDE_TARGET")
+
+    def vehicle_restarted(self, k: int, old_ms: int, new_ms: int) -> None:
+        """Vehicle k's clock began again (:meth:`Receiving._restart_evidence`). The formation's sample sets are
+        the vehicles' time_boot_ms: the leader's restart ends the formation (the followers hold; start supervise
+        again once the fleet flies); a follower's takes it out for the rest of the run, its samples ignored."""
+        self.restarted[k] = True
+        what = f"restarted (its time_boot_ms went back from {old_ms / 1000:.1f} s to {new_ms / 1000:.1f} s)"
+        who = "the leader (sysid 1)" if k == 0 else f"UAV {k} (sysid {k + 1})"
+        if k == 0 or self.phase is not Phase.RUN:       # no formation to keep flying (or none started yet)
+            self.abort(f"{who} {what}: the formation ends; start supervise again once the fleet flies",
+                       f"{who} restarted")
+            return
+        i = k - 1
+        self.event(mavlink.MAV_SEVERITY_CRITICAL, f"UAV {k}: {what}: out of the formation for this run")
+        if self.fstate[i] != FState.LOST:
+            T = int(self.table.last_tb[0])
+            followers.leave(self, i, FState.LOST)
+            self.lost_T[i] = T
+            followers.apply_graph(self, T)
 
     def signed_fleet(self, sysid: int) -> None:
         """A vehicle signs its packets and this supervisor has no key: the vehicle refuses every unsigned command

@@ -20,6 +20,10 @@ from mavform.supervisor.state import FState, Phase
 
 log = logging.getLogger("mavform.supervisor.machine")     # one logger for the machine
 
+#: a sample this much older than the vehicle's latest (ms) counts toward a restart of it, and this many of them in
+#: a row (each newer than the one before) are one: late packets are a few hundred ms old, not seconds
+RESTART_BACK_MS = 3000
+RESTART_SAMPLES = 10
 #: how a vehicle of mavform's SITL says it does not fly the attitude output (sitl/vehicle_attitude.py: the ideal
 #: airframe, a point mass that takes accelerations, has no attitude loop)
 OUTPUT_REFUSED = "SET_ATTITUDE_TARGET refused: the ideal airframe"
@@ -36,6 +40,7 @@ class Receiving:
         """The two 50 Hz messages are unpacked with ``struct`` (:mod:`mavform.link.wire`), the rest by pymavlink.
         Returns the vehicles whose sample it carried."""
         packets, bad = wire.split(data)
+        self._rx_from = (via, addr)                 # for what only a vehicle's own route may do (_restart_evidence)
         if bad:
             self.counters.bad_packets += bad
         if self.verifier is not None:
@@ -172,10 +177,15 @@ class Receiving:
     def _on_sample(self, k: int, vals: tuple) -> bool:
         """LOCAL_POSITION_NED ``vals`` = (time_boot_ms, x, y, z, vx, vy, vz) NED of vehicle k; True if taken."""
         table = self.table
+        if self.restarted[k]:                   # its clock is not the fleet's any more (_restart_evidence)
+            self.counters.samples_dropped += 1
+            return False
         why = table.refusal(k, vals, self.future_tol_ms)
         est = self.estimator
         if why is not None:
             c = self.counters
+            if why == "dropped" and vals[0] < table.last_tb[k] - RESTART_BACK_MS:
+                self._restart_evidence(k, int(vals[0]))
             if why == "dropped":
                 if est is not None and vals[0] < table.last_tb[k] and self.phase is Phase.RUN:
                     before = est.late_samples
@@ -202,6 +212,22 @@ class Receiving:
         if est is not None and self.phase is Phase.RUN:
             est.add_sample(k, vals, late=False, last_ned=None, last_tb=-1)
         return True
+
+    def _restart_evidence(self, k: int, tb: int) -> None:
+        """A sample far older than vehicle k's latest. One is a replay or a stray packet; a run of
+        :data:`RESTART_SAMPLES` of them, each newer than the one before, is a vehicle that restarted (its
+        time_boot_ms begins again at 0: a fleet restarted under the supervisor, an autopilot reboot), if they come
+        from the vehicle's route (one sender elsewhere naming it cannot end the formation). Its samples
+        were dropped as old until the new clock passed the old one, and then read as a jump of every state (a
+        trial: 19 s blind, then 3 false alarms and 139 funnel violations)."""
+        route = self.outbox.routes.get(k + 1)
+        if route is not None and route != self._rx_from:     # not from where its samples come: a stray, counted
+            return
+        run, last = self._restart_run[k]
+        run = run + 1 if tb > last else 1
+        self._restart_run[k] = (run, tb)
+        if run >= RESTART_SAMPLES:
+            self.vehicle_restarted(k, int(self.table.last_tb[k]), tb)
 
     def _on_target(self, k: int, vals: tuple) -> None:
         """POSITION_TARGET_LOCAL_NED of vehicle k (an acceleration target; others are ignored)."""

@@ -425,7 +425,7 @@ def test_take_over_over_a_jittery_lossy_link():
 
 
 def test_a_silent_fleet_is_reported_again_while_the_supervisor_waits():
-    """The fleet goes silent (killed, unplugged): the supervisor waits for it (a restarted fleet is taken over),
+    """The fleet goes silent (killed, unplugged): the supervisor waits for it (one back on its clock flies on),
     so its formation clock stops and ``--duration`` cannot end the run; it said so once, after 3 s, and then
     nothing. It now repeats it every 30 s, saying that it waits and how to stop it."""
     scn = short(200.0, faults=())
@@ -490,3 +490,53 @@ def test_a_signed_fleet_and_a_supervisor_without_the_key_stop_before_any_command
     assert len(aborted) == 1 and "--signing-key" in aborted[0].reason
     assert pair.machine.t_s is None and not any(v.autopilot.armed for v in pair.fleet.vehicles)
     assert pair.setpoints_to == {}                           # not one command went to a vehicle
+
+
+def _old_samples(pair, k: int, times_ms, addr=None) -> None:
+    """LOCAL_POSITION_NED of vehicle k at ``times_ms`` (its clock begun again), from its own address."""
+    from mavform.link.codec import MavCodec
+
+    codec = MavCodec(k + 1, 1)
+    for tb in times_ms:
+        msg = mavlink.MAVLink_local_position_ned_message(int(tb), 0.0, 0.0, -100.0, 20.0, 0.0, 0.0)
+        pair.machine.receive_datagram(codec.encode(msg), addr or pair.addr(k), pair.t_s, 0)
+    pair._pump()
+
+
+def test_a_fleet_restarted_under_the_supervisor_ends_the_formation_cleanly():
+    """The fleet stops and starts again (time_boot_ms from 0): the supervisor's sets are the vehicles' clock, so
+    the formation ends (followers told to hold) with one Aborted, and nothing of the new clock reaches the
+    formation: no false alarm, no violation (a trial had 19 s blind, then 3 false alarms and 139 violations)."""
+    from mavform.supervisor.state import Aborted
+    from sitl.fleet_model import FleetConfig, FleetModel
+
+    scn = short(30.0, faults=())
+    pair = PeerPair(scn, GAINS)
+    pair.run_until(8.0)
+    m = pair.machine
+    assert m.phase is Phase.RUN
+    pair.fleet = FleetModel(scn, FleetConfig())           # a new fleet process: every clock from 0
+    pair._last = [(v.mode, v.autopilot.armed) for v in pair.fleet.vehicles]
+    pair.run_until(1.0)
+    aborted = [e for e in pair.events if isinstance(e, Aborted)]
+    assert len(aborted) == 1 and "the leader (sysid 1) restarted" in aborted[0].reason
+    assert m.phase is Phase.HOLD and not m.core.detector.detected.any()
+    assert len(m.core.funnels.violations) == 0
+
+
+def test_a_follower_that_restarts_leaves_the_formation_and_a_stray_old_packet_does_not():
+    scn = short(20.0, faults=())
+    pair = PeerPair(scn, GAINS)
+    pair.run_until(6.0)
+    m = pair.machine
+    _old_samples(pair, 2, [100, 100, 120, 140, 140, 160, 90])      # stray or replayed: no run of 10 newer ones
+    assert not m.restarted.any() and (m.fstate == FState.ACTIVE).all()
+    _old_samples(pair, 2, range(200, 400, 20), addr=("127.0.0.1", 9999))    # a run, but not from its route
+    assert not m.restarted.any()
+    _old_samples(pair, 2, [90])
+    _old_samples(pair, 2, range(200, 400, 20))                       # 10 in a row, each newer: UAV 2 restarted
+    assert m.restarted[2] and m.fstate[1] == FState.LOST
+    assert any("UAV 2: restarted" in t.text and "out of the formation" in t.text for t in pair.texts())
+    pair.run_until(12.0)
+    assert m.phase is Phase.RUN and m.fstate[1] == FState.LOST and (np.delete(m.fstate, 1) == FState.ACTIVE).all()
+    assert len(m.core.funnels.violations) == 0 and not m.core.detector.detected.any()
