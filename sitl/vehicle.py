@@ -314,6 +314,8 @@ class Vehicle(AttitudeEndpoint):
         elif outcome.changed:
             if ap.mode is not mode_before or event is Event.ARM:
                 self.guidance.relatch()
+            if ap.mode is Mode.MISSION and mode_before is not Mode.MISSION and self.flight_time_s > 0.0:
+                self.guidance.resume_mission()          # back on the mission from where it is (sitl/guidance.py)
             if ap.armed and not armed_before:
                 self._armed_at_flight_s = self.flight_time_s
             self.command_dirty = True

@@ -38,6 +38,21 @@ class Reference:
         return p, v, a
 
 
+    def states(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(positions, velocities, accelerations), each (K, 3), at ``times`` (K,): :meth:`at`'s, vectorised."""
+        t = np.asarray(times, dtype=float)
+        zero, one = np.zeros_like(t), np.ones_like(t)
+        if self.kind == "line":
+            return (np.column_stack([self.speed_mps * t, zero, self.altitude_m + self.climb_mps * t]),
+                    np.column_stack([self.speed_mps * one, zero, self.climb_mps * one]), np.zeros((t.size, 3)))
+        climb = 0.0 if self.kind == "circle" else self.climb_mps
+        R, w = self.radius_m, self.speed_mps / self.radius_m
+        c, s = np.cos(w * t), np.sin(w * t)
+        return (np.column_stack([R * c, R * s, self.altitude_m + climb * t]),
+                np.column_stack([-R * w * s, R * w * c, climb * one]),
+                np.column_stack([-R * w * w * c, -R * w * w * s, zero]))
+
+
 def tracking_accel(ref: Reference, t: float, position: np.ndarray, velocity: np.ndarray,
                    kp: float = 1.0, kd: float = 2.0) -> np.ndarray:
     """Leader guidance in AUTO: a_ref + kp (p_ref − p) + kd (v_ref − v), ENU, shape (3,)."""

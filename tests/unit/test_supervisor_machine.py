@@ -540,3 +540,29 @@ def test_a_follower_that_restarts_leaves_the_formation_and_a_stray_old_packet_do
     pair.run_until(12.0)
     assert m.phase is Phase.RUN and m.fstate[1] == FState.LOST and (np.delete(m.fstate, 1) == FState.ACTIVE).all()
     assert len(m.core.funnels.violations) == 0 and not m.core.detector.detected.any()
+
+
+def test_a_gcs_that_loiters_the_leader_and_resumes_its_mission_keeps_the_formation():
+    """A GCS puts the leader in LOITER for 12 s, then back in MISSION. The mission resumes from where the leader
+    is (sitl/guidance.py), its return to the path limited: the leader's command stays near the spiral's 4 m/s²
+    (it asked 58 m/s² when the mission went on from where its reference had got to), and the formation follows
+    with no funnel violation and no false alarm."""
+    scn = short(40.0, faults=())
+    pair = PeerPair(scn, GAINS)
+    pair.run_until(8.0)
+    leader_u = []
+    assert pair.gcs_set_mode(0, "LOITER") == [0]
+    while pair.t_s < 20.0:
+        pair.step()
+        leader_u.append(float(np.linalg.norm(pair.fleet.u[0])))
+    assert pair.gcs_set_mode(0, "MISSION") == [0]
+    while pair.t_s < 38.0:
+        pair.step()
+        leader_u.append(float(np.linalg.norm(pair.fleet.u[0])))
+    m = pair.machine
+    assert max(leader_u) <= 4.0 + 4.0 + 1e-9                 # the reference's 4 m/s² plus the limited correction
+    assert len(m.core.funnels.violations) == 0 and not m.core.detector.detected.any()
+    assert float(np.linalg.norm(m.last_result.h[:, :3], axis=1).max()) <= 0.5
+    guidance = pair.fleet.vehicles[0].guidance
+    ref_p = guidance.reference.at(pair.fleet.vehicles[0].flight_time_s - guidance.mission_offset_s)[0]
+    assert float(np.linalg.norm(pair.fleet.state.position[0] - ref_p)) < 5.0     # back on its path
