@@ -52,6 +52,12 @@ def update(m, T: int) -> None:
         m.phase = Phase.HOLD
         m.hold_followers("leader lost: followers hold (LOITER)")
         return
+    if m.armed[0]:
+        m.leader_armed_seen = True
+    elif m.leader_armed_seen:        # disarmed in flight (a GCS, a failsafe): nothing to fly the formation on
+        m.phase = Phase.HOLD
+        m.hold_followers("leader disarmed (operator or failsafe): followers hold (LOITER)")
+        return
     st = m.fstate
     member = (st == _ACTIVE) | (st == _JOIN)
     ob = engaged_now(m)

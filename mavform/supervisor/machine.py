@@ -77,7 +77,7 @@ from mavform.supervisor.receive import Receiving
 from mavform.supervisor.run import RunPhase
 from mavform.supervisor.samples import SampleTable
 from mavform.supervisor.state import (
-    GCS_LINK, Aborted, Datagram, Discovered, FollowerStatus, FState, Phase, StatusText,
+    GCS_LINK, Aborted, Datagram, Discovered, Finished, FollowerStatus, FState, Phase, StatusText,
     SupervisorCounters, SupervisorOptions, supervisor_sysid,
 )
 
@@ -158,6 +158,7 @@ class SupervisorMachine(Receiving, RunPhase):
         self._events: list = []
         self.hb_seen = np.zeros(v, dtype=bool)
         self.armed = np.zeros(v, dtype=bool)
+        self.leader_armed_seen = False     # since the formation start (a disarm after it ends the formation)
         self.custom_mode: list[int | None] = [None] * v
         self.autopilot: list[int | None] = [None] * v   # HEARTBEAT autopilot (12 PX4, 3 ArduPilot; None: not heard)
         self.fstate = np.full(n, FState.ACTIVE, dtype=np.int64)
@@ -461,12 +462,15 @@ class SupervisorMachine(Receiving, RunPhase):
                 self._warm(T)
             return
         if phase is Phase.HOLD:
-            if self.table.last_tb[0] == T:
+            if self.table.last_tb[0] == T and self.armed[0]:     # heard, and flying (not disarmed by a GCS)
                 self.event(mavlink.MAV_SEVERITY_NOTICE, "leader back: restarting the formation")
                 self.phase = Phase.WARMUP
                 self.takeover = True
                 self._warm_start = T
                 self._warm(T)
+            elif self.duration_s is not None and self.T_r is not None and \
+                    (T - self.T_r) / 1000.0 >= self.duration_s - 1e-9:
+                self._events.append(Finished((T - self.T_r) / 1000.0))   # the clock ran on: --duration ends it
             return
         self._formation_tick(T)
 

@@ -45,6 +45,7 @@ class RunPhase:
         self._prev_u = None
         self.formations += 1
         self.phase = Phase.RUN
+        self.leader_armed_seen = False
         self.fstate[:] = FState.ACTIVE
         self.engaged[:] = False
         self.admitted_T[:] = T

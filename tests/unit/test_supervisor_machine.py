@@ -566,3 +566,22 @@ def test_a_gcs_that_loiters_the_leader_and_resumes_its_mission_keeps_the_formati
     guidance = pair.fleet.vehicles[0].guidance
     ref_p = guidance.reference.at(pair.fleet.vehicles[0].flight_time_s - guidance.mission_offset_s)[0]
     assert float(np.linalg.norm(pair.fleet.state.position[0] - ref_p)) < 5.0     # back on its path
+
+
+def test_a_leader_disarmed_by_a_gcs_holds_the_followers_and_the_duration_still_ends_the_run():
+    """A GCS force-disarms the leader in flight: nothing to fly the formation on, so the followers are told to
+    hold (they chased a falling or frozen leader: 2466 violating samples, 60 m errors in a trial); the leader's
+    clock runs on, so --duration ends the run instead of a silent wait."""
+    scn = short(30.0, faults=())
+    pair = PeerPair(scn, GAINS, duration_s=20.0)
+    pair.run_until(8.0)
+    assert pair.gcs_arm(0, arm=False, force=True) == [0]
+    pair.run_until(20.0)
+    assert not any(isinstance(e, Finished) for e in pair.events)      # formation time 18.8 s
+    pair.run_until(22.5)
+    m = pair.machine
+    assert m.phase is Phase.HOLD
+    assert any("leader disarmed" in t.text for t in pair.texts())
+    assert all(v.mode is Mode.LOITER for v in pair.fleet.vehicles[1:])
+    assert len(m.core.funnels.violations) == 0
+    assert any(isinstance(e, Finished) for e in pair.events)
