@@ -189,8 +189,11 @@ def fault_metrics(log: RunLog, scn) -> dict:
             continue
         next_start = min((f.start_s for f in faults if f.uav == spec.uav and f.start_s is not None
                           and f.start_s > start), default=np.inf)
-        if log.f_true is not None:
-            ev["magnitude"] = float(np.sqrt(np.mean(np.sum(log.f_true[after, i] ** 2, axis=1))))
+        # the true f is the scenario's replay (mavform.supervisor.tlog): a live fault is not in it, so its size and
+        # the estimate's error against it are unknown (None), not those of "a fault of size 0"
+        truth = log.f_true if not spec.kind.startswith("live") else None
+        if truth is not None:
+            ev["magnitude"] = float(np.sqrt(np.mean(np.sum(truth[after, i] ** 2, axis=1))))
         td = detect[i]
         if np.isfinite(td) and start <= td < next_start:
             ev["detection"], ev["detect_delay_s"] = "detected", float(td - start)
@@ -200,7 +203,7 @@ def fault_metrics(log: RunLog, scn) -> dict:
             ev["detection"] = "not_detected"
         if ev["detection"] != "not_detected":
             window = t >= max(td, start) + 2.0
-            if window.any() and log.f_true is not None:
+            if window.any() and truth is not None:
                 lumped = log.f_true[window, i] + (log.d_true[window, i] if log.d_true is not None else 0.0)
                 ev["estimate_rms_after_detect"] = float(
                     np.sqrt(np.mean(np.sum((lumped - log.f_hat[window, i]) ** 2, axis=1))))

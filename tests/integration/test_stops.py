@@ -366,3 +366,5 @@ async def test_a_live_fault_from_a_gcs_is_a_detection_in_the_metrics(tmp_path):
     live = [ev for ev in fault["events"] if ev["kind"] == "live step"]
     assert len(live) == 1 and live[0]["uav"] == 1
     assert live[0]["detect_delay_s"] is not None and 0.0 <= live[0]["detect_delay_s"] <= 0.5
+    # not in the scenario's replay: its size is unknown, not that of "a fault of size 0"
+    assert live[0]["magnitude"] is None and live[0]["estimate_rms_after_detect"] is None
