@@ -135,7 +135,7 @@ class SupervisorMachine(Receiving, RunPhase):
         #: the output (docs/autopilots.md): None for ``accel`` (the framer's setpoint, as always), else the
         #: adapter, and what it can realise, which the control law clips into (FormationCore realisable=)
         self.output = options.output or scn.control.output
-        self.aborted: str | None = None      # why the formation cannot be flown (output_refused), once
+        self.aborted: str | None = None      # why the formation cannot be flown (abort), once
         self.adapter = self.realisable = None
         if self.output != "accel":
             # the airframe's own profile where the scenario names one (docs/jsbsim.md), else the output's default
@@ -439,7 +439,7 @@ class SupervisorMachine(Receiving, RunPhase):
     # the tick (telemetry time)
     def _tick(self, T: int) -> None:
         self.counters.ticks += 1
-        if self.aborted is not None:         # output_refused: nothing more is started or streamed
+        if self.aborted is not None:         # abort(): nothing more is started or streamed
             return
         phase = self.phase
         if phase is Phase.DISCOVER:
