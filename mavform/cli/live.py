@@ -305,6 +305,11 @@ def supervisor_run_folder(out_dir: Path, scn, *, sup: Supervisor, sysid: int, ga
     lossy = any(f.delta > 0 for f in scn.faults)
     truth = None if lossy and sup.machine.output != "accel" else (fleet_faults(scn), fleet_wind(scn))
     log = read_runlog(out_dir / SUPERVISOR_TLOG, scn, supervisor_sysid=sysid, truth=truth)
+    other = log.meta.get("wind_seed_mismatch") or []
+    if other and truth is not None:
+        print(f"mavform: note: the fleet's wind seed (SIM_DIST_SEED) of UAV {', '.join(map(str, other))} is not "
+              f"this scenario's (seed {scn.seed}): was the fleet started with another --seed? The metrics compare "
+              f"no estimate with a true fault or wind", file=sys.stderr, flush=True)
     if sup.core is not None:
         log.meta["within_certified_range"] = sup.core.within_certified_range
     est = sup.machine.estimator          # the detector runs this far behind: the run's last samples it never saw

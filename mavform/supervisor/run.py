@@ -18,7 +18,7 @@ from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.link.codec import mavlink
 from mavform.supervisor import followers
 from mavform.supervisor.samples import propagate_samples
-from mavform.supervisor.tlog import FAULT_STATE_PARAMS
+from mavform.supervisor.tlog import FAULT_STATE_PARAMS, WIND_SEED_PARAM
 from mavform.supervisor.state import Finished, FormationStarted, FState, Phase
 
 # the states as plain ints for the per-tick array comparisons (an IntEnum member is looked up through
@@ -56,6 +56,7 @@ class RunPhase:
         lost = self.table.last_tb[1:] < T - self.options.lost_timeout_s * 1000
         if self.takeover:
             self._request_fault_state(lost)
+        self._request_wind_seeds(lost)
         self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_t0", T))
         # the estimator's lag in samples: mf_state's estimator fields (f̂, ‖z‖, trigger, detected) are of that
         # many samples earlier (read_runlog shifts them back)
@@ -101,6 +102,15 @@ class RunPhase:
         for i in np.flatnonzero(~lost).tolist():
             for name in FAULT_STATE_PARAMS:
                 self._send_vehicle(i + 2, mavlink.MAVLink_param_request_read_message(i + 2, 1, name.encode(), -1))
+
+    def _request_wind_seeds(self, lost: np.ndarray) -> None:
+        """Ask every follower heard for SIM_DIST_SEED, its wind generator's seed (mavform's SITL): only logged, so
+        that read_runlog replays the true wind only for a fleet started with this scenario's seed (a fleet with
+        another --seed flies another wind, and the replay would be a wrong truth). An autopilot without the
+        parameter does not answer, and nothing is checked."""
+        for i in np.flatnonzero(~lost).tolist():
+            self._send_vehicle(i + 2, mavlink.MAVLink_param_request_read_message(i + 2, 1, WIND_SEED_PARAM.encode(),
+                                                                                 -1))
 
     def _follower_commands(self, i: int) -> None:
         for c in self._pre_commands.get(i, ()):

@@ -25,7 +25,8 @@ parses to its last whole record (``kill -9`` in the middle of a write can tear t
   as ``mavform.reproduce`` does (``f = faults.total(u_all, t)``, ``d = wind.value(t)``, ``wind.advance(dt)``),
   with the commands that were sent. Faults injected live by PARAM_SET (``SIM_FLT_*``) are NOT in that
   reconstruction, nor is anything when the supervisor took over a fleet already flying (``mf_armed`` = 0):
-  ``f_true``/``d_true`` are then None.
+  ``f_true``/``d_true`` are then None, and so they are when a follower's SIM_DIST_SEED (asked at every start)
+  is not the scenario's (``meta["wind_seed_mismatch"]``: a fleet started with another ``--seed``).
 * guard counters from the last NAMED_VALUE_INT ``mf_guard`` / ``mf_reinit``;
 * faults injected live: a vehicle broadcasts PARAM_VALUE on every link when a parameter changes (as ArduPilot
   does), so a non-zero ``SIM_FLT_AX/AY/AZ/DELTA`` in the tlog is a live fault whose onset is the vehicle's next
@@ -53,7 +54,9 @@ from pathlib import Path
 import numpy as np
 
 from mavform.frames import ned_to_enu
+from mavform.plant.world import wind_seed
 from mavform.link.codec import mavlink
+from mavform.link.params import ParamEncoding, decode_param
 from mavform.core.detection import threshold
 from mavform.runlog import RunLog
 from mavform.supervisor.publish import FOLLOWERS_PER_CHUNK, FUNNEL_NAME, STATE_FIELDS, STATE_NAME
@@ -166,6 +169,8 @@ def iter_tlog(path):
 LIVE_FAULT_PARAMS = ("SIM_FLT_AX", "SIM_FLT_AY", "SIM_FLT_AZ", "SIM_FLT_DELTA")
 #: what a take-over asks every follower at its start (RunPhase._start): the fault acting now and its onset in τ
 FAULT_STATE_PARAMS = LIVE_FAULT_PARAMS + ("SIM_FLT_START",)
+#: what every start asks every follower (RunPhase._request_wind_seeds): the SITL's wind seed, against the scenario's
+WIND_SEED_PARAM = "SIM_DIST_SEED"
 #: a PARAM_VALUE later than this after the start answers no request of the start (a lost answer, then a change)
 ANSWER_MS = 1000
 #: the STATUSTEXT a SITL vehicle sends when its scheduled fault starts acting (sitl/vehicle.py check_timers)
@@ -206,6 +211,8 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     funnel_events: list[tuple] = []            # (t_us, follower, t0, ρ0 (6)): a follower's funnel changed
     lag = 0                                    # mf_lag: the estimator's lag, samples
     requested: set[tuple[int, str]] = set()    # (sysid, name) of the take-over's PARAM_REQUEST_READs unanswered
+    wind_seeds: list[int | None] = [None] * n  # each follower's SIM_DIST_SEED, as it answered (None: no answer)
+    autopilot: list[int | None] = [None] * (n + 1)   # HEARTBEAT autopilot per vehicle (how its params are encoded)
     at_start: list[dict | None] = [None] * n   # per follower: SIM_FLT_* in force at the start
     activations: list[tuple[int, float, int]] = []   # (follower, τ announced, time_boot_ms of its sample)
     for _, msg in iter_tlog(path):
@@ -246,6 +253,14 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
                 samples[src - 1].setdefault(int(msg.time_boot_ms),
                                             np.array([msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz]))
                 last_tb[src - 1] = max(last_tb[src - 1], int(msg.time_boot_ms))
+            elif mtype == "HEARTBEAT" and msg.type != mavlink.MAV_TYPE_GCS:
+                autopilot[src - 1] = int(msg.autopilot)
+            elif mtype == "PARAM_VALUE" and src >= 2 and _name_id(msg) == WIND_SEED_PARAM:
+                # an INT32: PX4 puts its bytes in the float, ArduPilot casts it (mavform.link.params)
+                encoding = (ParamEncoding.C_CAST if autopilot[src - 1] == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+                            else ParamEncoding.BYTEWISE)
+                is_int = msg.param_type == mavlink.MAV_PARAM_TYPE_INT32
+                wind_seeds[src - 2] = int(decode_param(float(msg.param_value), is_int, encoding))
             elif mtype == "PARAM_VALUE" and src >= 2 and _name_id(msg) in FAULT_STATE_PARAMS:
                 name, value = _name_id(msg), float(msg.param_value)
                 answer = (src, name) in requested and (t0_ms is None or last_tb[src - 1] - t0_ms <= ANSWER_MS)
@@ -337,7 +352,9 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
             detect_time[i] = t[hit[0]]
 
     f_true = d_true = None
-    if armed and truth is not None:
+    expected = [wind_seed(scn, i + 1) for i in range(n)]
+    other_wind = [i + 1 for i in range(n) if wind_seeds[i] is not None and wind_seeds[i] != expected[i]]
+    if armed and truth is not None and not other_wind:
         faults, wind = truth
         f_true, d_true = np.zeros((K, n, 3)), np.zeros((K, n, 3))
         dt = scn.dt_s
@@ -357,6 +374,7 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     return RunLog(t, leader, xi, u, h, f_hat, residual, triggers, f_true, d_true, detect_time, gamma,
                   guard, reinit, None, meta={"variant": "proposed", "source": str(path), "t0_ms": t0_ms,
                                           "armed_by_supervisor": armed, "live_faults": live,
+                                          "wind_seed_mismatch": other_wind,
                                           **_fault_clock(n, t0_ms, armed, activations, at_start, scn.dt_s)},
                   bound=bound, in_funnel=in_funnel)
 

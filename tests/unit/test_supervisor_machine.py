@@ -585,3 +585,25 @@ def test_a_leader_disarmed_by_a_gcs_holds_the_followers_and_the_duration_still_e
     assert all(v.mode is Mode.LOITER for v in pair.fleet.vehicles[1:])
     assert len(m.core.funnels.violations) == 0
     assert any(isinstance(e, Finished) for e in pair.events)
+
+
+@pytest.mark.parametrize("fleet_seed, autopilot", [(1, "px4"), (5, "px4"), (1, "ardupilot"), (5, "ardupilot")])
+def test_a_fleet_started_with_another_seed_gets_no_made_up_truth(fleet_seed, autopilot, tmp_path):
+    """Every start asks the followers their SIM_DIST_SEED: a fleet of another --seed flies another wind, so the
+    run's tlog replays no true fault or wind for it (the estimate errors were against a wind that never blew).
+    The INT32 answer is read as each autopilot encodes it: PX4 bytewise, ArduPilot a C cast."""
+    from mavform.plant.world import fleet_faults, fleet_wind
+    from mavform.supervisor.tlog import read_runlog
+    from sitl.fleet_model import FleetConfig, FleetModel
+
+    scn = short(4.0, faults=())
+    pair = PeerPair(scn, GAINS, tlog=tmp_path / "sup.tlog")
+    pair.fleet = FleetModel(dataclasses.replace(scn, seed=fleet_seed), FleetConfig(autopilot=autopilot))
+    pair._last = [(v.mode, v.autopilot.armed) for v in pair.fleet.vehicles]
+    pair.run_until(4.0)
+    pair.close_tlog()
+    log = read_runlog(tmp_path / "sup.tlog", scn, truth=(fleet_faults(scn), fleet_wind(scn)))
+    if fleet_seed == scn.seed:
+        assert log.meta["wind_seed_mismatch"] == [] and log.f_true is not None
+    else:
+        assert log.meta["wind_seed_mismatch"] == [1, 2, 3, 4] and log.f_true is None and log.d_true is None
