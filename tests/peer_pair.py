@@ -13,12 +13,14 @@ noticed it.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from mavform.link.codec import MavCodec, mavlink
 from mavform.link.modes import PX4_MODES
+from mavform.scenario import load_scenario
 from mavform.supervisor.machine import SupervisorMachine
 from mavform.supervisor.state import GCS_LINK, StatusText, SupervisorOptions
 from mavform.supervisor.tlog import TlogWriter
@@ -221,3 +223,9 @@ class PeerPair:
 
     def mode_changes(self, k: int, mode: Mode | None = None) -> list[ModeChange]:
         return [c for c in self.modes if c.k == k and (mode is None or c.mode is mode)]
+
+
+def short(duration_s: float, *, faults=None, scn=None):
+    """``scn`` (default: the built-in scenario) flown for ``duration_s``; ``faults`` replaces its faults."""
+    scn = dataclasses.replace(scn or load_scenario(), duration_s=duration_s)
+    return scn if faults is None else dataclasses.replace(scn, faults=tuple(faults))
