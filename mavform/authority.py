@@ -63,24 +63,15 @@ def authority(scn) -> Authority:
     faults = fleet_faults(scn)
     ref = Reference.from_leader(scn.leader)
     u_max, d_bar = float(scn.command_limit_mps2), float(scn.disturbance.d_bar_mps2)
-    steps = int(round(scn.duration_s / scn.dt_s))
-    worst = np.full(n, np.inf)
-    at = np.zeros(n)
-    first = np.full(n, np.nan)
-    loss_at, avail_at, need_at = np.zeros(n), np.full(n, u_max), np.zeros(n)
-    for k in range(steps + 1):
-        t = k * scn.dt_s
-        delta = np.asarray(faults.loss(t), dtype=float)[1:]
-        additive = np.asarray(faults.additive(t), dtype=float)[1:]
-        available = (1.0 - delta) * u_max
-        needed = np.linalg.norm(ref.at(t)[2][None, :] - additive, axis=1) + d_bar
-        margin = available - needed
-        first = np.where(np.isnan(first) & (margin < 0.0), t, first)
-        lower = margin < worst
-        if lower.any():
-            worst = np.where(lower, margin, worst)
-            at = np.where(lower, t, at)
-            loss_at = np.where(lower, delta, loss_at)
-            avail_at = np.where(lower, available, avail_at)
-            need_at = np.where(lower, needed, need_at)
-    return Authority(worst, at, first, loss_at, avail_at, need_at, u_max)
+    t = np.arange(int(round(scn.duration_s / scn.dt_s)) + 1) * scn.dt_s
+    delta = np.array([faults.loss(tk)[1:] for tk in t.tolist()], dtype=float)           # (K, n)
+    additive = np.array([faults.additive(tk)[1:] for tk in t.tolist()], dtype=float)    # (K, n, 3)
+    available = (1.0 - delta) * u_max
+    needed = np.linalg.norm(ref.states(t)[2][:, None, :] - additive, axis=2) + d_bar
+    margin = available - needed
+    worst = np.argmin(margin, axis=0)                  # the first time of the smallest margin, per follower
+    rows = np.arange(n)
+    negative = margin < 0.0
+    first = np.where(negative.any(axis=0), t[np.argmax(negative, axis=0)], np.nan)
+    return Authority(margin[worst, rows], t[worst], first, delta[worst, rows], available[worst, rows],
+                     needed[worst, rows], u_max)

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from mavform.plant.trajectory import Reference, tracking_accel
+from mavform.plant.trajectory import TRACK_KD_PER_S, TRACK_KP_PER_S2, Reference, tracking_accel
 from sitl.autopilot import Mode
 
 K_VEL_PER_S = 0.5               # horizontal velocity loop
@@ -69,7 +69,7 @@ class Guidance:
         times = np.arange(0.0, flight_time_s - self.mission_offset_s + period + MISSION_RESUME_GRID_S,
                           MISSION_RESUME_GRID_S)
         p, v, a = ref.states(times)
-        demand = a + (p - position[None, :]) + 2.0 * (v - velocity[None, :])     # tracking_accel's kp = 1, kd = 2
+        demand = a + TRACK_KP_PER_S2 * (p - position[None, :]) + TRACK_KD_PER_S * (v - velocity[None, :])
         best = float(times[int(np.argmin(np.einsum("ij,ij->i", demand, demand)))])
         self.mission_offset_s = flight_time_s - best
 

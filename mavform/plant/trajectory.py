@@ -53,8 +53,13 @@ class Reference:
                 np.column_stack([-R * w * w * c, -R * w * w * s, zero]))
 
 
+#: the leader's AUTO guidance gains (:func:`tracking_accel`)
+TRACK_KP_PER_S2 = 1.0
+TRACK_KD_PER_S = 2.0
+
+
 def tracking_accel(ref: Reference, t: float, position: np.ndarray, velocity: np.ndarray,
-                   kp: float = 1.0, kd: float = 2.0) -> np.ndarray:
+                   kp: float = TRACK_KP_PER_S2, kd: float = TRACK_KD_PER_S) -> np.ndarray:
     """Leader guidance in AUTO: a_ref + kp (p_ref − p) + kd (v_ref − v), ENU, shape (3,)."""
     p, v, a = ref.at(t)
     return a + kp * (p - position) + kd * (v - velocity)

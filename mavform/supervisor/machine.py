@@ -121,7 +121,7 @@ class SupervisorMachine(Receiving, RunPhase):
         self.duration_s = duration_s
         self.counters = SupervisorCounters()
         self.extra_vehicles: set[int] = set()      # sysids of vehicles heard beyond the scenario's (not flown)
-        self.restarted = np.zeros(self.v, dtype=bool)          # vehicle k restarted under us (its clock reset)
+        self.restarted: set[int] = set()        # vehicles k that restarted under us (their clock reset)
         self._restart_run = [(0, -1)] * self.v                  # (old samples in a row, the last one's time)
         self._rx_from: tuple | None = None                       # (via, addr) of the datagram being read
         self.table = SampleTable(v)
@@ -347,7 +347,7 @@ class SupervisorMachine(Receiving, RunPhase):
         """Vehicle k's clock began again (:meth:`Receiving._restart_evidence`). The formation's sample sets are
         the vehicles' time_boot_ms: the leader's restart ends the formation (the followers hold; start supervise
         again once the fleet flies); a follower's takes it out for the rest of the run, its samples ignored."""
-        self.restarted[k] = True
+        self.restarted.add(k)
         what = f"restarted (its time_boot_ms went back from {old_ms / 1000:.1f} s to {new_ms / 1000:.1f} s)"
         who = "the leader (sysid 1)" if k == 0 else f"UAV {k} (sysid {k + 1})"
         if k == 0 or self.phase is not Phase.RUN:       # no formation to keep flying (or none started yet)

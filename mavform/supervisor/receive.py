@@ -177,7 +177,7 @@ class Receiving:
     def _on_sample(self, k: int, vals: tuple) -> bool:
         """LOCAL_POSITION_NED ``vals`` = (time_boot_ms, x, y, z, vx, vy, vz) NED of vehicle k; True if taken."""
         table = self.table
-        if self.restarted[k]:                   # its clock is not the fleet's any more (_restart_evidence)
+        if k in self.restarted:                 # its clock is not the fleet's any more (_restart_evidence)
             self.counters.samples_dropped += 1
             return False
         why = table.refusal(k, vals, self.future_tol_ms)

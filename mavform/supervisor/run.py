@@ -54,9 +54,7 @@ class RunPhase:
         if self.estimator is not None:
             self.estimator.reset(T, self._unreleased)
         lost = self.table.last_tb[1:] < T - self.options.lost_timeout_s * 1000
-        if self.takeover:
-            self._request_fault_state(lost)
-        self._request_wind_seeds(lost)
+        self._request_params(lost, (WIND_SEED_PARAM,) + (FAULT_STATE_PARAMS if self.takeover else ()))
         self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_t0", T))
         # the estimator's lag in samples: mf_state's estimator fields (f̂, ‖z‖, trigger, detected) are of that
         # many samples earlier (read_runlog shifts them back)
@@ -94,23 +92,16 @@ class RunPhase:
                 self.fstate[i] = FState.LOST
             followers.apply_graph(self, T)
 
-    def _request_fault_state(self, lost: np.ndarray) -> None:
-        """A take-over's start: ask every follower heard for its fault parameters (SIM_FLT_*: non-zero while a
-        fault acts, SIM_FLT_START its onset in the vehicle's flight time, the clock of its scheduled faults). The
-        answers are only logged: read_runlog takes them as the faults acting at t = 0 (docs/supervisor.md "tlog
-        and metrics"). An autopilot without these parameters does not answer."""
+    def _request_params(self, lost: np.ndarray, names: tuple[str, ...]) -> None:
+        """Ask every follower heard for these parameters at the start; the answers are only logged, and read by
+        read_runlog (docs/supervisor.md "tlog and metrics"). Every start: SIM_DIST_SEED, the SITL's wind seed, so
+        that the true wind is replayed only for a fleet of this scenario's seed. A take-over's: the fault
+        parameters (SIM_FLT_*: non-zero while a fault acts, SIM_FLT_START its onset in the vehicle's flight time,
+        the clock of its scheduled faults), the faults acting at t = 0. An autopilot without them does not
+        answer, and nothing is checked."""
         for i in np.flatnonzero(~lost).tolist():
-            for name in FAULT_STATE_PARAMS:
+            for name in names:
                 self._send_vehicle(i + 2, mavlink.MAVLink_param_request_read_message(i + 2, 1, name.encode(), -1))
-
-    def _request_wind_seeds(self, lost: np.ndarray) -> None:
-        """Ask every follower heard for SIM_DIST_SEED, its wind generator's seed (mavform's SITL): only logged, so
-        that read_runlog replays the true wind only for a fleet started with this scenario's seed (a fleet with
-        another --seed flies another wind, and the replay would be a wrong truth). An autopilot without the
-        parameter does not answer, and nothing is checked."""
-        for i in np.flatnonzero(~lost).tolist():
-            self._send_vehicle(i + 2, mavlink.MAVLink_param_request_read_message(i + 2, 1, WIND_SEED_PARAM.encode(),
-                                                                                 -1))
 
     def _follower_commands(self, i: int) -> None:
         for c in self._pre_commands.get(i, ()):
@@ -132,6 +123,7 @@ class RunPhase:
                 self.counters.dropped_ticks += 1
                 T_blind = self._last_tick_T + dt_ms
                 self._tick_events(T_blind, self._core_tick(T_blind, blind=True))
+                self._publish_funnel_changes(T_blind)
         res = self._core_tick(T, blind=False)
         self.table.accel_enu[1:] = np.where(self._flown[:, None], res.u + (self.f_hat_control if self.estimator is not None
                                                                     else 0.0), 0.0)
@@ -262,7 +254,6 @@ class RunPhase:
         self._last_tick_T = T
         self.last_result = res
         self.publisher.state(self.outbox, t, res, core.detector.detected, self.fstate == _ACTIVE)
-        self.publisher.funnels(self.outbox, t, core.funnels)
         return res
 
     def _first_samples(self, T: int, xi: np.ndarray, fresh: np.ndarray) -> None:
@@ -362,11 +353,11 @@ class RunPhase:
             self.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {ev.uav}: fault cleared |z|={ev.residual:.2f}")
         if res.joined:
             followers.joined(self, res.joined, T)
-            self._publish_funnel_changes(T)
 
     def _publish_funnel_changes(self, T: int) -> None:
-        """``mf_funnel`` for the funnels opened after the tick's core step (a join done, an entry): in the tick
-        they were opened, as those the core step opened. Published with the next tick's, they were read as applying
-        one tick late, and the entry tick was counted against the old funnel: a false violation per join in the
-        metrics (9 in a real-time take-over of 9 followers), never in the supervisor's own count."""
+        """``mf_funnel`` for every funnel changed in the tick of T, once at its end: by the core step (a funnel
+        reopened, frozen) and after it (a join done, an entry, a follower back). Each applies from the next tick
+        (read_runlog). Published by the core step, the ones opened after it went out with the next tick's, were
+        read one tick late, and the entry tick was counted against the old funnel: a false violation per join in
+        the metrics (9 in a real-time take-over of 9 followers), never in the supervisor's own count."""
         self.publisher.funnels(self.outbox, (T - self.T_r) / 1000.0, self.core.funnels)

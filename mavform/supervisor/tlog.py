@@ -169,7 +169,7 @@ def iter_tlog(path):
 LIVE_FAULT_PARAMS = ("SIM_FLT_AX", "SIM_FLT_AY", "SIM_FLT_AZ", "SIM_FLT_DELTA")
 #: what a take-over asks every follower at its start (RunPhase._start): the fault acting now and its onset in τ
 FAULT_STATE_PARAMS = LIVE_FAULT_PARAMS + ("SIM_FLT_START",)
-#: what every start asks every follower (RunPhase._request_wind_seeds): the SITL's wind seed, against the scenario's
+#: what every start asks every follower (RunPhase._request_params): the SITL's wind seed, against the scenario's
 WIND_SEED_PARAM = "SIM_DIST_SEED"
 #: a PARAM_VALUE later than this after the start answers no request of the start (a lost answer, then a change)
 ANSWER_MS = 1000

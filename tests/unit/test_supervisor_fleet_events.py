@@ -112,12 +112,12 @@ def test_a_follower_that_restarts_leaves_the_formation_and_a_stray_old_packet_do
     pair.run_until(6.0)
     m = pair.machine
     _old_samples(pair, 2, [100, 100, 120, 140, 140, 160, 90])      # stray or replayed: no run of 10 newer ones
-    assert not m.restarted.any() and (m.fstate == FState.ACTIVE).all()
+    assert not m.restarted and (m.fstate == FState.ACTIVE).all()
     _old_samples(pair, 2, range(200, 400, 20), addr=("127.0.0.1", 9999))    # a run, but not from its route
-    assert not m.restarted.any()
+    assert not m.restarted
     _old_samples(pair, 2, [90])
     _old_samples(pair, 2, range(200, 400, 20))                       # 10 in a row, each newer: UAV 2 restarted
-    assert m.restarted[2] and m.fstate[1] == FState.LOST
+    assert m.restarted == {2} and m.fstate[1] == FState.LOST
     assert any("UAV 2: restarted" in t.text and "out of the formation" in t.text for t in pair.texts())
     pair.run_until(12.0)
     assert m.phase is Phase.RUN and m.fstate[1] == FState.LOST and (np.delete(m.fstate, 1) == FState.ACTIVE).all()
