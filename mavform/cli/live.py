@@ -135,7 +135,7 @@ class StopSignals:
         the process), under which the repeat of a stop signal — ``timeout`` signals the child and then its whole
         process group — would abort the run folder being written: ours are put back first."""
         try:
-            return asyncio.run(main)
+            return asyncio.run(self._handing_back(main))
         except (KeyboardInterrupt, asyncio.CancelledError):
             if not self.stopped:                     # cancelled by something else than our signals
                 raise
@@ -144,6 +144,27 @@ class StopSignals:
             self._loop_closed = True
             for sig in STOP_SIGNALS:
                 signal.signal(sig, self._outside)
+
+
+    async def _handing_back(self, main):
+        """``main``, then our handlers back while the loop still runs, with the stop signals blocked meanwhile.
+        Left to the loop's close, its self-pipe was closed before its handlers (and Python's wakeup fd on that
+        pipe) were removed: a repeated signal in between, as ``timeout`` sends to the process group, printed
+        "Exception ignored when trying to write to the signal wakeup fd: OSError: [Errno 9]" with a traceback
+        (a loaded test run); a signal that arrives here waits for our handler instead."""
+        try:
+            return await main
+        finally:
+            loop = asyncio.get_running_loop()
+            blocked = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+            try:
+                self._loop_closed = True         # the flight is over: a first signal now finishes the run folder
+                for sig in STOP_SIGNALS:
+                    with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                        loop.remove_signal_handler(sig)          # the last one resets the wakeup fd
+                    signal.signal(sig, self._outside)
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
 
 
 def status_lines(sup: Supervisor, fleet=None) -> list[str]:
