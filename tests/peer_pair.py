@@ -51,11 +51,14 @@ class PeerPair:
     followers: int | None = None
     tlog: object = None              # a path: every supervisor's log packets written there (read_runlog reads it)
     fleet_signing_key: bytes | None = None     # the fleet signs and refuses unsigned commands (FleetConfig)
+    fleet_rate_hz: float = 50.0      # the fleet's LOCAL_POSITION_NED rate on the supervisor link (--rate-hz)
+    fleet_scn: object = None         # the fleet's own scenario (None: ``scn``), e.g. another sample period
 
     def __post_init__(self):
         self._tlog = TlogWriter(self.tlog) if self.tlog is not None else None
-        self.fleet = FleetModel(self.scn, FleetConfig(self.followers, signing_key=self.fleet_signing_key,
-                                                      signing_timestamp=1 << 40 if self.fleet_signing_key else 0))
+        self.fleet = FleetModel(self.fleet_scn or self.scn,
+                                FleetConfig(self.followers, self.fleet_rate_hz, signing_key=self.fleet_signing_key,
+                                            signing_timestamp=1 << 40 if self.fleet_signing_key else 0))
         self.machine: SupervisorMachine | None = None
         self.start_supervisor()
         self.modes: list[ModeChange] = []

@@ -346,7 +346,8 @@ def print_summary(doc: dict, out: Path, wall_s: float) -> None:
     print(summary_table({"proposed": doc["controllers"]["proposed"]}, doc.get("detect_time_s")))
     link = doc["link"]
     figures = doc.get("figures")
+    blind = f"{link['dropped_ticks']} ticks blind (no sample set), " if link.get("dropped_ticks") else ""
     print(f"\nflew {doc['t_final_s']:.1f} s in {wall_s:.1f} s wall; {link['ticks']} ticks, "
-          f"{link['samples_missing']} samples missing, {link['samples_dropped']} dropped, {link['errors']} errors; "
+          f"{link['samples_missing']} samples missing, {link['samples_dropped']} dropped, {blind}{link['errors']} errors; "
           f"wrote {out / METRICS_JSON}, {out / SUPERVISOR_TLOG}"
           f"{', ' + str(len(figures)) + ' figures' if figures else ''}")

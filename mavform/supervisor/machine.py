@@ -317,6 +317,17 @@ class SupervisorMachine(Receiving, RunPhase):
         self.counters.commands_sent += 1
         self._send_vehicle(sysid, msg)
 
+    def request_sample_interval(self) -> None:
+        """Ask every vehicle for LOCAL_POSITION_NED every T (the scenario's sample period) on this link, as
+        MAVSDK's ``set_rate_position`` does: PX4 streams it at 30 Hz on an onboard link by default, and a fleet
+        may run at another ``--rate-hz``; a tick without a sample set runs blind (dead-reckoned). Sent once per
+        discovery and once at the start, not retried: an autopilot that refuses is met by the start's check of
+        the rate that actually arrives (:meth:`RunPhase._check_sample_rate`)."""
+        for sysid in range(1, self.v + 1):
+            self._send_vehicle(sysid, mavlink.MAVLink_command_long_message(
+                sysid, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
+                float(self.dt_ms * 1000), 0.0, 0.0, 0.0, 0.0, 0.0))
+
     def arm(self, sysid: int, *, urgent: bool = False) -> None:
         self.command(sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "ARM", urgent=urgent)
 
@@ -450,6 +461,7 @@ class SupervisorMachine(Receiving, RunPhase):
                 self._warm_start = T
                 kind = "take-over of a fleet in flight" if self.takeover else "fleet on the ground (disarmed)"
                 self.event(mavlink.MAV_SEVERITY_INFO, f"{self.v} vehicles found: {kind}")
+                self.request_sample_interval()
             self._warm(T)        # the OFFBOARD stream starts with the first samples heard
             return
         if phase is Phase.WARMUP:

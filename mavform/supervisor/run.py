@@ -27,6 +27,7 @@ _ACTIVE, _LOST, _JOIN, _OUT = (int(s) for s in (FState.ACTIVE, FState.LOST, FSta
 
 ECHO_TOLERANCE_MPS2 = 1e-3         # echo vs command computed: beyond float32 rounding, the setpoint was late
 LATE_RELEASE_JOIN_STEPS = 5        # a follower released this many samples after T_r or later may have to join
+RATE_CHECK_TICKS = 50              # sample sets after the start over which the telemetry rate is judged
 
 
 class RunPhase:
@@ -43,6 +44,7 @@ class RunPhase:
         self.T_r = T
         self._last_tick_T = None
         self._prev_u = None
+        self._rate_check = [0, 0]                     # sample sets ticked, blind ticks between them
         self.formations += 1
         self.phase = Phase.RUN
         self.leader_armed_seen = False
@@ -54,6 +56,7 @@ class RunPhase:
         if self.estimator is not None:
             self.estimator.reset(T, self._unreleased)
         lost = self.table.last_tb[1:] < T - self.options.lost_timeout_s * 1000
+        self.request_sample_interval()
         self._request_params(lost, (WIND_SEED_PARAM,) + (FAULT_STATE_PARAMS if self.takeover else ()))
         self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_t0", T))
         # the estimator's lag in samples: mf_state's estimator fields (f̂, ‖z‖, trigger, detected) are of that
@@ -119,16 +122,36 @@ class RunPhase:
                 self.phase, self.takeover, self._warm_start = Phase.WARMUP, True, T
                 self._warm(T)
                 return
+            self._rate_check[1] += missed
             for _ in range(missed):
                 self.counters.dropped_ticks += 1
                 T_blind = self._last_tick_T + dt_ms
                 self._tick_events(T_blind, self._core_tick(T_blind, blind=True))
                 self._publish_funnel_changes(T_blind)
+        self._rate_check[0] += 1
+        if self._rate_check[0] == RATE_CHECK_TICKS:
+            self._check_sample_rate(T)
         res = self._core_tick(T, blind=False)
         self.table.accel_enu[1:] = np.where(self._flown[:, None], res.u + (self.f_hat_control if self.estimator is not None
                                                                     else 0.0), 0.0)
         self._send_setpoints(T, enu_to_ned(res.u))
         self._after_tick(T, res)
+
+    def _check_sample_rate(self, T: int) -> None:
+        """Once, :data:`RATE_CHECK_TICKS` sample sets after the start: say so if sets arrive slower than T (a
+        vehicle that kept its own LOCAL_POSITION_NED rate, or a fleet stepping at another period). The ticks
+        between them then run blind, and the gains and the detector's threshold, designed for T, no longer
+        describe the loop."""
+        seen, blind = self._rate_check
+        if blind * 4 < seen:
+            return
+        period_ms = (T - self.T_r) / max(seen - 1, 1)
+        hz = 1000.0 / self.dt_ms
+        self.event(mavlink.MAV_SEVERITY_WARNING,
+                   f"telemetry every {period_ms:.0f} ms, not every {self.dt_ms} ms (the scenario's T): {blind} of "
+                   f"the first {seen + blind} ticks ran blind; the gains and the detector assume T. Stream "
+                   f"LOCAL_POSITION_NED at {hz:g} Hz (mavform-sitl --rate-hz {hz:g}) or fly a scenario with "
+                   f"dt_s = {period_ms / 1000:g}")
 
     def _send_setpoints(self, T: int, u_ned: np.ndarray) -> None:
         """The leader's pending commands first (lockstep: before any follower's setpoint), then per follower one

@@ -189,3 +189,34 @@ def test_a_fleet_started_with_another_seed_gets_no_made_up_truth(fleet_seed, aut
         assert log.meta["wind_seed_mismatch"] == [] and log.f_true is not None
     else:
         assert log.meta["wind_seed_mismatch"] == [1, 2, 3, 4] and log.f_true is None and log.d_true is None
+
+
+def test_a_fleet_streaming_at_another_rate_is_asked_for_the_scenario_s():
+    """mavform-sitl --rate-hz 25 (PX4 streams LOCAL_POSITION_NED at 30 Hz on an onboard link): the supervisor asks
+    every vehicle for one sample per T (MAV_CMD_SET_MESSAGE_INTERVAL), so that no tick runs blind. Before, every
+    other tick of the run was dead-reckoned, silently (500 blind ticks in 20 s of a real-time trial)."""
+    from mavform.link.wire import ID_LOCAL_POSITION_NED
+    from sitl.telemetry import Link
+
+    scn = short(6.0, faults=())
+    pair = PeerPair(scn, GAINS, fleet_rate_hz=25.0)
+    pair.run_until(6.0)
+    intervals = [v.tele.streams[Link.SUPERVISOR][ID_LOCAL_POSITION_NED].interval_ms for v in pair.fleet.vehicles]
+    assert intervals == [20.0] * 5
+    m = pair.machine
+    assert m.phase is Phase.RUN and m.counters.dropped_ticks == 0 and m.counters.ticks > 250
+    assert not [e for e in pair.texts() if "blind" in e.text]
+
+
+def test_telemetry_slower_than_the_scenario_s_period_is_said_once():
+    """A fleet that steps at 40 ms (its scenario's dt_s) cannot stream at the supervisor's 20 ms, whatever it is
+    asked: one warning, a second after the start, naming the period that arrives, the blind ticks and both ways
+    out."""
+    scn = short(8.0, faults=())
+    pair = PeerPair(scn, GAINS, fleet_scn=dataclasses.replace(scn, dt_s=0.04))
+    pair.run_until(8.0)
+    said = [e.text for e in pair.texts() if "blind" in e.text]
+    assert len(said) == 1
+    assert said[0].startswith("telemetry every 40 ms, not every 20 ms (the scenario's T): 49 of the first 99 ticks")
+    assert "--rate-hz 50" in said[0] and "dt_s = 0.04" in said[0]
+    assert pair.machine.counters.dropped_ticks > 100
