@@ -347,6 +347,8 @@ def print_summary(doc: dict, out: Path, wall_s: float) -> None:
     link = doc["link"]
     figures = doc.get("figures")
     blind = f"{link['dropped_ticks']} ticks blind (no sample set), " if link.get("dropped_ticks") else ""
+    if link.get("echo_mismatch", 0) > 0.05 * link.get("echoes_used", 0):
+        blind += f"{link['echo_mismatch']} of {link['echoes_used']} steps flew a late setpoint, "
     print(f"\nflew {doc['t_final_s']:.1f} s in {wall_s:.1f} s wall; {link['ticks']} ticks, "
           f"{link['samples_missing']} samples missing, {link['samples_dropped']} dropped, {blind}{link['errors']} errors; "
           f"wrote {out / METRICS_JSON}, {out / SUPERVISOR_TLOG}"

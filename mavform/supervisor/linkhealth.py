@@ -1,4 +1,5 @@
-"""Per-follower link health: how many of its samples missed their tick, announced when it degrades. Pure.
+"""Per-follower link health: how many of its samples missed their tick (or of its setpoints their step),
+announced when it degrades. Pure.
 
 A sample that misses its tick (late or lost) is flown on dead reckoning and, with the lagged estimator
 (:mod:`mavform.supervisor.lagged`), still used by the fault detector when it comes; it is never a fault. But an
@@ -18,10 +19,13 @@ MIN_REPEAT_S = 5.0
 
 
 class LinkHealth:
-    """The fraction of samples that missed their tick, per follower, as an exponential average over ~WINDOW_S."""
+    """The fraction of samples that missed their tick, per follower, as an exponential average over ~WINDOW_S
+    (any other per-tick miss too: the supervisor also watches its setpoints with one, ``degraded`` 0.5)."""
 
-    def __init__(self, n: int, dt_s: float):
+    def __init__(self, n: int, dt_s: float, degraded: float = DEGRADED_FRACTION,
+                 recovered: float = RECOVERED_FRACTION):
         self.alpha = min(1.0, dt_s / WINDOW_S)
+        self.degraded_fraction, self.recovered_fraction = degraded, recovered
         self.missed = np.zeros(n)
         self.degraded = np.zeros(n, dtype=bool)
         self._said_t = np.full(n, -np.inf)
@@ -33,10 +37,11 @@ class LinkHealth:
         miss = (watched & ~on_time).astype(float)
         self.missed = np.where(watched, self.missed + self.alpha * (miss - self.missed), self.missed)
         # judged only once the average spans its window (at the start a few late samples are 5 % of nothing)
-        if not self.degraded.any() and (t < WINDOW_S or not (watched & (self.missed > DEGRADED_FRACTION)).any()):
+        high = self.degraded_fraction
+        if not self.degraded.any() and (t < WINDOW_S or not (watched & (self.missed > high)).any()):
             return []                   # nothing degraded, nothing getting worse (the usual tick)
-        worse = watched & ~self.degraded & (self.missed > DEGRADED_FRACTION) & (t >= WINDOW_S)
-        better = self.degraded & (self.missed < RECOVERED_FRACTION)
+        worse = watched & ~self.degraded & (self.missed > high) & (t >= WINDOW_S)
+        better = self.degraded & (self.missed < self.recovered_fraction)
         changes = []
         for i in np.flatnonzero(worse | better).tolist():
             if worse[i]:

@@ -128,6 +128,7 @@ class SupervisorMachine(Receiving, RunPhase):
         lag = math.ceil(options.estimator_lag_ms / self.dt_ms - 1e-9) if options.estimator_lag_ms > 0 else 0
         self.estimator = LaggedEstimator(v, self.dt_ms, lag) if lag else None
         self.link_health = LinkHealth(n, scn.dt_s)
+        self.setpoint_health = LinkHealth(n, scn.dt_s, degraded=0.5, recovered=0.2)   # from the echoes
         self.signer = signer
         self.verifier = Verifier(signer) if signer is not None else None
         self._sig_reported = 0

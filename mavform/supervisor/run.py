@@ -30,6 +30,12 @@ LATE_RELEASE_JOIN_STEPS = 5        # a follower released this many samples after
 RATE_CHECK_TICKS = 50              # sample sets after the start over which the telemetry rate is judged
 
 
+def _uavs(numbers: list[int], most: int = 8) -> str:
+    """"UAV 1, 2, 3": at most ``most`` numbers, then how many more ("UAV 1, 2, …, 8 and 92 more")."""
+    shown = ", ".join(str(k) for k in numbers[:most])
+    return f"UAV {shown}" + (f" and {len(numbers) - most} more" if len(numbers) > most else "")
+
+
 class RunPhase:
     """The RUN-phase methods of :class:`~mavform.supervisor.machine.SupervisorMachine`."""
 
@@ -261,8 +267,9 @@ class RunPhase:
                     applied = self._prev_u.copy()
                     applied[echo] = ned_to_enu(table.echo_ned[1:][echo])
                     self.counters.echoes_used += n_echo
-                    self.counters.echo_mismatch += int(np.count_nonzero(
-                        np.abs(applied - self._prev_u).max(axis=1) > ECHO_TOLERANCE_MPS2))
+                    late = echo & (np.abs(applied - self._prev_u).max(axis=1) > ECHO_TOLERANCE_MPS2)
+                    self.counters.echo_mismatch += int(np.count_nonzero(late))
+                    self._watch_setpoints(t, echo & ~late, echo)
             if self._unreleased.any() and T != self.T_r:
                 fresh = self._check_release(T, prev_dr, fresh)
         if la is not None:
@@ -278,6 +285,26 @@ class RunPhase:
         self.last_result = res
         self.publisher.state(self.outbox, t, res, core.detector.detected, self.fstate == _ACTIVE)
         return res
+
+    def _watch_setpoints(self, t: float, on_time: np.ndarray, echoed: np.ndarray) -> None:
+        """Say when half of a follower's steps fly an older setpoint than the one computed for them (their echo
+        says so), and when that is over: the fleet steps before the answers arrive. A trial with mavform-sitl
+        --speedup 25 without --lockstep (a step every 0.8 ms of wall time, the supervisor falling behind the
+        fleet's clock) flew to 5.9 m of separation and 270 m of error with no word but "0 errors"."""
+        changes = self.setpoint_health.update(t, on_time, echoed)
+        if not changes:
+            return
+        late = [i + 1 for i, worse, _ in changes if worse]
+        back = [i + 1 for i, worse, _ in changes if not worse]
+        if late:
+            frac = max(f for _, worse, f in changes if worse)
+            self.event(mavlink.MAV_SEVERITY_WARNING,
+                       f"setpoints late: {_uavs(late)} flew an older setpoint at up to {frac:.0%} of the steps "
+                       f"over the last 2 s (the vehicles step before the supervisor's answer arrives: a fleet "
+                       f"faster than the supervisor, flown better with --lockstep or at a lower --speedup, or a "
+                       f"link slower than T)")
+        if back:
+            self.event(mavlink.MAV_SEVERITY_INFO, f"setpoints on time again: {_uavs(back)}")
 
     def _first_samples(self, T: int, xi: np.ndarray, fresh: np.ndarray) -> None:
         """A follower whose sample of T_r was lost starts the detector and the observer from its dead-reckoned
