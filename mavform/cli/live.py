@@ -346,10 +346,13 @@ def print_summary(doc: dict, out: Path, wall_s: float) -> None:
     print(summary_table({"proposed": doc["controllers"]["proposed"]}, doc.get("detect_time_s")))
     link = doc["link"]
     figures = doc.get("figures")
-    blind = f"{link['dropped_ticks']} ticks blind (no sample set), " if link.get("dropped_ticks") else ""
-    if link.get("echo_mismatch", 0) > 0.05 * link.get("echoes_used", 0):
-        blind += f"{link['echo_mismatch']} of {link['echoes_used']} steps flew a late setpoint, "
+    # what went wrong on the link, said only when it did (an attitude output's echo is not the command sent)
+    trouble = f"{link['dropped_ticks']} ticks blind (no sample set), " if link.get("dropped_ticks") else ""
+    late = link.get("echo_mismatch", 0)
+    if doc.get("output", "accel") == "accel" and late > 0.05 * link.get("echoes_used", 0):
+        trouble += f"{late} of {link['echoes_used']} steps flew a late setpoint, "
     print(f"\nflew {doc['t_final_s']:.1f} s in {wall_s:.1f} s wall; {link['ticks']} ticks, "
-          f"{link['samples_missing']} samples missing, {link['samples_dropped']} dropped, {blind}{link['errors']} errors; "
+          f"{link['samples_missing']} samples missing, {link['samples_dropped']} dropped, {trouble}"
+          f"{link['errors']} errors; "
           f"wrote {out / METRICS_JSON}, {out / SUPERVISOR_TLOG}"
           f"{', ' + str(len(figures)) + ' figures' if figures else ''}")

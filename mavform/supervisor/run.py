@@ -269,7 +269,8 @@ class RunPhase:
                     self.counters.echoes_used += n_echo
                     late = echo & (np.abs(applied - self._prev_u).max(axis=1) > ECHO_TOLERANCE_MPS2)
                     self.counters.echo_mismatch += int(np.count_nonzero(late))
-                    self._watch_setpoints(t, echo & ~late, echo)
+                    if self.adapter is None:      # an attitude output's echo is what the attitude realised
+                        self._watch_setpoints(t, echo & ~late, echo)
             if self._unreleased.any() and T != self.T_r:
                 fresh = self._check_release(T, prev_dr, fresh)
         if la is not None:

@@ -48,6 +48,8 @@ def test_attitude_output_flies_the_matching_profile_without_sockets(output, auto
     assert {v.attitude_time_boot_ms for v in pair.fleet.vehicles[1:]} == {pair.fleet.time_boot_ms - 20}
     assert all(v.counters.setpoints_accepted == 0 for v in pair.fleet.vehicles[1:])   # no accel setpoint
     assert np.isfinite(m.last_result.u).all()
+    # the echo of an attitude output is what the attitude realised, never the command: not a late setpoint
+    assert m.counters.echo_mismatch > 0 and not [e for e in pair.texts() if "setpoints late" in e.text]
 
 
 def test_accel_output_builds_no_adapter():
