@@ -213,10 +213,24 @@ def figure_error_bars(metrics_by_ctl: dict[str, dict], path: Path) -> Path:
     return path
 
 
+def funnel_to_draw(log: RunLog, scn) -> tuple[np.ndarray, np.ndarray | None]:
+    """(the shaded bound (K, 6), each follower's (K, n, 6) or None) of :func:`figure_funnel`: the funnels the
+    log says were flown (NaN where a follower was in none: joining, out), the widest shaded; else the
+    scenario's nominal one."""
+    if log.bound is None:
+        spec = FunnelSpec.from_scenario(scn.funnel)
+        return spec.M * spec.rho(log.t), None
+    per = np.where(np.isfinite(log.bound), log.bound, np.nan)
+    return np.fmax.reduce(per, axis=1), per
+
+
 def figure_funnel(log: RunLog, scn, path: Path) -> Path:
-    """Figure 7: every position-error component inside its funnel ±Mρ(t)."""
-    spec = FunnelSpec.from_scenario(scn.funnel)
-    bound = spec.M * spec.rho(log.t)
+    """Figure 7: every position-error component inside its funnel ±Mρ(t).
+
+    A supervisor's log carries the funnels it flew (``log.bound``: per follower, opened at its start or its
+    join's end, an attitude output's from the envelope design): each follower's is drawn dashed in its colour,
+    the widest shaded, a follower out of its funnel (joining, out) a gap. The offline loop's is the scenario's."""
+    bound, per = funnel_to_draw(log, scn)
     frame = _Frame(13.5, 6.5, left=0.75, top=0.4, key_in=1.5)
     axes = frame.fig.subplots(2, 3, sharex=True, gridspec_kw=frame.gridspec(2, 3, wgap=0.7, hgap=0.45))
     colors = follower_colors(log.n)
@@ -224,8 +238,12 @@ def figure_funnel(log: RunLog, scn, path: Path) -> Path:
     for c in range(6):
         ax = axes.flat[c]
         ax.fill_between(log.t[s], -bound[s, c], bound[s, c], color="0.9", lw=0)
-        ax.plot(log.t[s], bound[s, c], "k--", lw=0.8)
-        ax.plot(log.t[s], -bound[s, c], "k--", lw=0.8)
+        if per is None:
+            ax.plot(log.t[s], bound[s, c], "k--", lw=0.8)
+            ax.plot(log.t[s], -bound[s, c], "k--", lw=0.8)
+        else:
+            for sign in (1.0, -1.0):
+                _add_lines(ax, _series_vertices(log.t, sign * per[:, :, c]), colors, lw=0.7, linestyles="--")
         _add_lines(ax, _series_vertices(log.t, log.h[:, :, c]), colors)
         kind = "position [m]" if c < 3 else "velocity [m/s]"
         _title(ax, f"h_{AXES[c % 3]} {kind}", fontsize=10)
@@ -233,7 +251,8 @@ def figure_funnel(log: RunLog, scn, path: Path) -> Path:
         ax.grid(alpha=0.3)
     for ax in axes[1]:
         ax.set_xlabel("t [s]")
-    funnel = [plt.Rectangle((0, 0), 1, 1, facecolor="0.9", edgecolor="k", ls="--", lw=0.8, label="±Mρ(t)")]
+    label = "±Mρ(t)" if per is None else "±Mρ_i(t) flown"
+    funnel = [plt.Rectangle((0, 0), 1, 1, facecolor="0.9", edgecolor="k", ls="--", lw=0.8, label=label)]
     frame.follower_key(log.n, funnel)
     return frame.save(path)
 

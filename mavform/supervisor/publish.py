@@ -7,7 +7,10 @@
   residuals and trigger instants from it.
 * DEBUG_FLOAT_ARRAY ``mf_funnel`` when a follower's funnel changes (opened at the start or an entry, restarted by
   the guard, its decay frozen while saturated): ``array_id`` = follower index (0-based), ``data`` = [t0, ρ0 (6)],
-  ``time_usec`` = t. With the scenario's ρ∞, l and M the reader rebuilds every follower's bound M ρ_i(t).
+  ``time_usec`` = t. With ρ∞, l and M (``mf_fspec``) the reader rebuilds every follower's bound M ρ_i(t).
+* DEBUG_FLOAT_ARRAY ``mf_fspec`` once at each formation start: ``data`` = [ρ∞ (6), l (6), M (6)] of the funnels
+  the supervisor flies (an attitude output's are the envelope design's, not the scenario file's), so that a
+  reader given the file still draws and counts against the right bound.
 * NAMED_VALUE_FLOAT ``err<i>``, ``fhat<i>``, ``trig<i>`` per follower i at ``gcs_rate_hz``, spread over the ticks.
 
 Every packet here is packed from the message's own struct and framed by
@@ -25,6 +28,7 @@ from mavform.link.codec import mavlink
 
 STATE_NAME = "mf_state"
 FUNNEL_NAME = "mf_funnel"
+FUNNEL_SPEC_NAME = "mf_fspec"
 STATE_FIELDS = 7                       # f̂ (3), residual, trigger, detected, in its funnel
 CHUNK_FLOATS = 58                      # DEBUG_FLOAT_ARRAY.data holds 58 floats
 FOLLOWERS_PER_CHUNK = CHUNK_FLOATS // STATE_FIELDS   # 8
@@ -37,6 +41,7 @@ _STATE_RAW = STATE_NAME.encode()
 _FUNNEL_RAW = FUNNEL_NAME.encode()
 _ZEROS = [0.0] * CHUNK_FLOATS
 _FUNNEL_PAD = [0.0] * (CHUNK_FLOATS - 7)
+_FUNNEL_SPEC_RAW = FUNNEL_SPEC_NAME.encode()
 # NAMED_VALUE_FLOAT the same way (time_boot_ms, value, name[10]): 3 per follower every ``every`` ticks
 _NVF = mavlink.MAVLink_named_value_float_message.unpacker
 _NVF_ID = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
@@ -94,6 +99,12 @@ class Publisher:
             outbox.queue_gcs(packet(_DFA_ID, struct_pack(t_us, i, _FUNNEL_RAW, t0_first[i], *rho0[i].tolist(),
                                                           *_FUNNEL_PAD)))
         self._funnel_sent = (t0.copy(), rho0.copy(), t0.tobytes(), rho0.tobytes())
+
+    def funnel_spec(self, outbox, spec) -> None:
+        """``mf_fspec``: ρ∞, l and M of the funnels flown (a :class:`~mavform.core.ppc.FunnelSpec`)."""
+        values = np.concatenate([spec.rho_inf, spec.decay, spec.M]).tolist()
+        outbox.queue_gcs(outbox.framer.packet(_DFA_ID, _DFA.pack(0, 0, _FUNNEL_SPEC_RAW, *values,
+                                                                  *_ZEROS[:CHUNK_FLOATS - len(values)])))
 
     def summarise(self, res) -> None:
         """Errors and estimate norms of the tick just computed."""

@@ -65,6 +65,7 @@ class RunPhase:
         self.request_sample_interval()
         self._request_params(lost, (WIND_SEED_PARAM,) + (FAULT_STATE_PARAMS if self.takeover else ()))
         self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_t0", T))
+        self.publisher.funnel_spec(self.outbox, self.core.funnels.spec)
         # the estimator's lag in samples: mf_state's estimator fields (f̂, ‖z‖, trigger, detected) are of that
         # many samples earlier (read_runlog shifts them back)
         self._send_gcs(mavlink.MAVLink_named_value_int_message(

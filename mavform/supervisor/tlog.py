@@ -14,7 +14,8 @@ parses to its last whole record (``kill -9`` in the middle of a write can tear t
   estimator fields of ``mf_state`` are of that many samples earlier, and are read back to their own samples;
 * one tick per DEBUG_FLOAT_ARRAY ``mf_state`` (time_usec = t in µs; per follower [f̂ ENU x, y, z, ‖z‖, trigger
   fired, detected, in its funnel], :data:`STATE_FIELDS` floats each, chunked by ``array_id``) and the funnels
-  from ``mf_funnel`` (each follower's t0, ρ0 when they change), so the funnel violations are counted against the
+  from ``mf_funnel`` (each follower's t0, ρ0 when they change) and ``mf_fspec`` (ρ∞, l, M of the funnels flown:
+  an attitude output's envelope design, not the file's), so the funnel violations are counted against the
   funnels the supervisor flew (reopened at entries, not at all while joining or out), not a nominal one;
 * Ξ from the LOCAL_POSITION_NED received (a sample missing at a tick is the carried state moved on one step with
   the acceleration in force over that step, :func:`propagate_samples`, exactly as the supervisor did), the
@@ -59,7 +60,7 @@ from mavform.link.codec import mavlink
 from mavform.link.params import ParamEncoding, decode_param
 from mavform.core.detection import threshold
 from mavform.runlog import RunLog
-from mavform.supervisor.publish import FOLLOWERS_PER_CHUNK, FUNNEL_NAME, STATE_FIELDS, STATE_NAME
+from mavform.supervisor.publish import FOLLOWERS_PER_CHUNK, FUNNEL_NAME, FUNNEL_SPEC_NAME, STATE_FIELDS, STATE_NAME
 from mavform.supervisor.samples import propagate_samples
 
 _TS = struct.Struct(">Q")
@@ -209,6 +210,7 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     param_seen: dict[tuple[int, str], float] = {}
     live: list[dict] = []                      # faults injected by PARAM_SET during the run (SIM_FLT_*)
     funnel_events: list[tuple] = []            # (t_us, follower, t0, ρ0 (6)): a follower's funnel changed
+    funnel_spec = None                         # mf_fspec: ρ∞, l, M (6 each) of the funnels flown (None: the file's)
     lag = 0                                    # mf_lag: the estimator's lag, samples
     requested: set[tuple[int, str]] = set()    # (sysid, name) of the take-over's PARAM_REQUEST_READs unanswered
     wind_seeds: list[int | None] = [None] * n  # each follower's SIM_DIST_SEED, as it answered (None: no answer)
@@ -237,6 +239,9 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
                 if 0 <= msg.array_id < n:
                     funnel_events.append((int(msg.time_usec), int(msg.array_id), float(msg.data[0]),
                                           np.asarray(msg.data[1:7], dtype=float)))
+            elif mtype == "DEBUG_FLOAT_ARRAY" and t0_ms is not None and _name(msg) == FUNNEL_SPEC_NAME:
+                if funnel_spec is None:
+                    funnel_spec = np.asarray(msg.data[:18], dtype=float).reshape(3, 6)
             elif mtype == "DEBUG_FLOAT_ARRAY" and t0_ms is not None and _name(msg) == STATE_NAME:
                 row = ticks.setdefault(int(msg.time_usec), np.zeros((n, STATE_FIELDS)))
                 lo = msg.array_id * FOLLOWERS_PER_CHUNK
@@ -344,7 +349,7 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     residual = est[:, :, 3]
     triggers = est[:, :, 4] > 0.5
     detected = est[:, :, 5] > 0.5
-    bound = _funnel_bounds(t_us, n, funnel_events, scn)
+    bound = _funnel_bounds(t_us, n, funnel_events, scn, funnel_spec)
     detect_time = np.full(n, np.nan)
     for i in range(n):
         hit = np.flatnonzero(detected[:, i])
@@ -395,14 +400,18 @@ def _fault_clock(n: int, t0_ms: int, armed: bool, activations, at_start, dt_s: f
     return {"flight_time_at_start_s": tau0, "fault_activations": seen, "fault_params_at_start": at_start}
 
 
-def _funnel_bounds(t_us: np.ndarray, n: int, events: list[tuple], scn) -> np.ndarray | None:
+def _funnel_bounds(t_us: np.ndarray, n: int, events: list[tuple], scn, published=None) -> np.ndarray | None:
     """Every follower's funnel bound M ρ_i(t) (K, N, 6) at the ticks ``t_us``, from its ``mf_funnel`` events: an
-    event published at tick t applies from the next tick on (the first, at t = 0, from t = 0). None without any."""
+    event published at tick t applies from the next tick on (the first, at t = 0, from t = 0). None without any.
+    ρ∞, l and M are the ``published`` ones (``mf_fspec``, rows ρ∞, l, M), else the scenario's (a tlog of a
+    supervisor before 16 Dec 2026, which flew the file's unless its output was an attitude one)."""
     if not events:
         return None
     from mavform.core.ppc import FunnelSpec
 
     spec = FunnelSpec.from_scenario(scn.funnel)
+    if published is not None:
+        spec = FunnelSpec(spec.rho0, published[0], published[1], published[2])
     K = len(t_us)
     t0 = np.full((K, n, 6), np.nan)
     rho0 = np.full((K, n, 6), np.nan)

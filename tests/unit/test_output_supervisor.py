@@ -56,3 +56,24 @@ def test_accel_output_builds_no_adapter():
     scn = load_scenario()
     pair = PeerPair(scn, hand_gains(), duration_s=1.0)
     assert pair.machine.output == "accel" and pair.machine.adapter is None and pair.machine.realisable is None
+
+
+def test_the_tlog_carries_the_funnels_flown_so_a_reader_given_the_file_counts_against_them(tmp_path):
+    """An attitude output flies the envelope design's funnels (ρ∞ 2 m, l 0.42 s⁻¹ here), not the file's
+    (0.5 m, 0.6 s⁻¹): gcs_scripts/plot_tlog, given the file, drew the paper's funnel under a demo's errors and
+    showed violations that were never flown. The supervisor publishes ρ∞, l, M at each start (mf_fspec); the
+    reader's bounds are then the designed ones whichever scenario it is given."""
+    from mavform.supervisor.tlog import read_runlog
+
+    scn = dataclasses.replace(load_scenario(), duration_s=4.0)
+    pair = PeerPair(scn, hand_gains(), options=SupervisorOptions(set_timeout_s=0.01, output="px4-attitude"),
+                    duration_s=4.0, tlog=tmp_path / "sup.tlog")
+    pair.fleet = FleetModel(scn, FleetConfig(airframe="realistic"))
+    pair.run_until(5.2)
+    designed = pair.machine.scn
+    pair.close_tlog()
+    assert not np.allclose(designed.funnel.rho_inf, scn.funnel.rho_inf)
+    as_flown = read_runlog(tmp_path / "sup.tlog", designed)
+    given_the_file = read_runlog(tmp_path / "sup.tlog", scn)
+    assert np.isfinite(as_flown.bound[-1]).all()
+    np.testing.assert_allclose(given_the_file.bound, as_flown.bound, rtol=1e-6)

@@ -11,7 +11,8 @@ import pytest
 from mavform.link.codec import mavlink
 from mavform.link.signing import SigningState
 from mavform.supervisor.outbox import Outbox
-from mavform.supervisor.publish import CHUNK_FLOATS, FUNNEL_NAME, Publisher
+from mavform.core.ppc import FunnelSpec
+from mavform.supervisor.publish import CHUNK_FLOATS, FUNNEL_NAME, FUNNEL_SPEC_NAME, Publisher
 
 KEY = bytes(range(32))
 
@@ -22,11 +23,16 @@ def _outbox(signed: bool) -> Outbox:
 
 
 @pytest.mark.parametrize("signed", [False, True])
-def test_funnels_and_values_are_pymavlinks_bytes(signed):
+def test_funnel_spec_funnels_and_values_are_pymavlinks_bytes(signed):
     rng = np.random.default_rng(7)
     n = 13
     pub, ref = Publisher(n, 0.02, 10.0), _outbox(signed)
     box = _outbox(signed)
+    spec = FunnelSpec(rng.uniform(5, 9, 6), rng.uniform(0.5, 2, 6), rng.uniform(0.1, 1, 6), rng.uniform(1, 2, 6))
+    pub.funnel_spec(box, spec)
+    ref.queue_gcs(ref.framer.pack_msg(mavlink.MAVLink_debug_float_array_message(
+        0, FUNNEL_SPEC_NAME.encode(), 0,
+        spec.rho_inf.tolist() + spec.decay.tolist() + spec.M.tolist() + [0.0] * (CHUNK_FLOATS - 18))))
     for tick in range(12):
         t_s, T = 0.02 * tick + 0.0013, 20 * tick + 7
         t0 = rng.uniform(0, 5, (n, 1))

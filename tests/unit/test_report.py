@@ -136,3 +136,23 @@ def test_plan_views_drawn_on_one_reused_figure_equal_fresh_ones(flown, tmp_path)
     for log, path, title in items:
         fresh = report.figure_planes(log, tmp_path / f"fresh_{title}.png", title)
         assert np.array_equal(matplotlib.image.imread(path), matplotlib.image.imread(fresh)), title
+
+
+def test_figure_7_draws_the_funnels_a_supervisor_flew_not_the_file_s(flown):
+    """A supervisor's log carries every follower's funnel (opened at its start or join's end, an attitude
+    output's from the envelope design): Figure 7 draws those, a follower in none a gap; the offline loop's,
+    which has none, the scenario's nominal one."""
+    scn, logs, _ = flown
+    log = logs["proposed"]
+    nominal, per = report.funnel_to_draw(log, scn)
+    assert per is None
+    from mavform.core.ppc import FunnelSpec
+
+    spec_bound = FunnelSpec.from_scenario(scn.funnel)
+    np.testing.assert_allclose(nominal, spec_bound.M * spec_bound.rho(log.t))
+    flown_bound = np.broadcast_to(2.0 * nominal[:, None, :], (len(log.t), log.n, 6)).copy()
+    flown_bound[:, 1] *= 1.5                          # UAV 2's funnel wider
+    flown_bound[: len(log.t) // 2, 0] = np.inf        # UAV 1 joining for the first half
+    shade, per = report.funnel_to_draw(dataclasses.replace(log, bound=flown_bound), scn)
+    np.testing.assert_allclose(shade, flown_bound[:, 1])
+    assert np.isnan(per[: len(log.t) // 2, 0]).all() and np.isfinite(per[len(log.t) // 2:]).all()
