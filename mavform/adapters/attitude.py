@@ -149,13 +149,20 @@ def flight_path_axes(velocity_ned: np.ndarray, wind_ned=None):
     v = np.asarray(velocity_ned, dtype=float)
     n = v.shape[0]
     va = v - (_rows(wind_ned, n, "wind_ned") if wind_ned is not None else 0.0)
-    speed = np.linalg.norm(va, axis=1)
-    x_hat = va / np.maximum(speed, 1e-9)[:, None]
-    y = np.column_stack([-x_hat[:, 1], x_hat[:, 0], np.zeros(n)])
-    y_norm = np.linalg.norm(y, axis=1)
-    y_hat = np.where((y_norm > 1e-9)[:, None], y / np.maximum(y_norm, 1e-12)[:, None],
-                     np.array([0.0, 1.0, 0.0]))
-    z_hat = np.cross(x_hat, y_hat)
+    # per component, the operations np.linalg.norm, np.where and np.cross do, in their order (the same bits:
+    # checked on 3000 draws with vertical and zero velocities; a call here is ≈ 20 µs instead of 32, and the
+    # supervisor makes three per tick under an attitude output)
+    vn, ve, vd = va[:, 0], va[:, 1], va[:, 2]
+    speed = np.sqrt(vn * vn + ve * ve + vd * vd)
+    s = np.maximum(speed, 1e-9)
+    xn, xe, xd = vn / s, ve / s, vd / s
+    y_norm = np.sqrt(xe * xe + xn * xn)
+    level = y_norm > 1e-9
+    y_s = np.maximum(y_norm, 1e-12)
+    yn, ye, yd = np.where(level, -xe / y_s, 0.0), np.where(level, xn / y_s, 1.0), np.zeros(n)
+    x_hat = np.column_stack([xn, xe, xd])
+    y_hat = np.column_stack([yn, ye, yd])
+    z_hat = np.column_stack([xe * yd - xd * ye, xd * yn - xn * yd, xn * ye - xe * yn])
     return x_hat, y_hat, z_hat, speed
 
 

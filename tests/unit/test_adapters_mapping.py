@@ -142,3 +142,26 @@ def test_round_trip_through_the_airframe_realises_the_command(kind):
         errors.append(np.linalg.norm((af.velocity_ned - v0) / dt - a))
     assert max(errors[150:]) < 0.05
     assert af.stall_events[0] == 0 and af.overbank_events[0] == 0
+
+
+def test_flight_path_axes_are_the_textbook_ones_bit_for_bit():
+    """flight_path_axes writes norm, where and cross out per component (a third faster): the same bits as the
+    textbook composition, on draws that include vertical, zero and tiny velocities and a wind of either shape."""
+
+    def textbook(v, wind):
+        va = v - (np.broadcast_to(wind, v.shape) if wind is not None else 0.0)
+        speed = np.linalg.norm(va, axis=1)
+        x_hat = va / np.maximum(speed, 1e-9)[:, None]
+        y = np.column_stack([-x_hat[:, 1], x_hat[:, 0], np.zeros(len(v))])
+        y_norm = np.linalg.norm(y, axis=1)
+        y_hat = np.where((y_norm > 1e-9)[:, None], y / np.maximum(y_norm, 1e-12)[:, None], [0.0, 1.0, 0.0])
+        return x_hat, y_hat, np.cross(x_hat, y_hat), speed
+
+    rng = np.random.default_rng(3)
+    for k in range(400):
+        n = int(rng.integers(1, 30))
+        v = rng.normal(0, 20, (n, 3)) * rng.choice([0.0, 1e-12, 1e-6, 1.0, 100.0], (n, 3))
+        v[rng.integers(0, n), :2] = 0.0 if k % 3 == 0 else v[0, :2]
+        wind = (rng.normal(0, 3, (n, 3)), rng.normal(0, 3, 3), None)[k % 3]
+        for got, want in zip(flight_path_axes(v, wind), textbook(v, wind)):
+            assert got.tobytes() == want.tobytes()
