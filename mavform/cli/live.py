@@ -27,6 +27,7 @@ from pathlib import Path
 from mavform.cli.runfolder import METRICS_JSON, SUPERVISOR_TLOG, summary_table, write_run_folder
 from mavform.plant.world import fleet_faults, fleet_wind
 from mavform.supervisor import Supervisor, read_runlog
+from mavform.supervisor.run import LATE_STEPS
 
 
 EXIT_INTERRUPTED = 130        # after Ctrl-C (SIGINT); after SIGTERM the exit status is 0
@@ -348,9 +349,9 @@ def print_summary(doc: dict, out: Path, wall_s: float) -> None:
     figures = doc.get("figures")
     # what went wrong on the link, said only when it did (an attitude output's echo is not the command sent)
     trouble = f"{link['dropped_ticks']} ticks blind (no sample set), " if link.get("dropped_ticks") else ""
-    late = link.get("echo_mismatch", 0)
-    if doc.get("output", "accel") == "accel" and late > 0.05 * link.get("echoes_used", 0):
-        trouble += f"{late} of {link['echoes_used']} steps flew a late setpoint, "
+    stale = link.get("setpoints_stale", 0)
+    if doc.get("output", "accel") == "accel" and stale > 0.05 * link.get("echoes_used", 0):
+        trouble += f"{stale} of {link['echoes_used']} steps flew a setpoint {LATE_STEPS} or more steps old, "
     print(f"\nflew {doc['t_final_s']:.1f} s in {wall_s:.1f} s wall; {link['ticks']} ticks, "
           f"{link['samples_missing']} samples missing, {link['samples_dropped']} dropped, {trouble}"
           f"{link['errors']} errors; "

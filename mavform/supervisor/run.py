@@ -28,6 +28,10 @@ _ACTIVE, _LOST, _JOIN, _OUT = (int(s) for s in (FState.ACTIVE, FState.LOST, FSta
 ECHO_TOLERANCE_MPS2 = 1e-3         # echo vs command computed: beyond float32 rounding, the setpoint was late
 LATE_RELEASE_JOIN_STEPS = 5        # a follower released this many samples after T_r or later may have to join
 RATE_CHECK_TICKS = 50              # sample sets after the start over which the telemetry rate is judged
+#: a setpoint this many steps old is late enough to say (peer pair, a constant delay from the supervisor to every
+#: follower, error after 5 s: 1 and 2 steps 0.033 and 0.039 m against 0.028 m, 3 steps 0.22 m, 5 steps 1.5 m)
+LATE_STEPS = 3
+COMMAND_HISTORY = 8                # commands kept per follower to tell how many steps old an echoed one is
 
 
 def _uavs(numbers: list[int], most: int = 8) -> str:
@@ -50,6 +54,7 @@ class RunPhase:
         self.T_r = T
         self._last_tick_T = None
         self._prev_u = None
+        self._u_history = np.full((COMMAND_HISTORY, self.n, 3), np.nan)   # [k]: the command of k + 1 ticks ago
         self._rate_check = [0, 0]                     # sample sets ticked, blind ticks between them
         self.formations += 1
         self.phase = Phase.RUN
@@ -271,7 +276,7 @@ class RunPhase:
                     late = echo & (np.abs(applied - self._prev_u).max(axis=1) > ECHO_TOLERANCE_MPS2)
                     self.counters.echo_mismatch += int(np.count_nonzero(late))
                     if self.adapter is None:      # an attitude output's echo is what the attitude realised
-                        self._watch_setpoints(t, echo & ~late, echo)
+                        self._watch_setpoints(t, applied, echo, late)
             if self._unreleased.any() and T != self.T_r:
                 fresh = self._check_release(T, prev_dr, fresh)
         if la is not None:
@@ -283,28 +288,40 @@ class RunPhase:
         else:
             res = self._lagged_tick(T, t, xi, la, blind)
         self._prev_u = res.u
+        hist = self._u_history
+        hist[1:] = hist[:-1]
+        hist[0] = res.u
         self._last_tick_T = T
         self.last_result = res
         self.publisher.state(self.outbox, t, res, core.detector.detected, self.fstate == _ACTIVE)
         return res
 
-    def _watch_setpoints(self, t: float, on_time: np.ndarray, echoed: np.ndarray) -> None:
-        """Say when half of a follower's steps fly an older setpoint than the one computed for them (their echo
-        says so), and when that is over: the fleet steps before the answers arrive. A trial with mavform-sitl
-        --speedup 25 without --lockstep (a step every 0.8 ms of wall time, the supervisor falling behind the
-        fleet's clock) flew to 5.9 m of separation and 270 m of error with no word but "0 errors"."""
-        changes = self.setpoint_health.update(t, on_time, echoed)
+    def _watch_setpoints(self, t: float, applied: np.ndarray, echoed: np.ndarray, late: np.ndarray) -> None:
+        """Say when half of a follower's steps fly a setpoint :data:`LATE_STEPS` or more steps old (its echo is
+        the command of that many ticks ago, or of none kept), and when that is over. A step or two late is flown
+        well and is common on a real-time link; a supervisor that falls behind the fleet's clock is not: a trial
+        with mavform-sitl --speedup 25 without --lockstep (a step every 0.8 ms of wall time) flew to 5.9 m of
+        separation and 270 m of error with no word but "0 errors"."""
+        stale = np.zeros(self.n, dtype=bool)
+        if late.any():
+            rows = np.flatnonzero(late)
+            hist = self._u_history[:, rows]                                 # (H, m, 3)
+            match = np.abs(hist - applied[rows]).max(axis=2) <= ECHO_TOLERANCE_MPS2
+            steps = np.where(match.any(axis=0), match.argmax(axis=0), COMMAND_HISTORY)
+            stale[rows] = steps >= LATE_STEPS
+            self.counters.setpoints_stale += int(np.count_nonzero(stale))
+        changes = self.setpoint_health.update(t, echoed & ~stale, echoed)
         if not changes:
             return
-        late = [i + 1 for i, worse, _ in changes if worse]
-        back = [i + 1 for i, worse, _ in changes if not worse]
-        if late:
-            frac = max(f for _, worse, f in changes if worse)
+        worse = [i + 1 for i, is_worse, _ in changes if is_worse]
+        back = [i + 1 for i, is_worse, _ in changes if not is_worse]
+        if worse:
+            frac = max(f for _, is_worse, f in changes if is_worse)
             self.event(mavlink.MAV_SEVERITY_WARNING,
-                       f"setpoints late: {_uavs(late)} flew an older setpoint at up to {frac:.0%} of the steps "
-                       f"over the last 2 s (the vehicles step before the supervisor's answer arrives: a fleet "
-                       f"faster than the supervisor, flown better with --lockstep or at a lower --speedup, or a "
-                       f"link slower than T)")
+                       f"setpoints late: {_uavs(worse)} flew setpoints {LATE_STEPS} or more steps old "
+                       f"(≥ {LATE_STEPS * self.dt_ms} ms) at up to {frac:.0%} of the steps over the last 2 s: the "
+                       f"vehicles step before the supervisor's answer arrives (a fleet faster than the supervisor, "
+                       f"flown better with --lockstep or at a lower --speedup, or a link slower than that)")
         if back:
             self.event(mavlink.MAV_SEVERITY_INFO, f"setpoints on time again: {_uavs(back)}")
 

@@ -223,23 +223,28 @@ def test_telemetry_slower_than_the_scenario_s_period_is_said_once():
 
 
 def test_setpoints_that_miss_their_steps_are_said_once_and_their_end_too():
-    """Every setpoint a step late from 2 s to 6 s (what a fleet stepping faster than the supervisor answers
+    """Every setpoint 4 steps late from 2 s to 6 s (what a fleet stepping faster than the supervisor answers
     gives: mavform-sitl --speedup 25 without --lockstep flew to 5.9 m of separation, silently): one warning for
     all four followers, once the 2 s average passes a half, and one line when they are on time again."""
     scn = short(12.0, faults=())
-    pair = PeerPair(scn, GAINS, delay=lambda k, t: 1 if 3.2 <= t < 7.2 else 0)     # fleet time; t = 0 at 1.2 s
+    pair = PeerPair(scn, GAINS, delay=lambda k, t: 4 if 3.2 <= t < 7.2 else 0)     # fleet time; t = 0 at 1.2 s
     pair.run_until(13.0)
     late = [e for e in pair.texts() if e.text.startswith("setpoints late")]
     back = [e for e in pair.texts() if e.text.startswith("setpoints on time again")]
-    assert len(late) == 1 and late[0].text.startswith("setpoints late: UAV 1, 2, 3, 4 flew an older setpoint")
-    assert "--lockstep" in late[0].text
+    assert len(late) == 1
+    assert late[0].text.startswith("setpoints late: UAV 1, 2, 3, 4 flew setpoints 3 or more steps old (≥ 60 ms)")
+    assert "--lockstep" in late[0].text and pair.machine.counters.setpoints_stale > 4 * 150
     assert 2.0 + 1.0 < late[0].t_s < 2.0 + 2.0                  # the 2 s average passes 1/2 after 1.4 s
     assert len(back) == 1 and back[0].text == "setpoints on time again: UAV 1, 2, 3, 4"
     assert 6.0 + 2.5 < back[0].t_s < 6.0 + 3.5                  # and from 0.86 below 1/5 after 2.9 s
 
 
-def test_setpoints_on_time_say_nothing():
-    pair = PeerPair(short(8.0, faults=()), GAINS)
+@pytest.mark.parametrize("steps", [0, 1, 2])
+def test_setpoints_on_time_or_a_step_or_two_late_say_nothing(steps):
+    """A step or two late is flown well (0.033 / 0.039 m after 5 s against 0.028 m) and is what a real-time
+    link gives: the demo at --speedup 25 has half its setpoints a step late, a lossy relay most."""
+    pair = PeerPair(short(8.0, faults=()), GAINS, delay=lambda k, t: steps if t > 1.5 else 0)
     pair.run_until(8.0)
     assert not [e for e in pair.texts() if "setpoints" in e.text]
-    assert pair.machine.counters.echo_mismatch == 0
+    assert pair.machine.counters.setpoints_stale == 0
+    assert (pair.machine.counters.echo_mismatch > 300) == (steps > 0)
