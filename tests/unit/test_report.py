@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from mavform import report
+from mavform import report, report_style
 from mavform.core.gains import hand_gains
 from mavform.metrics import controller_metrics
 from mavform.reproduce import simulate
@@ -93,7 +93,7 @@ def test_decimated_series_keeps_spikes_and_its_point_budget():
     y[54_321, 0] = 7.0                 # a one-sample spike between any two strided samples
     y[12_345, 1] = -3.0
     vertices = report._series_vertices(t, y)
-    assert vertices.shape[0] == 2 and vertices.shape[1] <= report.DISPLAY_POINTS + 1
+    assert vertices.shape[0] == 2 and vertices.shape[1] <= report_style.DISPLAY_POINTS + 1
     assert vertices[0, :, 1].max() == 7.0 and vertices[1, :, 1].min() == -3.0
     assert np.all(np.diff(vertices[0, :, 0]) >= 0) and vertices[0, -1, 0] == t[-1]
 
