@@ -2,6 +2,7 @@
 
 * :mod:`~mavform.supervisor.machine` — the supervisor as a sans-I/O state machine (datagrams in, datagrams and
   events out; telemetry time and wall time as arguments), with :mod:`.run` (the RUN-phase tick),
+  :mod:`.receive` (what comes in), :mod:`.fleet_events` (what ends or changes the formation),
   :mod:`.followers` (link loss, re-admission, the graph), :mod:`.samples` (sample sets, dead reckoning),
   :mod:`.outbox` (routes, batching, command retries), :mod:`.publish` (what the GCS sees), :mod:`.state` (its
   vocabulary);

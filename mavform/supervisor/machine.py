@@ -66,18 +66,19 @@ from mavform.link.codec import MavCodec, mavlink, statustext
 from mavform.adapters import make_adapter
 from mavform.adapters.attitude import CLIP_MARGIN_MPS2, profile_for_airframe
 from mavform.adapters.realisable import Realisable, SlewRealisable
-from mavform.supervisor import autopilots, followers
+from mavform.supervisor import autopilots
 from mavform.link.ports import Address
 from mavform.link.signing import SigningState, Verifier
 from mavform.supervisor.lagged import LaggedEstimator
 from mavform.supervisor.linkhealth import LinkHealth
 from mavform.supervisor.outbox import CommandQueue, Outbox
 from mavform.supervisor.publish import Publisher
+from mavform.supervisor.fleet_events import FleetEvents
 from mavform.supervisor.receive import Receiving
 from mavform.supervisor.run import RunPhase
 from mavform.supervisor.samples import SampleTable
 from mavform.supervisor.state import (
-    GCS_LINK, Aborted, Datagram, Discovered, Finished, FollowerStatus, FState, Phase, StatusText,
+    GCS_LINK, Datagram, Discovered, Finished, FollowerStatus, FState, Phase, StatusText,
     SupervisorCounters, SupervisorOptions, supervisor_sysid,
 )
 
@@ -93,7 +94,7 @@ SILENCE_WARNING_S = 2.0            # wall time without any datagram before the G
 SILENCE_REPEAT_S = 30.0            # and again every this long while the silence lasts (the supervisor waits)
 
 
-class SupervisorMachine(Receiving, RunPhase):
+class SupervisorMachine(Receiving, RunPhase, FleetEvents):
     """The formation supervisor without I/O (see the module docstring).
 
     Parameters
@@ -344,56 +345,6 @@ class SupervisorMachine(Receiving, RunPhase):
         for msg in resend:
             self.counters.commands_sent += 1
             self._send_vehicle(sysid, msg)
-
-    def output_refused(self, k: int, text: str) -> None:
-        """Vehicle ``k`` says it does not fly this output (``receive.OUTPUT_REFUSED``): every follower of such a
-        fleet would fly its own guidance under a formation that believes it flies the law (a test pairing the
-        ideal airframe with an attitude output flew to 8.5 m of separation). Stop, once: hold the followers if
-        the formation runs, and say what to do."""
-        self.abort(f"UAV {k}: its airframe refuses SET_ATTITUDE_TARGET (the fleet flies the ideal airframe, "
-                   f"which takes acceleration setpoints): start mavform-sitl with --airframe realistic (or "
-                   f"jsbsim:MODEL), or use --output accel; not flying --output {self.output}",
-                   f"UAV {k} refuses SET_ATTITUDE_TARGET")
-
-    def vehicle_restarted(self, k: int, old_ms: int, new_ms: int) -> None:
-        """Vehicle k's clock began again (:meth:`Receiving._restart_evidence`). The formation's sample sets are
-        the vehicles' time_boot_ms: the leader's restart ends the formation (the followers hold; start supervise
-        again once the fleet flies); a follower's takes it out for the rest of the run, its samples ignored."""
-        self.restarted.add(k)
-        what = f"restarted (its time_boot_ms went back from {old_ms / 1000:.1f} s to {new_ms / 1000:.1f} s)"
-        who = "the leader (sysid 1)" if k == 0 else f"UAV {k} (sysid {k + 1})"
-        if k == 0 or self.phase is not Phase.RUN:       # no formation to keep flying (or none started yet)
-            self.abort(f"{who} {what}: the formation ends; start supervise again once the fleet flies",
-                       f"{who} restarted")
-            return
-        i = k - 1
-        self.event(mavlink.MAV_SEVERITY_CRITICAL, f"UAV {k}: {what}: out of the formation for this run")
-        if self.fstate[i] != FState.LOST:
-            T = int(self.table.last_tb[0])
-            followers.leave(self, i, FState.LOST)
-            self.lost_T[i] = T
-            followers.apply_graph(self, T)
-
-    def signed_fleet(self, sysid: int) -> None:
-        """A vehicle signs its packets and this supervisor has no key: the vehicle refuses every unsigned command
-        (ARM, modes, setpoints), so nothing could be flown; a test flew 'the formation' with no follower armed,
-        exit 0. Stop before anything is sent as a command, once."""
-        who = "the leader" if sysid == 1 else f"UAV {sysid - 1}"
-        self.abort(f"{who} (sysid {sysid}) signs its MAVLink 2 packets and refuses unsigned commands: start "
-                   f"supervise with the fleet's --signing-key FILE", f"sysid {sysid} signs, no key here")
-
-    def abort(self, reason: str, short: str) -> None:
-        """The formation cannot be flown (:class:`Aborted`, once): hold the followers if it runs, else do not
-        start; nothing more is streamed (``_tick``)."""
-        if self.aborted is not None:
-            return
-        self.aborted = reason
-        if self.phase is Phase.RUN:
-            self.phase = Phase.HOLD
-            self.hold_followers(f"{short}: followers hold (LOITER)")
-        else:
-            self.event(mavlink.MAV_SEVERITY_CRITICAL, f"{short}: not starting")
-        self._events.append(Aborted(reason))
 
     def hold_followers(self, why: str, which=None) -> None:
         self.event(mavlink.MAV_SEVERITY_CRITICAL, why)

@@ -1,0 +1,73 @@
+"""What the fleet does that ends or changes the formation, as the machine says it (:class:`FleetEvents`, mixed into
+:class:`~mavform.supervisor.machine.SupervisorMachine`, whose attributes it uses). Pure.
+
+Each is found on the wire by the receiving side (:mod:`mavform.supervisor.receive`) and ends here:
+
+* a vehicle that refuses the output (an attitude output on the ideal airframe): the formation is not flown;
+* a vehicle that signs while this supervisor has no key: nothing could be commanded;
+* a vehicle whose clock began again (a fleet or autopilot restarted under the supervisor): the leader's ends
+  the formation, a follower's takes it out for the run.
+
+:meth:`FleetEvents.abort` is the one way a formation is given up: once, followers held if it flies, an
+:class:`~mavform.supervisor.state.Aborted` event for the edge (which exits 2 or 1: ``mavform.cli.live``).
+"""
+
+from __future__ import annotations
+
+from mavform.link.codec import mavlink
+from mavform.supervisor import followers
+from mavform.supervisor.state import Aborted, FState, Phase
+
+
+class FleetEvents:
+    """The fleet events of :class:`~mavform.supervisor.machine.SupervisorMachine` (module docstring)."""
+
+    def output_refused(self, k: int, text: str) -> None:
+        """Vehicle ``k`` says it does not fly this output (``receive.OUTPUT_REFUSED``): every follower of such a
+        fleet would fly its own guidance under a formation that believes it flies the law (a test pairing the
+        ideal airframe with an attitude output flew to 8.5 m of separation). Stop, once: hold the followers if
+        the formation runs, and say what to do."""
+        self.abort(f"UAV {k}: its airframe refuses SET_ATTITUDE_TARGET (the fleet flies the ideal airframe, "
+                   f"which takes acceleration setpoints): start mavform-sitl with --airframe realistic (or "
+                   f"jsbsim:MODEL), or use --output accel; not flying --output {self.output}",
+                   f"UAV {k} refuses SET_ATTITUDE_TARGET")
+
+    def vehicle_restarted(self, k: int, old_ms: int, new_ms: int) -> None:
+        """Vehicle k's clock began again (:meth:`Receiving._restart_evidence`). The formation's sample sets are
+        the vehicles' time_boot_ms: the leader's restart ends the formation (the followers hold; start supervise
+        again once the fleet flies); a follower's takes it out for the rest of the run, its samples ignored."""
+        self.restarted.add(k)
+        what = f"restarted (its time_boot_ms went back from {old_ms / 1000:.1f} s to {new_ms / 1000:.1f} s)"
+        who = "the leader (sysid 1)" if k == 0 else f"UAV {k} (sysid {k + 1})"
+        if k == 0 or self.phase is not Phase.RUN:       # no formation to keep flying (or none started yet)
+            self.abort(f"{who} {what}: the formation ends; start supervise again once the fleet flies",
+                       f"{who} restarted")
+            return
+        i = k - 1
+        self.event(mavlink.MAV_SEVERITY_CRITICAL, f"UAV {k}: {what}: out of the formation for this run")
+        if self.fstate[i] != FState.LOST:
+            T = int(self.table.last_tb[0])
+            followers.leave(self, i, FState.LOST)
+            self.lost_T[i] = T
+            followers.apply_graph(self, T)
+
+    def signed_fleet(self, sysid: int) -> None:
+        """A vehicle signs its packets and this supervisor has no key: the vehicle refuses every unsigned command
+        (ARM, modes, setpoints), so nothing could be flown; a test flew 'the formation' with no follower armed,
+        exit 0. Stop before anything is sent as a command, once."""
+        who = "the leader" if sysid == 1 else f"UAV {sysid - 1}"
+        self.abort(f"{who} (sysid {sysid}) signs its MAVLink 2 packets and refuses unsigned commands: start "
+                   f"supervise with the fleet's --signing-key FILE", f"sysid {sysid} signs, no key here")
+
+    def abort(self, reason: str, short: str) -> None:
+        """The formation cannot be flown (:class:`Aborted`, once): hold the followers if it runs, else do not
+        start; nothing more is streamed (``_tick``)."""
+        if self.aborted is not None:
+            return
+        self.aborted = reason
+        if self.phase is Phase.RUN:
+            self.phase = Phase.HOLD
+            self.hold_followers(f"{short}: followers hold (LOITER)")
+        else:
+            self.event(mavlink.MAV_SEVERITY_CRITICAL, f"{short}: not starting")
+        self._events.append(Aborted(reason))
