@@ -185,7 +185,8 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
         self._last_tick_T: int | None = None
         self._done_T = -1
         self._pre_commands: dict[int, list[str]] = {}
-        self._prev_u: np.ndarray | None = None         # the core's last command (ENU), for rows without an echo
+        #: the core's commands (ENU) of the last ticks, [0] the latest (RunPhase._start makes it, per formation)
+        self._u_history: np.ndarray | None = None
         self._unreleased = np.zeros(n, dtype=bool)       # armed at T_r but not yet seen armed (frozen on the rail)
         self._decoders: dict[int, MavCodec] = {}        # pymavlink per endpoint, for the packets off the fast path
         self._hb = mavlink.MAVLink_heartbeat_message(

@@ -53,7 +53,6 @@ class RunPhase:
         self.core = FormationCore(self.scn, self.gains, self.variant, realisable=self.realisable)
         self.T_r = T
         self._last_tick_T = None
-        self._prev_u = None
         self._u_history = np.full((COMMAND_HISTORY, self.n, 3), np.nan)   # [k]: the command of k + 1 ticks ago
         self._rate_check = [0, 0]                     # sample sets ticked, blind ticks between them
         self.formations += 1
@@ -265,15 +264,16 @@ class RunPhase:
             la = table.leader_accel_enu(T)
             # the command each follower applied over the step that ended at T (its echo); the last command
             # computed where there is none (then the core sees no difference)
-            if self._prev_u is not None:
+            if self._last_tick_T is not None:
+                prev_u = self._u_history[0]               # the command computed at the last tick
                 echo = (table.echo_tb[1:] == T) & active
                 n_echo = int(np.count_nonzero(echo))
                 self.counters.echoes_missing += int(np.count_nonzero(fresh & ~echo))
                 if n_echo:
-                    applied = self._prev_u.copy()
+                    applied = prev_u.copy()
                     applied[echo] = ned_to_enu(table.echo_ned[1:][echo])
                     self.counters.echoes_used += n_echo
-                    late = echo & (np.abs(applied - self._prev_u).max(axis=1) > ECHO_TOLERANCE_MPS2)
+                    late = echo & (np.abs(applied - prev_u).max(axis=1) > ECHO_TOLERANCE_MPS2)
                     self.counters.echo_mismatch += int(np.count_nonzero(late))
                     if self.adapter is None:      # an attitude output's echo is what the attitude realised
                         self._watch_setpoints(t, applied, echo, late)
@@ -287,7 +287,6 @@ class RunPhase:
             res = core.tick(t, xi[1:], xi[0], leader_accel=la, fresh=fresh, applied=applied)
         else:
             res = self._lagged_tick(T, t, xi, la, blind)
-        self._prev_u = res.u
         hist = self._u_history
         hist[1:] = hist[:-1]
         hist[0] = res.u
