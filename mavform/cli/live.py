@@ -351,7 +351,9 @@ def print_summary(doc: dict, out: Path, wall_s: float) -> None:
     trouble = f"{link['dropped_ticks']} ticks blind (no sample set), " if link.get("dropped_ticks") else ""
     stale = link.get("setpoints_stale", 0)
     if doc.get("output", "accel") == "accel" and stale > 0.05 * link.get("echoes_used", 0):
-        trouble += f"{stale} of {link['echoes_used']} steps flew a setpoint {LATE_STEPS} or more steps old, "
+        none = link.get("setpoints_unmatched", 0)
+        theirs = f" ({none} of them none of the supervisor's recent commands)" if none else ""
+        trouble += f"{stale} of {link['echoes_used']} steps flew a setpoint {LATE_STEPS} or more steps old{theirs}, "
     print(f"\nflew {doc['t_final_s']:.1f} s in {wall_s:.1f} s wall; {link['ticks']} ticks, "
           f"{link['samples_missing']} samples missing, {link['samples_dropped']} dropped, {trouble}"
           f"{link['errors']} errors; "

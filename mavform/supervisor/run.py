@@ -54,6 +54,8 @@ class RunPhase:
         self.T_r = T
         self._last_tick_T = None
         self._u_history = np.full((COMMAND_HISTORY, self.n, 3), np.nan)   # [k]: the command of k + 1 ticks ago
+        self._stale_seen = np.zeros((2, self.n), dtype=np.int64)   # stale echoes found in it / in none of it
+        self._foreign_said = np.zeros(self.n, dtype=bool)          # "setpoints not the supervisor's" said
         self._rate_check = [0, 0]                     # sample sets ticked, blind ticks between them
         self.formations += 1
         self.phase = Phase.RUN
@@ -300,29 +302,58 @@ class RunPhase:
         the command of that many ticks ago, or of none kept), and when that is over. A step or two late is flown
         well and is common on a real-time link; a supervisor that falls behind the fleet's clock is not: a trial
         with mavform-sitl --speedup 25 without --lockstep (a step every 0.8 ms of wall time) flew to 5.9 m of
-        separation and 270 m of error with no word but "0 errors"."""
+        separation and 270 m of error with no word but "0 errors". An echo that is none of the last
+        :data:`COMMAND_HISTORY` commands is counted apart: when those are most of a follower's, the warning says
+        another client may be commanding it (a second offboard script sending it setpoints flies some of its
+        steps; told "late", its operator would look at the wrong end)."""
         stale = np.zeros(self.n, dtype=bool)
         if late.any():
             rows = np.flatnonzero(late)
             hist = self._u_history[:, rows]                                 # (H, m, 3)
             match = np.abs(hist - applied[rows]).max(axis=2) <= ECHO_TOLERANCE_MPS2
-            steps = np.where(match.any(axis=0), match.argmax(axis=0), COMMAND_HISTORY)
+            found = match.any(axis=0)
+            steps = np.where(found, match.argmax(axis=0), COMMAND_HISTORY)
             stale[rows] = steps >= LATE_STEPS
+            self._stale_seen[0, rows] += found & (steps >= LATE_STEPS)
+            self._stale_seen[1, rows] += ~found
             self.counters.setpoints_stale += int(np.count_nonzero(stale))
+            self.counters.setpoints_unmatched += int(np.count_nonzero(~found))
         changes = self.setpoint_health.update(t, echoed & ~stale, echoed)
         if not changes:
             return
-        worse = [i + 1 for i, is_worse, _ in changes if is_worse]
+        worse = [i for i, is_worse, _ in changes if is_worse]
         back = [i + 1 for i, is_worse, _ in changes if not is_worse]
         if worse:
             frac = max(f for _, is_worse, f in changes if is_worse)
-            self.event(mavlink.MAV_SEVERITY_WARNING,
-                       f"setpoints late: {_uavs(worse)} flew setpoints {LATE_STEPS} or more steps old "
-                       f"(≥ {LATE_STEPS * self.dt_ms} ms) at up to {frac:.0%} of the steps over the last 2 s: the "
-                       f"vehicles step before the supervisor's answer arrives (a fleet faster than the supervisor, "
-                       f"flown better with --lockstep or at a lower --speedup, or a link slower than that)")
+            seen = self._stale_seen[:, worse]
+            foreign = [i + 1 for i, found, none in zip(worse, *seen.tolist()) if none > found]
+            old = [i + 1 for i, found, none in zip(worse, *seen.tolist()) if none <= found]
+            self._stale_seen[:, worse] = 0
+            self._foreign_said[[i - 1 for i in foreign]] = True
+            if old:
+                self.event(mavlink.MAV_SEVERITY_WARNING,
+                           f"setpoints late: {_uavs(old)} flew setpoints {LATE_STEPS} or more steps old "
+                           f"(≥ {LATE_STEPS * self.dt_ms} ms) at up to {frac:.0%} of the steps over the last 2 s: "
+                           f"the vehicles step before the supervisor's answer arrives (a fleet faster than the "
+                           f"supervisor, flown better with --lockstep or at a lower --speedup, or a link slower "
+                           f"than that)")
+            if foreign:
+                self.event(mavlink.MAV_SEVERITY_WARNING,
+                           f"setpoints not the supervisor's: {_uavs(foreign)} flew setpoints that are none of "
+                           f"its last {COMMAND_HISTORY} commands at up to {frac:.0%} of the steps over the last 2 s: "
+                           f"another client is commanding them (a second offboard script or GCS sending "
+                           f"SET_POSITION_TARGET_LOCAL_NED), or they are more than {COMMAND_HISTORY * self.dt_ms} "
+                           f"ms late (a fleet faster than the supervisor: --lockstep or a lower --speedup)")
         if back:
-            self.event(mavlink.MAV_SEVERITY_INFO, f"setpoints on time again: {_uavs(back)}")
+            rows = [i - 1 for i in back]
+            said = self._foreign_said[rows].tolist()
+            self._foreign_said[rows] = False
+            on_time = [i for i, f in zip(back, said) if not f]
+            ours = [i for i, f in zip(back, said) if f]
+            if on_time:
+                self.event(mavlink.MAV_SEVERITY_INFO, f"setpoints on time again: {_uavs(on_time)}")
+            if ours:
+                self.event(mavlink.MAV_SEVERITY_INFO, f"flying the supervisor's setpoints again: {_uavs(ours)}")
 
     def _first_samples(self, T: int, xi: np.ndarray, fresh: np.ndarray) -> None:
         """A follower whose sample of T_r was lost starts the detector and the observer from its dead-reckoned

@@ -142,6 +142,7 @@ class SupervisorCounters:
     late_releases: int = 0            # followers whose ARM took effect after the first formation step
     echo_mismatch: int = 0            # echoes that differ from the command computed for that step (it was late)
     setpoints_stale: int = 0          # of those, the ones LATE_STEPS or more steps old (run.LATE_STEPS)
+    setpoints_unmatched: int = 0      # of those, the ones none of the last COMMAND_HISTORY commands (run.py)
     saturated_ticks: int = 0          # follower-ticks whose command the output could not fly as given (clipped)
     # the lagged estimator (estimator_lag_ms > 0; mavform.supervisor.lagged)
     samples_late: int = 0             # samples that came after their tick, used by the lagged estimator

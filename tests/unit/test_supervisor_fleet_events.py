@@ -239,6 +239,32 @@ def test_setpoints_that_miss_their_steps_are_said_once_and_their_end_too():
     assert 6.0 + 2.5 < back[0].t_s < 6.0 + 3.5                  # and from 0.86 below 1/5 after 2.9 s
 
 
+def test_setpoints_from_another_client_are_said_as_not_the_supervisor_s():
+    """A second client (sysid 255 on the GCS link: an offboard script, a GCS) streams its own setpoints to UAV 2
+    from 4 s to 6 s; the vehicle flies whichever came last, about every other step. Said as setpoints that are
+    none of the supervisor's commands, naming another client (before: "setpoints late ... --lockstep", the wrong
+    end to look at), for UAV 2 alone, and one line when it flies the supervisor's again."""
+    from mavform.link.codec import MavCodec
+    from sitl.fleet_model import Link
+
+    pair = PeerPair(short(12.0, faults=()), GAINS)
+    pair.run_until(5.2)
+    other = MavCodec(255, 190)
+    while pair.t_s < 7.2:                                    # fleet time; the formation's t = 0 at 1.2 s
+        sp = mavlink.MAVLink_set_position_target_local_ned_message(
+            pair.fleet.time_boot_ms, 3, 1, mavlink.MAV_FRAME_LOCAL_NED, 3135, 0, 0, 0, 0, 0, 0, 3.0, 0.0, 0.0, 0, 0)
+        pair.fleet.receive(2, Link.GCS, other.encode(sp), ("127.0.0.1", 14550))
+        pair.step()
+    pair.run_until(12.0)
+    said = [e.text for e in pair.texts() if "setpoints" in e.text]
+    assert len(said) == 2, said
+    assert said[0].startswith("setpoints not the supervisor's: UAV 2 flew setpoints that are none of its last 8 "
+                              "commands") and "another client" in said[0]
+    assert said[1] == "flying the supervisor's setpoints again: UAV 2"
+    assert pair.machine.counters.setpoints_unmatched > 40
+    assert not pair.machine.core.funnels.violations
+
+
 @pytest.mark.parametrize("steps", [0, 1, 2])
 def test_setpoints_on_time_or_a_step_or_two_late_say_nothing(steps):
     """A step or two late is flown well (0.033 / 0.039 m after 5 s against 0.028 m) and is what a real-time
