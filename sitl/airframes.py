@@ -55,11 +55,15 @@ class RealisticFleet:
     ``stall_events`` / ``overbank_events`` (n,) the airframe's counters.
     """
 
-    def __init__(self, state: physics.State, params: AirframeParams = AirframeParams()):
+    def __init__(self, state: physics.State, params: AirframeParams = AirframeParams(), accel_enu=None):
+        """``accel_enu`` (n, 3) or (3,): the acceleration each vehicle is flying at the start, which its attitude
+        and throttle are trimmed for (None: straight and level; the fleet gives its leader's path's)."""
         pos, vel = enu_to_ned(state.position), enu_to_ned(state.velocity)
         n = self._n = pos.shape[0]
+        accel = None if accel_enu is None else enu_to_ned(np.broadcast_to(accel_enu, (n, 3)))
         #: rows 0..n-1 the vehicles, rows n..2n-1 their healthy twins (one vectorised call steps both)
-        self.airframe = PointMassAirframe(np.vstack([pos, pos]), np.vstack([vel, vel]), params)
+        self.airframe = PointMassAirframe(np.vstack([pos, pos]), np.vstack([vel, vel]), params,
+                                          accel_ned=None if accel is None else np.vstack([accel, accel]))
         self.state = state
         self.echo_enu = np.zeros((n, 3))
         self._twins = np.arange(2 * n) >= n

@@ -29,6 +29,7 @@ import numpy as np
 from mavform.link.codec import mavlink
 from mavform.link.signing import GcsPolicy
 from mavform.plant import physics
+from mavform.plant.trajectory import Reference
 from mavform.plant.world import fleet_faults, fleet_state, fleet_wind
 from sitl.airframes import RealisticFleet, check_airframe
 from sitl.autopilot import Mode
@@ -41,8 +42,8 @@ __all__ = ["FleetConfig", "FleetModel", "Link", "Outgoing"]
 
 def _airframes(name: str, state, scn):
     """The airframe object of ``name`` (not ``ideal``) for the fleet's initial ``state``."""
-    if name == "realistic":
-        return RealisticFleet(state)
+    if name == "realistic":       # trimmed in the leader's path at t = 0, as a formation already flying it
+        return RealisticFleet(state, accel_enu=Reference.from_leader(scn.leader).at(0.0)[2])
     from sitl.jsbsim_fleet import JsbsimFleet        # lazy: jsbsim is an optional extra
     return JsbsimFleet(name.split(":", 1)[1], state, scn)
 

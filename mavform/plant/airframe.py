@@ -192,15 +192,15 @@ class PointMassAirframe:
     """
 
     def __init__(self, position_ned, velocity_ned, params: AirframeParams = AirframeParams(), wind_ned=None,
-                 roll=None, pitch=None, throttle=None):
+                 roll=None, pitch=None, throttle=None, accel_ned=None):
         self.params = params
         self._p = np.array(position_ned, dtype=float, ndmin=2)
         n = self._p.shape[0]
         self._v = _mat(velocity_ned, n, "velocity_ned").copy()
         self._wind = _mat(wind_ned, n, "wind_ned").copy()
         prof = params.attitude_profile()
-        trim = accel_to_attitude(np.zeros((n, 3)), self._v, prof, self._wind)
-        self._roll = _vec(roll, n, "roll", 0.0).copy()
+        trim = accel_to_attitude(_mat(accel_ned, n, "accel_ned"), self._v, prof, self._wind)
+        self._roll = (trim.roll if roll is None else _vec(roll, n, "roll")).copy()
         self._pitch = (trim.pitch if pitch is None else _vec(pitch, n, "pitch")).copy()
         self._thr = (trim.throttle if throttle is None else _vec(throttle, n, "throttle")).copy()
         self._thrust_loss = np.zeros(n)

@@ -183,3 +183,20 @@ def test_a_stall_is_counted_and_announced():
         peer.send(2, _att(model, 2, 0.0, np.deg2rad(30.0), 0.0, 7))
         texts += [m.text for m in peer.sample() if m.get_type() == "STATUSTEXT" and m.get_srcSystem() == 2]
     assert model.stalls >= 1 and any(t.startswith("stall at") for t in texts), texts
+
+
+def test_the_realistic_fleet_starts_trimmed_in_its_leader_s_turn():
+    """The scenario's formation is already flying the leader's path at t = 0 (the leader on its reference, the
+    followers at their slots): every airframe starts banked and trimmed for the path's acceleration (Section 5:
+    4 m/s² toward the spiral's axis), not wings level. Before, the leader took ≈ 1 s to roll into its own turn
+    and drifted off its path while echoing the −4 m/s² it commanded; through px4-attitude at 20 m/s, 1 funnel
+    violation on seed 1 (3 / 4 on seeds 4 / 6) came from that start, now 0 (1 / 2)."""
+    model = FleetModel(load_scenario(), FleetConfig(followers=2, airframe="realistic"))
+    roll = model.airframes.airframe.roll.copy()                  # every vehicle and its twin, before any step
+    np.testing.assert_allclose(np.degrees(roll), -np.degrees(np.arctan(4.0 / 9.80665)), atol=0.5)  # left
+    peer = Peer(model)
+    peer.send(1, _cmd(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+    v0 = model.state.velocity[0].copy()
+    peer.sample()
+    accel = (model.state.velocity[0] - v0) / model.dt              # the leader's, ENU, over its first step
+    np.testing.assert_allclose(accel, [-4.0, 0.0, 0.0], atol=0.1)  # the spiral's axis is −x from (100, 0)
