@@ -144,10 +144,13 @@ async def _run(scn, options, duration) -> None:
         print(f"mavform-sitl: listening on udp {options.bind_host}: GCS link ports "
               f"{','.join(map(str, fleet.gcs_ports))}; supervisor link ports {','.join(map(str, fleet.sup_ports))}",
               flush=True)
+        ports.warn_unresolved("mavform-sitl", (("--gcs", options.gcs_addr[0]),
+                                               ("--sup-target", fleet.sup_targets[0][0])))
         await fleet.run_until(duration)
         s = fleet.stats
+        refused = f", {s.socket_errors} datagrams the system refused to send" if s.socket_errors else ""
         print(f"mavform-sitl: stopped at t={fleet.t_s:.2f} s ({s.steps} steps, {s.lockstep_timeouts} lockstep "
-              f"timeouts, {s.handler_errors} handler errors)", flush=True)
+              f"timeouts, {s.handler_errors} handler errors{refused})", flush=True)
 
 
 def _terminate_like_ctrl_c() -> None:

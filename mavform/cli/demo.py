@@ -26,7 +26,7 @@ from mavform.cli.options import (LAG_HELP, REAL_TIME_LAG_MS, add_command, add_ga
                                  positive_float, resolve_output)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.keyfile import check_key
-from mavform.link.ports import DEFAULT_GCS, Address, format_host_port
+from mavform.link.ports import DEFAULT_GCS, Address, format_host_port, warn_unresolved
 from mavform.supervisor import Supervisor, SupervisorOptions
 from sitl.airframes import JSBSIM_PREFIX, check_airframe
 from sitl.autopilot import Mode
@@ -137,6 +137,7 @@ def run(ns: argparse.Namespace) -> int:
     print(f"mavform demo: {scn.name}, {scn.n_followers} followers, {scn.duration_s:g} s, "
           f"{'lockstep' if ns.lockstep else f'speedup {ns.speedup:g}'}; GCS {format_host_port(ns.gcs)}; "
           f"run folder {out}", flush=True)
+    warn_unresolved("mavform demo", (("--gcs", ns.gcs[0]),))
     t0 = time.perf_counter()
     sup = None
     with stop.outside_loop():

@@ -110,6 +110,7 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
             print(f"mavform supervise: listening on udp {ns.bind}:{','.join(map(str, sup.ports))} for "
                   f"{scn.n_followers + 1} vehicles; GCS {ports.format_host_port(ns.gcs)}; run folder {out}; "
                   f"Ctrl-C to stop", file=stream, flush=True)
+            ports.warn_unresolved("mavform supervise", (("--gcs", ns.gcs[0]),))
             with routed_logs(tty, plain=not tty) as logs:
                 await run_with_status(sup, StatusDisplay(stream, logs, period_plain=None))
 

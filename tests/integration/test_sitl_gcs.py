@@ -186,6 +186,24 @@ def test_cli_runs_for_a_duration_and_closes():
     assert "stopped at t=1.00" in res.stdout
 
 
+def test_cli_says_a_gcs_host_that_does_not_resolve_and_what_was_lost():
+    """A typo in --gcs (a name that does not resolve: .invalid never does, RFC 2606) ran silently before, the
+    GCS never receiving a datagram: now one warning line at start-up, and the stop line counts the datagrams
+    the system refused. A name is still looked up at every send (a GCS container that starts later is
+    reached), so it is a warning, not an error; sup-target 127.0.0.1 resolves and is not named."""
+    res = _cli("--gcs-base-port", "0", "--sup-base-port", "0", "--gcs", "no-such-gcs.invalid:14550",
+               "--sup-target", "127.0.0.1:9", "--sup-single-port", "--speedup", "20", "--duration", "1")
+    assert res.returncode == 0, res.stderr
+    warned = [line for line in res.stderr.splitlines() if "does not resolve" in line]
+    assert warned == [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(warned) == 1 and "--gcs host 'no-such-gcs.invalid'" in warned[0], res.stderr
+    stop = [line for line in res.stdout.splitlines() if "stopped at t=1.00" in line]
+    assert stop and "datagrams the system refused to send" in stop[0]
+    assert "refused" not in _cli("--gcs-base-port", "0", "--sup-base-port", "0", "--gcs", "localhost:9",
+                                 "--sup-target", "127.0.0.1:9", "--sup-single-port", "--speedup", "20",
+                                 "--duration", "0.5").stdout
+
+
 def test_cli_ardupilot_profile_announces_itself():
     res = _cli("--gcs-base-port", "0", "--sup-base-port", "0", "--gcs", "127.0.0.1:9", "--sup-target",
                "127.0.0.1:9", "--sup-single-port", "--speedup", "20", "--duration", "0.5", "--autopilot", "ardupilot")
