@@ -17,6 +17,7 @@ import sys
 
 try:                         # Ctrl-C while the fleet starts (numpy loads): no traceback
     from mavform.errors import MavformError
+    from mavform.cli.hosts import warn_unresolved
     from mavform.link import ports
     from mavform.scenario import load_scenario
 except KeyboardInterrupt:
@@ -144,7 +145,7 @@ async def _run(scn, options, duration) -> None:
         print(f"mavform-sitl: listening on udp {options.bind_host}: GCS link ports "
               f"{','.join(map(str, fleet.gcs_ports))}; supervisor link ports {','.join(map(str, fleet.sup_ports))}",
               flush=True)
-        ports.warn_unresolved("mavform-sitl", (("--gcs", options.gcs_addr[0]),
+        warn_unresolved("mavform-sitl", (("--gcs", options.gcs_addr[0]),
                                                ("--sup-target", fleet.sup_targets[0][0])))
         await fleet.run_until(duration)
         s = fleet.stats

@@ -26,7 +26,8 @@ from mavform.cli.options import (LAG_HELP, REAL_TIME_LAG_MS, add_command, add_ga
                                  positive_float, resolve_output)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.keyfile import check_key
-from mavform.link.ports import DEFAULT_GCS, Address, format_host_port, warn_unresolved
+from mavform.cli.hosts import warn_unresolved
+from mavform.link.ports import DEFAULT_GCS, Address, format_host_port
 from mavform.supervisor import Supervisor, SupervisorOptions
 from sitl.airframes import JSBSIM_PREFIX, check_airframe
 from sitl.autopilot import Mode

@@ -20,6 +20,7 @@ from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary,
 from mavform.cli.options import (LAG_HELP, REAL_TIME_LAG_MS, add_command, add_gains_option, add_gcs_option,
                                  add_output_options, add_run_folder_options, add_scenario_options, lag_ms,
                                  positive_float, sysid)
+from mavform.cli.hosts import warn_unresolved
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.errors import MavformError
 from mavform.keyfile import check_key
@@ -110,7 +111,7 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
             print(f"mavform supervise: listening on udp {ns.bind}:{','.join(map(str, sup.ports))} for "
                   f"{scn.n_followers + 1} vehicles; GCS {ports.format_host_port(ns.gcs)}; run folder {out}; "
                   f"Ctrl-C to stop", file=stream, flush=True)
-            ports.warn_unresolved("mavform supervise", (("--gcs", ns.gcs[0]),))
+            warn_unresolved("mavform supervise", (("--gcs", ns.gcs[0]),))
             with routed_logs(tty, plain=not tty) as logs:
                 await run_with_status(sup, StatusDisplay(stream, logs, period_plain=None))
 
