@@ -23,6 +23,11 @@ ARDUPILOT = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
 OFFBOARD_MODES = {PX4: custom_mode_of("OFFBOARD"), ARDUPILOT: plane_custom_mode_of("OFFBOARD")}
 
 
+#: the autopilot each attitude-level output is the interface of (``accel`` is both's); its name for messages
+OUTPUT_AUTOPILOT = {"px4-attitude": PX4, "ardupilot-attitude": ARDUPILOT, "ardupilot-slew": ARDUPILOT}
+NAMES = {PX4: "PX4", ARDUPILOT: "ArduPilot"}
+
+
 def is_ardupilot(autopilot: int | None) -> bool:
     return autopilot == ARDUPILOT
 

@@ -3,7 +3,8 @@
 
 Each is found on the wire by the receiving side (:mod:`mavform.supervisor.receive`) and ends here:
 
-* a vehicle that refuses the output (an attitude output on the ideal airframe): the formation is not flown;
+* a vehicle that refuses the output (an attitude output on the ideal airframe), or whose autopilot is not the
+  output's (``px4-attitude`` to ArduPilot vehicles, ``ardupilot-*`` to PX4 ones): the formation is not flown;
 * a vehicle that signs while this supervisor has no key: nothing could be commanded;
 * a vehicle whose clock began again (a fleet or autopilot restarted under the supervisor): the leader's ends
   the formation, a follower's takes it out for the run.
@@ -15,7 +16,7 @@ Each is found on the wire by the receiving side (:mod:`mavform.supervisor.receiv
 from __future__ import annotations
 
 from mavform.link.codec import mavlink
-from mavform.supervisor import followers
+from mavform.supervisor import autopilots, followers
 from mavform.supervisor.state import Aborted, FState, Phase
 
 
@@ -31,6 +32,27 @@ class FleetEvents:
                    f"which takes acceleration setpoints): start mavform-sitl with --airframe realistic (or "
                    f"jsbsim:MODEL), or use --output accel; not flying --output {self.output}",
                    f"UAV {k} refuses SET_ATTITUDE_TARGET")
+
+    def wrong_autopilot(self) -> bool:
+        """At discovery: an attitude output meant for one autopilot and a vehicle whose HEARTBEAT says it is the
+        other. Before, ``--output ardupilot-attitude`` against PX4 vehicles armed them, had OFFBOARD refused 13
+        times (PX4 waits for a setpoint stream it does not get), flew 10 s of nothing with the followers in
+        POSCTL (100-180 m of "error") and exited 0. True (and aborted) if so."""
+        want = autopilots.OUTPUT_AUTOPILOT.get(self.output)
+        if want is None:
+            return False
+        other = [k for k, ap in enumerate(self.autopilot)
+                 if ap in autopilots.NAMES and ap != want]
+        if not other:
+            return False
+        k = other[0]
+        who = "the leader (sysid 1)" if k == 0 else f"UAV {k} (sysid {k + 1})"
+        fix = "px4-attitude" if want == autopilots.ARDUPILOT else "ardupilot-attitude (or ardupilot-slew)"
+        self.abort(f"{who} runs {autopilots.NAMES[self.autopilot[k]]} (its HEARTBEAT says so), but --output "
+                   f"{self.output} is {autopilots.NAMES[want]}'s interface: use --output {fix} or accel, or start "
+                   f"mavform-sitl with --autopilot {'ardupilot' if want == autopilots.ARDUPILOT else 'px4'}",
+                   f"{who}: {autopilots.NAMES[self.autopilot[k]]}, not {autopilots.NAMES[want]}")
+        return True
 
     def vehicle_restarted(self, k: int, old_ms: int, new_ms: int) -> None:
         """Vehicle k's clock began again (:meth:`Receiving._restart_evidence`). The formation's sample sets are

@@ -408,6 +408,8 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
         phase = self.phase
         if phase is Phase.DISCOVER:
             if self.hb_seen.all():
+                if self.wrong_autopilot():
+                    return
                 self.takeover = bool(self.armed[0])
                 self._events.append(Discovered(self.takeover))
                 self.phase = Phase.WARMUP

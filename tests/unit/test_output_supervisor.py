@@ -34,6 +34,25 @@ def test_unknown_output_is_refused():
         SupervisorOptions(output="rates").check()
 
 
+@pytest.mark.parametrize("output,autopilot,says", [
+    ("ardupilot-attitude", "px4", "runs PX4 (its HEARTBEAT says so), but --output ardupilot-attitude is ArduPilot's"),
+    ("ardupilot-slew", "px4", "runs PX4"),
+    ("px4-attitude", "ardupilot", "runs ArduPilot (its HEARTBEAT says so), but --output px4-attitude is PX4's")])
+def test_an_attitude_output_for_the_other_autopilot_is_refused_at_discovery(output, autopilot, says):
+    """An attitude output speaks one autopilot's interface. Before, --output ardupilot-attitude against PX4
+    vehicles armed them, had OFFBOARD refused 13 times, flew 10 s of nothing (followers in POSCTL, 100-180 m
+    of "error") and exited 0. Now: refused once every vehicle is heard, before anything is armed."""
+    from mavform.supervisor.state import Aborted
+
+    scn = dataclasses.replace(load_scenario("scenarios/paper-realistic.toml"), duration_s=3.0)
+    pair = PeerPair(scn, hand_gains(), options=SupervisorOptions(set_timeout_s=0.01, output=output), duration_s=3.0)
+    pair.fleet = FleetModel(scn, FleetConfig(autopilot=autopilot, airframe="realistic"))
+    pair.run_until(3.0)
+    aborted = [e for e in pair.events if isinstance(e, Aborted)]
+    assert len(aborted) == 1 and says in aborted[0].reason and "mavform-sitl with --autopilot" in aborted[0].reason
+    assert not any(v.autopilot.armed for v in pair.fleet.vehicles)                # nothing was armed
+
+
 @pytest.mark.parametrize("output,autopilot", [("px4-attitude", "px4"), ("ardupilot-attitude", "ardupilot")])
 def test_attitude_output_flies_the_matching_profile_without_sockets(output, autopilot):
     scn = dataclasses.replace(load_scenario("scenarios/paper-realistic.toml"), duration_s=3.0)
