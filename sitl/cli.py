@@ -17,7 +17,6 @@ import sys
 
 try:                         # Ctrl-C while the fleet starts (numpy loads): no traceback
     from mavform.errors import MavformError
-    from mavform.cli.hosts import warn_unresolved
     from mavform.link import ports
     from mavform.scenario import load_scenario
 except KeyboardInterrupt:
@@ -131,6 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 async def _run(scn, options, duration) -> None:
+    from mavform.cli.hosts import warn_unresolved
     from sitl.fleet import Fleet
 
     async with Fleet(scn, options) as fleet:

@@ -27,7 +27,7 @@ from pathlib import Path
 from mavform.cli.runfolder import METRICS_JSON, SUPERVISOR_TLOG, summary_table, write_run_folder
 from mavform.plant.world import fleet_faults, fleet_wind
 from mavform.supervisor import Supervisor, read_runlog
-from mavform.supervisor.run import LATE_STEPS
+from mavform.supervisor.echoes import LATE_STEPS
 
 
 EXIT_INTERRUPTED = 130        # after Ctrl-C (SIGINT); after SIGTERM the exit status is 0

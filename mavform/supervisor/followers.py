@@ -69,7 +69,8 @@ def update(m, T: int) -> None:
     back_now = (st == _LOST) & (silent < 2 * m.dt_ms) & (m.hb_T[1:] > m.lost_T)
     left_now = member & m.engaged & ~ob
     no_engage = member & ~m.engaged & (T - m.admitted_T > ENGAGE_TIMEOUT_MS)
-    in_now = (st == _OUT) & ob
+    m.held_out &= ob                 # held by the supervisor (echoes: clamped) until seen out of OFFBOARD once
+    in_now = (st == _OUT) & ob & ~m.held_out
     flagged = lost_now | back_now | left_now | no_engage | in_now
     if not flagged.any():
         return

@@ -23,8 +23,9 @@ class LinkHealth:
     (any other per-tick miss too: the supervisor also watches its setpoints with one, ``degraded`` 0.5)."""
 
     def __init__(self, n: int, dt_s: float, degraded: float = DEGRADED_FRACTION,
-                 recovered: float = RECOVERED_FRACTION):
-        self.alpha = min(1.0, dt_s / WINDOW_S)
+                 recovered: float = RECOVERED_FRACTION, window_s: float = WINDOW_S):
+        self.alpha = min(1.0, dt_s / window_s)
+        self.window_s = window_s
         self.degraded_fraction, self.recovered_fraction = degraded, recovered
         self.missed = np.zeros(n)
         self.degraded = np.zeros(n, dtype=bool)
@@ -38,9 +39,9 @@ class LinkHealth:
         self.missed = np.where(watched, self.missed + self.alpha * (miss - self.missed), self.missed)
         # judged only once the average spans its window (at the start a few late samples are 5 % of nothing)
         high = self.degraded_fraction
-        if not self.degraded.any() and (t < WINDOW_S or not (watched & (self.missed > high)).any()):
+        if not self.degraded.any() and (t < self.window_s or not (watched & (self.missed > high)).any()):
             return []                   # nothing degraded, nothing getting worse (the usual tick)
-        worse = watched & ~self.degraded & (self.missed > high) & (t >= WINDOW_S)
+        worse = watched & ~self.degraded & (self.missed > high) & (t >= self.window_s)
         better = self.degraded & (self.missed < self.recovered_fraction)
         changes = []
         for i in np.flatnonzero(worse | better).tolist():
@@ -55,3 +56,9 @@ class LinkHealth:
                     self._announced[i] = False
                     changes.append((i, False, float(self.missed[i])))
         return changes
+
+    def forget(self, i: int) -> None:
+        """Follower i starts afresh (taken out of what is watched: its next degradation is said again)."""
+        self.missed[i] = 0.0
+        self.degraded[i] = self._announced[i] = False
+        self._said_t[i] = -np.inf

@@ -129,7 +129,6 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
         lag = math.ceil(options.estimator_lag_ms / self.dt_ms - 1e-9) if options.estimator_lag_ms > 0 else 0
         self.estimator = LaggedEstimator(v, self.dt_ms, lag) if lag else None
         self.link_health = LinkHealth(n, scn.dt_s)
-        self.setpoint_health = LinkHealth(n, scn.dt_s, degraded=0.5, recovered=0.2)   # from the echoes
         self.signer = signer
         self.verifier = Verifier(signer) if signer is not None else None
         self._sig_reported = 0
@@ -185,8 +184,9 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
         self._last_tick_T: int | None = None
         self._done_T = -1
         self._pre_commands: dict[int, list[str]] = {}
-        #: the core's commands (ENU) of the last ticks, [0] the latest (RunPhase._start makes it, per formation)
-        self._u_history: np.ndarray | None = None
+        #: the echoes' watch and the core's last commands (mavform.supervisor.echoes; RunPhase._start, per formation)
+        self.echoes = None
+        self.held_out = np.zeros(n, dtype=bool)         # taken out and held by the supervisor, not yet seen out of OFFBOARD
         self._unreleased = np.zeros(n, dtype=bool)       # armed at T_r but not yet seen armed (frozen on the rail)
         self._decoders: dict[int, MavCodec] = {}        # pymavlink per endpoint, for the packets off the fast path
         self._hb = mavlink.MAVLink_heartbeat_message(

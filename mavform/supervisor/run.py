@@ -17,6 +17,7 @@ from mavform.core.formation import FormationCore
 from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.link.codec import mavlink
 from mavform.supervisor import followers
+from mavform.supervisor.echoes import ECHO_TOLERANCE_MPS2, EchoWatch
 from mavform.supervisor.samples import propagate_samples
 from mavform.supervisor.tlog import FAULT_STATE_PARAMS, WIND_SEED_PARAM
 from mavform.supervisor.state import Finished, FormationStarted, FState, Phase
@@ -25,19 +26,8 @@ from mavform.supervisor.state import Finished, FormationStarted, FState, Phase
 # EnumType.__getattr__ and converted by numpy every time; the same booleans)
 _ACTIVE, _LOST, _JOIN, _OUT = (int(s) for s in (FState.ACTIVE, FState.LOST, FState.JOIN, FState.OUT))
 
-ECHO_TOLERANCE_MPS2 = 1e-3         # echo vs command computed: beyond float32 rounding, the setpoint was late
 LATE_RELEASE_JOIN_STEPS = 5        # a follower released this many samples after T_r or later may have to join
 RATE_CHECK_TICKS = 50              # sample sets after the start over which the telemetry rate is judged
-#: a setpoint this many steps old is late enough to say (peer pair, a constant delay from the supervisor to every
-#: follower, error after 5 s: 1 and 2 steps 0.033 and 0.039 m against 0.028 m, 3 steps 0.22 m, 5 steps 1.5 m)
-LATE_STEPS = 3
-COMMAND_HISTORY = 8                # commands kept per follower to tell how many steps old an echoed one is
-
-
-def _uavs(numbers: list[int], most: int = 8) -> str:
-    """"UAV 1, 2, 3": at most ``most`` numbers, then how many more ("UAV 1, 2, …, 8 and 92 more")."""
-    shown = ", ".join(str(k) for k in numbers[:most])
-    return f"UAV {shown}" + (f" and {len(numbers) - most} more" if len(numbers) > most else "")
 
 
 class RunPhase:
@@ -53,9 +43,7 @@ class RunPhase:
         self.core = FormationCore(self.scn, self.gains, self.variant, realisable=self.realisable)
         self.T_r = T
         self._last_tick_T = None
-        self._u_history = np.full((COMMAND_HISTORY, self.n, 3), np.nan)   # [k]: the command of k + 1 ticks ago
-        self._stale_seen = np.zeros((2, self.n), dtype=np.int64)   # stale echoes found in it / in none of it
-        self._foreign_said = np.zeros(self.n, dtype=bool)          # "setpoints not the supervisor's" said
+        self.echoes = EchoWatch(self.n, self.scn.dt_s)            # the echoes' verdicts (late, clamped, not ours)
         self._rate_check = [0, 0]                     # sample sets ticked, blind ticks between them
         self.formations += 1
         self.phase = Phase.RUN
@@ -267,7 +255,7 @@ class RunPhase:
             # the command each follower applied over the step that ended at T (its echo); the last command
             # computed where there is none (then the core sees no difference)
             if self._last_tick_T is not None:
-                prev_u = self._u_history[0]               # the command computed at the last tick
+                prev_u = self.echoes.history[0]           # the command computed at the last tick
                 echo = (table.echo_tb[1:] == T) & active
                 n_echo = int(np.count_nonzero(echo))
                 self.counters.echoes_missing += int(np.count_nonzero(fresh & ~echo))
@@ -278,7 +266,7 @@ class RunPhase:
                     late = echo & (np.abs(applied - prev_u).max(axis=1) > ECHO_TOLERANCE_MPS2)
                     self.counters.echo_mismatch += int(np.count_nonzero(late))
                     if self.adapter is None:      # an attitude output's echo is what the attitude realised
-                        self._watch_setpoints(t, applied, echo, late)
+                        self.echoes.watch(self, t, applied, echo, late)
             if self._unreleased.any() and T != self.T_r:
                 fresh = self._check_release(T, prev_dr, fresh)
         if la is not None:
@@ -289,71 +277,11 @@ class RunPhase:
             res = core.tick(t, xi[1:], xi[0], leader_accel=la, fresh=fresh, applied=applied)
         else:
             res = self._lagged_tick(T, t, xi, la, blind)
-        hist = self._u_history
-        hist[1:] = hist[:-1]
-        hist[0] = res.u
+        self.echoes.push(res.u)
         self._last_tick_T = T
         self.last_result = res
         self.publisher.state(self.outbox, t, res, core.detector.detected, self.fstate == _ACTIVE)
         return res
-
-    def _watch_setpoints(self, t: float, applied: np.ndarray, echoed: np.ndarray, late: np.ndarray) -> None:
-        """Say when half of a follower's steps fly a setpoint :data:`LATE_STEPS` or more steps old (its echo is
-        the command of that many ticks ago, or of none kept), and when that is over. A step or two late is flown
-        well and is common on a real-time link; a supervisor that falls behind the fleet's clock is not: a trial
-        with mavform-sitl --speedup 25 without --lockstep (a step every 0.8 ms of wall time) flew to 5.9 m of
-        separation and 270 m of error with no word but "0 errors". An echo that is none of the last
-        :data:`COMMAND_HISTORY` commands is counted apart: when those are most of a follower's, the warning says
-        another client may be commanding it (a second offboard script sending it setpoints flies some of its
-        steps; told "late", its operator would look at the wrong end)."""
-        stale = np.zeros(self.n, dtype=bool)
-        if late.any():
-            rows = np.flatnonzero(late)
-            hist = self._u_history[:, rows]                                 # (H, m, 3)
-            match = np.abs(hist - applied[rows]).max(axis=2) <= ECHO_TOLERANCE_MPS2
-            found = match.any(axis=0)
-            steps = np.where(found, match.argmax(axis=0), COMMAND_HISTORY)
-            stale[rows] = steps >= LATE_STEPS
-            self._stale_seen[0, rows] += found & (steps >= LATE_STEPS)
-            self._stale_seen[1, rows] += ~found
-            self.counters.setpoints_stale += int(np.count_nonzero(stale))
-            self.counters.setpoints_unmatched += int(np.count_nonzero(~found))
-        changes = self.setpoint_health.update(t, echoed & ~stale, echoed)
-        if not changes:
-            return
-        worse = [i for i, is_worse, _ in changes if is_worse]
-        back = [i + 1 for i, is_worse, _ in changes if not is_worse]
-        if worse:
-            frac = max(f for _, is_worse, f in changes if is_worse)
-            seen = self._stale_seen[:, worse]
-            foreign = [i + 1 for i, found, none in zip(worse, *seen.tolist()) if none > found]
-            old = [i + 1 for i, found, none in zip(worse, *seen.tolist()) if none <= found]
-            self._stale_seen[:, worse] = 0
-            self._foreign_said[[i - 1 for i in foreign]] = True
-            if old:
-                self.event(mavlink.MAV_SEVERITY_WARNING,
-                           f"setpoints late: {_uavs(old)} flew setpoints {LATE_STEPS} or more steps old "
-                           f"(≥ {LATE_STEPS * self.dt_ms} ms) at up to {frac:.0%} of the steps over the last 2 s: "
-                           f"the vehicles step before the supervisor's answer arrives (a fleet faster than the "
-                           f"supervisor, flown better with --lockstep or at a lower --speedup, or a link slower "
-                           f"than that)")
-            if foreign:
-                self.event(mavlink.MAV_SEVERITY_WARNING,
-                           f"setpoints not the supervisor's: {_uavs(foreign)} flew setpoints that are none of "
-                           f"its last {COMMAND_HISTORY} commands at up to {frac:.0%} of the steps over the last 2 s: "
-                           f"another client is commanding them (a second offboard script or GCS sending "
-                           f"SET_POSITION_TARGET_LOCAL_NED), or they are more than {COMMAND_HISTORY * self.dt_ms} "
-                           f"ms late (a fleet faster than the supervisor: --lockstep or a lower --speedup)")
-        if back:
-            rows = [i - 1 for i in back]
-            said = self._foreign_said[rows].tolist()
-            self._foreign_said[rows] = False
-            on_time = [i for i, f in zip(back, said) if not f]
-            ours = [i for i, f in zip(back, said) if f]
-            if on_time:
-                self.event(mavlink.MAV_SEVERITY_INFO, f"setpoints on time again: {_uavs(on_time)}")
-            if ours:
-                self.event(mavlink.MAV_SEVERITY_INFO, f"flying the supervisor's setpoints again: {_uavs(ours)}")
 
     def _first_samples(self, T: int, xi: np.ndarray, fresh: np.ndarray) -> None:
         """A follower whose sample of T_r was lost starts the detector and the observer from its dead-reckoned
@@ -424,10 +352,24 @@ class RunPhase:
         pub = self.publisher
         pub.summarise(res)
         self._tick_events(T, res, values=True)
+        if self.echoes.clamped_out:
+            self._take_out_clamped(T)
         followers.update(self, T)
         self._publish_funnel_changes(T)
         if self.duration_s is not None and t >= self.duration_s - 1e-9:
             self._events.append(Finished(t))
+
+    def _take_out_clamped(self, T: int) -> None:
+        """The followers the echoes found flying clamped commands (:mod:`mavform.supervisor.echoes`): out of the
+        graph and held; back through the join when the operator switches them to OFFBOARD again."""
+        rows, self.echoes.clamped_out = self.echoes.clamped_out, []
+        for i in rows:
+            if self.fstate[i] in (_ACTIVE, _JOIN):
+                followers.leave(self, i, FState.OUT)
+                self.held_out[i] = True
+                self.counters.clamped_out += 1
+                self.set_mode(i + 2, "LOITER")
+        followers.apply_graph(self, T)
 
     def _tick_events(self, T: int, res, *, values: bool = False) -> None:
         """What a tick found, announced: detections, clearings, joins done. Also for a blind tick (a missed set

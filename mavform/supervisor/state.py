@@ -141,8 +141,10 @@ class SupervisorCounters:
     echoes_missing: int = 0           # active follower-ticks with a fresh sample but no echo (last sent used)
     late_releases: int = 0            # followers whose ARM took effect after the first formation step
     echo_mismatch: int = 0            # echoes that differ from the command computed for that step (it was late)
-    setpoints_stale: int = 0          # of those, the ones LATE_STEPS or more steps old (run.LATE_STEPS)
-    setpoints_unmatched: int = 0      # of those, the ones none of the last COMMAND_HISTORY commands (run.py)
+    setpoints_stale: int = 0          # of those, the ones LATE_STEPS or more steps old (echoes.LATE_STEPS)
+    setpoints_unmatched: int = 0      # of those, the ones none of the last COMMAND_HISTORY commands (echoes.py)
+    setpoints_clamped: int = 0        # of those, the ones a command clamped by the vehicle (echoes.py)
+    clamped_out: int = 0              # followers taken out of the formation for flying clamped commands
     saturated_ticks: int = 0          # follower-ticks whose command the output could not fly as given (clipped)
     # the lagged estimator (estimator_lag_ms > 0; mavform.supervisor.lagged)
     samples_late: int = 0             # samples that came after their tick, used by the lagged estimator

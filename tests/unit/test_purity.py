@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-SUPERVISOR_MACHINE = ["machine", "receive", "run", "followers", "samples", "outbox", "publish", "state"]
+SUPERVISOR_MACHINE = ["machine", "receive", "run", "followers", "samples", "outbox", "publish", "state",
+                      "echoes", "fleet_events", "linkhealth"]
 PURE = sorted({*ROOT.glob("mavform/core/**/*.py"), *ROOT.glob("mavform/link/*.py"), *ROOT.glob("mavform/plant/*.py"),
                *(ROOT / f"mavform/supervisor/{m}.py" for m in SUPERVISOR_MACHINE),
                *(ROOT / f"sitl/{m}.py" for m in ("autopilot", "vehicle", "vehicle_data", "fleet_model", "params",

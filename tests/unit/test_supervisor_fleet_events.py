@@ -26,8 +26,11 @@ def test_an_attitude_output_refused_by_the_fleet_stops_before_arming(output):
     stops at the first refusal, before arming anything, with one line saying what to do."""
     from mavform.supervisor.state import Aborted
 
+    from sitl.fleet_model import FleetConfig, FleetModel
+
     scn = short(10.0, faults=())
     pair = PeerPair(scn, GAINS, options=SupervisorOptions(set_timeout_s=0.01, output=output))
+    pair.fleet = FleetModel(scn, FleetConfig(autopilot=output.split("-")[0]))     # the output's own autopilot
     pair.run_until(3.0)
     aborted = [e for e in pair.events if isinstance(e, Aborted)]
     assert len(aborted) == 1
@@ -263,6 +266,48 @@ def test_setpoints_from_another_client_are_said_as_not_the_supervisor_s():
     assert said[1] == "flying the supervisor's setpoints again: UAV 2"
     assert pair.machine.counters.setpoints_unmatched > 40
     assert not pair.machine.core.funnels.violations
+
+
+def test_a_follower_that_clamps_its_commands_leaves_the_formation_and_rejoins_when_put_back():
+    """SIM_ACC_MAX lowered to 1 m/s² on UAV 2 from a GCS under the spiral's 4 m/s² turn: the vehicle flies every
+    command clamped (its echo is the command scaled down along itself). Before, no word but "setpoints not the
+    supervisor's", and the neighbours chased it: 227 funnel violations, 4.7 m of separation. Now one CRITICAL
+    line, UAV 2 out of the graph and held (LOITER), the others in their funnels and apart; with its limit back
+    and OFFBOARD from the GCS it rejoins."""
+    scn = short(20.0, faults=())
+    pair = PeerPair(scn, GAINS)
+    pair.run_until(5.0)
+    pair.gcs_param_set(2, "SIM_ACC_MAX", 1.0)
+    pair.run_until(10.0)
+    m = pair.machine
+    said = [e.text for e in pair.texts() if "clamped" in e.text]
+    assert len(said) == 1 and said[0].startswith("UAV 2: flies its commands clamped to 1.0 m/s²"), said
+    assert "below the 4.6 m/s² the leader's path and the wind need: out of the formation" in said[0]
+    assert not [e for e in pair.texts() if "setpoints" in e.text]
+    assert m.fstate[1] == FState.OUT and pair.fleet.vehicles[2].mode is Mode.LOITER
+    assert m.counters.clamped_out == 1 and m.counters.setpoints_clamped > 20
+    assert not m.core.funnels.violations
+    assert pair.min_pair_m[np.triu_indices(5, 1)].min() > 30.0
+    pair.gcs_param_set(2, "SIM_ACC_MAX", 30.0)
+    assert pair.gcs_set_mode(2, "OFFBOARD") == [0]
+    pair.run_until(16.0)
+    assert m.fstate[1] in (FState.ACTIVE, FState.JOIN)
+    assert [e for e in pair.texts() if e.text == "UAV 2: back in OFFBOARD, rejoining"]
+    assert m.counters.clamped_out == 1
+
+
+def test_a_limit_above_what_the_path_needs_is_said_but_not_a_take_out():
+    """SIM_ACC_MAX 6 m/s² from the start: the start-up transient asks more and is clamped at most of its steps
+    for a second, but 6 m/s² is above the 4.6 m/s² the spiral (4 m/s²) and the wind bound (0.6) need: one
+    warning, the follower stays in the formation and converges (slower); no violation."""
+    pair = PeerPair(short(12.0, faults=()), GAINS)
+    pair.gcs_param_set(2, "SIM_ACC_MAX", 6.0)
+    pair.run_until(12.0)
+    m = pair.machine
+    said = [e.text for e in pair.texts() if "clamped" in e.text]
+    assert len(said) == 1 and "above the 4.6 m/s² the leader's path and the wind need: it stays" in said[0]
+    assert m.counters.clamped_out == 0 and m.fstate[1] == FState.ACTIVE
+    assert not m.core.funnels.violations
 
 
 @pytest.mark.parametrize("steps", [0, 1, 2])
