@@ -40,6 +40,9 @@ from sitl.vehicle_data import (  # noqa: F401  (re-exported: the vehicle's data 
 _CLAMP_MARGIN = 1.0 - 1e-9         # below this fraction of SIM_ACC_MAX² a setpoint is surely not clamped
 
 STREAM_MAX_GAP_S = 0.5          # >= 2 Hz: a gap longer than this restarts the stream
+#: what a vehicle with attitude loops (not the ideal point mass) says when an acceleration-setpoint stream starts:
+#: it flies them through those loops, lagged (mavform.supervisor.receive.ACCEL_LAGGED matches it)
+ACCEL_LAGGED_TEXT = "accel setpoints flown through the attitude loops"
 OFFBOARD_STREAM_MIN_S = 1.0     # the stream must have lasted this long before OFFBOARD is accepted
 REFUSAL_TEXT_INTERVAL_S = 1.0   # STATUSTEXT about refused setpoints at most once per second per reason
 SIGNING_TEXT_INTERVAL_S = 1.0   # STATUSTEXT about refused (unsigned, badly signed ...) packets at most this often
@@ -222,6 +225,9 @@ class Vehicle(AttitudeEndpoint):
         self.setpoint_time_boot_ms = sp.time_boot_ms
         if self._sp_last is None or now - self._sp_last > STREAM_MAX_GAP_S + 1e-9:
             self._sp_stream_start = now
+            if self.airframe_kind != "ideal":        # said at each stream's start (a supervisor restarted hears it)
+                self._text(out, mavlink.MAV_SEVERITY_WARNING, f"{ACCEL_LAGGED_TEXT} ({self.airframe_kind} "
+                           f"airframe; an attitude output flies it as designed)", link, addr)
         self._sp_last = now
 
     def _ack(self, out, link, addr, msg, command, result):

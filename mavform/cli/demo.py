@@ -126,7 +126,7 @@ def run(ns: argparse.Namespace) -> int:
         return stop.exit_status()
     inputs, gains = loaded
     scn = inputs.scn
-    _, airframe, _ = resolve_output(scn, ns.output, ns.airframe)
+    output, airframe, _ = resolve_output(scn, ns.output, ns.airframe)
     check_airframe(airframe)             # these refused before the run folder is made
     if airframe.startswith(JSBSIM_PREFIX):
         load_jsbsim()
@@ -136,7 +136,9 @@ def run(ns: argparse.Namespace) -> int:
     if note:
         print(f"mavform demo: {note}", file=sys.stderr, flush=True)
     print(f"mavform demo: {scn.name}, {scn.n_followers} followers, {scn.duration_s:g} s, "
-          f"{'lockstep' if ns.lockstep else f'speedup {ns.speedup:g}'}; GCS {format_host_port(ns.gcs)}; "
+          f"{'lockstep' if ns.lockstep else f'speedup {ns.speedup:g}'}"
+          f"{'' if (output, airframe) == ('accel', 'ideal') else f', output {output} on the {airframe} airframe'}; "
+          f"GCS {format_host_port(ns.gcs)}; "
           f"run folder {out}", flush=True)
     warn_unresolved("mavform demo", (("--gcs", ns.gcs[0]),))
     t0 = time.perf_counter()

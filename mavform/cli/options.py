@@ -240,7 +240,8 @@ def add_output_options(p: argparse.ArgumentParser, *, airframe: bool = False) ->
     """``--output`` (and ``--airframe`` for a command that starts the fleet too)."""
     p.add_argument("--output", choices=OUTPUT_CHOICES, default=None,
                    help="what the supervisor sends the followers (docs/autopilots.md; default: the scenario's "
-                        "control.output, accel): accel = mavform's acceleration setpoint "
+                        "control.output, accel; px4-attitude when --airframe is realistic or jsbsim): accel = "
+                        "mavform's acceleration setpoint "
                         "(SET_POSITION_TARGET_LOCAL_NED 3135, mavform's SITL only); px4-attitude = "
                         "SET_ATTITUDE_TARGET mask 7 (PX4 OFFBOARD); ardupilot-attitude = SET_ATTITUDE_TARGET "
                         "mask 132 + DO_REPOSITION (ArduPlane GUIDED); ardupilot-slew = GUIDED_CHANGE_HEADING / "
@@ -254,13 +255,19 @@ def add_output_options(p: argparse.ArgumentParser, *, airframe: bool = False) ->
 
 def resolve_output(scn: Scenario, output: str | None, airframe: str | None = None) -> tuple[str, str, str]:
     """(output, airframe, autopilot profile) of a run: the options over the scenario's ``control``; an attitude
-    output on the ideal airframe (which flies accelerations only) takes the realistic one; ``ardupilot-*``
-    outputs fly ArduPlanes."""
+    output on the ideal airframe (which flies accelerations only) takes the realistic one, an airframe with
+    attitude loops given without an output takes ``px4-attitude``; ``ardupilot-*`` outputs fly ArduPlanes."""
+    chosen = output is not None
     output = output or scn.control.output
     if airframe is None:
         airframe = scn.control.airframe
         if output != "accel" and airframe == "ideal":
             airframe = "realistic"
+    elif not chosen and output == "accel" and airframe != "ideal":
+        # an airframe with attitude loops flies acceleration setpoints through them (lagged): the paper's law
+        # diverges there (demo --airframe realistic: 4.8 m of separation); PX4's attitude output flies it as
+        # designed. ``--output accel`` still flies the setpoints (the comparison of docs/autopilots.md §5b)
+        output = "px4-attitude"
     return output, airframe, "ardupilot" if output.startswith("ardupilot") else "px4"
 
 

@@ -3,8 +3,9 @@
 
 Each is found on the wire by the receiving side (:mod:`mavform.supervisor.receive`) and ends here:
 
-* a vehicle that refuses the output (an attitude output on the ideal airframe), or whose autopilot is not the
-  output's (``px4-attitude`` to ArduPilot vehicles, ``ardupilot-*`` to PX4 ones): the formation is not flown;
+* a vehicle that refuses the output (an attitude output on the ideal airframe), whose autopilot is not the
+  output's (``px4-attitude`` to ArduPilot vehicles, ``ardupilot-*`` to PX4 ones), or that flies the default
+  ``accel`` output through attitude loops: the formation is not flown;
 * a vehicle that signs while this supervisor has no key: nothing could be commanded;
 * a vehicle whose clock began again (a fleet or autopilot restarted under the supervisor): the leader's ends
   the formation, a follower's takes it out for the run.
@@ -32,6 +33,23 @@ class FleetEvents:
                    f"which takes acceleration setpoints): start mavform-sitl with --airframe realistic (or "
                    f"jsbsim:MODEL), or use --output accel; not flying --output {self.output}",
                    f"UAV {k} refuses SET_ATTITUDE_TARGET")
+
+    def accel_lagged(self, k: int) -> None:
+        """Vehicle ``k`` flies the acceleration setpoints through attitude loops (``receive.ACCEL_LAGGED``: the
+        SITL's realistic or JSBSim airframe), where the paper's law diverges: ``mavform demo --airframe realistic``
+        with the accel output flew to 4.8 m of separation and 46-85 m of error, warned only that the setpoints
+        were "not the supervisor's". With the output left to its default, stop before anything is armed (or hold
+        the followers); with ``--output accel`` asked for, say it once and fly (the comparison of
+        docs/autopilots.md §5b)."""
+        what = (f"UAV {k}: flies the acceleration setpoints through its attitude loops (the fleet's airframe is "
+                f"not the ideal point mass), where the paper's law does not hold")
+        if self.options.output is None:
+            self.abort(f"{what}: use --output px4-attitude (PX4) or ardupilot-attitude (ArduPilot), or "
+                       f"--output accel to fly it anyway", f"UAV {k} flies accel setpoints lagged")
+        elif not self._lagged_said:
+            self._lagged_said = True
+            self.event(mavlink.MAV_SEVERITY_WARNING, f"{what} (--output accel as asked; an attitude output flies "
+                       f"it as designed)")
 
     def wrong_autopilot(self) -> bool:
         """At discovery: an attitude output meant for one autopilot and a vehicle whose HEARTBEAT says it is the

@@ -27,6 +27,9 @@ RESTART_SAMPLES = 10
 #: how a vehicle of mavform's SITL says it does not fly the attitude output (sitl/vehicle_attitude.py: the ideal
 #: airframe, a point mass that takes accelerations, has no attitude loop)
 OUTPUT_REFUSED = "SET_ATTITUDE_TARGET refused: the ideal airframe"
+#: how it says it flies acceleration setpoints through attitude loops (sitl.vehicle.ACCEL_LAGGED_TEXT: the
+#: realistic and JSBSim airframes), where the paper's law, designed for the point mass, diverges
+ACCEL_LAGGED = "accel setpoints flown through the attitude loops"
 #: decoded by pymavlink: HEARTBEAT, COMMAND_ACK, STATUSTEXT, and -1 (not MAVLink 2: MAVLink 1, garbage)
 SLOW_MSGIDS = frozenset({-1, mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
                          mavlink.MAVLINK_MSG_ID_STATUSTEXT})
@@ -118,6 +121,8 @@ class Receiving:
                 log.info("sysid %d: %s", src, msg.text)
                 if src >= 2 and self.adapter is not None and msg.text.startswith(OUTPUT_REFUSED):
                     self.output_refused(k, msg.text)
+                elif src >= 2 and self.adapter is None and msg.text.startswith(ACCEL_LAGGED):
+                    self.accel_lagged(k)
             elif mtype == "LOCAL_POSITION_NED":          # MAVLink 1 from some other autopilot
                 if self._on_sample(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)):
                     self._learn(src, via, addr)

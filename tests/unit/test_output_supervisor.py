@@ -34,6 +34,43 @@ def test_unknown_output_is_refused():
         SupervisorOptions(output="rates").check()
 
 
+def test_the_default_accel_output_on_an_airframe_with_attitude_loops_is_refused_before_arming():
+    """The realistic airframe flies acceleration setpoints through its attitude loops, where the paper's law
+    diverges (mavform demo --airframe realistic with accel: 4.8 m of separation, 46-85 m of error). Each
+    vehicle says so when a setpoint stream starts; with the output left to its default the supervisor stops in
+    the warm-up, nothing armed; with --output accel asked for, it says it once and flies."""
+    from mavform.supervisor.receive import ACCEL_LAGGED
+    from mavform.supervisor.state import Aborted
+    from sitl.vehicle import ACCEL_LAGGED_TEXT
+
+    assert ACCEL_LAGGED_TEXT.startswith(ACCEL_LAGGED) and len(ACCEL_LAGGED) <= 50    # in the first chunk
+    scn = dataclasses.replace(load_scenario(), duration_s=3.0)
+    for output in (None, "accel"):
+        pair = PeerPair(scn, hand_gains(), options=SupervisorOptions(set_timeout_s=0.01, output=output),
+                        duration_s=3.0)
+        pair.fleet = FleetModel(scn, FleetConfig(airframe="realistic"))
+        pair.run_until(4.3)
+        aborted = [e for e in pair.events if isinstance(e, Aborted)]
+        said = [e.text for e in pair.texts() if "through its attitude loops" in e.text]
+        if output is None:
+            assert len(aborted) == 1 and "use --output px4-attitude (PX4)" in aborted[0].reason
+            assert not any(v.autopilot.armed for v in pair.fleet.vehicles)
+        else:
+            assert not aborted and len(said) == 1 and "--output accel as asked" in said[0]
+            assert all(v.mode is Mode.OFFBOARD for v in pair.fleet.vehicles[1:])
+
+
+def test_the_demo_takes_px4_attitude_for_an_airframe_with_attitude_loops_unless_told_accel():
+    from mavform.cli.options import resolve_output
+
+    scn = load_scenario()
+    assert resolve_output(scn, None, None) == ("accel", "ideal", "px4")
+    assert resolve_output(scn, None, "realistic") == ("px4-attitude", "realistic", "px4")
+    assert resolve_output(scn, None, "jsbsim:J3Cub") == ("px4-attitude", "jsbsim:J3Cub", "px4")
+    assert resolve_output(scn, "accel", "realistic") == ("accel", "realistic", "px4")
+    assert resolve_output(scn, "ardupilot-attitude", None) == ("ardupilot-attitude", "realistic", "ardupilot")
+
+
 @pytest.mark.parametrize("output,autopilot,says", [
     ("ardupilot-attitude", "px4", "runs PX4 (its HEARTBEAT says so), but --output ardupilot-attitude is ArduPilot's"),
     ("ardupilot-slew", "px4", "runs PX4"),
