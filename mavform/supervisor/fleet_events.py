@@ -41,6 +41,7 @@ class FleetEvents:
         were "not the supervisor's". With the output left to its default, stop before anything is armed (or hold
         the followers); with ``--output accel`` asked for, say it once and fly (the comparison of
         docs/autopilots.md §5b)."""
+        self.lagged[k - 1] = True          # its echo is what its attitude realised, not a command to match
         what = (f"UAV {k}: flies the acceleration setpoints through its attitude loops (the fleet's airframe is "
                 f"not the ideal point mass), where the paper's law does not hold")
         if self.options.output is None:

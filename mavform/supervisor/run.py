@@ -266,7 +266,8 @@ class RunPhase:
                     late = echo & (np.abs(applied - prev_u).max(axis=1) > ECHO_TOLERANCE_MPS2)
                     self.counters.echo_mismatch += int(np.count_nonzero(late))
                     if self.adapter is None:      # an attitude output's echo is what the attitude realised
-                        self.echoes.watch(self, t, applied, echo, late)
+                        own = ~self.lagged            # as is the echo of an airframe with attitude loops
+                        self.echoes.watch(self, t, applied, echo & own, late & own)
             if self._unreleased.any() and T != self.T_r:
                 fresh = self._check_release(T, prev_dr, fresh)
         if la is not None:
