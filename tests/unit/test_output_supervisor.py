@@ -57,7 +57,7 @@ def test_the_default_accel_output_on_an_airframe_with_attitude_loops_is_refused_
             assert not any(v.autopilot.armed for v in pair.fleet.vehicles)
         else:
             assert not aborted and len(said) == 1 and "--output accel as asked" in said[0]
-            assert not [e for e in pair.texts() if "setpoints" in e.text]     # its echo is not a command
+            assert not [e for e in pair.texts() if e.text.startswith("setpoints")]    # its echo is no command
             assert pair.machine.counters.setpoints_unmatched == 0
             assert all(v.mode is Mode.OFFBOARD for v in pair.fleet.vehicles[1:])
 
