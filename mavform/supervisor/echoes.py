@@ -32,6 +32,9 @@ ECHO_TOLERANCE_MPS2 = 1e-3         # echo vs command computed: beyond float32 ro
 LATE_STEPS = 3
 COMMAND_HISTORY = 8                # commands kept per follower to tell how many steps old an echoed one is
 CLAMP_SCALE = 0.999                # an echo at most this fraction of a command, along it, is that command clamped
+#: a zero echo is "along" every command: below this norm an echo is not judged a clamp (a limit that small is
+#: no autopilot's; a zero echo is a setpoint from elsewhere or an airframe's own envelope)
+CLAMP_MIN_MPS2 = 0.2
 #: the clamp's average window, s: half the steps clamped after ≈ 0.7 s of clamping (it is no timing noise, and
 #: every step of it flies less than the law asks: at 2 s, a follower clamped at 1 m/s² had left its funnel and
 #: its neighbours theirs before it was taken out)
@@ -80,7 +83,7 @@ class EchoWatch:
             norm_e = np.linalg.norm(echo, axis=1)
             scale = norm_e / np.where(norm_h > 1e-9, norm_h, np.inf)
             along = np.abs(hist * scale[..., None] - echo).max(axis=2) <= ECHO_TOLERANCE_MPS2
-            clamp = ~found & (along & (scale <= CLAMP_SCALE)).any(axis=0)
+            clamp = ~found & (along & (scale <= CLAMP_SCALE)).any(axis=0) & (norm_e >= CLAMP_MIN_MPS2)
             clamped[rows] = clamp
             np.maximum.at(self._limit, rows[clamp], norm_e[clamp])
             steps = np.where(found, match.argmax(axis=0), COMMAND_HISTORY)
