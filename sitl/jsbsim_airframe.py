@@ -213,25 +213,23 @@ class Trim:
 
 
 class JsbsimAirframe:
-    """``n`` JSBSim aircraft, trimmed in level flight, behind the :class:`~mavform.plant.airframe.Airframe`
-    protocol (module docstring).
+    """``n`` JSBSim aircraft, trimmed in level flight (or in a coordinated turn at ``roll_rad``), behind the
+    :class:`~mavform.plant.airframe.Airframe` protocol (module docstring).
 
     ``position_ned`` (n, 3) m, ``speed_mps`` (n,) true airspeed, ``yaw_rad`` (n,) heading from north toward
     east; ``seeds`` (n,) ints seed each aircraft's turbulence (default 0, 1, …); ``wind_ned`` (n, 3) the
-    initial wind. Trim: ``simulation/do_simple_trim`` = 1 (full longitudinal + lateral trim in the air) with
-    the engine running; raises :class:`JsbsimTrimFailed` if it does not converge (e.g. below the model's stall
-    speed).
-    """
+    initial wind. Trim: ``simulation/do_simple_trim`` = 1 (full, in the air; 5 in a turn) with the engine
+    running; raises :class:`JsbsimTrimFailed` if it does not converge (e.g. below the model's stall speed)."""
 
     def __init__(self, position_ned, speed_mps, yaw_rad, *, config: JsbsimConfig = JsbsimConfig(),
-                 gains: AttitudeGains | None = None, seeds=None, wind_ned=None):
+                 gains: AttitudeGains | None = None, seeds=None, wind_ned=None, roll_rad=None):
         jsbsim = load_jsbsim()
         position_ned = np.array(position_ned, dtype=float, ndmin=2)
         n = position_ned.shape[0]
         if position_ned.shape != (n, 3) or not np.isfinite(position_ned).all():
             raise ValueError(f"position_ned: expected a finite (n, 3) array, got shape {position_ned.shape}")
-        speed = _vector("speed_mps", speed_mps, n)
-        yaw = _vector("yaw_rad", yaw_rad, n)
+        speed, yaw = _vector("speed_mps", speed_mps, n), _vector("yaw_rad", yaw_rad, n)
+        roll = np.zeros(n) if roll_rad is None else _vector("roll_rad", roll_rad, n)   # ≠ 0: trimmed in a turn
         wind0 = np.zeros((n, 3)) if wind_ned is None else np.array(wind_ned, dtype=float, ndmin=2)
         if wind0.shape != (n, 3) or not np.isfinite(wind0).all():
             raise ValueError(f"wind_ned: expected a finite ({n}, 3) array, got shape {wind0.shape}")
@@ -270,10 +268,11 @@ class JsbsimAirframe:
             fdm["ic/vn-fps"] = (speed[i] * np.cos(yaw[i]) + wind0[i, 0]) / FT
             fdm["ic/ve-fps"] = (speed[i] * np.sin(yaw[i]) + wind0[i, 1]) / FT
             fdm["ic/vd-fps"] = wind0[i, 2] / FT
+            fdm["ic/phi-rad"] = roll[i]
             fdm.run_ic()
             fdm["propulsion/set-running"] = -1
-            try:
-                fdm["simulation/do_simple_trim"] = 1
+            try:                           # 5: JSBSim's coordinated-turn trim at ic/phi-rad; 1: full, level
+                fdm["simulation/do_simple_trim"] = 5 if abs(roll[i]) > 1e-3 else 1
             except jsbsim.BaseError as exc:       # TrimFailureError, or BaseError when the trim cannot start
                 raise JsbsimTrimFailed(f"{config.model}: trim failed at {speed[i]:.1f} m/s, {alt[i]:.0f} m "
                                        f"({exc})") from None

@@ -72,3 +72,19 @@ def test_the_j3cub_profile_matches_the_model():
     assert abs(p.wing_loading_npm2 - f["inertia/weight-lbs"] * 4.44822 / (f["metrics/Sw-sqft"] * 0.092903)) < 1
     b = accel_bounds(np.array([[25.0, 0.0, 0.0]]), p)
     assert 0.5 < b.tangential_max[0] < 0.7 and abs(b.lateral_max[0] - 9.80665) < 1e-6
+
+
+def test_the_jsbsim_fleet_starts_trimmed_in_its_leader_s_turn():
+    """As the realistic fleet: the formation is on the leader's circle at t = 0 (150 m at 25 m/s, 4.17 m/s²), so
+    every Cub and its twin start in JSBSim's coordinated-turn trim at that bank, not wings level. Before, the
+    leader's acceleration rose from 0 over ≈ 1 s (and overshot to −4.9 m/s²) and the start-up errors were
+    3.3-4.8 m; trimmed, −4.1 m/s² from the first step and 1.8-2.3 m (docs/jsbsim.md)."""
+    model = _model()
+    js = model.airframes
+    bank = -np.degrees(np.arctan(25.0 ** 2 / 150.0 / 9.80665))          # left: negative NED roll
+    np.testing.assert_allclose(np.degrees(js.airframe.roll), bank, atol=1.0)
+    np.testing.assert_allclose(np.degrees(js.twin.roll), bank, atol=1.0)
+    v0 = model.state.velocity[0].copy()
+    _fly(model, 1)
+    a = (model.state.velocity[0] - v0) / model.dt
+    assert np.hypot(a[0], a[1]) == pytest.approx(25.0 ** 2 / 150.0, abs=0.5)
