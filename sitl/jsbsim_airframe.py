@@ -274,8 +274,8 @@ class JsbsimAirframe:
             try:                           # 5: JSBSim's coordinated-turn trim at ic/phi-rad; 1: full, level
                 fdm["simulation/do_simple_trim"] = 5 if abs(roll[i]) > 1e-3 else 1
             except jsbsim.BaseError as exc:       # TrimFailureError, or BaseError when the trim cannot start
-                raise JsbsimTrimFailed(f"{config.model}: trim failed at {speed[i]:.1f} m/s, {alt[i]:.0f} m "
-                                       f"({exc})") from None
+                raise JsbsimTrimFailed(f"{config.model}: trim failed at {speed[i]:.1f} m/s, {alt[i]:.0f} m, bank "
+                                       f"{np.degrees(roll[i]):.0f}° ({exc})") from None
             if config.turbulence_severity:
                 fdm["atmosphere/turb-type"] = 3
                 fdm["atmosphere/turbulence/milspec/severity"] = config.turbulence_severity
