@@ -35,10 +35,11 @@ CLAMP_SCALE = 0.999                # an echo at most this fraction of a command,
 #: a zero echo is "along" every command: below this norm an echo is not judged a clamp (a limit that small is
 #: no autopilot's; a zero echo is a setpoint from elsewhere or an airframe's own envelope)
 CLAMP_MIN_MPS2 = 0.2
-#: the clamp's average window, s: half the steps clamped after ≈ 0.7 s of clamping (it is no timing noise, and
-#: every step of it flies less than the law asks: at 2 s, a follower clamped at 1 m/s² had left its funnel and
-#: its neighbours theirs before it was taken out)
-CLAMP_WINDOW_S = 1.0
+#: the clamp's average window, s: half the steps clamped after ≈ 0.3 s of clamping. It is no timing noise, and
+#: every step of it flies less than the law asks: with a 2 s window a follower clamped at 1 m/s² had left its
+#: funnel and its neighbours theirs before it was taken out; with 1 s, in real time, it had left its own
+#: (6 samples, |h|/bound up to 1.55); whether it goes is decided by its limit against the need, not the window
+CLAMP_WINDOW_S = 0.4
 
 
 def uavs(numbers: list[int], most: int = 8) -> str:

@@ -285,7 +285,7 @@ def test_a_follower_that_clamps_its_commands_leaves_the_formation_and_rejoins_wh
     assert "below the 4.6 m/s² the leader's path and the wind need: out of the formation" in said[0]
     assert not [e for e in pair.texts() if "setpoints" in e.text]
     assert m.fstate[1] == FState.OUT and pair.fleet.vehicles[2].mode is Mode.LOITER
-    assert m.counters.clamped_out == 1 and m.counters.setpoints_clamped > 20
+    assert m.counters.clamped_out == 1 and m.counters.setpoints_clamped >= 10
     assert not m.core.funnels.violations
     assert pair.min_pair_m[np.triu_indices(5, 1)].min() > 30.0
     pair.gcs_param_set(2, "SIM_ACC_MAX", 30.0)
