@@ -163,11 +163,14 @@ class Scenario:
 
 
 def preflight(scn: Scenario) -> None:
-    """Checks before flight: Assumption 1 on the graph and the separation condition (10) (ERRATA 14)."""
+    """Checks before flight: the detection threshold's margin, the leader's path inside the airframe's
+    envelope, Assumption 1 on the graph and the separation condition (10) (ERRATA 14)."""
     from mavform.core.detection import check_threshold
+    from mavform.core.envelope import check_leader_path
     from mavform.core.graph import Topology
     from mavform.core.ppc import FunnelSpec, check_separation
 
     check_threshold(scn)
+    check_leader_path(scn)
     Topology(scn.adjacency, scn.pinning).check()
     check_separation(scn.offsets_m, FunnelSpec.from_scenario(scn.funnel), scn.safe_distance_m)

@@ -188,3 +188,32 @@ class PointMassEnvelope:
         out[r, 1] = axc * cmr * spr + ayc * cpr - azc * smr * spr
         out[r, 2] = axc * smr + azc * cmr - G_MPS2
         return out, out_
+
+
+def check_leader_path(scn) -> None:
+    """The leader's path inside the ideal airframe's envelope (:class:`mavform.plant.physics.Envelope`), with
+    room for the followers: its speed V = √(v_h² + climb²) at least ρ_v∞ + :data:`SPEED_MARGIN_MPS` inside the
+    speed band (a follower at its slot's speed must still correct a velocity error at the funnel's end, either
+    way), and its flight-path angle inside the bound. Checked when the scenario flies the ideal airframe (the
+    others have their own envelope: the JSBSim trim, the realistic stall speed). A :class:`ScenarioError`, one
+    line, otherwise: a leader at 5 m/s (the floor is 12) flew 1305 violating samples and 4 false alarms in
+    15 s; one at 60 m/s (the ceiling is 40), 1112 and 4.3 m of separation."""
+    from mavform.errors import ScenarioError
+    from mavform.plant.physics import Envelope
+
+    if scn.control.airframe != "ideal":
+        return
+    env, lead = Envelope(), scn.leader
+    climb = 0.0 if lead.kind == "circle" else float(lead.climb_mps)
+    speed = math.hypot(float(lead.speed_mps), climb)
+    room = float(scn.funnel.velocity_rho_inf_mps) + SPEED_MARGIN_MPS
+    lo, hi = env.speed_min_mps + room, env.speed_max_mps - room
+    if not lo <= speed <= hi:
+        raise ScenarioError(f"leader.speed_mps: {float(lead.speed_mps):g} m/s ({speed:.1f} m/s with the climb) is "
+                            f"outside {lo:g} … {hi:g} m/s: the ideal airframe flies {env.speed_min_mps:g} … "
+                            f"{env.speed_max_mps:g} m/s, and the followers need {room:g} m/s on either side "
+                            f"(funnel.velocity_rho_inf_mps + {SPEED_MARGIN_MPS:g}) to correct their errors")
+    gamma = math.degrees(math.atan2(abs(climb), float(lead.speed_mps)))
+    if gamma > math.degrees(env.mu_max_rad) - 10.0:
+        raise ScenarioError(f"leader.climb_mps: a flight-path angle of {gamma:.0f}°, beyond the ideal airframe's "
+                            f"{math.degrees(env.mu_max_rad):.0f}° less 10°")

@@ -242,3 +242,21 @@ def test_a_file_that_is_not_utf8_is_one_error_line(tmp_path):
     binary.write_bytes(b"\xff\xfe\x00[scenario]\n")
     with pytest.raises(ScenarioError, match=r"binary\.toml': not UTF-8 text \(byte 0\)"):
         load_scenario(binary)
+
+
+@pytest.mark.parametrize("speed, accepted", [(5.0, False), (14.0, False), (14.5, True), (20.0, True),
+                                             (37.4, True), (38.0, False), (60.0, False)])
+def test_a_leader_path_the_ideal_airframe_cannot_fly_with_room_to_correct_is_refused(tmp_path, speed, accepted):
+    """The ideal airframe flies 12 … 40 m/s; the followers at their slots' speed need the velocity funnel's end
+    + 0.5 m/s either side to correct their errors (14.5 … 37.5 m/s for the paper's funnel; the spiral climbs at
+    1.5 m/s). Before, a leader at 5 m/s flew 1305 violating samples with 4 false alarms, one at 60 m/s 1112 and
+    4.3 m of separation; now one line naming the key and the band. Another airframe keeps its own limits."""
+    text = f'base = "paper"\n[leader]\nspeed_mps = {speed}\n'
+    path = write(tmp_path, "lead.toml", text)
+    if accepted:
+        assert load_scenario(path).leader.speed_mps == speed
+        return
+    with pytest.raises(ScenarioError, match=r"^leader\.speed_mps: .* is outside 14\.5 … 37\.5 m/s: the ideal"):
+        load_scenario(path)
+    other = write(tmp_path, "lead_jsbsim.toml", text + '[control]\nairframe = "jsbsim:J3Cub"\n')
+    assert load_scenario(other).leader.speed_mps == speed
