@@ -59,12 +59,23 @@ class FunnelSpec:
 def check_separation(offsets_m: np.ndarray, spec: FunnelSpec, safe_distance_m: float) -> float:
     """Pre-flight check of (10) in the usable form of ERRATA 14; returns the worst margin (m).
 
-    For every pair: ‖ν_pi − ν_pj‖ − ‖M_i ρ_i(0) + M_j ρ_j(0)‖_position ≥ d_s. Raises :class:`FunnelError`.
+    For every pair: ‖ν_pi − ν_pj‖ − ‖M_i ρ_i(0) + M_j ρ_j(0)‖_position ≥ d_s; and for every follower and the
+    leader (whose error is zero): ‖ν_pi‖ − ‖M_i ρ_i(0)‖_position ≥ d_s (a follower 8 m behind the leader, with
+    d_s = 10 m, was accepted and flew 8.0 m from it). Raises :class:`FunnelError`.
     """
     offsets_m = np.asarray(offsets_m, dtype=float)
     reach = 2.0 * np.linalg.norm(spec.M[:3] * spec.rho0[:3])
     worst = np.inf
     n = offsets_m.shape[0]
+    # the leader has no funnel (its error is zero by definition): a follower's reaches half as far toward it
+    to_leader = np.linalg.norm(offsets_m, axis=1)
+    for i in np.flatnonzero(to_leader - 0.5 * reach < safe_distance_m).tolist()[:1]:
+        raise FunnelError(
+            f"funnel/formation.offsets_m: UAV {i + 1} is {to_leader[i]:.1f} m from the leader, but its funnel "
+            f"reaches {0.5 * reach:.1f} m and d_s = {safe_distance_m} m (condition (10) with the leader, ERRATA "
+            "14): shrink funnel.position_rho0_m or move the offset away from the leader")
+    if n:
+        worst = float((to_leader - 0.5 * reach - safe_distance_m).min())
     for i in range(n):
         for j in range(i + 1, n):
             margin = np.linalg.norm(offsets_m[i] - offsets_m[j]) - reach - safe_distance_m

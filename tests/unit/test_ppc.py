@@ -121,6 +121,8 @@ def test_separation_check_section5_passes_with_margin():
 
 
 def test_separation_check_names_the_pair():
-    offsets = np.array([[0, 0, 0], [20, 0, 0.0]])
+    offsets = np.array([[-100, 0, 0], [-100, 20, 0.0]])
     with pytest.raises(FunnelError, match="UAV 1 and UAV 2"):
         check_separation(offsets, SPEC, 10.0)
+    with pytest.raises(FunnelError, match="UAV 2 is 5.0 m from the leader"):      # the leader has no funnel
+        check_separation(np.array([[-100, 0, 0], [-5, 0, 0.0]]), SPEC, 10.0)

@@ -260,3 +260,15 @@ def test_a_leader_path_the_ideal_airframe_cannot_fly_with_room_to_correct_is_ref
         load_scenario(path)
     other = write(tmp_path, "lead_jsbsim.toml", text + '[control]\nairframe = "jsbsim:J3Cub"\n')
     assert load_scenario(other).leader.speed_mps == speed
+
+
+def test_a_follower_too_close_to_the_leader_is_refused_before_flight(tmp_path):
+    """Condition (10) was checked between followers only: a follower 8 m behind the leader (d_s 10 m, its
+    funnel reaching 15.6 m) flew 8.0 m from it, accepted. The leader has no funnel, so the pair needs
+    ‖ν_p‖ ≥ M‖ρ(0)‖ + d_s."""
+    offsets = "[[-8.0, 0.0, 0.0], [-50.0, -50.0, 0.0], [-60.0, 60.0, 0.0], [-100.0, -100.0, 0.0]]"
+    path = write(tmp_path, "near.toml", f'base = "paper"\n[formation]\noffsets_m = {offsets}\n')
+    with pytest.raises(FunnelError, match=r"UAV 1 is 8\.0 m from the leader, but its funnel reaches 15\.6 m"):
+        load_scenario(path)
+    far = offsets.replace("[-8.0, 0.0, 0.0]", "[-26.0, 0.0, 0.0]")
+    assert load_scenario(write(tmp_path, "far.toml", f'base = "paper"\n[formation]\noffsets_m = {far}\n'))
