@@ -15,7 +15,7 @@ vehicle k = 0..N, sysid k+1:
 * A base port of 0 binds every socket of that link to an ephemeral port (tests); :attr:`Fleet.gcs_ports` and
   :attr:`Fleet.sup_ports` tell which.
 * Replies (COMMAND_ACK, PARAM_VALUE, requested messages, refusals) go to the address the request came from;
-  telemetry and event STATUSTEXTs go to the link's configured target only.
+  telemetry and event STATUSTEXTs to the link's target (a name looked up once per ``mavform.hostnames.TTL_S``).
 
 Clock. Simulation time t = k·dt starts at 0 when the fleet starts. Per step: the model emits sample k
 (timers, commands, telemetry); the fleet waits (pacing or lockstep); it processes every datagram already
@@ -48,6 +48,7 @@ import socket
 import time
 
 from mavform import keyfile
+from mavform.hostnames import HostNames
 from mavform.link import ports
 from mavform.link.signing import GcsPolicy, timestamp_of_unix_s
 from sitl.fleet_model import FleetConfig, FleetModel, Link
@@ -94,9 +95,6 @@ class _Endpoint:
                 continue
             on(index, link, data, addr)
         return MAX_DRAIN
-
-    def sendto(self, data: bytes, addr) -> None:
-        self.sock.sendto(data, addr)
 
     def close(self) -> None:
         if self.sock.fileno() >= 0:
@@ -153,6 +151,7 @@ class Fleet:
         self.sup_targets = [(host, ports.supervisor_port(base, k, self.single_sup_port)) for k in range(n)]
         self.gcs_targets = [tuple(options.gcs_addr)] * n
         self._targets = {Link.GCS: self.gcs_targets, Link.SUPERVISOR: self.sup_targets}
+        self._names = HostNames([options.gcs_addr[0], host]) or None    # the names among them (None: numeric)
         self._transports: dict[Link, list[_Endpoint]] = {Link.GCS: [], Link.SUPERVISOR: []}
         self._by_fd: dict[int, _Endpoint] = {}
         self._loop = None
@@ -333,10 +332,14 @@ class Fleet:
 
     # -- datagrams ---------------------------------------------------------------------------------------
     def _send(self, out) -> None:
-        transports, targets = self._transports, self._targets
+        transports, targets, names = self._transports, self._targets, self._names
         for index, o in out:
+            addr = o.addr or targets[o.link][index]     # a configured name: looked up once per TTL
+            if names is not None and addr[0] in names.hosts and (addr := names.address(addr)) is None:
+                self.stats.socket_errors += 1              # it does not resolve (now): nothing sent
+                continue
             try:
-                transports[o.link][index].sendto(o.data, o.addr or targets[o.link][index])
+                transports[o.link][index].sock.sendto(o.data, addr)
             except OSError:
                 self.stats.socket_errors += 1
         self.stats.datagrams_out += len(out)
@@ -478,7 +481,6 @@ class Fleet:
                     vehicles[i].counters.lockstep_timeouts += 1
         self._pending = set()
         self._pending_ms = -1
-
 
     def _lockstep_watchdog(self) -> None:
         """The lockstep timeout: the wait in progress times out once ``lockstep_timeout_s`` old; a wait that

@@ -9,8 +9,8 @@ import sys
 
 def unresolved(host: str) -> str | None:
     """Why ``host`` (a name or an address) gives no IPv4 address to send to, in a few words; None if it does.
-    A name is looked up again at every datagram sent to it (so a container that appears later or moves is
-    followed): one that does not resolve now is worth saying at start-up, not an error."""
+    The senders look a name up again every :data:`mavform.hostnames.TTL_S` (so a container that appears later
+    or moves is followed): one that does not resolve now is worth saying at start-up, not an error."""
     try:
         socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
     except (OSError, UnicodeError) as exc:

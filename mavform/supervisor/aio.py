@@ -22,6 +22,7 @@ import numpy as np
 
 from mavform import keyfile
 from mavform.gains_default import default_gains
+from mavform.hostnames import HostNames
 from mavform.link.signing import SigningState, timestamp_of_unix_s
 from mavform.link.ports import Address, PortPlan
 from mavform.supervisor.machine import SupervisorMachine
@@ -63,6 +64,7 @@ class DatagramEndpoint:
         self.sock = sock
         self.counters = EndpointCounters()
         self._loop: asyncio.AbstractEventLoop | None = None
+        self.names: HostNames | None = None   # target host names to look up (mavform.hostnames), if any
 
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
         self._loop = loop
@@ -106,7 +108,14 @@ class DatagramEndpoint:
         return self.sock.getsockname()[:2]
 
     def sendto(self, data: bytes, addr: Address) -> bool:
-        """Send one datagram; False (and counted) if the socket refused it."""
+        """Send one datagram; False (and counted) if the socket refused it (or its target's name does not
+        resolve: :attr:`names`, the GCS's, looked up once per TTL, not at every datagram)."""
+        names = self.names
+        if names is not None and addr[0] in names.hosts:
+            addr = names.address(addr)
+            if addr is None:
+                self.counters.socket_errors += 1
+                return False
         try:
             self.sock.sendto(data, addr)
         except OSError:
@@ -229,6 +238,7 @@ class Supervisor:
                                                           self._on_datagram, self._on_drained))
             self.gcs = await open_endpoint("gcs", GCS_LINK, self.plan.bind_host, 0, self._on_datagram,
                                            self._on_drained)
+            self.gcs.names = HostNames([self.options.gcs_addr[0]]) or None
         except BaseException:
             self._close()
             raise

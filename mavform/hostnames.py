@@ -1,0 +1,63 @@
+"""Target host names looked up once per :data:`TTL_S`, not at every datagram. Edge code (it calls the resolver).
+
+``sendto`` given a name asks the resolver each time. That costs about 4 µs through /etc/hosts for ``localhost``
+here, a DNS round trip on a container network at every datagram, and, when DNS is down, the resolver's whole
+timeout at every send. The fleet (``sitl/fleet.py``) and the supervisor (``mavform/supervisor/aio.py``) keep
+their configured targets as given and map the names among them through :class:`HostNames`:
+
+* a name is looked up again after :data:`TTL_S`, so a GCS or a container that appears later, or moves, is
+  followed within that time;
+* one that does not resolve sends nothing until it does (the callers count those datagrams as refused,
+  ``mavform.cli.hosts`` says so at start-up).
+
+Numeric addresses never come here.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import socket
+import time
+
+TTL_S = 5.0
+
+
+def is_numeric(host: str) -> bool:
+    """Whether ``host`` is an IP address (v4 or v6), not a name."""
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        return False
+    return True
+
+
+def lookup_ipv4(host: str) -> str | None:
+    """The first IPv4 address of ``host``; None if it has none (now)."""
+    try:
+        return socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
+    except (OSError, UnicodeError, IndexError):
+        return None
+
+
+class HostNames:
+    """The names among ``hosts`` (``hosts``: only those); :meth:`address` gives a target's numeric address.
+
+    ``clock`` and ``lookup`` are arguments for the tests (a fake resolver and time)."""
+
+    def __init__(self, hosts, ttl_s: float = TTL_S, clock=time.monotonic, lookup=lookup_ipv4):
+        self.hosts = frozenset(h for h in hosts if not is_numeric(h))
+        self.ttl_s, self._clock, self._lookup = float(ttl_s), clock, lookup
+        self._cache: dict[str, tuple[str | None, float]] = {}
+
+    def __bool__(self) -> bool:
+        return bool(self.hosts)
+
+    def address(self, addr):
+        """``addr`` (host, port) with its name (one of :attr:`hosts`) replaced by its address, or None while the
+        name does not resolve."""
+        host = addr[0]
+        now = self._clock()
+        hit = self._cache.get(host)
+        if hit is None or now >= hit[1]:
+            hit = self._cache[host] = (self._lookup(host), now + self.ttl_s)
+        return None if hit[0] is None else (hit[0],) + tuple(addr[1:])
