@@ -42,6 +42,14 @@ CLAMP_MIN_MPS2 = 0.2
 CLAMP_WINDOW_S = 0.4
 
 
+def same(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether the vectors of ``a`` and ``b`` (…, 3) agree on every axis to :data:`ECHO_TOLERANCE_MPS2`: the
+    max over the last axis, written per component (numpy's reduction over an axis of 3 is ≈ 8 × slower; this
+    runs at every tick with an echo)."""
+    d = np.abs(a - b)
+    return np.maximum(np.maximum(d[..., 0], d[..., 1]), d[..., 2]) <= ECHO_TOLERANCE_MPS2
+
+
 def uavs(numbers: list[int], most: int = 8) -> str:
     """"UAV 1, 2, 3": at most ``most`` numbers, then how many more ("UAV 1, 2, …, 8 and 92 more")."""
     shown = ", ".join(str(k) for k in numbers[:most])
@@ -61,6 +69,7 @@ class EchoWatch:
         self._foreign_said = np.zeros(n, dtype=bool)        # "setpoints not the supervisor's" said
         self._limit = np.zeros(n)                           # the largest clamped echo's norm, m/s²
         self.clamped_out: list[int] = []                    # follower rows found clamped, not yet taken out
+        self._clamp_seen = False                            # any clamp yet (before: no clamp average to keep)
 
     def push(self, u: np.ndarray) -> None:
         """The commands of this tick, (n, 3) ENU."""
@@ -70,33 +79,47 @@ class EchoWatch:
 
     def watch(self, m, t: float, applied: np.ndarray, echoed: np.ndarray, late: np.ndarray) -> None:
         """One tick's echoes: ``applied`` (n, 3) ENU, ``echoed`` the rows with an echo, ``late`` those whose echo
-        is not the last command."""
-        n = applied.shape[0]
-        stale = np.zeros(n, dtype=bool)
-        clamped = np.zeros(n, dtype=bool)
+        is not the last command. On time (the usual tick) nothing is matched; a clamp is looked for only among
+        the echoes that are none of the recent commands, and its average kept only once one was seen."""
+        stale = clamped = None
         if late.any():
             rows = np.flatnonzero(late)
-            hist = self.history[:, rows]                                    # (H, r, 3)
             echo = applied[rows]
-            match = np.abs(hist - echo).max(axis=2) <= ECHO_TOLERANCE_MPS2
+            match = same(self.history[:, rows], echo)                                      # (H, r)
             found = match.any(axis=0)
-            norm_h = np.linalg.norm(hist, axis=2)
-            norm_e = np.linalg.norm(echo, axis=1)
-            scale = norm_e / np.where(norm_h > 1e-9, norm_h, np.inf)
-            along = np.abs(hist * scale[..., None] - echo).max(axis=2) <= ECHO_TOLERANCE_MPS2
-            clamp = ~found & (along & (scale <= CLAMP_SCALE)).any(axis=0) & (norm_e >= CLAMP_MIN_MPS2)
-            clamped[rows] = clamp
-            np.maximum.at(self._limit, rows[clamp], norm_e[clamp])
             steps = np.where(found, match.argmax(axis=0), COMMAND_HISTORY)
+            clamp = np.zeros(rows.size, dtype=bool)
+            if not found.all():
+                clamp[~found] = self._clamps(rows[~found], echo[~found])
+                if clamp.any():
+                    self._clamp_seen = True
+                    clamped = np.zeros(late.size, dtype=bool)
+                    clamped[rows[clamp]] = True
             old = (steps >= LATE_STEPS) & ~clamp
+            stale = np.zeros(late.size, dtype=bool)
             stale[rows] = old
+            unmatched = ~found & ~clamp
             self._seen[0, rows] += found & old
-            self._seen[1, rows] += ~found & ~clamp
-            m.counters.setpoints_stale += int(np.count_nonzero(stale))
-            m.counters.setpoints_unmatched += int(np.count_nonzero(~found & ~clamp))
+            self._seen[1, rows] += unmatched
+            m.counters.setpoints_stale += int(np.count_nonzero(old))
+            m.counters.setpoints_unmatched += int(np.count_nonzero(unmatched))
             m.counters.setpoints_clamped += int(np.count_nonzero(clamp))
-        self._say_late(m, self.late_health.update(t, echoed & ~stale, echoed))
-        self._say_clamped(m, self.clamp_health.update(t, echoed & ~clamped, echoed))
+        self._say_late(m, self.late_health.update(t, echoed if stale is None else echoed & ~stale, echoed))
+        if self._clamp_seen:
+            self._say_clamped(m, self.clamp_health.update(t, echoed if clamped is None else echoed & ~clamped,
+                                                          echoed))
+
+    def _clamps(self, rows: np.ndarray, echo: np.ndarray) -> np.ndarray:
+        """Which of the echoes (r, 3) of follower ``rows`` (none of their recent commands) are one of them
+        scaled down along itself (a clamp); their norms kept as the limit seen."""
+        hist = self.history[:, rows]                                        # (H, r, 3)
+        norm_e = np.sqrt((echo * echo).sum(axis=1))
+        norm_h = np.sqrt((hist * hist).sum(axis=2))
+        scale = norm_e / np.where(norm_h > 1e-9, norm_h, np.inf)
+        along = same(hist * scale[..., None], echo)
+        clamp = (along & (scale <= CLAMP_SCALE)).any(axis=0) & (norm_e >= CLAMP_MIN_MPS2)
+        np.maximum.at(self._limit, rows[clamp], norm_e[clamp])
+        return clamp
 
     def _say_late(self, m, changes) -> None:
         if not changes:

@@ -17,7 +17,7 @@ from mavform.core.formation import FormationCore
 from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.link.codec import mavlink
 from mavform.supervisor import followers
-from mavform.supervisor.echoes import ECHO_TOLERANCE_MPS2, EchoWatch
+from mavform.supervisor.echoes import EchoWatch, same
 from mavform.supervisor.samples import propagate_samples
 from mavform.supervisor.tlog import FAULT_STATE_PARAMS, WIND_SEED_PARAM
 from mavform.supervisor.state import Finished, FormationStarted, FState, Phase
@@ -263,11 +263,12 @@ class RunPhase:
                     applied = prev_u.copy()
                     applied[echo] = ned_to_enu(table.echo_ned[1:][echo])
                     self.counters.echoes_used += n_echo
-                    late = echo & (np.abs(applied - prev_u).max(axis=1) > ECHO_TOLERANCE_MPS2)
+                    late = echo & ~same(applied, prev_u)
                     self.counters.echo_mismatch += int(np.count_nonzero(late))
-                    if self.adapter is None:      # an attitude output's echo is what the attitude realised
-                        own = ~self.lagged            # as is the echo of an airframe with attitude loops
-                        self.echoes.watch(self, t, applied, echo & own, late & own)
+                    if self.adapter is None:      # an attitude output's echo is what the attitude realised,
+                        if self.lagged.any():         # as is the echo of an airframe with attitude loops
+                            echo, late = echo & ~self.lagged, late & ~self.lagged
+                        self.echoes.watch(self, t, applied, echo, late)
             if self._unreleased.any() and T != self.T_r:
                 fresh = self._check_release(T, prev_dr, fresh)
         if la is not None:
