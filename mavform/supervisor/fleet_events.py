@@ -41,14 +41,14 @@ class FleetEvents:
         were "not the supervisor's". With the output left to its default, stop before anything is armed (or hold
         the followers); with ``--output accel`` asked for, say it once and fly (the comparison of
         docs/autopilots.md §5b)."""
+        first = not self.lagged.any()
         self.lagged[k - 1] = True          # its echo is what its attitude realised, not a command to match
         what = (f"UAV {k}: flies the acceleration setpoints through its attitude loops (the fleet's airframe is "
                 f"not the ideal point mass), where the paper's law does not hold")
         if self.options.output is None:
             self.abort(f"{what}: use --output px4-attitude (PX4) or ardupilot-attitude (ArduPilot), or "
                        f"--output accel to fly it anyway", f"UAV {k} flies accel setpoints lagged")
-        elif not self._lagged_said:
-            self._lagged_said = True
+        elif first:                        # said once, for the first follower that says so
             self.event(mavlink.MAV_SEVERITY_WARNING, f"{what} (--output accel as asked; an attitude output flies "
                        f"it as designed)")
 

@@ -187,7 +187,6 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
         #: the echoes' watch and the core's last commands (mavform.supervisor.echoes; RunPhase._start, per formation)
         self.echoes = None
         self.held_out = np.zeros(n, dtype=bool)         # taken out and held by the supervisor, not yet seen out of OFFBOARD
-        self._lagged_said = False                        # FleetEvents.accel_lagged said its warning
         self.lagged = np.zeros(n, dtype=bool)           # followers that fly accel setpoints through attitude loops
         self._unreleased = np.zeros(n, dtype=bool)       # armed at T_r but not yet seen armed (frozen on the rail)
         self._decoders: dict[int, MavCodec] = {}        # pymavlink per endpoint, for the packets off the fast path
