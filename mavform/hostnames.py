@@ -7,8 +7,8 @@ their configured targets as given and map the names among them through :class:`H
 
 * a name is looked up again after :data:`TTL_S`, so a GCS or a container that appears later, or moves, is
   followed within that time;
-* one that does not resolve sends nothing until it does (the callers count those datagrams as refused,
-  ``mavform.cli.hosts`` says so at start-up).
+* one that does not resolve sends nothing until it does (the callers count those datagrams as refused;
+  :func:`warn_unresolved` says so at start-up).
 
 Numeric addresses never come here.
 """
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ipaddress
 import socket
+import sys
 import time
 
 TTL_S = 5.0
@@ -31,12 +32,31 @@ def is_numeric(host: str) -> bool:
     return True
 
 
+def resolve_ipv4(host: str) -> tuple[str | None, str | None]:
+    """(the first IPv4 address of ``host``, None) or (None, why not, in a few words)."""
+    try:
+        return socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0], None
+    except (OSError, UnicodeError, IndexError) as exc:
+        return None, getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+
+
 def lookup_ipv4(host: str) -> str | None:
     """The first IPv4 address of ``host``; None if it has none (now)."""
-    try:
-        return socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
-    except (OSError, UnicodeError, IndexError):
-        return None
+    return resolve_ipv4(host)[0]
+
+
+def warn_unresolved(prog: str, targets) -> list[str]:
+    """At start-up, one stderr line per (option, host) of ``targets`` whose host does not resolve now (a
+    warning, not an error: the senders look it up again every :data:`TTL_S`). Returns the lines."""
+    lines = []
+    for option, host in targets:
+        why = resolve_ipv4(host)[1]
+        if why is not None:
+            lines.append(f"{prog}: warning: {option} host {host!r} does not resolve ({why}): nothing sent there "
+                         f"arrives until it does")
+    for line in lines:
+        print(line, file=sys.stderr, flush=True)
+    return lines
 
 
 class HostNames:

@@ -130,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 async def _run(scn, options, duration) -> None:
-    from mavform.cli.hosts import warn_unresolved
+    from mavform.hostnames import warn_unresolved
     from sitl.fleet import Fleet
 
     async with Fleet(scn, options) as fleet:

@@ -25,8 +25,8 @@ from mavform.cli.options import (LAG_HELP, REAL_TIME_LAG_MS, add_command, add_ga
                                  add_output_options, add_run_folder_options, add_scenario_options, lag_ms,
                                  positive_float, resolve_output)
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
+from mavform.hostnames import warn_unresolved
 from mavform.keyfile import check_key
-from mavform.cli.hosts import warn_unresolved
 from mavform.link.ports import DEFAULT_GCS, Address, format_host_port
 from mavform.supervisor import Supervisor, SupervisorOptions
 from sitl.airframes import JSBSIM_PREFIX, check_airframe

@@ -20,9 +20,9 @@ from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary,
 from mavform.cli.options import (LAG_HELP, REAL_TIME_LAG_MS, add_command, add_gains_option, add_gcs_option,
                                  add_output_options, add_run_folder_options, add_scenario_options, lag_ms,
                                  positive_float, sysid)
-from mavform.cli.hosts import warn_unresolved
 from mavform.cli.runfolder import SUPERVISOR_TLOG, claim_run_dir
 from mavform.errors import MavformError
+from mavform.hostnames import warn_unresolved
 from mavform.keyfile import check_key
 from mavform.link import ports
 from mavform.supervisor import SUPERVISOR_SYSID, Supervisor, SupervisorOptions
