@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from mavform.adapters.attitude import AttitudeProfile, accel_to_attitude, profile_for_airframe
-from mavform.frames import G_MPS2, enu_to_ned, ned_to_enu
+from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.plant import physics
 from mavform.plant.trajectory import Reference
 from sitl.jsbsim_airframe import JsbsimAirframe, JsbsimConfig, additive_force_xml, load_jsbsim
@@ -72,15 +72,6 @@ def _with_additive_force(model: str, into: Path) -> str | None:
     return str(into)
 
 
-def _turn_roll(state: physics.State, accel_enu: np.ndarray) -> np.ndarray:
-    """The bank (n,) of a coordinated turn that flies the horizontal part of ``accel_enu`` (3,) across each
-    vehicle's velocity: the formation is on its leader's path at t = 0, so each aircraft starts trimmed for it
-    (as :class:`sitl.airframes.RealisticFleet`), not wings level (NED roll: negative to the left)."""
-    v = state.velocity[:, :2]
-    left = np.stack([-v[:, 1], v[:, 0]], axis=1) / np.maximum(np.linalg.norm(v, axis=1), 1e-9)[:, None]
-    return -np.arctan((left @ np.asarray(accel_enu, dtype=float)[:2]) / G_MPS2)
-
-
 class JsbsimFleet:
     """Every vehicle a JSBSim ``model`` aircraft, trimmed at its scenario initial state, and its healthy twin
     (module docstring)."""
@@ -90,13 +81,17 @@ class JsbsimFleet:
         yaw = np.pi / 2 - state.phi                                   # NED heading from the ENU azimuth
         n = pos.shape[0]
         seeds = [int(scn.seed) * 1000 + k for k in range(n)]
-        roll = _turn_roll(state, Reference.from_leader(scn.leader).at(0.0)[2])
+        profile = profile_for_airframe(f"jsbsim:{model}") or AttitudeProfile()
+        # on the leader's path at t = 0 (as sitl.airframes.RealisticFleet): each aircraft starts in the turn's
+        # bank, the attitude mapping's roll for the path's acceleration at its velocity, not wings level
+        a0 = np.broadcast_to(Reference.from_leader(scn.leader).at(0.0)[2], (n, 3))
+        roll = accel_to_attitude(enu_to_ned(a0), enu_to_ned(state.velocity), profile).roll
         with tempfile.TemporaryDirectory(prefix="mavform-jsbsim-") as tmp:
             root = _with_additive_force(model, Path(tmp))
             config = JsbsimConfig(model=model, root_dir=root, physics_rate_hz=physics_rate_hz)
             self.airframe = JsbsimAirframe(pos, state.speed, yaw, config=config, seeds=seeds, roll_rad=roll)
             self.twin = JsbsimAirframe(pos, state.speed, yaw, config=config, seeds=seeds, roll_rad=roll)
-        self.profile = profile_for_airframe(f"jsbsim:{model}") or AttitudeProfile()
+        self.profile = profile
         self._n = n
         self._reported_v = enu_to_ned(state.velocity).copy()        # what the fleet reports before step 1
         self.state = physics.State.from_position_velocity(ned_to_enu(self.airframe.position_ned),
