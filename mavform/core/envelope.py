@@ -22,9 +22,14 @@ and pitch loops of time constant τ ≈ 0.4 s (PX4 ``FW_R_TC``/``FW_P_TC``): the
     :mod:`mavform.adapters.lead`): the lag is inverted, and what bounds the loop is how fast the aircraft can
     change its acceleration, the jerk J its attitude rate limits allow (the bank's, g φ̇_max near wings level,
     is the smaller: 12.0 m/s³ at PX4's 70°/s). A mode of the loop at ω whose acceleration swings through the
-    box every axis can realise, a_min, needs the jerk ω a_min, so **ω = J / a_min** (1.16 rad/s at 16 m/s:
-    α = 0.58). On the Section 5 scenario at 16 m/s through ``px4-attitude``: 0 violations, 0.53-0.86 m after
-    5 s (docs/autopilots.md §5b);
+    box every axis can realise, a_min, needs the jerk ω a_min, so ω ≤ J / a_min (1.16 rad/s at 16 m/s:
+    α = 0.58). a_min is the forward axis's above ≈ 14 m/s and shrinks with the drag, so this bound alone made
+    the loop *faster* as the authority fell (α 0.71 at 20 m/s, 1.0 at 25): the start-up overshot (20 m/s seeds
+    4 and 6: 1 and 2 violations, 6.2 m; 25 m/s: 849). The loop's answer to an error at the funnel's start,
+    ω² ρ0, is therefore also held to :data:`AMPLITUDE_SHARE` a_min: **ω = min(J / a_min, √(1.2 a_min / ρ0))**
+    (1.2: the least that leaves the 16 m/s design as it was, where the jerk binds; 1.06 rad/s, α 0.53 at
+    20 m/s). On the Section 5 scenario at 16 m/s through ``px4-attitude``: 0 violations, 0.53-0.86 m after
+    5 s; at the paper's 20 m/s, seeds 1-8: 0 violations, ≤ 1.16 m (docs/autopilots.md §5b);
   - **targets as mapped** (``jerk_max_mps3=None``, the design before the lead): ω τ = :data:`OMEGA_TC`: a PD
     loop around a first-order lag keeps its phase margin only while ω τ is well below 1. 0.4 (α = 0.5 at
     τ = 0.4 s) is what an offline sweep of the Section 5 scenario on the realistic airframe found best: α = 0.3 is
@@ -48,6 +53,7 @@ OMEGA_TC = 0.4
 RHO_INF_POSITION_PER_TC = 5.0          # m per s of attitude time constant
 RHO_INF_VELOCITY_PER_TC = 10.0         # m/s per s
 DECAY_ACCEL_SHARE = 0.15
+AMPLITUDE_SHARE = 1.2               # ω² ρ0 ≤ this × a_min (the led loop's amplitude bound)
 
 
 @dataclass(frozen=True)
@@ -60,7 +66,7 @@ class EnvelopeDesign:
     decay_per_s: float
     attitude_tc_s: float
     accel_min_mps2: float
-    jerk_max_mps3: float = 0.0         # the led loop's jerk bound, ω = J / a_min; 0: not led, ω τ = OMEGA_TC
+    jerk_max_mps3: float = 0.0         # the led loop's jerk bound, ω ≤ J / a_min; 0: not led, ω τ = OMEGA_TC
 
     def as_dict(self) -> dict:
         return {k: float(v) for k, v in self.__dict__.items()}
@@ -71,7 +77,8 @@ def envelope_design(scn, gains_for, *, attitude_tc_s: float, accel_min_mps2: flo
     """(scenario, gains, :class:`EnvelopeDesign`) for an output with attitude loops of time constant
     ``attitude_tc_s`` that realises at least ``accel_min_mps2`` on every axis (module docstring); ``gains_for``
     gives the synthesised gains of a scenario (``mavform.gains_default.default_gains``: cached).
-    ``jerk_max_mps3``: the output leads its targets and its rate limits allow this jerk (ω = J / a_min); None:
+    ``jerk_max_mps3``: the output leads its targets and its rate limits allow this jerk
+    (ω = min(J / a_min, √(:data:`AMPLITUDE_SHARE` a_min / ρ0))); None:
     the targets lag by τ (ω τ = :data:`OMEGA_TC`)."""
     if not (attitude_tc_s > 0 and accel_min_mps2 > 0):
         raise ValueError(f"envelope_design: expected a time constant and an acceleration > 0, got "
@@ -86,7 +93,10 @@ def envelope_design(scn, gains_for, *, attitude_tc_s: float, accel_min_mps2: flo
     scn2 = replace(scn, funnel=replace(f, position_rho_inf_m=rho_p, velocity_rho_inf_mps=rho_v, decay_per_s=decay))
     gains = gains_for(scn2)
     kp = float(np.max(np.abs(gains.K1[:, :3])))
-    omega = OMEGA_TC / attitude_tc_s if jerk_max_mps3 is None else jerk_max_mps3 / accel_min_mps2
+    if jerk_max_mps3 is None:
+        omega = OMEGA_TC / attitude_tc_s
+    else:                   # the jerk bound, and the amplitude bound on the funnel's initial error
+        omega = min(jerk_max_mps3 / accel_min_mps2, math.sqrt(AMPLITUDE_SHARE * accel_min_mps2 / f.position_rho0_m))
     alpha = min(1.0, omega / math.sqrt(kp)) if kp > 0 else 1.0
     scale = np.array([alpha * alpha] * 3 + [alpha] * 3)
     gains2 = replace(gains, K1=gains.K1 * scale, K2=gains.K2 * scale,

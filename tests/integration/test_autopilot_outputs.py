@@ -77,8 +77,10 @@ def parse(datagrams) -> list:
 
 
 async def fly(output: str, tmp_path, duration_s: float, scenario=REALISTIC, airframe="realistic",
-              speedup: float = 50.0, estimator_lag_ms: float = 0.0):
+              speedup: float = 50.0, estimator_lag_ms: float = 0.0, seed: int | None = None):
     scn = dataclasses.replace(load_scenario(scenario), duration_s=duration_s)
+    if seed is not None:
+        scn = dataclasses.replace(scn, seed=seed)
     relay = TapRelay()
     relay_port = await relay.open()
     opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=(LOCALHOST, 9), set_timeout_s=1.0,
@@ -162,6 +164,17 @@ async def test_px4_attitude_on_the_wire_and_flown_by_the_px4_profile(tmp_path):
              and m.command == M.MAV_CMD_DO_SET_MODE]
     assert [(m.param2, m.param3) for m in modes] == [(6.0, 0.0)]        # PX4 OFFBOARD
     assert all(v.mode.value == "OFFBOARD" for v in fleet.model.vehicles[1:])
+
+
+async def test_px4_attitude_holds_the_papers_20_mps_start_up(tmp_path):
+    """The paper's own scenario (20 m/s, 4 m/s² turn) on the realistic airframe, seed 6: with the loop's ω
+    bounded by the jerk alone (ω = J / a_min = 1.42 rad/s, α 0.71) the start-up overshot, 2 violations at
+    2.7-3.8 s and 6.2 m; the amplitude bound (ω² ρ0 ≤ 1.2 a_min: α 0.53) holds the funnel (docs/autopilots.md)."""
+    scn, sup, fleet, relay = await fly("px4-attitude", tmp_path, 6.0, scenario=None, seed=6)
+    num = numbers(scn, sup, fleet, tmp_path)
+    _sound(scn, sup, fleet, num)
+    assert sup.machine.design.gain_scale < 0.6
+    assert max(num["max_err_after_5s"]) < 1.5, num
 
 
 async def test_ardupilot_attitude_on_the_wire_and_flown_by_the_ardupilot_profile(tmp_path):

@@ -40,6 +40,20 @@ def test_a_lagged_output_gets_a_slower_loop_and_a_wider_funnel_that_its_envelope
     assert np.allclose(gains.K1[:, 3:], d.gain_scale * base[:, 3:])
 
 
+@pytest.mark.parametrize("speed, binds", [(16.0, "jerk"), (20.0, "amplitude"), (25.0, "amplitude")])
+def test_the_led_loop_is_bounded_by_the_jerk_and_by_the_amplitude_its_initial_error_asks(speed, binds):
+    """ω = min(J / a_min, √(1.2 a_min / ρ0)): a_min (the forward axis) shrinks with the drag, so the jerk bound
+    alone made the loop faster at higher speed (α 0.71 at 20 m/s, 1.0 at 25: start-up overshoots, 2 and 849
+    violations); the response to the funnel's initial error, ω² ρ0, is held to 1.2 a_min."""
+    scn = dataclasses.replace(PAPER, leader=dataclasses.replace(PAPER.leader, speed_mps=speed))
+    out, gains, d = Realisable(AirframeParams().attitude_profile()).design(scn)
+    omega = np.sqrt(gains.K1[0, 0])
+    jerk, amplitude = d.jerk_max_mps3 / d.accel_min_mps2, np.sqrt(1.2 * d.accel_min_mps2 / scn.funnel.position_rho0_m)
+    assert omega == pytest.approx(min(jerk, amplitude), rel=1e-6)
+    assert (jerk < amplitude) == (binds == "jerk")
+    assert omega < 1.2                           # ≤ the 1.16 rad/s flown at 16 m/s, at every speed
+
+
 def test_a_fast_inner_loop_keeps_the_papers_design():
     scn, gains, d = envelope_design(PAPER, default_gains, attitude_tc_s=0.01, accel_min_mps2=40.0)
     assert d.gain_scale == 1.0
