@@ -41,6 +41,7 @@ class Authority:
     available_mps2: np.ndarray
     needed_mps2: np.ndarray
     command_limit_mps2: float
+    thrust: bool = False           # the along-path thrust margin of an airframe with a drag polar (:func:`thrust_authority`)
 
     @property
     def beyond(self) -> list[int]:
@@ -49,6 +50,12 @@ class Authority:
 
     def describe(self, uav: int) -> str:
         i = uav - 1
+        if self.thrust:
+            return (f"UAV {uav} is beyond its thrust from {self.first_negative_s[i]:.1f} s: at {self.t_s[i]:.1f} s "
+                    f"(1 - {self.loss[i]:.2f}) of its thrust gives {self.available_mps2[i]:.1f} m/s2 along its "
+                    f"path, less than the {self.needed_mps2[i]:.1f} m/s2 that the drag at the leader's speed and turn, "
+                    f"the climb, its additive fault and the wind bound need: it cannot keep the leader's speed "
+                    f"(docs/autopilots.md, 'Thrust authority')")
         return (f"UAV {uav} is beyond its control authority from {self.first_negative_s[i]:.1f} s: at "
                 f"{self.t_s[i]:.1f} s its faults leave (1 - {self.loss[i]:.2f}) x {self.command_limit_mps2:g} = "
                 f"{self.available_mps2[i]:.1f} m/s2 of command, less than the {self.needed_mps2[i]:.1f} m/s2 that "
@@ -75,3 +82,44 @@ def authority(scn) -> Authority:
     first = np.where(negative.any(axis=0), t[np.argmax(negative, axis=0)], np.nan)
     return Authority(margin[worst, rows], t[worst], first, delta[worst, rows], available[worst, rows],
                      needed[worst, rows], u_max)
+
+
+def thrust_authority(scn, profile) -> Authority:
+    """The along-path margin of an airframe with thrust and a drag polar (``profile``: an
+    :class:`~mavform.adapters.attitude.AttitudeProfile`, e.g. the realistic airframe's), on the same grid as
+    :func:`authority`. In formation a follower flies the leader's velocity v_L(t), so along its path its thrust,
+    less the loss δ (the realistic airframe's δ is a thrust loss), must cover the drag at V = ‖v_L‖ and the turn's
+    load factor n, the climb g sin γ, the leader's own speed change and, in the worst direction, the additive
+    fault and the wind bound:
+
+        margin_i(t) = (1 − δ_i) (T/W) g − (D/W)(V, n) g − g sin γ − a_L·x̂ − ‖f_a,i‖ − d̄  ≥  0.
+
+    Necessary, like :func:`authority` (the point mass's command cap is not this airframe's limit: the thrust
+    is). On the paper's spiral, the loss δ = 0.4 on UAV 2 leaves a margin of 1.4 m/s² at 20 m/s, 0.4 at 22
+    (both flew 0 violations) and −1.5 at 25 m/s, where the follower fell back to 23.4 m/s and the formation
+    with it (UAV 3's δ 0.2 + sine: −0.9)."""
+    from mavform.frames import G_MPS2
+
+    n = scn.n_followers
+    faults = fleet_faults(scn)
+    ref = Reference.from_leader(scn.leader)
+    d_bar = float(scn.disturbance.d_bar_mps2)
+    t = np.arange(int(round(scn.duration_s / scn.dt_s)) + 1) * scn.dt_s
+    delta = np.array([faults.loss(tk)[1:] for tk in t.tolist()], dtype=float)           # (K, n)
+    additive = np.array([faults.additive(tk)[1:] for tk in t.tolist()], dtype=float)    # (K, n, 3)
+    _, v, a = ref.states(t)
+    speed = np.linalg.norm(v, axis=1)
+    x_hat = v / np.maximum(speed, 1e-9)[:, None]
+    along = np.sum(a * x_hat, axis=1)                                   # the leader's speed change
+    lift = a - along[:, None] * x_hat + np.array([0.0, 0.0, G_MPS2])     # ENU: what the lift must give, per unit mass
+    load = np.linalg.norm(lift, axis=1) / G_MPS2
+    path = (profile.drag_over_weight(speed, load) * G_MPS2 + G_MPS2 * x_hat[:, 2] + along)[:, None]
+    available = (1.0 - delta) * float(profile.thrust_to_weight) * G_MPS2
+    needed = path + np.linalg.norm(additive, axis=2) + d_bar
+    margin = available - needed
+    worst = np.argmin(margin, axis=0)
+    rows = np.arange(n)
+    negative = margin < 0.0
+    first = np.where(negative.any(axis=0), t[np.argmax(negative, axis=0)], np.nan)
+    return Authority(margin[worst, rows], t[worst], first, delta[worst, rows], available[worst, rows],
+                     needed[worst, rows], float(profile.thrust_to_weight) * G_MPS2, thrust=True)

@@ -99,7 +99,8 @@ class StopSignals:
         try:
             with self.outside_loop():
                 inputs = load_inputs(ns)
-                warn_beyond_authority(inputs.scn, self.cmd)
+                warn_beyond_authority(inputs.scn, self.cmd, getattr(ns, "output", None),
+                                      getattr(ns, "airframe", None))
                 return inputs, inputs.gains()
         except KeyboardInterrupt:
             print(f"mavform {self.cmd}: stopped before the run started", file=sys.stderr)

@@ -308,13 +308,20 @@ def load_inputs(ns: argparse.Namespace) -> RunInputs:
     return RunInputs(scn, departures(scn, gains_file), gains_file, use_cache=not getattr(ns, "no_cache", False))
 
 
-def warn_beyond_authority(scn: Scenario, cmd: str) -> list[str]:
+def warn_beyond_authority(scn: Scenario, cmd: str, output: str | None = None, airframe: str | None = None
+                          ) -> list[str]:
     """One stderr line per follower whose scheduled faults leave it less control authority than the formation
-    needs (:mod:`mavform.authority`); the run goes on (a user may mean to fly a collapse). Returns the lines."""
-    from mavform.authority import authority
+    needs (:mod:`mavform.authority`): the command cap, and on the realistic airframe (``output`` and
+    ``airframe`` as given on the command line, resolved as :func:`resolve_output` does) its thrust against the
+    drag. The run goes on (a user may mean to fly a collapse). Returns the lines."""
+    from mavform.authority import authority, thrust_authority
 
-    found = authority(scn)
-    lines = [f"mavform {cmd}: warning: {found.describe(uav)}" for uav in found.beyond]
+    found = [authority(scn)]
+    if resolve_output(scn, output, airframe)[1] == "realistic":
+        from mavform.plant.airframe import AirframeParams
+
+        found.append(thrust_authority(scn, AirframeParams().attitude_profile()))
+    lines = [f"mavform {cmd}: warning: {a.describe(uav)}" for a in found for uav in a.beyond]
     for line in lines:
         print(line, file=sys.stderr, flush=True)
     return lines

@@ -85,7 +85,7 @@ def simulate_variants(scn, gains, *, figures: bool = False, workers: int | None 
 def run(ns: argparse.Namespace) -> int:
     inputs = load_inputs(ns)
     out = make_run_dir(ns.out, "reproduce")             # a bad --out before the synthesis, not after it
-    warn_beyond_authority(inputs.scn, "reproduce")
+    warn_beyond_authority(inputs.scn, "reproduce", "accel", "ideal")     # offline: the paper's point mass
     scn, gains = inputs.scn, inputs.gains()
     t0 = time.perf_counter()
     logs = simulate_variants(scn, gains, figures=not ns.no_figures)

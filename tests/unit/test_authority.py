@@ -83,3 +83,47 @@ def test_the_flying_commands_warn_in_one_line_per_follower(capsys):
     err = capsys.readouterr().err.splitlines()
     assert err == lines and len(err) == 2
     assert err[0].startswith("mavform supervise: warning: UAV 2 ") and "UAV 4" in err[1]
+
+
+def at_speed(speed_mps: float, scn=PAPER):
+    return dataclasses.replace(scn, leader=dataclasses.replace(scn.leader, speed_mps=speed_mps))
+
+
+def test_the_thrust_margin_of_the_realistic_airframe_against_hand_numbers():
+    """Along the path: (1 − δ) T/W g − (D/W)(V, n) g − g sin γ − ‖f_a‖ − d̄, with the polar by hand."""
+    from mavform.authority import thrust_authority
+    from mavform.plant.airframe import AirframeParams
+
+    prm = AirframeParams()
+    prof = prm.attitude_profile()
+    g, d_bar = 9.80665, PAPER.disturbance.d_bar_mps2
+    for speed in (16.0, 20.0, 25.0):
+        a = thrust_authority(at_speed(speed), prof)
+        v = math.hypot(speed, PAPER.leader.climb_mps)
+        sin_gamma = PAPER.leader.climb_mps / v
+        turn = speed ** 2 / PAPER.leader.radius_m
+        n = math.hypot(turn, g) / g                          # the lift holds the turn and the weight (γ small)
+        q = 0.5 * prm.air_density_kgpm3 * v * v
+        cl = n * prm.wing_loading_npm2 / q
+        drag = q * (prm.cd0 + prm.k_induced * cl * cl) / prm.wing_loading_npm2 * g
+        # UAV 4 has no fault: the whole thrust less the drag, the climb and the wind bound
+        assert a.margin_mps2[3] == pytest.approx(prm.thrust_to_weight * g - drag - g * sin_gamma - d_bar, abs=0.02)
+        # UAV 2's δ = 0.4 from 20 s
+        assert a.available_mps2[1] == pytest.approx(0.6 * prm.thrust_to_weight * g)
+        assert (a.beyond == [2, 3]) == (speed == 25.0) and (a.beyond == []) == (speed < 25.0)
+    text = a.describe(2)
+    assert "UAV 2 is beyond its thrust from 20.0 s" in text and "(1 - 0.40)" in text
+
+
+def test_the_thrust_warning_is_for_the_realistic_airframe_only(capsys):
+    """The paper's point mass has no drag: its authority is the command cap. reproduce flies it offline."""
+    fast = at_speed(25.0)
+    assert warn_beyond_authority(fast, "demo") == []                              # ideal airframe
+    assert warn_beyond_authority(fast, "demo", "accel", "ideal") == []
+    lines = warn_beyond_authority(fast, "demo", "px4-attitude")                   # takes the realistic airframe
+    assert [line.split(" is beyond")[0] for line in lines] == ["mavform demo: warning: UAV 2",
+                                                                "mavform demo: warning: UAV 3"]
+    again = warn_beyond_authority(fast, "supervise", None, "realistic")
+    assert [line.replace("supervise", "demo") for line in again] == lines and "thrust" in lines[0]
+    assert warn_beyond_authority(at_speed(20.0), "demo", "px4-attitude") == []
+    assert len(capsys.readouterr().err.splitlines()) == 4
