@@ -359,7 +359,7 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
         if self.verifier is not None and self.verifier.refused_total() != self._sig_reported:
             self._sig_reported = self.verifier.refused_total()
             c = self.counters
-            self.event(mavlink.MAV_SEVERITY_WARNING, f"unsigned/badsig/replay/stale: {c.refused_unsigned}/"
+            self.event(mavlink.MAV_SEVERITY_WARNING, f"signing refused (unsigned/badsig/replay/stale): {c.refused_unsigned}/"
                        f"{c.refused_bad_signature}/{c.refused_replay}/{c.refused_stale}")
 
     def _heartbeat(self, now_s: float) -> None:

@@ -17,6 +17,7 @@ import os
 import socket
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as M
 
 from mavform import keyfile
@@ -26,6 +27,7 @@ from mavform.link.signing import Reason, SigningState, resign
 from mavform.metrics import controller_metrics
 from mavform.scenario import load_scenario
 from mavform.supervisor import Supervisor, SupervisorOptions, read_runlog
+from mavform.supervisor.state import SupervisorError
 from sitl.autopilot import Mode
 from sitl.fleet import Fleet, FleetOptions
 from sitl.telemetry import Link
@@ -197,3 +199,27 @@ async def test_forged_packets_take_no_effect_and_the_signed_formation_flies(tmp_
     # the timestamp survives: saved next to the key, and a restart starts after it
     saved = keyfile.read_timestamp(key_path)
     assert saved > 0 and keyfile.start_timestamp(key_path, unix_s=0.0) == saved + signing.TICKS_PER_S
+
+
+@pytest.mark.parametrize("fleet_key", [None, "other"])
+async def test_a_supervisor_whose_key_the_fleet_does_not_share_says_why_nothing_was_heard(tmp_path, fleet_key):
+    """Every packet refused by signing: the error names the refusals and the remedy, not "is the fleet
+    running?" (it was, 3175 packets were heard and refused in 30 s)."""
+    key_path = keyfile.generate_key(tmp_path / "sup.key")
+    fleet_key_path = None if fleet_key is None else str(keyfile.generate_key(tmp_path / "fleet.key"))
+    scn = load_scenario()
+    opts = SupervisorOptions(base_port=0, shared_port=True, gcs_addr=(HOST, 9), discover_timeout_s=1.5)
+    async with asyncio.timeout(30):
+        async with Supervisor(scn, GAINS, opts, tlog_path=tmp_path / "sup.tlog", signing_key=key_path) as sup:
+            fopts = FleetOptions(gcs_addr=(HOST, 9), gcs_base_port=0, sup_base_port=0,
+                                 sup_target_base_port=sup.ports[0], sup_single_port=True, speedup=5.0,
+                                 signing_key=fleet_key_path)
+            async with Fleet(scn, fopts):
+                with pytest.raises(SupervisorError) as err:
+                    await sup.run()
+    text = str(err.value)
+    assert "no HEARTBEAT within 1.5 s" in text and "is the fleet running" not in text
+    if fleet_key is None:
+        assert "unsigned packets refused" in text and "--signing-key" in text
+    else:
+        assert "signed with another key" in text and "same --signing-key" in text
