@@ -53,6 +53,7 @@ import numpy as np
 
 from mavform.errors import MavformError
 from sitl.fw_attitude_loop import AttitudeGains, FwAttitudeLoop, gains_for, surfaces
+from sitl.quiet import jsbsim_stdout_silenced
 
 FT = 0.3048
 _WGS84_A_M = 6378137.0
@@ -70,7 +71,6 @@ DEFAULT_MODEL = "J3Cub"
 ADDITIVE_FORCE = "mavform_additive"
 _SLUG_KG = 14.593903
 _LBF_N = 4.4482216152605
-
 
 _MISSING = "JSBSim airframes need the jsbsim package: pip install 'mavform[jsbsim]'"
 
@@ -272,7 +272,8 @@ class JsbsimAirframe:
             fdm.run_ic()
             fdm["propulsion/set-running"] = -1
             try:                           # 5: JSBSim's coordinated-turn trim at ic/phi-rad; 1: full, level
-                fdm["simulation/do_simple_trim"] = 5 if abs(roll[i]) > 1e-3 else 1
+                with jsbsim_stdout_silenced():  # (5 prints its target load factor and turn rate on std::cout)
+                    fdm["simulation/do_simple_trim"] = 5 if abs(roll[i]) > 1e-3 else 1
             except jsbsim.BaseError as exc:       # TrimFailureError, or BaseError when the trim cannot start
                 raise JsbsimTrimFailed(f"{config.model}: trim failed at {speed[i]:.1f} m/s, {alt[i]:.0f} m, bank "
                                        f"{np.degrees(roll[i]):.0f}° ({exc})") from None

@@ -216,3 +216,12 @@ def test_missing_jsbsim_is_one_line_saying_how_to_install_it(monkeypatch):
     assert info.value.__cause__ is None and info.value.__suppress_context__
     with pytest.raises(JsbsimMissing):
         JsbsimAirframe(np.zeros((1, 3)), 25.0, 0.0)
+
+
+def test_the_turn_trim_writes_nothing_on_stdout(capfd):
+    """JSBSim's turn trim prints its target load factor and turn rate on std::cout (file descriptor 1, under
+    Python's sys.stdout): 42 lines of numbers on a 1 + 20 fleet's terminal. Silenced; Python's own output kept."""
+    print("before")
+    JsbsimAirframe(np.zeros((2, 3)), 25.0, 0.0, roll_rad=np.array([20 * DEG, -15 * DEG]))
+    print("after")
+    assert capfd.readouterr().out == "before\nafter\n"
