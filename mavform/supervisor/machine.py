@@ -69,6 +69,7 @@ from mavform.adapters.realisable import Realisable, SlewRealisable
 from mavform.supervisor import autopilots
 from mavform.link.ports import Address
 from mavform.link.signing import SigningState, Verifier
+from mavform.link.textchunks import TextChunks
 from mavform.supervisor.lagged import LaggedEstimator
 from mavform.supervisor.linkhealth import LinkHealth
 from mavform.supervisor.outbox import CommandQueue, Outbox
@@ -190,6 +191,7 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
         self.lagged = np.zeros(n, dtype=bool)           # followers that fly accel setpoints through attitude loops
         self._unreleased = np.zeros(n, dtype=bool)       # armed at T_r but not yet seen armed (frozen on the rail)
         self._decoders: dict[int, MavCodec] = {}        # pymavlink per endpoint, for the packets off the fast path
+        self._texts = TextChunks()                      # long STATUSTEXT from its chunks
         self._hb = mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)
         # wall-clock timers (the only use of now_s)

@@ -118,10 +118,13 @@ class Receiving:
             elif mtype == "COMMAND_ACK":
                 self._on_ack(src, msg)
             elif mtype == "STATUSTEXT":
-                log.info("sysid %d: %s", src, msg.text)
-                if src >= 2 and self.adapter is not None and msg.text.startswith(OUTPUT_REFUSED):
-                    self.output_refused(k, msg.text)
-                elif src >= 2 and self.adapter is None and msg.text.startswith(ACCEL_LAGGED):
+                text = self._texts.add(src, getattr(msg, "id", 0), getattr(msg, "chunk_seq", 0), msg.text)
+                if text is None:                         # a chunk of a longer text (mavform.link.textchunks)
+                    continue
+                log.info("sysid %d: %s", src, text)
+                if src >= 2 and self.adapter is not None and text.startswith(OUTPUT_REFUSED):
+                    self.output_refused(k, text)
+                elif src >= 2 and self.adapter is None and text.startswith(ACCEL_LAGGED):
                     self.accel_lagged(k)
             elif mtype == "LOCAL_POSITION_NED":          # MAVLink 1 from some other autopilot
                 if self._on_sample(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)):

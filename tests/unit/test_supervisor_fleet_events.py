@@ -20,7 +20,8 @@ GAINS = hand_gains()
 
 
 @pytest.mark.parametrize("output", ["px4-attitude", "ardupilot-attitude"])
-def test_an_attitude_output_refused_by_the_fleet_stops_before_arming(output):
+def test_an_attitude_output_refused_by_the_fleet_stops_before_arming(output, caplog):
+    caplog.set_level("INFO", logger="mavform.supervisor.machine")
     """The ideal airframe refuses SET_ATTITUDE_TARGET (it takes accelerations): a supervisor that flew on would
     command a formation of aircraft flying their own guidance (8.5 m of separation in a real-time trial). It
     stops at the first refusal, before arming anything, with one line saying what to do."""
@@ -37,6 +38,10 @@ def test_an_attitude_output_refused_by_the_fleet_stops_before_arming(output):
     assert "--airframe realistic" in aborted[0].reason and "--output accel" in aborted[0].reason
     assert pair.machine.phase is not Phase.RUN and pair.machine.t_s is None
     assert not any(v.autopilot.armed for v in pair.fleet.vehicles)
+    # the vehicle's 100-character refusal arrives in 50-character chunks and is logged whole, once per vehicle
+    logged = [r.getMessage() for r in caplog.records if "refused: the ideal airframe" in r.getMessage()]
+    assert logged and all(m.endswith("(--airframe realistic)") for m in logged), logged
+    assert not any(r.getMessage().startswith("sysid 2: ies acc") for r in caplog.records)
 
 
 def test_a_fleet_larger_than_the_scenario_is_said_once_and_its_extra_vehicles_left_alone():
