@@ -16,6 +16,10 @@ from mavform.adapters.attitude import AttitudeProfile, accel_bounds, clip_accel
 from mavform.frames import G_MPS2, enu_to_ned, ned_to_enu
 
 
+#: the highest speed a join asks of an attitude output's airframe (the ideal airframe's ceiling)
+JOIN_SPEED_CAP_MPS = 40.0
+
+
 class Realisable:
     """The per-axis box of accelerations an attitude output (``profile``) can realise at each follower's flight
     path, less ``margin_mps2`` (room for the energy loop and the wind)."""
@@ -47,6 +51,18 @@ class Realisable:
         a_min = float(min(b.lateral_max[0], b.normal_max[0], b.tangential_max[0]))
         tc, jerk = self.lag(speed)
         return envelope_design(scn, gains_for, attitude_tc_s=tc, accel_min_mps2=a_min, jerk_max_mps3=jerk)
+
+    def speed_band(self) -> tuple[float, float]:
+        """(lowest, highest) speed of the output's airframe for the join guidance, m/s: the stall speed at the
+        bank limit's load factor 1/cos φ_max (a join turns at up to the bank limit), and the level top speed
+        where full throttle meets the drag, at most the ideal airframe's 40 m/s (the profiles' thrust is
+        measured at cruise). The realistic Skywalker: 9.6 … 31.9 m/s; the JSBSim Cub: 19.5 … 40 m/s — the
+        ideal airframe's 12 m/s floor (a join slowed to 15 m/s) is under the Cub's 16.4 m/s stall."""
+        p = self.profile
+        low = float(p.stall_speed_mps(1.0 / np.cos(p.bank_limit_rad)))
+        grid = np.linspace(low, JOIN_SPEED_CAP_MPS, 361)
+        level = p.throttle_max * p.thrust_to_weight >= p.drag_over_weight(grid, 1.0)
+        return low, float(grid[level].max()) if level.any() else low
 
     def lag(self, speed_mps: float) -> tuple[float, float | None]:
         """(τ, jerk bound or None) of the output for :meth:`design`: the profile's attitude time constant, and,

@@ -17,7 +17,7 @@ Fault lifecycle per follower (a table, STYLE 3)::
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -122,6 +122,9 @@ class FormationCore:
             realisable = PointMassEnvelope(self.join_spec, self.dt)
         self.realisable = realisable
         self._compensable = getattr(realisable, "compensable", None)
+        if hasattr(realisable, "speed_band"):       # an attitude output: the join flies its airframe's speeds
+            low, high = realisable.speed_band()
+            self.join_spec = replace(self.join_spec, speed_min_mps=low, speed_max_mps=high)
 
     # -- graph changes (lost / re-admitted followers) ----------------------------------------------------
     def set_active(self, active: np.ndarray) -> list[int]:

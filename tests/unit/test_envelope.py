@@ -202,3 +202,24 @@ def test_the_slew_output_realises_tecs_box_and_compensates_across_the_path_only(
     scn2, _, design = slew.design(load_scenario("scenarios/paper-realistic.toml"), default_gains)
     assert design.attitude_tc_s == SLEW_TC_S and design.accel_min_mps2 == pytest.approx(b.tangential_max[0])
     assert scn2.funnel.position_rho_inf_m == pytest.approx(5.0 * SLEW_TC_S)
+
+
+def test_the_join_of_an_attitude_output_flies_its_airframe_s_speeds():
+    """The join guidance's speed band was the ideal airframe's (12 … 40 m/s, a join slowed to 15 m/s): under
+    the JSBSim Cub's 16.4 m/s stall. With an attitude output it is the profile's: the stall at the bank limit's
+    load factor … the level top speed (at most 40 m/s)."""
+    from mavform.adapters.attitude import jsbsim_j3cub_profile
+    from mavform.core.formation import FormationCore
+
+    cub = Realisable(jsbsim_j3cub_profile())
+    low, high = cub.speed_band()
+    p = cub.profile
+    assert low == pytest.approx(float(p.stall_speed_mps(1.0 / np.cos(p.bank_limit_rad))))
+    assert low > float(p.stall_speed_mps(1.0)) > 16.0 and high == 40.0
+    sky = Realisable(AirframeParams().attitude_profile())
+    low_s, high_s = sky.speed_band()
+    assert 9.0 < low_s < 10.0 and 31.0 < high_s < 32.5             # the Skywalker's level top speed: T = D
+    assert sky.profile.thrust_to_weight == pytest.approx(float(sky.profile.drag_over_weight(high_s, 1.0)), abs=0.01)
+    core = FormationCore(SLOW, default_gains(SLOW), realisable=cub)
+    assert (core.join_spec.speed_min_mps, core.join_spec.speed_max_mps) == (low, high)
+    assert FormationCore(SLOW, default_gains(SLOW)).join_spec.speed_min_mps == 12.0   # the ideal airframe's
