@@ -355,7 +355,11 @@ def print_summary(doc: dict, out: Path, wall_s: float) -> None:
         none = link.get("setpoints_unmatched", 0)
         theirs = f" ({none} of them none of the supervisor's recent commands)" if none else ""
         trouble += f"{stale} of {link['echoes_used']} steps flew a setpoint {LATE_STEPS} or more steps old{theirs}, "
-    print(f"\nflew {doc['t_final_s']:.1f} s in {wall_s:.1f} s wall; {link['ticks']} ticks, "
+    asked, reached = doc.get("speedup"), doc["t_final_s"] / max(wall_s, 1e-9)
+    pace = ""                             # a --speedup the machine could not give is said, not left to infer
+    if not doc.get("lockstep") and asked and reached < 0.8 * float(asked):
+        pace = f" (--speedup {float(asked):g} asked, {reached:.1f}x reached: as fast as this machine flew it)"
+    print(f"\nflew {doc['t_final_s']:.1f} s in {wall_s:.1f} s wall{pace}; {link['ticks']} ticks, "
           f"{link['samples_missing']} samples missing, {link['samples_dropped']} dropped, {trouble}"
           f"{link['errors']} errors; "
           f"wrote {out / METRICS_JSON}, {out / SUPERVISOR_TLOG}"

@@ -2,6 +2,8 @@
 fault events say: a normal run's lines as they always were, a take-over's faults on the run's clock (active at
 the start, an onset not placed, unattributed detections) — docs/supervisor.md "Fault onsets at a take-over"."""
 
+import pytest
+
 from mavform.cli.runfolder import summary_table
 
 
@@ -94,3 +96,18 @@ def test_an_unattributed_detection_is_named_with_its_time():
     lines = _fault_lines(summary_table(_metrics(unknown_late), {"proposed": [2.06, None, None, None]}))
     assert lines[2] == "  UAV 1 loss      at  30.0 s of its flight time: onset unknown (no fault clock)"
     assert lines[3] == "  UAV 2 loss      at  30.0 s of its flight time: onset unknown (no fault clock): no detection"
+
+
+@pytest.mark.parametrize("lockstep, wall_s, said", [(False, 2.4, True), (False, 0.9, False), (True, 2.4, False)])
+def test_a_speedup_the_machine_could_not_give_is_said(monkeypatch, capsys, lockstep, wall_s, said):
+    """demo --speedup 60 flew 40 s in 2.4 s (16.7x) and said only the wall time."""
+    from pathlib import Path
+
+    from mavform.cli import live
+
+    monkeypatch.setattr(live, "summary_table", lambda *a, **k: "")
+    link = {"ticks": 2064, "samples_missing": 0, "samples_dropped": 0, "errors": 0}
+    doc = {"t_final_s": 40.1, "speedup": 60.0, "lockstep": lockstep, "controllers": {"proposed": {}}, "link": link}
+    live.print_summary(doc, Path("out"), wall_s)
+    out = capsys.readouterr().out
+    assert ("--speedup 60 asked, 16.7x reached" in out) == said, out
