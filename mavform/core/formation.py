@@ -122,9 +122,8 @@ class FormationCore:
             realisable = PointMassEnvelope(self.join_spec, self.dt)
         self.realisable = realisable
         self._compensable = getattr(realisable, "compensable", None)
-        if hasattr(realisable, "speed_band"):       # an attitude output: the join flies its airframe's speeds
-            low, high = realisable.speed_band()
-            self.join_spec = replace(self.join_spec, speed_min_mps=low, speed_max_mps=high)
+        if hasattr(realisable, "join_limits"):      # an attitude output: the join flies what its airframe can
+            self.join_spec = replace(self.join_spec, **realisable.join_limits(scn.leader.speed_mps))
 
     # -- graph changes (lost / re-admitted followers) ----------------------------------------------------
     def set_active(self, active: np.ndarray) -> list[int]:

@@ -47,7 +47,8 @@ class JoinSpec:
     mu_max_rad: float = np.deg2rad(60.0)
     load_margin_mps2: float = 2.0
     mu_margin_rad: float = np.deg2rad(15.0)
-    climb_ratio: float = 0.5             # |vertical| ≤ climb_ratio · |horizontal| in the desired velocity (26.6°)
+    climb_ratio: float = 0.5             # climb ≤ climb_ratio · |horizontal| in the desired velocity (26.6°)
+    descent_ratio: float | None = None   # descent ≤ this · |horizontal| (None: climb_ratio)
     u_max: float = 30.0                  # the command bound of the law
     k_p: float = 0.4                     # 1/s, position -> approach velocity
     k_v: float = 1.2                     # 1/s, velocity loop
@@ -95,7 +96,8 @@ def join_accel(xi: np.ndarray, xi0: np.ndarray, offsets: np.ndarray, a0: np.ndar
     step = np.where(n_step > spec.v_approach_mps, step * (spec.v_approach_mps / np.maximum(n_step, 1e-12)), step)
     v_des = xi0[3:] - step
     horizontal = np.linalg.norm(v_des[:, :2], axis=1)
-    v_des[:, 2] = np.clip(v_des[:, 2], -spec.climb_ratio * horizontal, spec.climb_ratio * horizontal)
+    down = spec.climb_ratio if spec.descent_ratio is None else spec.descent_ratio
+    v_des[:, 2] = np.clip(v_des[:, 2], -down * horizontal, spec.climb_ratio * horizontal)
     lo, hi = spec.speed_min_mps + spec.speed_margin_mps, spec.speed_max_mps - spec.speed_margin_mps
     s_des = np.clip(np.linalg.norm(v_des, axis=1), lo, hi)
     s = np.maximum(np.linalg.norm(v, axis=1), 1e-6)

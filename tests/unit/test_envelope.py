@@ -204,22 +204,45 @@ def test_the_slew_output_realises_tecs_box_and_compensates_across_the_path_only(
     assert scn2.funnel.position_rho_inf_m == pytest.approx(5.0 * SLEW_TC_S)
 
 
-def test_the_join_of_an_attitude_output_flies_its_airframe_s_speeds():
-    """The join guidance's speed band was the ideal airframe's (12 … 40 m/s, a join slowed to 15 m/s): under
-    the JSBSim Cub's 16.4 m/s stall. With an attitude output it is the profile's: the stall at the bank limit's
-    load factor … the level top speed (at most 40 m/s)."""
+def test_the_join_of_an_attitude_output_flies_its_airframe_s_speeds_and_climbs():
+    """The join guidance's limits were the ideal airframe's: a speed band of 12 … 40 m/s (a join slowed to
+    15 m/s), under the JSBSim Cub's 16.4 m/s stall, and a 26.6° climb the Cub's 0.06 W of excess thrust cannot
+    fly. With an attitude output they are the profile's: the stall at the bank limit's load factor … the level
+    top speed (at most 40 m/s), and a climb on half the excess thrust at the formation's speed."""
     from mavform.adapters.attitude import jsbsim_j3cub_profile
     from mavform.core.formation import FormationCore
 
     cub = Realisable(jsbsim_j3cub_profile())
-    low, high = cub.speed_band()
+    lim = cub.join_limits(25.0)
     p = cub.profile
-    assert low == pytest.approx(float(p.stall_speed_mps(1.0 / np.cos(p.bank_limit_rad))))
-    assert low > float(p.stall_speed_mps(1.0)) > 16.0 and high == 40.0
+    assert lim["speed_min_mps"] == pytest.approx(float(p.stall_speed_mps(1.0 / np.cos(p.bank_limit_rad))))
+    assert lim["speed_min_mps"] > float(p.stall_speed_mps(1.0)) > 16.0 and lim["speed_max_mps"] == 40.0
+    excess = p.thrust_to_weight - float(p.drag_over_weight(25.0, 1.0))
+    assert np.sin(np.arctan(lim["climb_ratio"])) == pytest.approx(0.5 * excess) and lim["climb_ratio"] < 0.05
     sky = Realisable(AirframeParams().attitude_profile())
-    low_s, high_s = sky.speed_band()
-    assert 9.0 < low_s < 10.0 and 31.0 < high_s < 32.5             # the Skywalker's level top speed: T = D
-    assert sky.profile.thrust_to_weight == pytest.approx(float(sky.profile.drag_over_weight(high_s, 1.0)), abs=0.01)
+    s_lim = sky.join_limits(20.0)
+    assert 9.0 < s_lim["speed_min_mps"] < 10.0 and 31.0 < s_lim["speed_max_mps"] < 32.5   # T = D at the top
+    assert p.thrust_to_weight < sky.profile.thrust_to_weight
+    assert sky.profile.thrust_to_weight == pytest.approx(
+        float(sky.profile.drag_over_weight(s_lim["speed_max_mps"], 1.0)), abs=0.01)
+    assert sky.join_limits(16.0)["climb_ratio"] == 0.5                 # plenty of thrust: the ideal's 26.6°
     core = FormationCore(SLOW, default_gains(SLOW), realisable=cub)
-    assert (core.join_spec.speed_min_mps, core.join_spec.speed_max_mps) == (low, high)
-    assert FormationCore(SLOW, default_gains(SLOW)).join_spec.speed_min_mps == 12.0   # the ideal airframe's
+    spec = core.join_spec
+    assert (spec.speed_min_mps, spec.speed_max_mps, spec.descent_ratio) == (
+        lim["speed_min_mps"], lim["speed_max_mps"], 0.5)
+    ideal = FormationCore(SLOW, default_gains(SLOW)).join_spec
+    assert (ideal.speed_min_mps, ideal.climb_ratio, ideal.descent_ratio) == (12.0, 0.5, None)
+
+
+def test_the_join_climbs_at_its_climb_ratio_and_descends_at_its_descent_ratio():
+    from mavform.core.join import JoinSpec, join_accel
+
+    leader = np.array([0.0, 0.0, 100.0, 25.0, 0.0, 0.0])            # ENU, level at 25 m/s
+    offsets = np.array([[0.0, -40.0, 0.0], [0.0, 40.0, 0.0]])
+    xi = np.array([[0.0, -40.0, 70.0, 25.0, 0.0, 0.0],              # 30 m below its slot
+                   [0.0, 40.0, 130.0, 25.0, 0.0, 0.0]])             # 30 m above
+    steep, weak = JoinSpec(), JoinSpec(climb_ratio=0.03, descent_ratio=0.5)
+    u_steep = join_accel(xi, leader, offsets, np.zeros(3), steep)
+    u_weak = join_accel(xi, leader, offsets, np.zeros(3), weak)
+    assert u_steep[0, 2] > 5.0 * u_weak[0, 2] > 0.0                  # climbing: held to the airframe's excess thrust
+    assert u_weak[1, 2] == pytest.approx(u_steep[1, 2]) and u_weak[1, 2] < 0.0   # descending: as before
