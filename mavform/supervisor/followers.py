@@ -84,26 +84,32 @@ def update(m, T: int) -> None:
         elif back_now[i]:
             m.counters.back_events += 1
             if ob[i]:
-                m.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {uav}: back in OFFBOARD, rejoining")
+                m.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {uav}: back in {_offboard(m, i)}, rejoining")
                 admit(m, i, T)
             else:
                 leave(m, i, FState.OUT)
                 m.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {uav}: back in {_mode(m, i)}: out of the formation "
-                        "until it is switched to OFFBOARD")
+                        f"until it is switched to {_offboard(m, i)}")
         elif left_now[i] or no_engage[i]:
             if no_engage[i]:
-                why = "did not enter OFFBOARD"
+                why = f"did not enter {_offboard(m, i)}"
             elif not m.armed[i + 1] and m.custom_mode[i + 1] == autopilots.offboard_mode(m.autopilot[i + 1]):
                 why = "disarmed (operator or failsafe)"              # still in OFFBOARD: it did not leave it
             else:
-                why = "left OFFBOARD (operator or failsafe)"
+                why = f"left {_offboard(m, i)} (operator or failsafe)"
             leave(m, i, FState.OUT)
             m.counters.out_events += 1
             m.event(mavlink.MAV_SEVERITY_WARNING, f"UAV {uav}: out of the formation: {why}, now {_mode(m, i)}")
         elif in_now[i]:
-            m.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {uav}: back in OFFBOARD, rejoining")
+            m.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {uav}: back in {_offboard(m, i)}, rejoining")
             admit(m, i, T)
     apply_graph(m, T)
+
+
+def _offboard(m, i: int) -> str:
+    """The name of the mode the formation flies in, as the follower's autopilot calls it (OFFBOARD; GUIDED)."""
+    ap = m.autopilot[i + 1]
+    return autopilots.describe(ap, autopilots.offboard_mode(ap))
 
 
 def _mode(m, i: int) -> str:

@@ -324,3 +324,21 @@ def test_setpoints_on_time_or_a_step_or_two_late_say_nothing(steps):
     assert not [e for e in pair.texts() if "setpoints" in e.text]
     assert pair.machine.counters.setpoints_stale == 0
     assert (pair.machine.counters.echo_mismatch > 300) == (steps > 0)
+
+
+def test_an_arduplane_follower_put_in_loiter_is_said_to_have_left_guided_not_offboard():
+    """ArduPlane flies the formation in GUIDED: the out and rejoin texts name its modes, as its GCS does."""
+    from sitl.fleet_model import FleetConfig, FleetModel
+
+    scn = short(20.0, faults=())
+    pair = PeerPair(scn, GAINS)
+    pair.fleet = FleetModel(scn, FleetConfig(autopilot="ardupilot"))
+    pair.run_until(5.0)
+    assert pair.gcs_command(3, mavlink.MAV_CMD_DO_SET_MODE, 1.0, 12.0, 0.0) == [0]      # LOITER 12
+    pair.run_until(7.0)
+    out = pair.texts_about(3, "out of the formation")
+    assert out and "left GUIDED (operator or failsafe), now LOITER" in out[0].text, out
+    assert pair.gcs_command(3, mavlink.MAV_CMD_DO_SET_MODE, 1.0, 15.0, 0.0) == [0]      # GUIDED 15
+    pair.run_until(9.0)
+    assert pair.texts_about(3, "back in GUIDED, rejoining")
+    assert not [e for e in pair.texts() if "OFFBOARD" in e.text]
