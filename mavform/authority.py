@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mavform.frames import G_MPS2
 from mavform.plant.trajectory import Reference
 from mavform.plant.world import fleet_faults
 
@@ -66,22 +67,31 @@ class Authority:
 
 def authority(scn) -> Authority:
     """The margin of every follower of ``scn`` over its run, on the sample grid t = k·dt, k = 0 … duration/dt."""
-    n = scn.n_followers
+    t, delta, additive = _schedule(scn)
+    u_max = float(scn.command_limit_mps2)
+    leader_accel = Reference.from_leader(scn.leader).states(t)[2]
+    needed = np.linalg.norm(leader_accel[:, None, :] - additive, axis=2) + float(scn.disturbance.d_bar_mps2)
+    return _smallest(t, delta, (1.0 - delta) * u_max, needed, u_max)
+
+
+def _schedule(scn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sample grid t (K,), and the scheduled loss δ (K, n) and additive fault f_a (K, n, 3) on it."""
     faults = fleet_faults(scn)
-    ref = Reference.from_leader(scn.leader)
-    u_max, d_bar = float(scn.command_limit_mps2), float(scn.disturbance.d_bar_mps2)
     t = np.arange(int(round(scn.duration_s / scn.dt_s)) + 1) * scn.dt_s
-    delta = np.array([faults.loss(tk)[1:] for tk in t.tolist()], dtype=float)           # (K, n)
-    additive = np.array([faults.additive(tk)[1:] for tk in t.tolist()], dtype=float)    # (K, n, 3)
-    available = (1.0 - delta) * u_max
-    needed = np.linalg.norm(ref.states(t)[2][:, None, :] - additive, axis=2) + d_bar
+    delta = np.array([faults.loss(tk)[1:] for tk in t.tolist()], dtype=float)
+    additive = np.array([faults.additive(tk)[1:] for tk in t.tolist()], dtype=float)
+    return t, delta, additive
+
+
+def _smallest(t, delta, available, needed, cap: float, thrust: bool = False) -> Authority:
+    """Each follower's smallest margin available − needed (K, n) over the grid, where it is first reached."""
     margin = available - needed
-    worst = np.argmin(margin, axis=0)                  # the first time of the smallest margin, per follower
-    rows = np.arange(n)
+    worst = np.argmin(margin, axis=0)
+    rows = np.arange(margin.shape[1])
     negative = margin < 0.0
     first = np.where(negative.any(axis=0), t[np.argmax(negative, axis=0)], np.nan)
     return Authority(margin[worst, rows], t[worst], first, delta[worst, rows], available[worst, rows],
-                     needed[worst, rows], u_max)
+                     needed[worst, rows], cap, thrust=thrust)
 
 
 def thrust_authority(scn, profile) -> Authority:
@@ -98,28 +108,14 @@ def thrust_authority(scn, profile) -> Authority:
     is). On the paper's spiral, the loss δ = 0.4 on UAV 2 leaves a margin of 1.4 m/s² at 20 m/s, 0.4 at 22
     (both flew 0 violations) and −1.5 at 25 m/s, where the follower fell back to 23.4 m/s and the formation
     with it (UAV 3's δ 0.2 + sine: −0.9)."""
-    from mavform.frames import G_MPS2
-
-    n = scn.n_followers
-    faults = fleet_faults(scn)
-    ref = Reference.from_leader(scn.leader)
-    d_bar = float(scn.disturbance.d_bar_mps2)
-    t = np.arange(int(round(scn.duration_s / scn.dt_s)) + 1) * scn.dt_s
-    delta = np.array([faults.loss(tk)[1:] for tk in t.tolist()], dtype=float)           # (K, n)
-    additive = np.array([faults.additive(tk)[1:] for tk in t.tolist()], dtype=float)    # (K, n, 3)
-    _, v, a = ref.states(t)
+    t, delta, additive = _schedule(scn)
+    _, v, a = Reference.from_leader(scn.leader).states(t)
     speed = np.linalg.norm(v, axis=1)
     x_hat = v / np.maximum(speed, 1e-9)[:, None]
     along = np.sum(a * x_hat, axis=1)                                   # the leader's speed change
     lift = a - along[:, None] * x_hat + np.array([0.0, 0.0, G_MPS2])     # ENU: what the lift must give, per unit mass
     load = np.linalg.norm(lift, axis=1) / G_MPS2
-    path = (profile.drag_over_weight(speed, load) * G_MPS2 + G_MPS2 * x_hat[:, 2] + along)[:, None]
-    available = (1.0 - delta) * float(profile.thrust_to_weight) * G_MPS2
-    needed = path + np.linalg.norm(additive, axis=2) + d_bar
-    margin = available - needed
-    worst = np.argmin(margin, axis=0)
-    rows = np.arange(n)
-    negative = margin < 0.0
-    first = np.where(negative.any(axis=0), t[np.argmax(negative, axis=0)], np.nan)
-    return Authority(margin[worst, rows], t[worst], first, delta[worst, rows], available[worst, rows],
-                     needed[worst, rows], float(profile.thrust_to_weight) * G_MPS2, thrust=True)
+    path = profile.drag_over_weight(speed, load) * G_MPS2 + G_MPS2 * x_hat[:, 2] + along
+    thrust = float(profile.thrust_to_weight) * G_MPS2
+    needed = path[:, None] + np.linalg.norm(additive, axis=2) + float(scn.disturbance.d_bar_mps2)
+    return _smallest(t, delta, (1.0 - delta) * thrust, needed, thrust, thrust=True)
