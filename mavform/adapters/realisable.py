@@ -70,9 +70,10 @@ class Realisable:
         grid = np.linspace(low, JOIN_SPEED_CAP_MPS, 361)
         level = p.throttle_max * p.thrust_to_weight >= p.drag_over_weight(grid, 1.0)
         excess = p.throttle_max * p.thrust_to_weight - float(p.drag_over_weight(float(speed_mps), 1.0))
-        sin_climb = min(max(JOIN_CLIMB_SHARE * excess, 0.0), 0.5 / np.sqrt(1.25))
+        ideal = 0.5                                      # the ideal airframe's climb ratio (JoinSpec: 26.6°)
+        sin_climb = min(max(JOIN_CLIMB_SHARE * excess, 0.0), ideal / np.hypot(1.0, ideal))
         return {"speed_min_mps": low, "speed_max_mps": float(grid[level].max()) if level.any() else low,
-                "climb_ratio": float(sin_climb / np.sqrt(1.0 - sin_climb * sin_climb)), "descent_ratio": 0.5}
+                "climb_ratio": float(sin_climb / np.sqrt(1.0 - sin_climb * sin_climb)), "descent_ratio": ideal}
 
     def lag(self, speed_mps: float) -> tuple[float, float | None]:
         """(τ, jerk bound or None) of the output for :meth:`design`: the profile's attitude time constant, and,

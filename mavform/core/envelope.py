@@ -53,7 +53,7 @@ OMEGA_TC = 0.4
 RHO_INF_POSITION_PER_TC = 5.0          # m per s of attitude time constant
 RHO_INF_VELOCITY_PER_TC = 10.0         # m/s per s
 DECAY_ACCEL_SHARE = 0.15
-AMPLITUDE_SHARE = 1.2               # ω² ρ0 ≤ this × a_min (the led loop's amplitude bound)
+AMPLITUDE_SHARE = 1.2                  # ω² ρ0 ≤ this × a_min: the led loop's amplitude bound
 
 
 @dataclass(frozen=True)

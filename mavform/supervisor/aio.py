@@ -299,11 +299,12 @@ class Supervisor:
         c = self.machine.counters
         if c.refused_unsigned or c.refused_bad_signature:
             # packets did arrive, and signing refused them: say so, not "is the fleet running?"
-            why = (f"{c.refused_unsigned} unsigned packets refused (the fleet does not sign: start mavform-sitl "
-                   f"with the same --signing-key FILE, or supervise without one)" if c.refused_unsigned
-                   >= c.refused_bad_signature else
-                   f"{c.refused_bad_signature} packets refused as signed with another key (the fleet and "
-                   f"supervise need the same --signing-key FILE)")
+            if c.refused_unsigned >= c.refused_bad_signature:
+                why = (f"{c.refused_unsigned} unsigned packets refused (the fleet does not sign: start "
+                       f"mavform-sitl with the same --signing-key FILE, or supervise without one)")
+            else:
+                why = (f"{c.refused_bad_signature} packets refused as signed with another key (the fleet and "
+                       f"supervise need the same --signing-key FILE)")
             return f"no HEARTBEAT within {self.options.discover_timeout_s:g} s from: {names}: {why}"
         return (f"no HEARTBEAT within {self.options.discover_timeout_s:g} s from: {names} "
                 f"(listening on udp {where}; is the fleet running with the same scenario and ports?)")
