@@ -67,6 +67,16 @@ class _Seen:
     lpos: deque = field(default_factory=deque)        # arrival times of LOCAL_POSITION_NED
 
 
+#: the supervisor's STATUSTEXT "UAV i: <text>" (mavform/supervisor/followers.py, run.py) → the state shown, by
+#: the text's start; "back in OFFBOARD, rejoining" joins, "back in LOITER: out of the formation ..." is out
+STATES = (("fault detected", "DETECTED"), ("fault cleared", "ACTIVE"), ("lost", "LOST"),
+          ("out of the formation", "OUT"), ("back in", "JOINING"), ("join starts", "JOINING"),
+          ("in its slot", "WAITING"), ("join done", "ACTIVE"), ("in the formation", "ACTIVE"),
+          ("restarted", "LOST"))
+#: states about the follower's place in the formation, shown instead of the detector's healthy / DETECTED
+SHOWN_OVER_DETECTION = ("LOST", "OUT", "JOINING", "WAITING")
+
+
 class FleetView:
     """Everything ``monitor`` shows, built from the messages seen on a GCS port.
 
@@ -74,8 +84,7 @@ class FleetView:
     supervisor (sysid ``supervisor_sysid``) adds, per follower UAV i = sysid − 1: NAMED_VALUE_FLOAT ``err<i>``
     (position error, m), ``fhat<i>`` (‖f̂‖, m/s²), the detector's flag from DEBUG_FLOAT_ARRAY ``mf_state``
     (per follower [f̂ x, y, z, ‖z‖, trigger, detected], 9 followers per ``array_id``; a state, so a monitor started
-    late still sees it) and the link state from its STATUSTEXTs ("UAV i: fault detected", "lost", "re-admitted",
-    "cut off", "back").
+    late still sees it) and the follower's place in the formation from its STATUSTEXTs (:data:`STATES`).
     """
 
     def __init__(self, supervisor_sysid: int = SUPERVISOR_SYSID):
@@ -83,7 +92,7 @@ class FleetView:
         self.seen: dict[int, _Seen] = {}
         self.err: dict[int, float] = {}
         self.fhat: dict[int, float] = {}
-        self.fault: dict[int, str] = {}             # from STATUSTEXT: DETECTED / LOST / HELD / REWARM / ACTIVE
+        self.fault: dict[int, str] = {}             # from STATUSTEXT: DETECTED, or a state of STATES
         self.detected: dict[int, bool] = {}         # from mf_state
         self.texts: deque = deque(maxlen=5)          # (sysid, text), newest last
         self.messages = 0
@@ -126,9 +135,10 @@ class FleetView:
             return
         head, _, rest = text[4:].partition(":")
         rest = rest.strip()
-        for word, state in (("fault detected", "DETECTED"), ("lost", "LOST"), ("re-admitted", "ACTIVE"),
-                            ("back", "REWARM"), ("cut off", "HELD")):
+        for word, state in STATES:
             if rest.startswith(word):
+                if word == "back in" and "rejoining" not in rest:
+                    state = "OUT"                   # "back in LOITER: out of the formation until ..."
                 for uav in head.replace(",", " ").split():
                     if uav.isdigit():
                         self.fault[int(uav) + 1] = state
@@ -160,7 +170,7 @@ class FleetView:
             hb = s.heartbeat
             status = mavlink.enums["MAV_STATE"].get(hb.system_status)
             fault = self.fault.get(sysid, "-")
-            if fault not in ("LOST", "HELD", "REWARM"):
+            if fault not in SHOWN_OVER_DETECTION:
                 if self.detected.get(sysid) or (fault == "DETECTED" and sysid not in self.detected):
                     fault = "DETECTED"
                 elif sysid in self.err or sysid in self.detected:
