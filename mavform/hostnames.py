@@ -73,9 +73,11 @@ class HostNames:
         return bool(self.hosts)
 
     def address(self, addr):
-        """``addr`` (host, port) with its name (one of :attr:`hosts`) replaced by its address, or None while the
-        name does not resolve."""
+        """``addr`` (host, port) to send to: itself when its host is not one of the names (:attr:`hosts`), else
+        with the name replaced by its address, or None while the name does not resolve."""
         host = addr[0]
+        if host not in self.hosts:
+            return addr
         now = self._clock()
         hit = self._cache.get(host)
         if hit is None or now >= hit[1]:

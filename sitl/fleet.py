@@ -335,7 +335,7 @@ class Fleet:
         transports, targets, names = self._transports, self._targets, self._names
         for index, o in out:
             addr = o.addr or targets[o.link][index]     # a configured name: looked up once per TTL
-            if names is not None and addr[0] in names.hosts and (addr := names.address(addr)) is None:
+            if names is not None and (addr := names.address(addr)) is None:
                 self.stats.socket_errors += 1              # it does not resolve (now): nothing sent
                 continue
             try:

@@ -110,12 +110,9 @@ class DatagramEndpoint:
     def sendto(self, data: bytes, addr: Address) -> bool:
         """Send one datagram; False (and counted) if the socket refused it (or its target's name does not
         resolve: :attr:`names`, the GCS's, looked up once per TTL, not at every datagram)."""
-        names = self.names
-        if names is not None and addr[0] in names.hosts:
-            addr = names.address(addr)
-            if addr is None:
-                self.counters.socket_errors += 1
-                return False
+        if self.names is not None and (addr := self.names.address(addr)) is None:
+            self.counters.socket_errors += 1
+            return False
         try:
             self.sock.sendto(data, addr)
         except OSError:

@@ -25,6 +25,7 @@ def test_a_name_is_looked_up_once_per_ttl_and_followed_when_it_moves_or_appears(
     for _ in range(100):
         names.address(("gcs", 14550))
     assert dns.asked == ["gcs"]                                      # one query, not 101
+    assert names.address(("127.0.0.1", 14540)) == ("127.0.0.1", 14540) and dns.asked == ["gcs"]   # as given
     dns.table["gcs"] = "10.0.0.7"
     now[0] = 5.0
     assert names.address(("gcs", 14550)) == ("10.0.0.7", 14550)     # up: reached within the TTL
