@@ -46,14 +46,15 @@ the air mass; a wind that changes in :meth:`step` is a gust (sideslip first, dri
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import io
 from dataclasses import dataclass
 
 import numpy as np
 
 from mavform.errors import MavformError
 from sitl.fw_attitude_loop import AttitudeGains, FwAttitudeLoop, gains_for, surfaces
-from sitl.quiet import jsbsim_stdout_silenced
 
 FT = 0.3048
 _WGS84_A_M = 6378137.0
@@ -272,7 +273,7 @@ class JsbsimAirframe:
             fdm.run_ic()
             fdm["propulsion/set-running"] = -1
             try:                           # 5: JSBSim's coordinated-turn trim at ic/phi-rad; 1: full, level
-                with jsbsim_stdout_silenced():  # (5 prints its target load factor and turn rate on std::cout)
+                with contextlib.redirect_stdout(io.StringIO()):   # 5 prints its aim on std::cout (→ sys.stdout)
                     fdm["simulation/do_simple_trim"] = 5 if abs(roll[i]) > 1e-3 else 1
             except jsbsim.BaseError as exc:       # TrimFailureError, or BaseError when the trim cannot start
                 raise JsbsimTrimFailed(f"{config.model}: trim failed at {speed[i]:.1f} m/s, {alt[i]:.0f} m, bank "
@@ -323,8 +324,7 @@ class JsbsimAirframe:
     # -- faults ------------------------------------------------------------------------------------------
 
     def set_faults(self, thrust_loss, roll_effectiveness, pitch_effectiveness) -> None:
-        """The protocol's faults (n,): thrust loss δ ∈ [0, 1] (0 healthy), surface effectiveness ∈ [0, 1]
-        (1 healthy)."""
+        """The protocol's faults (n,): thrust loss δ ∈ [0, 1] (0 healthy), surface effectiveness (1 healthy)."""
         n = self._n
         loss = _vector("thrust_loss", thrust_loss, n)
         roll_e = _vector("roll_effectiveness", roll_effectiveness, n)
