@@ -65,19 +65,17 @@ def check_separation(offsets_m: np.ndarray, spec: FunnelSpec, safe_distance_m: f
     """
     offsets_m = np.asarray(offsets_m, dtype=float)
     reach = 2.0 * np.linalg.norm(spec.M[:3] * spec.rho0[:3])
-    worst = np.inf
     n = offsets_m.shape[0]
     # the leader has no funnel (its error is zero by definition): a follower's reaches half as far toward it
     to_leader = np.linalg.norm(offsets_m, axis=1)
     leader_margin = to_leader - 0.5 * reach - safe_distance_m
-    if n and leader_margin.min() < 0:
+    worst = float(leader_margin.min()) if n else np.inf
+    if worst < 0:
         i = int(np.argmax(leader_margin < 0))
         raise FunnelError(
             f"funnel/formation.offsets_m: UAV {i + 1} is {to_leader[i]:.1f} m from the leader, but its funnel "
             f"reaches {0.5 * reach:.1f} m and d_s = {safe_distance_m} m (condition (10) with the leader, ERRATA "
             "14): shrink funnel.position_rho0_m or move the offset away from the leader")
-    if n:
-        worst = float(leader_margin.min())
     for i in range(n):
         for j in range(i + 1, n):
             margin = np.linalg.norm(offsets_m[i] - offsets_m[j]) - reach - safe_distance_m
