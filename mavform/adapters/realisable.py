@@ -13,11 +13,10 @@ from __future__ import annotations
 import numpy as np
 
 from mavform.adapters.attitude import AttitudeProfile, accel_bounds, clip_accel
+from mavform.core.join import JoinSpec
 from mavform.frames import G_MPS2, enu_to_ned, ned_to_enu
 
 
-#: the highest speed a join asks of an attitude output's airframe (the ideal airframe's ceiling)
-JOIN_SPEED_CAP_MPS = 40.0
 #: the share of the excess thrust a join may spend climbing (the rest is for its speed)
 JOIN_CLIMB_SHARE = 0.5
 
@@ -58,22 +57,22 @@ class Realisable:
         """What the join guidance (:class:`mavform.core.join.JoinSpec`) may ask of the output's airframe, for a
         formation flown at ``speed_mps``: ``speed_min_mps`` the stall speed at the bank limit's load factor
         1/cos φ_max (a join turns at up to the bank limit); ``speed_max_mps`` the level top speed, where full
-        throttle meets the drag, at most :data:`JOIN_SPEED_CAP_MPS` (the profiles' thrust is measured at cruise);
+        throttle meets the drag, at most the ideal airframe's 40 m/s (the profiles' thrust is measured at cruise);
         ``climb_ratio`` tan γ with sin γ = :data:`JOIN_CLIMB_SHARE` of the excess thrust (T − D)/W at
         ``speed_mps`` (the rest is left for the speed), at most the ideal airframe's 0.5; descents keep the
         ideal's 0.5. The realistic Skywalker at 20 m/s: 9.6 … 31.8 m/s, 0.47; the JSBSim Cub at 25 m/s: 19.6 …
         40 m/s, 0.03. The ideal airframe's band (12 … 40 m/s, a join slowed to 15 m/s) was under the Cub's
         16.4 m/s stall, and its 26.6° climb, 12 m/s for a follower 25 m low, held the Cub's nose up at full
         throttle near its stall for half a minute."""
-        p = self.profile
+        p, ideal = self.profile, JoinSpec()              # the ideal airframe's: 40 m/s at most, a 26.6° climb
         low = float(p.stall_speed_mps(1.0 / np.cos(p.bank_limit_rad)))
-        grid = np.linspace(low, JOIN_SPEED_CAP_MPS, 361)
+        grid = np.linspace(low, ideal.speed_max_mps, 361)
         level = p.throttle_max * p.thrust_to_weight >= p.drag_over_weight(grid, 1.0)
         excess = p.throttle_max * p.thrust_to_weight - float(p.drag_over_weight(float(speed_mps), 1.0))
-        ideal = 0.5                                      # the ideal airframe's climb ratio (JoinSpec: 26.6°)
-        sin_climb = min(max(JOIN_CLIMB_SHARE * excess, 0.0), ideal / np.hypot(1.0, ideal))
+        sin_climb = min(max(JOIN_CLIMB_SHARE * excess, 0.0), 0.99)
         return {"speed_min_mps": low, "speed_max_mps": float(grid[level].max()) if level.any() else low,
-                "climb_ratio": float(sin_climb / np.sqrt(1.0 - sin_climb * sin_climb)), "descent_ratio": ideal}
+                "climb_ratio": min(float(sin_climb / np.sqrt(1.0 - sin_climb * sin_climb)), ideal.climb_ratio),
+                "descent_ratio": ideal.climb_ratio}
 
     def lag(self, speed_mps: float) -> tuple[float, float | None]:
         """(τ, jerk bound or None) of the output for :meth:`design`: the profile's attitude time constant, and,
