@@ -41,7 +41,7 @@ class Authority:
     loss: np.ndarray
     available_mps2: np.ndarray
     needed_mps2: np.ndarray
-    command_limit_mps2: float
+    command_limit_mps2: float      # u_max; for a thrust margin, the full thrust (T/W) g
     thrust: bool = False           # the along-path thrust margin of an airframe with a drag polar (:func:`thrust_authority`)
 
     @property
