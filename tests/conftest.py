@@ -34,6 +34,7 @@ import asyncio
 import contextlib
 import math
 import os
+import socket
 from dataclasses import dataclass, field
 
 import pytest
@@ -71,12 +72,45 @@ class Received:
         return self.msg.get_type()
 
 
-class _ClientProtocol(asyncio.DatagramProtocol):
-    def __init__(self, client: "MavClient", sock: int):
-        self.client, self.sock = client, sock
+class _DrainingSocket:
+    """A client's UDP socket that reads *every* datagram waiting each time the loop finds it readable.
 
-    def datagram_received(self, data, addr):
-        self.client._on_datagram(self.sock, data, addr)
+    asyncio's datagram transport reads one datagram per readiness event, i.e. per loop iteration: a fleet in
+    the same process that runs behind its schedule (a loaded machine, ``speedup`` > 1) yields once a step and
+    sends several datagrams a step, so such a client fell behind until the kernel dropped datagrams from its
+    receive buffer (a test then counted 2 of 5 HEARTBEATs). The supervisor drains its sockets the same way."""
+
+    def __init__(self, loop, client: "MavClient", index: int, port: int):
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.setblocking(False)
+        self._sock.bind((LOCALHOST, port))
+        self._loop, self._client, self._index = loop, client, index
+        loop.add_reader(self._sock.fileno(), self._read_ready)
+
+    def _read_ready(self) -> None:
+        recv = self._sock.recvfrom
+        while True:
+            try:
+                data, addr = recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:              # an ICMP refusal of an earlier send: nothing to read, keep the socket
+                continue
+            self._client._on_datagram(self._index, data, addr)
+
+    def sendto(self, data: bytes, addr) -> None:
+        try:
+            self._sock.sendto(data, addr)
+        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+            pass                         # as the datagram transport: a lost datagram, never an error here
+
+    def get_extra_info(self, name: str):
+        return self._sock.getsockname() if name == "sockname" else None
+
+    def close(self) -> None:
+        if self._sock.fileno() >= 0:
+            self._loop.remove_reader(self._sock.fileno())
+            self._sock.close()
 
 
 @dataclass
@@ -107,8 +141,7 @@ class MavClient:
         client._event = asyncio.Event()
         loop = asyncio.get_running_loop()
         for i, port in enumerate(ports if ports is not None else [0] * n_ports):
-            transport, _ = await loop.create_datagram_endpoint(lambda i=i: _ClientProtocol(client, i),
-                                                               local_addr=(LOCALHOST, port))
+            transport = _DrainingSocket(loop, client, i, port)
             client.transports.append(transport)
             client.ports.append(transport.get_extra_info("sockname")[1])
         return client

@@ -253,10 +253,12 @@ def test_compose_command_lines_fly_as_processes(tmp_path):
     procs = []
     try:
         mon, gcs_port = _start_monitor([], "127.0.0.1", procs)
-        # the fleet binds ephemeral ports (base 0) and sends to the supervisor's block and to the monitor
+        # the fleet binds ephemeral ports (base 0) and sends to the supervisor's block and to the monitor; real
+        # time as compose flies it (speedup 2 lost the leader for a second at load 6: a real-time supervisor
+        # starved, which holds and restarts by design, and its run folder then described one second)
         env = {"SUPERVISOR_BIND": "127.0.0.1", "SITL_BIND": "127.0.0.1", "SUPERVISOR_HOST": "localhost",
                "GCS_HOST": "127.0.0.1", "GCS_PORT": str(gcs_port), "SITL_GCS_BASE_PORT": "0",
-               "SITL_SUP_BASE_PORT": "0", "SPEEDUP": "2", "DISCOVER_TIMEOUT_S": "40",
+               "SITL_SUP_BASE_PORT": "0", "SPEEDUP": "1", "DISCOVER_TIMEOUT_S": "40",
                "RUN_DIR": str(tmp_path / "run")}
         sup, sup_out, cmds = _start_supervisor([], env, penv, procs)
         fleet = subprocess.Popen(["timeout", "-s", "INT", "120", *cmds["sitl"]], stdout=subprocess.DEVNULL,
@@ -327,7 +329,7 @@ def test_formation_converges_across_two_namespaces(two_namespaces, tmp_path):
         # defaults anyway); the fleet binds ephemeral ports
         env = {"SITL_BIND": fleet_addr, "SUPERVISOR_BIND": sup_addr, "SUPERVISOR_HOST": sup_addr,
                "SUPERVISOR_PORT": "24540", "GCS_HOST": sup_addr, "GCS_PORT": str(gcs_port),
-               "SITL_GCS_BASE_PORT": "0", "SITL_SUP_BASE_PORT": "0", "SPEEDUP": "2", "DISCOVER_TIMEOUT_S": "40",
+               "SITL_GCS_BASE_PORT": "0", "SITL_SUP_BASE_PORT": "0", "SPEEDUP": "1", "DISCOVER_TIMEOUT_S": "40",
                "RUN_DIR": str(tmp_path / "run")}
         sup, sup_out, cmds = _start_supervisor(["ip", "netns", "exec", ns_sup], env, penv, procs, fixed_port=True)
         fleet = subprocess.Popen(["ip", "netns", "exec", ns_fleet, "timeout", "-s", "INT", "120", *cmds["sitl"]],
