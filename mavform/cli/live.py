@@ -338,6 +338,7 @@ def supervisor_run_folder(out_dir: Path, scn, *, sup: Supervisor, sysid: int, ga
     est = sup.machine.estimator          # the detector runs this far behind: the run's last samples it never saw
     log.meta["estimator_lag_s"] = 0.0 if est is None else est.lag * scn.dt_s
     extra = {"source": "MAVLink SITL (supervisor tlog)", **extra,
+             "formations": int(sup.machine.formations),   # > 1: restarted (leader back, a gap); metrics: the first
              "link": {k: int(v) for k, v in vars(sup.counters).items()},
              "events": [{"t_s": (None if t != t else t), "text": text} for t, text in sup.events]}
     return write_run_folder(out_dir, scn, {"proposed": log}, gains_source=gains_source, extra=extra,
@@ -359,7 +360,14 @@ def print_summary(doc: dict, out: Path, wall_s: float) -> None:
     pace = ""                             # a --speedup the machine could not give is said, not left to infer
     if not doc.get("lockstep") and asked and reached < 0.8 * float(asked):
         pace = f" (--speedup {float(asked):g} asked, {reached:.1f}x reached: as fast as this machine flew it)"
-    print(f"\nflew {doc['t_final_s']:.1f} s in {wall_s:.1f} s wall{pace}; {link['ticks']} ticks, "
+    flew = f"flew {doc['t_final_s']:.1f} s in {wall_s:.1f} s wall{pace}"
+    restarts = int(doc.get("formations") or 1) - 1
+    if restarts > 0:                      # else a short first formation reads as the whole flight
+        print(f"\nthe formation restarted {restarts} time{'s' if restarts > 1 else ''} (a leader lost and back, "
+              f"or a telemetry gap: the events in {METRICS_JSON}); the metrics and figures describe the first "
+              f"formation, the tlog holds every one")
+        flew = f"the first formation flew {doc['t_final_s']:.1f} s ({wall_s:.1f} s wall in all)"
+    print(f"\n{flew}; {link['ticks']} ticks, "
           f"{link['samples_missing']} samples missing, {link['samples_dropped']} dropped, {trouble}"
           f"{link['errors']} errors; "
           f"wrote {out / METRICS_JSON}, {out / SUPERVISOR_TLOG}"

@@ -111,3 +111,25 @@ def test_a_speedup_the_machine_could_not_give_is_said(monkeypatch, capsys, locks
     live.print_summary(doc, Path("out"), wall_s)
     out = capsys.readouterr().out
     assert ("--speedup 60 asked, 16.7x reached" in out) == said, out
+
+
+@pytest.mark.parametrize("formations", [1, 2, 3])
+def test_a_restarted_formation_says_the_metrics_are_of_the_first(monkeypatch, capsys, formations):
+    """A real-time supervisor starved at load 6 lost the leader after 1 s and restarted: it flew 6 s and printed
+    "flew 1.0 s in 9.0 s wall", the first formation's time, as if that were the flight."""
+    from pathlib import Path
+
+    from mavform.cli import live
+
+    monkeypatch.setattr(live, "summary_table", lambda *a, **k: "")
+    link = {"ticks": 493, "samples_missing": 0, "samples_dropped": 0, "errors": 0}
+    doc = {"t_final_s": 1.0, "speedup": 1.0, "lockstep": False, "formations": formations,
+           "controllers": {"proposed": {}}, "link": link}
+    live.print_summary(doc, Path("out"), 9.0)
+    out = capsys.readouterr().out
+    if formations == 1:
+        assert "flew 1.0 s in 9.0 s wall" in out and "restarted" not in out, out
+    else:
+        times = "time" if formations == 2 else "times"
+        assert f"the formation restarted {formations - 1} {times} (" in out, out
+        assert "the first formation flew 1.0 s (9.0 s wall in all);" in out, out
