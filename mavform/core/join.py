@@ -97,10 +97,10 @@ def join_accel(xi: np.ndarray, xi0: np.ndarray, offsets: np.ndarray, a0: np.ndar
     v_des = xi0[3:] - step
     horizontal = np.linalg.norm(v_des[:, :2], axis=1)
     down = spec.climb_ratio if spec.descent_ratio is None else spec.descent_ratio
-    v_des[:, 2] = np.clip(v_des[:, 2], -down * horizontal, spec.climb_ratio * horizontal)
     lo, hi = spec.speed_min_mps + spec.speed_margin_mps, spec.speed_max_mps - spec.speed_margin_mps
-    s_des = np.clip(np.linalg.norm(v_des, axis=1), lo, hi)
     s = np.maximum(np.linalg.norm(v, axis=1), 1e-6)
+    v_des[:, 2] = np.clip(v_des[:, 2], -down * horizontal, _climb_limit(s, horizontal, lo, hi, spec))
+    s_des = np.clip(np.linalg.norm(v_des, axis=1), lo, hi)
     v_hat = v / s[:, None]
     d = np.linalg.norm(v_des, axis=1, keepdims=True)
     d_hat = np.where(d > 1e-9, v_des / np.maximum(d, 1e-12), v_hat)
@@ -119,6 +119,22 @@ def join_accel(xi: np.ndarray, xi0: np.ndarray, offsets: np.ndarray, a0: np.ndar
     norm = np.linalg.norm(u, axis=1, keepdims=True)
     u = np.where(norm > spec.u_max, u * (spec.u_max / np.maximum(norm, 1e-12)), u)
     return _inside_envelope(u, v, spec)
+
+
+def _climb_limit(s: np.ndarray, horizontal: np.ndarray, lo: float, hi: float, spec: JoinSpec) -> np.ndarray:
+    """The climb rate (N,) the join may ask: ``climb_ratio`` × the desired horizontal speed (what the excess thrust
+    pays for), or, for a follower faster than that speed, the climb its deceleration pays for — the rate ḣ =
+    V k_v (V − V_des) / g at which slowing by the speed loop's own k_v trades kinetic for potential energy — at
+    most the ideal airframe's ratio :attr:`JoinSpec.climb_ratio` (0.5) × the desired horizontal speed.
+
+    A small airframe's excess thrust (the JSBSim Cub: 0.03, 0.75 m/s at 25 m/s) left a follower that had dived
+    to catch up (26 m below its slot at 32 m/s) burning its speed off in drag and climbing back at 0.75 m/s: the
+    rejoin after a 10 s loiter still 21 m off 45 s after it started, all of it height. The ideal airframe's
+    ratio is already that ceiling, so its joins are unchanged."""
+    ceiling = JoinSpec.climb_ratio * horizontal
+    excess = np.maximum(s - np.clip(horizontal, lo, hi), 0.0)
+    paid = s * spec.k_v * excess / G_MPS2
+    return np.minimum(np.maximum(spec.climb_ratio * horizontal, paid), np.maximum(ceiling, spec.climb_ratio * horizontal))
 
 
 def _inside_envelope(u: np.ndarray, v: np.ndarray, spec: JoinSpec) -> np.ndarray:
