@@ -177,8 +177,8 @@ def fault_metrics(log: RunLog, scn) -> dict:
         i = spec.uav - 1
         ev = {"uav": spec.uav, "kind": spec.kind, "onset_s": spec.onset_s, "onset_run_s": spec.onset_run_s,
               "active_at_start": spec.active_at_start, "onset_clock": spec.clock, "magnitude": None,
-              "detection": "after_end", "detect_delay_s": None, "estimate_rms_after_detect": None,
-              "estimate_rms_vs_fault": None}
+              "detection": "after_end", "detect_delay_s": None, "outside_funnel_s": None,
+              "estimate_rms_after_detect": None, "estimate_rms_vs_fault": None}
         events.append(ev)
         if spec.start_s is None:
             ev["detection"] = "onset_unknown"
@@ -197,6 +197,8 @@ def fault_metrics(log: RunLog, scn) -> dict:
         td = detect[i]
         if np.isfinite(td) and start <= td < next_start:
             ev["detection"], ev["detect_delay_s"] = "detected", float(td - start)
+            if log.in_funnel is not None:    # of the delay, the time the follower was not flown in its funnel
+                ev["outside_funnel_s"] = _outside_funnel_s(t, log.in_funnel[:, i], start, td)
         elif np.isfinite(td) and td < start and first_start[spec.uav] < start:
             ev["detection"] = "already_detected"
         else:
@@ -211,6 +213,17 @@ def fault_metrics(log: RunLog, scn) -> dict:
                     np.sqrt(np.mean(np.sum((log.f_true[window, i] - log.f_hat[window, i]) ** 2, axis=1))))
     return {"false_alarms": false_alarms, "unattributed_detections": len(early) - false_alarms,
             "threshold": _finite(log.gamma), "events": events}
+
+
+def _outside_funnel_s(t: np.ndarray, in_funnel: np.ndarray, start: float, end: float) -> float:
+    """Seconds of [start, end) in which the follower was out of its funnel (out of the formation, joining, lost):
+    a GCS that loiters a follower as its fault begins makes the delay the operator's, not the detector's (the
+    detector does not run for a follower the supervisor does not fly)."""
+    span = (t >= start) & (t < end)
+    if not span.any():
+        return 0.0
+    dt = np.diff(t, append=t[-1] + (t[-1] - t[-2] if t.size > 1 else 0.0))
+    return float(np.sum(dt[span & ~in_funnel]))
 
 
 def trigger_metrics(log: RunLog, scn) -> dict:

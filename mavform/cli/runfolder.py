@@ -193,6 +193,9 @@ def summary_table(metrics: dict, detect_time_s: dict | None = None) -> str:
                 seen = "already detected (an earlier fault of this UAV)"
             else:
                 seen = "never detected" if ev["detect_delay_s"] is None else f"detected after {ev['detect_delay_s']:.2f} s"
+                outside = ev.get("outside_funnel_s") or 0.0
+                if outside >= 0.05:             # the delay is not the detector's alone: say whose
+                    seen += f" ({outside:.1f} s of it out of its funnel: out of the formation or joining)"
             if ev["magnitude"] is None:             # no true fault to compare with (a take-over's run)
                 lines.append(f"  {where}: {seen}")
                 continue

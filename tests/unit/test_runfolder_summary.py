@@ -133,3 +133,28 @@ def test_a_restarted_formation_says_the_metrics_are_of_the_first(monkeypatch, ca
         times = "time" if formations == 2 else "times"
         assert f"the formation restarted {formations - 1} {times} (" in out, out
         assert "the first formation flew 1.0 s (9.0 s wall in all);" in out, out
+
+
+def test_a_delay_spent_out_of_the_funnel_is_said_whose_it_is():
+    """An ArduPlane follower loitered by a GCS 0.4 s before its fault and given back 9.8 s later was reported as
+    'detected after 10.04 s', a detector's delay; it was found 0.3 s after it was flown again."""
+    held = {**_event(3, "loss+sine", 15.0, "detected", 10.04, onset_run_s=15.0, active=False, clock=RUN),
+            "outside_funnel_s": 10.0}
+    flown = {**_event(1, "step", 10.0, "detected", 0.1, onset_run_s=10.0, active=False, clock=RUN),
+             "outside_funnel_s": 0.0}
+    lines = _fault_lines(summary_table(_metrics([flown, held])))
+    assert lines[1] == "  UAV 1 step      at  10.0 s: detected after 0.10 s"
+    assert lines[2] == ("  UAV 3 loss+sine at  15.0 s: detected after 10.04 s (10.0 s of it out of its funnel: "
+                        "out of the formation or joining)")
+
+
+def test_the_time_out_of_the_funnel_counts_the_samples_in_the_window_only():
+    import numpy as np
+
+    from mavform.metrics import _outside_funnel_s
+
+    t = np.arange(0.0, 30.0, 0.02)
+    flown = (t < 14.62) | (t >= 29.88)              # out at 14.62 s, joining from 24.78 s, in its funnel at 29.88 s
+    assert _outside_funnel_s(t, flown, 15.0, 25.12) == pytest.approx(10.12, abs=0.021)
+    assert _outside_funnel_s(t, flown, 5.0, 5.1) == 0.0
+    assert _outside_funnel_s(t, np.ones_like(flown), 15.0, 25.12) == 0.0
