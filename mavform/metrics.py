@@ -66,10 +66,14 @@ def controller_metrics(log: RunLog, scn) -> dict:
     per_uav = []
     for i in range(log.n):
         e = err[:, i]
+        outside = None                   # after 5 s, out of its funnel (out of the formation, joining): in e
+        if log.in_funnel is not None and late.any():
+            outside = _outside_funnel_s(t, log.in_funnel[:, i], AFTER_S, np.inf)
         per_uav.append({"id": i + 1,
                         "mean_abs_err_m": float(e.mean()), "max_abs_err_m": float(e.max()),
                         "mean_abs_err_after_5s_m": float(e[late].mean()) if late.any() else None,
-                        "max_abs_err_after_5s_m": float(e[late].max()) if late.any() else None})
+                        "max_abs_err_after_5s_m": float(e[late].max()) if late.any() else None,
+                        "outside_funnel_after_5s_s": outside})
     spec = FunnelSpec.from_scenario(scn.funnel)
     return {
         "per_uav": per_uav,

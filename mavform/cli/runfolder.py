@@ -175,6 +175,11 @@ def summary_table(metrics: dict, detect_time_s: dict | None = None) -> str:
         errs = "  ".join(f"{p[keys[0]]:.3f}/{p[keys[1]]:.3f}" for p in m["per_uav"])
         settle = "never" if m["settle_time_s"] is None else f"{m['settle_time_s']:.2f}"
         lines.append(f"{name:24s} {settle:>9s} {m['funnel_violations']:5d} {m['min_separation_m']:9.1f}   {errs}")
+        held = [f"UAV {p['id']} {p['outside_funnel_after_5s_s']:.1f} s" for p in m["per_uav"]
+                if not short and (p.get("outside_funnel_after_5s_s") or 0.0) >= 0.05]
+        if held:                        # a follower the operator held, or one joining: its errors are not the law's
+            lines.append(f"{'':24s} (after 5 s out of its funnel, out of the formation or joining, and in these "
+                         f"errors: {', '.join(held)})")
     prop = metrics.get("proposed")
     if prop:
         fault = prop["fault"]

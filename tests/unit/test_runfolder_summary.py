@@ -158,3 +158,17 @@ def test_the_time_out_of_the_funnel_counts_the_samples_in_the_window_only():
     assert _outside_funnel_s(t, flown, 15.0, 25.12) == pytest.approx(10.12, abs=0.021)
     assert _outside_funnel_s(t, flown, 5.0, 5.1) == 0.0
     assert _outside_funnel_s(t, np.ones_like(flown), 15.0, 25.12) == 0.0
+
+
+def test_errors_that_include_time_out_of_the_funnel_are_marked():
+    """The same trial: UAV 3's 5.7 / 29.0 m after 5 s were 15.3 s of LOITER and its join, printed as the law's."""
+    metrics = _metrics([])
+    per_uav = metrics["proposed"]["per_uav"]
+    for p, outside in zip(per_uav, (0.0, None, 15.3, 0.02)):
+        p["outside_funnel_after_5s_s"] = outside
+    lines = summary_table(metrics).splitlines()
+    assert lines[2].strip() == ("(after 5 s out of its funnel, out of the formation or joining, and in these "
+                                "errors: UAV 3 15.3 s)")
+    for p in per_uav:
+        p["outside_funnel_after_5s_s"] = 0.0
+    assert not summary_table(metrics).splitlines()[2].strip().startswith("(after 5 s")
