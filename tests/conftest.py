@@ -34,13 +34,13 @@ import asyncio
 import contextlib
 import math
 import os
-import socket
 from dataclasses import dataclass, field
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavform.scenario import load_scenario
+from mavform.supervisor.aio import open_endpoint
 from processes import LOCALHOST
 
 CACHE_ENV = "MAVFORM_CACHE_DIR"
@@ -72,47 +72,6 @@ class Received:
         return self.msg.get_type()
 
 
-class _DrainingSocket:
-    """A client's UDP socket that reads *every* datagram waiting each time the loop finds it readable.
-
-    asyncio's datagram transport reads one datagram per readiness event, i.e. per loop iteration: a fleet in
-    the same process that runs behind its schedule (a loaded machine, ``speedup`` > 1) yields once a step and
-    sends several datagrams a step, so such a client fell behind until the kernel dropped datagrams from its
-    receive buffer (a test then counted 2 of 5 HEARTBEATs). The supervisor drains its sockets the same way."""
-
-    def __init__(self, loop, client: "MavClient", index: int, port: int):
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.setblocking(False)
-        self._sock.bind((LOCALHOST, port))
-        self._loop, self._client, self._index = loop, client, index
-        loop.add_reader(self._sock.fileno(), self._read_ready)
-
-    def _read_ready(self) -> None:
-        recv = self._sock.recvfrom
-        while True:
-            try:
-                data, addr = recv(65536)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:              # an ICMP refusal of an earlier send: nothing to read, keep the socket
-                continue
-            self._client._on_datagram(self._index, data, addr)
-
-    def sendto(self, data: bytes, addr) -> None:
-        try:
-            self._sock.sendto(data, addr)
-        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-            pass                         # as the datagram transport: a lost datagram, never an error here
-
-    def get_extra_info(self, name: str):
-        return self._sock.getsockname() if name == "sockname" else None
-
-    def close(self) -> None:
-        if self._sock.fileno() >= 0:
-            self._loop.remove_reader(self._sock.fileno())
-            self._sock.close()
-
-
 @dataclass
 class MavClient:
     """A raw pymavlink UDP client (GCS or supervisor stand-in) on one or more local ports.
@@ -139,11 +98,15 @@ class MavClient:
         client._parser = mavlink.MAVLink(None)
         client._parser.robust_parsing = True
         client._event = asyncio.Event()
-        loop = asyncio.get_running_loop()
+        # the supervisor's endpoint, which reads every datagram waiting at each readiness (up to a bound), not
+        # asyncio's datagram transport, which reads one per loop iteration: an in-process fleet running behind its
+        # schedule yields once a step and sends several datagrams a step, and such a client fell behind until the
+        # kernel dropped datagrams from its receive buffer (a test counted 2 of 5 HEARTBEATs under load)
         for i, port in enumerate(ports if ports is not None else [0] * n_ports):
-            transport = _DrainingSocket(loop, client, i, port)
-            client.transports.append(transport)
-            client.ports.append(transport.get_extra_info("sockname")[1])
+            ep = await open_endpoint("test client", i, LOCALHOST, port,
+                                     lambda data, addr, ep: client._on_datagram(ep.index, data, addr))
+            client.transports.append(ep)
+            client.ports.append(ep.local_address[1])
         return client
 
     def close(self) -> None:
