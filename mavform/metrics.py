@@ -223,11 +223,8 @@ def _outside_funnel_s(t: np.ndarray, in_funnel: np.ndarray, start: float, end: f
     """Seconds of [start, end) in which the follower was out of its funnel (out of the formation, joining, lost):
     a GCS that loiters a follower as its fault begins makes the delay the operator's, not the detector's (the
     detector does not run for a follower the supervisor does not fly)."""
-    span = (t >= start) & (t < end)
-    if not span.any():
-        return 0.0
-    dt = np.diff(t, append=t[-1] + (t[-1] - t[-2] if t.size > 1 else 0.0))
-    return float(np.sum(dt[span & ~in_funnel]))
+    dt = np.diff(t, append=t[-1] + (t[-1] - t[-2] if t.size > 1 else 0.0))    # each sample's share of the run
+    return float(np.sum(dt[(t >= start) & (t < end) & ~in_funnel]))
 
 
 def trigger_metrics(log: RunLog, scn) -> dict:

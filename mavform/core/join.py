@@ -131,10 +131,9 @@ def _climb_limit(s: np.ndarray, horizontal: np.ndarray, lo: float, hi: float, sp
     to catch up (26 m below its slot at 32 m/s) burning its speed off in drag and climbing back at 0.75 m/s: the
     rejoin after a 10 s loiter still 21 m off 45 s after it started, all of it height. The ideal airframe's
     ratio is already that ceiling, so its joins are unchanged."""
-    ceiling = JoinSpec.climb_ratio * horizontal
-    excess = np.maximum(s - np.clip(horizontal, lo, hi), 0.0)
-    paid = s * spec.k_v * excess / G_MPS2
-    return np.minimum(np.maximum(spec.climb_ratio * horizontal, paid), np.maximum(ceiling, spec.climb_ratio * horizontal))
+    own = spec.climb_ratio * horizontal
+    paid = s * spec.k_v * np.maximum(s - np.clip(horizontal, lo, hi), 0.0) / G_MPS2
+    return np.clip(paid, own, max(JoinSpec.climb_ratio, spec.climb_ratio) * horizontal)
 
 
 def _inside_envelope(u: np.ndarray, v: np.ndarray, spec: JoinSpec) -> np.ndarray:
