@@ -18,6 +18,7 @@ import contextlib
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mavform.cli.live import (StatusDisplay, StopSignals, is_tty, print_summary, routed_logs, run_with_status,
                               supervisor_run_folder)
@@ -29,10 +30,12 @@ from mavform.hostnames import warn_unresolved
 from mavform.keyfile import check_key
 from mavform.link.ports import DEFAULT_GCS, Address, format_host_port
 from mavform.supervisor import Supervisor, SupervisorOptions
-from sitl.airframes import JSBSIM_PREFIX, check_airframe
-from sitl.autopilot import Mode
-from sitl.fleet import Fleet, FleetOptions
-from sitl.jsbsim_airframe import load_jsbsim
+
+if TYPE_CHECKING:
+    from sitl.fleet import Fleet
+
+# The fleet (sitl/) is imported where the demo flies, not here: `mavform supervise` and the other commands load
+# this module for their parser and must not pay for it (≈ 0.1 s of the supervisor's start, issue 12).
 
 
 def add_parser(sub) -> None:
@@ -76,6 +79,8 @@ async def fly(scn, gains, out_dir: Path, *, speedup: float = 1.0, lockstep: bool
     still simulated, and the fleet runs until they have taken it (at most :data:`HOLD_WAIT_S` wall seconds).
     ``output`` / ``airframe``: :func:`mavform.cli.options.resolve_output` (the fleet's autopilot profile follows
     the output: ArduPlanes for ``ardupilot-*``)."""
+    from sitl.fleet import Fleet, FleetOptions
+
     duration = scn.duration_s if duration_s is None else duration_s
     set_timeout_s = 0.010 if lockstep else min(0.010, 0.5 * scn.dt_s / speedup)
     if estimator_lag_ms is None:
@@ -111,6 +116,8 @@ HOLD_WAIT_S = 1.0
 
 async def _followers_took_the_hold(sup: Supervisor, fleet: Fleet) -> None:
     """Wait (bounded) until no follower the supervisor flew is still in OFFBOARD in the fleet."""
+    from sitl.autopilot import Mode
+
     if sup.t_s is None or not sup.options.hold_on_exit:
         return
     with contextlib.suppress(TimeoutError):
@@ -120,6 +127,9 @@ async def _followers_took_the_hold(sup: Supervisor, fleet: Fleet) -> None:
 
 
 def run(ns: argparse.Namespace) -> int:
+    from sitl.airframes import JSBSIM_PREFIX, check_airframe
+    from sitl.jsbsim_airframe import load_jsbsim
+
     stop = StopSignals("demo")
     loaded = stop.load(ns)
     if loaded is None:

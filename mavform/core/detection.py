@@ -40,9 +40,8 @@ from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
-import scipy.linalg as sl
 
-from mavform.core.model import LAMBDA, PFRAK, zoh
+from mavform.core.model import LAMBDA, PFRAK, exp_lambda, zoh_double_integrator
 from mavform.errors import ScenarioError
 
 THRESHOLD_RULES = ("sampled", "paper")
@@ -116,12 +115,12 @@ class ResidualGains(NamedTuple):
 def _step_kernel(gamma_gain: float, dt: float):
     """(A_z, Φ, Γ_u, e^{Λτ}𝔓 at τ = 0, T/4 … T (5, 6, 3), the trapezoid weights over those 4 panels (5,)): the
     sampled residual's transition, the plant's ZOH step, and what the bounds below integrate over a step."""
-    a_z = sl.expm((LAMBDA - gamma_gain * np.eye(6)) * dt)
-    phi, gam_u = zoh(LAMBDA, PFRAK, dt)
+    a_z = exp_lambda(dt, gamma_gain)
+    phi, gam_u = zoh_double_integrator(dt)
     tau = np.linspace(0.0, dt, 5)
     weights = np.full(5, dt / 4)
     weights[[0, -1]] = dt / 8
-    e_tau = np.stack([sl.expm(LAMBDA * t) @ PFRAK for t in tau])
+    e_tau = np.stack([exp_lambda(t) @ PFRAK for t in tau])
     return a_z, phi, gam_u, e_tau, weights
 
 
@@ -262,7 +261,7 @@ def check_threshold(scn) -> None:
 
 def discretise_double_integrator(dt: float) -> tuple[np.ndarray, np.ndarray]:
     """(e^{ΛT}, ∫₀ᵀ e^{Λs} ds 𝔓): the exact ZOH discretisation of Ξ̇ = ΛΞ + 𝔓u (:func:`~mavform.core.model.zoh`)."""
-    return zoh(LAMBDA, PFRAK, dt)
+    return zoh_double_integrator(dt)
 
 
 MAX_GAP_SAMPLES = 100      # a follower silent longer than this restarts its residual when it comes back
@@ -304,7 +303,7 @@ class FaultDetector:
         self.dt = dt
         self.gamma = threshold(gamma_gain, d_bar, dt, rule)
         self.phi, self.gam_u = discretise_double_integrator(dt)
-        self.a_z = sl.expm((LAMBDA - gamma_gain * np.eye(6)) * dt)
+        self.a_z = exp_lambda(dt, gamma_gain)
         self.x_hat: np.ndarray | None = None
         self.z = np.zeros((n, 6))
         self._residual = np.zeros(n)

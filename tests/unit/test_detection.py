@@ -1,6 +1,8 @@
 """Fault detection (15): exact discretisation, the sampled threshold (ERRATA 4), detection and missing samples."""
 
 import dataclasses
+import subprocess
+import sys
 import tomllib
 
 import numpy as np
@@ -10,6 +12,7 @@ import scipy.linalg as sl
 from mavform.core.detection import (FaultDetector, check_threshold, discretise_double_integrator, paper_threshold,
                                     residual_gains, sampled_threshold, step_detection_time, threshold)
 from mavform.core.gains import LAMBDA
+from mavform.core.model import PFRAK, exp_lambda, zoh, zoh_double_integrator
 from mavform.errors import ScenarioError
 from mavform.gains_default import default_gains
 from mavform.metrics import controller_metrics
@@ -44,6 +47,41 @@ def test_discretisation_by_hand():
     np.testing.assert_allclose(phi[:3, 3:], 0.1 * np.eye(3))
     np.testing.assert_allclose(gam[:3], 0.005 * np.eye(3))
     np.testing.assert_allclose(gam[3:], 0.1 * np.eye(3))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_closed_form_exponentials_are_scipys_to_the_last_ulps(seed):
+    """exp_lambda and zoh_double_integrator (Λ² = 0: exact formulas) against scipy's Padé expm: within 4 ulp of
+    each entry up to ΓT = 0.1 (Section 5: 0.1), within 16 up to ΓT = 1 (scipy's Padé: up to 9), the zeros
+    exactly zero; beyond, scipy's scaling and squaring drifts (400-6500 ulp at ΓT = 2-8) and the norm agrees."""
+    rng = np.random.default_rng(seed)
+    for t, g in zip(10 ** rng.uniform(-3, 0, 300), 10 ** rng.uniform(-1, 2, 300)):
+        for exact, closed in ((sl.expm((LAMBDA - g * np.eye(6)) * t), exp_lambda(t, g)),
+                              (sl.expm(LAMBDA * t), exp_lambda(t)),
+                              *zip(zoh(LAMBDA, PFRAK, t), zoh_double_integrator(t))):
+            assert np.array_equal(exact == 0, closed == 0)
+            if g * t <= 1:
+                ulps = 4 if g * t <= 0.1 else 16
+                assert (np.abs(exact - closed) <= ulps * np.spacing(np.abs(exact))).all(), (t, g)
+            else:
+                assert np.abs(exact - closed).max() <= 1e-12 * np.abs(exact).max(), (t, g)
+    a, b = exp_lambda(0.3, 7.0), exp_lambda(0.2, 7.0)
+    np.testing.assert_allclose(a @ b, exp_lambda(0.5, 7.0), rtol=1e-15, atol=0)     # the semigroup property
+
+
+def test_the_supervisors_start_path_imports_no_scipy(tmp_path):
+    """scipy's import costs ≈ 0.3 s of `mavform supervise`'s start (issue 12: start → listening ≤ 1 s), the fleet
+    (sitl/) ≈ 0.1 s: a real `supervise` (hand gains, no fleet: it listens, finds nobody, exits 2) imports neither,
+    nor cvxpy or matplotlib (the synthesis and the figures load them when they run)."""
+    cmd = [sys.executable, "-X", "importtime", "-m", "mavform.cli", "supervise", "--gains", "hand",
+           "--discover-timeout", "0.2", "--single-port", "--base-port", "0", "--no-figures",
+           "--out", str(tmp_path / "run")]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "listening on udp" in out.stderr and "no HEARTBEAT" in out.stderr
+    imported = {line.split("|")[2].strip() for line in out.stderr.splitlines() if line.startswith("import time:")}
+    assert "mavform.core.detection" in imported                      # the report is read right
+    heavy = sorted(m for m in imported if m.split(".")[0] in ("scipy", "sitl", "cvxpy", "matplotlib"))
+    assert heavy == [], heavy[:10]
 
 
 def test_no_fault_no_disturbance_residual_is_zero_at_speed():

@@ -1,6 +1,6 @@
 """Sampled-data checks of the tracking loop: the modes of (H + C) ⊗ 𝔓K discretised by ZOH at T (cheap, no LMI).
 
-Every discretisation is :func:`mavform.core.model.zoh` of the double integrator; the per-axis checks use its
+Every discretisation is :func:`mavform.core.model.zoh_double_integrator`; the per-axis checks use its
 per-axis entries (Φ = [[1, T], [0, 1]], Γ = [T²/2, T]).
 """
 
@@ -10,14 +10,14 @@ import math
 
 import numpy as np
 
-from mavform.core.model import LAMBDA, PFRAK, zoh
+from mavform.core.model import LAMBDA, PFRAK, zoh_double_integrator
 
 I3 = np.eye(3)
 
 
 def _ad_bd(T: float) -> tuple[np.ndarray, np.ndarray]:
-    """ZOH of the double integrator per axis: x⁺ = Φx + Γu, Φ (2 × 2), Γ (2,) (one axis of :func:`zoh`)."""
-    Phi, Gam = zoh(LAMBDA, PFRAK, T)
+    """ZOH of the double integrator per axis: x⁺ = Φx + Γu, Φ (2 × 2), Γ (2,) (one axis of :func:`zoh_double_integrator`)."""
+    Phi, Gam = zoh_double_integrator(T)
     return Phi[::3, ::3], Gam[::3, 0]
 
 
@@ -70,7 +70,7 @@ def sampled_ok(lams, kp, kv, s_lo, s_hi, W, Mp, T, gain_margin, n=6) -> tuple[bo
 
 
 def _sampled_radius(A_unused, lam, Kb, sp, sv, T) -> float:
-    Phi, Gam = zoh(LAMBDA, PFRAK, T)
+    Phi, Gam = zoh_double_integrator(T)
     S2 = np.diag([sp**2] * 3 + [sv**2] * 3)
     Ad = Phi - Gam @ (lam * Kb @ S2)
     return float(np.max(np.abs(np.linalg.eigvals(Ad))))

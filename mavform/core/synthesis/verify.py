@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from mavform.core.model import LAMBDA, PFRAK, zoh
+from mavform.core.model import LAMBDA, PFRAK, zoh_double_integrator
 from mavform.core.synthesis.sampled import _diag_perturbations, _max_abs_eig2, mode_matrix
 from mavform.core.synthesis.spectrum import GraphSpectrum
 
@@ -254,7 +254,7 @@ def _modal_extremes(lam: np.ndarray, KS: np.ndarray, T: float) -> tuple[float, f
     the 6 × 6 eigenvalue problems are 2 × 2 ones in closed form (the 3 × 3 eig of each X_p is shared by every
     mode and every s). Otherwise the 6 × 6 matrices are built and solved as a batch.
     """
-    Phi, Gam = zoh(LAMBDA, PFRAK, T)
+    Phi, Gam = zoh_double_integrator(T)
     Xp, Xv = KS[:, :, :3], KS[:, :, 3:]
     xv = Xv[:, 0, 0]
     if not np.array_equal(Xv, xv[:, None, None] * I3[None]):
@@ -293,7 +293,7 @@ def verify_tracking(gs: GraphSpectrum, K: np.ndarray, s_range, W, Mp, T: float, 
     n = gs.H.shape[0]
     Lg = gs.H + gs.C
     dense = n <= 12
-    Phi, Gam = zoh(LAMBDA, PFRAK, T)
+    Phi, Gam = zoh_double_integrator(T)
     # every (F, s_p, s_v) case in one batch of eigenvalue problems per block size
     KS = np.array([(K + W @ F @ Mp) @ np.diag([sp**2] * 3 + [sv**2] * 3) for F in Fs for sp in grid for sv in grid])
     blocks, lam_modes = _network_blocks(gs)
