@@ -14,7 +14,7 @@ import sys
 from dataclasses import dataclass
 from typing import Callable
 
-from mavform.core.gains import GainSet
+from mavform.core.gains import GainSet, sampled_radius
 from mavform.errors import MavformError
 from mavform.gains_default import default_gains
 from mavform.link import ports
@@ -325,6 +325,23 @@ def warn_beyond_authority(scn: Scenario, cmd: str, output: str | None = None, ai
     for line in lines:
         print(line, file=sys.stderr, flush=True)
     return lines
+
+
+def warn_unstable_gains(scn: Scenario, gains: GainSet, cmd: str) -> str | None:
+    """One stderr line if ``gains`` do not hold the law's sampled tracking loop at the scenario's period
+    (:func:`mavform.core.gains.sampled_radius` ≥ 1: hand gains or a gains.json flown at a slower sampling or on
+    another graph than they were made for). The run goes on. Returns the line."""
+    radius = sampled_radius(gains, scn)
+    if radius < 1.0:
+        return None
+    name = (f"the {gains.source} gains" if gains.source in GAINS_DESIGNS
+            else f"the gains of {gains.source.removeprefix('file:')}")
+    line = (f"mavform {cmd}: warning: {name} leave the law's sampled tracking loop unstable at "
+            f"scenario.dt_s = {scn.dt_s:g} s (spectral radius {radius:.3g} >= 1 at the funnel's least gain, "
+            f"under the scenario's gain perturbation): expect funnel violations; `mavform synthesize` finds "
+            f"certified gains or says why there are none")
+    print(line, file=sys.stderr, flush=True)
+    return line
 
 
 def departures(scn: Scenario, gains_file: str | None = None) -> dict:

@@ -19,7 +19,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 
 from mavform.cli.options import (CACHE_HELP, add_command, add_gains_option, add_run_folder_options,
-                                 add_scenario_options, load_inputs, warn_beyond_authority)
+                                 add_scenario_options, load_inputs, warn_beyond_authority,
+                                 warn_unstable_gains)
 from mavform.cli.runfolder import GAINS_JSON, METRICS_JSON, make_run_dir, summary_table, write_run_folder
 from mavform.gainsfile import write_gains
 from mavform.reproduce import simulate, simulate_many
@@ -87,6 +88,7 @@ def run(ns: argparse.Namespace) -> int:
     out = make_run_dir(ns.out, "reproduce")             # a bad --out before the synthesis, not after it
     warn_beyond_authority(inputs.scn, "reproduce", "accel", "ideal")     # offline: the paper's point mass
     scn, gains = inputs.scn, inputs.gains()
+    warn_unstable_gains(scn, gains, "reproduce")
     t0 = time.perf_counter()
     logs = simulate_variants(scn, gains, figures=not ns.no_figures)
     t_sim = time.perf_counter() - t0

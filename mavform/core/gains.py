@@ -16,10 +16,12 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from mavform.core.model import G_PRINTED, LAMBDA, PFRAK
+from mavform.core.graph import laplacian
+from mavform.core.model import G_PRINTED, LAMBDA, PFRAK, zoh_double_integrator
 from mavform.errors import MavformError
 
-__all__ = ["G_PRINTED", "LAMBDA", "PFRAK", "GainSet", "hand_gains", "hand_observer", "observer_error_matrix"]
+__all__ = ["G_PRINTED", "LAMBDA", "PFRAK", "GainSet", "hand_gains", "hand_observer", "observer_error_matrix",
+           "sampled_radius"]
 
 
 @dataclass(frozen=True)
@@ -122,3 +124,18 @@ def hand_gains(kp: float = 9.0, kv: float = 6.0, s_range: tuple[float, float] = 
     K = np.hstack([kp * np.eye(3), kv * np.eye(3)])
     L, G = hand_observer()
     return GainSet(K, K.copy(), L, G, s_range, "hand")
+
+
+def sampled_radius(gains: GainSet, scn) -> float:
+    """Spectral radius of the law's sampled tracking loop on ``scn``: max |eig(Φ − λΓ(K1 + F W M'))| over the
+    modes λ of H + C and F ∈ {−I, 0, +I}, at the funnel's least gain (S = I), with (Φ, Γ) the ZOH at
+    ``scn.dt_s`` and M' = M D∞⁻¹ the perturbation in these coordinates. ≥ 1: the gains do not hold the sampled
+    loop at T even before the funnel raises them (the synthesis refuses such gains with a margin; hand gains
+    and a gains.json are not checked otherwise). Cheap: no LMI, no scipy."""
+    phi, gam = zoh_double_integrator(scn.dt_s)
+    lams = np.linalg.eigvals(laplacian(scn.adjacency) + np.diag(np.asarray(scn.pinning, dtype=float)))
+    d_inf = (scn.funnel.M * scn.funnel.rho_inf) ** 2
+    wm = np.asarray(scn.W, float) @ (np.asarray(scn.M, float) / d_inf[None, :])
+    ks = np.stack([gains.K1 + f * wm for f in (-1.0, 0.0, 1.0)])                     # (3, 3, 6)
+    loops = phi[None, None] - lams[None, :, None, None] * np.einsum("ij,cjk->cik", gam, ks)[:, None]
+    return float(np.abs(np.linalg.eigvals(loops.reshape(-1, 6, 6))).max())

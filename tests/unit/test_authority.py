@@ -11,7 +11,7 @@ import pytest
 
 from mavform.authority import authority
 from mavform.campaign.draw import DrawSpec, draw_scenario
-from mavform.cli.options import warn_beyond_authority
+from mavform.cli.options import warn_beyond_authority, warn_unstable_gains
 from mavform.scenario import load_scenario
 
 PAPER = load_scenario()
@@ -127,3 +127,24 @@ def test_the_thrust_warning_is_for_the_realistic_airframe_only(capsys):
     assert [line.replace("supervise", "demo") for line in again] == lines and "thrust" in lines[0]
     assert warn_beyond_authority(at_speed(20.0), "demo", "px4-attitude") == []
     assert len(capsys.readouterr().err.splitlines()) == 4
+
+
+def test_gains_that_do_not_hold_the_sampled_loop_are_warned_in_one_line(capsys, tmp_path):
+    """Hand gains (kp 9, kv 6) hold the paper's loop at 50 and 20 Hz (radius 0.980, 0.951), not at 10 Hz (1.76,
+    535 funnel violations in `reproduce`): one warning there, none on Section 5; a
+    gains.json is named by its path. The run goes on (the caller gets the line, not an error)."""
+    from mavform.core.gains import hand_gains, sampled_radius
+    from mavform.gainsfile import read_gains, write_gains
+
+    slow = dataclasses.replace(PAPER, dt_s=0.1)
+    assert sampled_radius(hand_gains(), PAPER) == pytest.approx(0.98012, abs=1e-4)
+    assert sampled_radius(hand_gains(), dataclasses.replace(PAPER, dt_s=0.05)) < 1.0
+    assert sampled_radius(hand_gains(), slow) == pytest.approx(1.7643, abs=1e-3)
+    assert warn_unstable_gains(PAPER, hand_gains(), "demo") is None
+    line = warn_unstable_gains(slow, hand_gains(), "reproduce")
+    assert line.startswith("mavform reproduce: warning: the hand gains leave the law's sampled tracking loop "
+                           "unstable at scenario.dt_s = 0.1 s (spectral radius 1.76 >= 1")
+    write_gains(hand_gains(), tmp_path / "g.json")
+    line = warn_unstable_gains(slow, read_gains(tmp_path / "g.json"), "supervise")
+    assert line.startswith(f"mavform supervise: warning: the gains of {tmp_path / 'g.json'} leave")
+    assert capsys.readouterr().err.count("warning:") == 2

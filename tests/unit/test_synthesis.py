@@ -103,6 +103,28 @@ def test_infeasible_is_typed(scn):
     with pytest.raises(SynthesisInfeasible) as exc:
         sy.design_tracking(gs, W, 50 * Mp, scn.dt_s)     # a gain perturbation far larger than any gain
     assert exc.value.status
+    assert "keeps the sampled loop stable" in str(exc.value)
+
+
+def test_infeasible_lmi_says_what_was_tried_in_words(scn):
+    """The paper's scenario sampled at 10 Hz: the sampled check passes some K, the robust LMI none of them."""
+    gs = sy.graph_spectrum(scn.adjacency, scn.pinning)
+    W, Mp = sy.perturbation_in_y(scn)
+    with pytest.raises(SynthesisInfeasible) as exc:
+        sy.design_tracking(gs, W, Mp, 0.1)
+    message = str(exc.value)
+    assert "the robust LMI refused every K" in message and "s_hi 1 (kp" in message
+    assert "scenario.dt_s" in message and "perturbation.M" in message and "--gains hand" in message
+    assert "[(" not in message                                     # not a Python list of tuples
+
+
+def test_infeasible_with_no_stable_candidate_says_so(scn):
+    """At T = 1 s no K on the grid keeps the sampled loop stable under the perturbation: said in words."""
+    gs = sy.graph_spectrum(scn.adjacency, scn.pinning)
+    W, Mp = sy.perturbation_in_y(scn)
+    with pytest.raises(SynthesisInfeasible, match=r"keeps the sampled loop stable at T = 1 s .* a shorter "
+                                                  r"scenario\.dt_s"):
+        sy.design_tracking(gs, W, 20 * Mp, 1.0)
 
 
 def test_gains_json_roundtrip(gains, tmp_path):

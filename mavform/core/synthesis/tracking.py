@@ -340,13 +340,25 @@ def design_tracking(gs: GraphSpectrum, W, Mp, T: float, rho_target: float = 0.4,
         found = _search(gs, W, Mp, T, rho_target, s_lo, on_partition, tried)
         partition = tuple(SpectrumBox(*b) for b in boxes)
     if found is None:
-        raise SynthesisInfeasible("infeasible", f"no K = [kp I, kv I] on the grid passes both the sampled-data "
-                                  f"check at T = {T} s and the robust LMI for any s_hi >= {s_lo}; "
-                                  f"tried {[t[:5] for t in tried[-4:]]}")
+        raise SynthesisInfeasible("infeasible", _infeasible_message(T, s_lo, tried))
     kp, kv, s_hi, gamma, rad = found
     t_solve = sum(t[5] for t in tried)
     n_solves = sum(t[6] for t in tried)
     return TrackingDesign(kp, kv, s_hi, gamma, rad, t_solve, n_solves, tuple(t[:5] for t in tried), hull, partition)
+
+
+def _infeasible_message(T: float, s_lo: float, tried: list) -> str:
+    """Why the search found no gains, in words: no candidate passed the sampled-data check, or the LMI refused
+    the last ones that did (s_hi, kp, kv and the solver's status)."""
+    way_out = (f"a shorter scenario.dt_s (T = {T:g} s now), a smaller perturbation.M or a wider final funnel "
+               f"(funnel.position_rho_inf_m / velocity_rho_inf_mps: the LMI sees perturbation.M / (funnel.M "
+               f"rho_inf)^2) may make it feasible; --gains hand flies uncertified gains")
+    if not tried:
+        return (f"no K = [kp I, kv I] on the grid keeps the sampled loop stable at T = {T:g} s under the gain "
+                f"perturbations for any s_hi >= {s_lo:g}; {way_out}")
+    last = "; ".join(f"s_hi {t[0]:g} (kp {t[1]:g}, kv {t[2]:g}) {t[3]}" for t in tried[-4:])
+    return (f"the robust LMI refused every K = [kp I, kv I] that passes the sampled-data check at T = {T:g} s "
+            f"({len(tried)} tried, the last: {last}); {way_out}")
 
 
 def _search(gs: GraphSpectrum, W, Mp, T: float, rho_target: float, s_lo: float, solve, tried: list):
