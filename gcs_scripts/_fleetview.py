@@ -73,6 +73,9 @@ STATES = (("fault detected", "DETECTED"), ("fault cleared", "ACTIVE"), ("lost", 
           ("out of the formation", "OUT"), ("back in", "JOINING"), ("join starts", "JOINING"),
           ("in its slot", "WAITING"), ("join done", "ACTIVE"), ("in the formation", "ACTIVE"),
           ("restarted", "LOST"))
+#: said anywhere in the text of a follower the supervisor takes out and holds (clamped below the path's need,
+#: saturated out of its funnel: mavform/supervisor/echoes.py, saturation.py)
+TAKEN_OUT = "out of the formation, holding"
 #: states about the follower's place in the formation, shown instead of the detector's healthy / DETECTED
 SHOWN_OVER_DETECTION = ("LOST", "OUT", "JOINING", "WAITING")
 
@@ -135,6 +138,8 @@ class FleetView:
             return
         head, _, rest = text[4:].partition(":")
         rest = rest.strip()
+        if TAKEN_OUT in rest:                   # "flies its commands clamped …: out of the formation, holding …"
+            rest = "out of the formation"
         for word, state in STATES:
             if rest.startswith(word):
                 if word == "back in" and "rejoining" not in rest:

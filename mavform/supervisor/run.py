@@ -19,6 +19,7 @@ from mavform.link.codec import mavlink
 from mavform.supervisor import followers
 from mavform.supervisor.echoes import EchoWatch, same
 from mavform.supervisor.samples import propagate_samples
+from mavform.supervisor.saturation import SaturationWatch
 from mavform.supervisor.tlog import FAULT_STATE_PARAMS, WIND_SEED_PARAM
 from mavform.supervisor.state import Finished, FormationStarted, FState, Phase
 
@@ -44,6 +45,7 @@ class RunPhase:
         self.T_r = T
         self._last_tick_T = None
         self.echoes = EchoWatch(self.n, self.scn.dt_s)            # the echoes' verdicts (late, clamped, not ours)
+        self.saturation = SaturationWatch(self.n, self.scn.dt_s)  # followers the law cannot hold
         self._rate_check = [0, 0]                     # sample sets ticked, blind ticks between them
         self.formations += 1
         self.phase = Phase.RUN
@@ -355,23 +357,29 @@ class RunPhase:
         pub.summarise(res)
         self._tick_events(T, res, values=True)
         if self.echoes.clamped_out:
-            self._take_out_clamped(T)
+            rows, self.echoes.clamped_out = self.echoes.clamped_out, []
+            self.counters.clamped_out += self._take_out(T, rows)
+        beyond = self.saturation.update(self, res, self.fstate == _ACTIVE)
+        if beyond:
+            self.counters.saturated_out += self._take_out(T, beyond)
         followers.update(self, T)
         self._publish_funnel_changes(T)
         if self.duration_s is not None and t >= self.duration_s - 1e-9:
             self._events.append(Finished(t))
 
-    def _take_out_clamped(self, T: int) -> None:
-        """The followers the echoes found flying clamped commands (:mod:`mavform.supervisor.echoes`): out of the
-        graph and held; back through the join when the operator switches them to OFFBOARD again."""
-        rows, self.echoes.clamped_out = self.echoes.clamped_out, []
+    def _take_out(self, T: int, rows: list[int]) -> int:
+        """Followers the formation cannot hold — flying clamped commands (:mod:`mavform.supervisor.echoes`), or
+        saturated out of their funnel (:mod:`mavform.supervisor.saturation`): out of the graph and held; back
+        through the join when the operator switches them to OFFBOARD again. Returns how many went out."""
+        out = 0
         for i in rows:
             if self.fstate[i] in (_ACTIVE, _JOIN):
                 followers.leave(self, i, FState.OUT)
                 self.held_out[i] = True
-                self.counters.clamped_out += 1
                 self.set_mode(i + 2, "LOITER")
+                out += 1
         followers.apply_graph(self, T)
+        return out
 
     def _tick_events(self, T: int, res, *, values: bool = False) -> None:
         """What a tick found, announced: detections, clearings, joins done. Also for a blind tick (a missed set
