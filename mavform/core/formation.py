@@ -301,7 +301,9 @@ class FormationCore:
         u[rows] = join_accel(xi[rows], xi0, self.offsets[rows, :3], a0, self.join_spec, others)
         if self.compensate != "never":          # a detected fault is compensated during the join too
             comp = self.detector.latched if self.compensate == "after_detection" else np.ones(self.n, bool)
-            u[rows] -= comp[rows, None] * f_hat[rows]
+            # within the command limit, as the law's command is (the guidance is, but with the compensation of a
+            # large fault it asked more than the limit, and the vehicle flew it clamped)
+            u[rows] = limit_norm(u[rows] - comp[rows, None] * f_hat[rows], self.u_max)[0]
         done = rows & join_done(h, spec.M * spec.rho0, self.join_spec)
         if done.any():
             self.joining = rows & ~done

@@ -360,16 +360,18 @@ class RunPhase:
             rows, self.echoes.clamped_out = self.echoes.clamped_out, []
             self.counters.clamped_out += self._take_out(T, rows)
         beyond = self.saturation.update(self, res, self.fstate == _ACTIVE)
-        if beyond:
-            self.counters.saturated_out += self._take_out(T, beyond)
+        if beyond:                      # out of the graph, still flown (to its slot, clear of the others)
+            for i in beyond:
+                followers.start_join(self, i, T, res.h[i], " (beyond its control authority)")
+            followers.apply_graph(self, T)
+            self.counters.saturated_out += len(beyond)
         followers.update(self, T)
         self._publish_funnel_changes(T)
         if self.duration_s is not None and t >= self.duration_s - 1e-9:
             self._events.append(Finished(t))
 
     def _take_out(self, T: int, rows: list[int]) -> int:
-        """Followers the formation cannot hold — flying clamped commands (:mod:`mavform.supervisor.echoes`), or
-        saturated out of their funnel (:mod:`mavform.supervisor.saturation`): out of the graph and held; back
+        """Followers flying clamped commands (:mod:`mavform.supervisor.echoes`): out of the graph and held; back
         through the join when the operator switches them to OFFBOARD again. Returns how many went out."""
         out = 0
         for i in rows:
@@ -403,7 +405,13 @@ class RunPhase:
             pub.detected_reported[ev.uav - 1] = False
             self.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {ev.uav}: fault cleared |z|={ev.residual:.2f}")
         if res.joined:
-            followers.joined(self, res.joined, T)
+            done, held = self.saturation.keep_joining(res.joined)
+            if held:                    # beyond its authority: in its join until it has authority again
+                rows = np.zeros(self.n, dtype=bool)
+                rows[held] = True
+                core.begin_join(rows)
+            if done:
+                followers.joined(self, done, T)
 
     def _publish_funnel_changes(self, T: int) -> None:
         """``mf_funnel`` for every funnel changed in the tick of T, once at its end: by the core step (a funnel

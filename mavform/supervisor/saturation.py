@@ -5,9 +5,12 @@ The scheme compensates a fault with its estimate f̂ inside the command limit �
 A fault larger than that limit less what the leader's path and the wind need (:mod:`mavform.authority` says so
 before the flight for the scheduled faults) leaves the follower's command saturated and the follower drifting out
 of its funnel, and the graph then drags its neighbours after it: a 60 m/s² fault on UAV 2 of Section 5 took UAVs
-1, 3 and 4 to 112-280 m of error in 10 s. Such a follower leaves the formation, as one the echoes find clamped
-below that need does (:mod:`mavform.supervisor.echoes`): out of the graph, held (LOITER), one CRITICAL
-STATUSTEXT; it rejoins through the join when the operator switches it back to OFFBOARD.
+1, 3 and 4 to 112-280 m of error in 10 s. Such a follower leaves the graph into the join
+(:func:`mavform.supervisor.followers.start_join`): its neighbours no longer follow it, and it is still flown, to
+its slot, at full authority against its fault (f̂ compensated) and clear of the others (the join's separation),
+and it comes back into the graph by itself when the join ends, should the fault subside. Holding it instead
+(LOITER, as a follower that clamps its commands is held) hands it to the vehicle's own guidance, which does not
+fight the fault: in trials it drifted through the formation, 0.7-2.1 m from the leader or a neighbour.
 
 The rule needs, for a follower whose fault is detected, both within one stretch of saturation: the command at
 the limit for :data:`BEYOND_OUT_S` without a break, and the follower out of its funnel in that stretch (a
@@ -25,8 +28,13 @@ import numpy as np
 from mavform.link.codec import mavlink
 
 #: how long a follower must be saturated and out of its funnel, without a break, to be taken out, s. Short: its
-#: neighbours follow it out of their own funnels within ≈ 0.5 s (the 60 m/s² fault above).
-BEYOND_OUT_S = 0.2
+#: neighbours follow it out of their own funnels within 0.2 s (the 60 m/s² fault above: UAV 3 left its funnel
+#: once with 0.2 s, never with 0.1 s; 20 and 25 m/s², within the limit, are compensated with either)
+BEYOND_OUT_S = 0.1
+#: a follower taken out stays in its join until its join command has been below the limit this long, s: a join
+#: that ended at once (its error still inside the join box) put it back in the graph, saturated again, and its
+#: neighbours followed it for 1.4 s before it was taken out a second time
+RELEASE_S = 1.0
 
 
 class SaturationWatch:
@@ -37,6 +45,14 @@ class SaturationWatch:
         self.violated = np.zeros(n, dtype=bool)
         self.needed = max(1, int(round(BEYOND_OUT_S / dt_s)))
         self._violations_seen = 0
+        #: followers taken out and kept in the join (:meth:`keep_joining`), and their unsaturated ticks since
+        self.held = np.zeros(n, dtype=bool)
+        self._free = np.zeros(n, dtype=np.int64)
+        self._release = max(1, int(round(RELEASE_S / dt_s)))
+
+    def keep_joining(self, done: list[int]) -> tuple[list[int], list[int]]:
+        """Of the followers whose join the core found done: (those that may enter the graph, those held in it)."""
+        return [i for i in done if not self.held[i]], [i for i in done if self.held[i]]
 
     def update(self, m, res, active: np.ndarray) -> list[int]:
         """One tick's result ``res`` (:class:`~mavform.core.formation.TickResult`) for the followers flying in the
@@ -44,6 +60,11 @@ class SaturationWatch:
         violations = m.core.funnels.violations
         new = violations[self._violations_seen:]
         self._violations_seen = len(violations)
+        if self.held.any():                     # released after RELEASE_S with its join command below the limit
+            u = res.u[self.held]
+            free = np.einsum("ij,ij->i", u, u) < (m.scn.command_limit_mps2 * (1 - 1e-9)) ** 2
+            self._free[self.held] = np.where(free, self._free[self.held] + 1, 0)
+            self.held &= self._free < self._release
         if not res.saturated.any() and not self.ticks.any():
             return []
         saturated = res.saturated & active & m.core.detector.detected
@@ -54,13 +75,14 @@ class SaturationWatch:
         rows = np.flatnonzero((self.ticks >= self.needed) & self.violated).tolist()
         for i in rows:
             self.ticks[i], self.violated[i] = 0, False
+            self.held[i], self._free[i] = True, 0
             need = float(np.linalg.norm(m.table.accel_enu[0])) + float(m.scn.disturbance.d_bar_mps2)
             f_hat = float(np.linalg.norm(res.f_hat[i]))
             m.event(mavlink.MAV_SEVERITY_CRITICAL,
                     f"UAV {i + 1}: its command at the {m.scn.command_limit_mps2:g} m/s² limit for "
                     f"{self.ticks_s(m):g} s and out of its funnel (fault estimate {f_hat:.1f} m/s²; the leader's "
                     f"path and the wind need {need:.1f} m/s² besides): beyond its control authority, out of the "
-                    f"formation, holding (LOITER); switch it back to OFFBOARD to rejoin")
+                    f"graph (its neighbours no longer follow it), flown to its slot by the join")
         return rows
 
     def ticks_s(self, m) -> float:

@@ -145,7 +145,7 @@ class SupervisorCounters:
     setpoints_unmatched: int = 0      # of those, the ones none of the last COMMAND_HISTORY commands (echoes.py)
     setpoints_clamped: int = 0        # of those, the ones a command clamped by the vehicle (echoes.py)
     clamped_out: int = 0              # followers taken out of the formation for flying clamped commands
-    saturated_out: int = 0            # ... for a command at the limit out of the funnel (saturation.py)
+    saturated_out: int = 0            # out of the graph into the join: beyond authority (saturation.py)
     saturated_ticks: int = 0          # follower-ticks whose command the output could not fly as given (clipped)
     # the lagged estimator (estimator_lag_ms > 0; mavform.supervisor.lagged)
     samples_late: int = 0             # samples that came after their tick, used by the lagged estimator

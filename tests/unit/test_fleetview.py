@@ -57,9 +57,10 @@ def test_a_silent_follower_shows_lost_then_out_when_heard_in_loiter():
     assert feed.states_after(2)[-1] == "OUT"          # "back in LOITER: out of the formation until ..."
 
 
-def test_followers_the_supervisor_takes_out_show_as_out():
-    """Clamped below what the path needs (SIM_ACC_MAX 1 m/s² from a GCS), or a fault beyond the command limit:
-    the CRITICAL text says "…: out of the formation, holding (LOITER) …" after what happened; shown OUT."""
+def test_followers_the_supervisor_takes_out_show_as_out_or_joining():
+    """Clamped below what the path needs (SIM_ACC_MAX 1 m/s² from a GCS): the CRITICAL text says "…: out of the
+    formation, holding (LOITER) …" after what happened, shown OUT; a fault beyond the command limit takes its
+    follower into the join ("join starts (beyond its control authority)"), shown JOINING."""
     from mavform.scenario_model import FaultSpec
 
     pair = PeerPair(short(8.0, faults=[FaultSpec(uav=2, onset_s=3.0, amplitude_mps2=(60.0, 0.0, 0.0))]),
@@ -68,4 +69,4 @@ def test_followers_the_supervisor_takes_out_show_as_out():
     pair.gcs_param_set(4, "SIM_ACC_MAX", 1.0)
     pair.run_until(6.0)
     assert feed.states_after(4)[-1] == "OUT"          # "UAV 4: flies its commands clamped to 1.0 m/s² …"
-    assert feed.view.fault[3] == "OUT"                # "UAV 2: its command at the 30 m/s² limit …" (sysid 3)
+    assert feed.view.fault[3] == "JOINING"            # "UAV 2: join starts (beyond its control …)" (sysid 3)

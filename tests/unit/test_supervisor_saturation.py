@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mavform.core.formation import FormationCore
 from mavform.core.gains import hand_gains
 from mavform.scenario_model import FaultSpec
 from mavform.supervisor.state import FState
@@ -24,22 +25,56 @@ def others_error_m(m, out: int) -> float:
     return float(np.linalg.norm(m.last_result.h[rows, :3], axis=1).max())
 
 
-def test_a_fault_beyond_the_command_limit_takes_its_follower_out_and_the_rest_holds():
+def test_a_fault_beyond_the_command_limit_takes_its_follower_out_of_the_graph_and_the_rest_holds(monkeypatch):
     """60 m/s² on UAV 2 (the limit is 30): before, its neighbours chased it, UAVs 1, 3, 4 at 112-280 m of error
-    after 10 s. Now, 0.2 s after its command saturated and it left its funnel: one CRITICAL line, out of the graph
-    and held (LOITER); the others stay within 0.6 m and apart."""
+    after 10 s. Now, 0.1 s after its command saturated and it left its funnel: one CRITICAL line, out of the graph
+    into the join (still in OFFBOARD, flown to its slot against its fault); the others stay within 0.6 m, in their
+    funnels, and apart; the join never ends (its command stays at the limit), and no join command exceeds it."""
+    asked = []
+    tick = FormationCore.tick
+
+    def spy(core, *args, **kwargs):
+        res = tick(core, *args, **kwargs)
+        asked.append(float(np.linalg.norm(res.u, axis=1).max()))
+        return res
+    monkeypatch.setattr(FormationCore, "tick", spy)
     pair = PeerPair(short(10.0, faults=[step(2, 4.0, 60.0)]), GAINS)
     pair.run_until(11.2)                                            # fleet time: the formation's t = 0 at 1.2 s
     m = pair.machine
     said = [e for e in pair.texts() if "beyond its control authority" in e.text]
-    assert len(said) == 1 and said[0].severity == 2, said           # MAV_SEVERITY_CRITICAL
-    assert said[0].text.startswith("UAV 2: its command at the 30 m/s² limit for 0.2 s and out of its funnel")
-    assert 4.0 < said[0].t_s < 4.6
-    assert m.fstate[1] == FState.OUT and pair.fleet.vehicles[2].mode is Mode.LOITER
+    assert [e.text.split(" (")[0] for e in said] == [
+        "UAV 2: its command at the 30 m/s² limit for 0.1 s and out of its funnel", "UAV 2: join starts"], said
+    assert said[0].severity == 2 and 4.0 < said[0].t_s < 4.6        # MAV_SEVERITY_CRITICAL
+    assert "out of the graph (its neighbours no longer follow it), flown to its slot by the join" in said[0].text
+    assert m.fstate[1] == FState.JOIN and pair.fleet.vehicles[2].mode is Mode.OFFBOARD
     assert m.counters.saturated_out == 1
     assert others_error_m(m, 1) < 0.6
+    assert not [v for v in m.core.funnels.violations if v[1] != 1]  # only UAV 2's own, before it went
     rest = [0, 1, 3, 4]                                             # the leader and UAVs 1, 3, 4
     assert pair.min_pair_m[np.ix_(rest, rest)][np.triu_indices(4, 1)].min() > 25.0
+    assert max(asked) <= 30.0 + 1e-9
+
+
+def test_a_follower_beyond_authority_is_kept_joining_until_its_fault_is_gone_then_rejoins_by_itself():
+    """A live fault of 42 m/s² (SIM_FLT_AX, _AY 30 each, from a GCS) on UAV 3 at 3.8 s, cleared 4 s later: out of
+    the graph at once, flown to its slot (its join does not end while it is saturated, though its error was
+    inside the join box when it went), back in the graph by itself; nobody else leaves a funnel; ≥ d_s apart."""
+    pair = PeerPair(short(30.0, faults=()), GAINS)
+    pair.run_until(5.0)
+    pair.gcs_param_set(3, "SIM_FLT_AX", 30.0)
+    pair.gcs_param_set(3, "SIM_FLT_AY", 30.0)
+    pair.run_until(9.0)
+    m = pair.machine
+    assert m.fstate[2] == FState.JOIN and m.saturation.held[2]
+    pair.gcs_param_set(3, "SIM_FLT_AX", 0.0)
+    pair.gcs_param_set(3, "SIM_FLT_AY", 0.0)
+    pair.run_until(31.2)
+    texts = [e.text for e in pair.texts() if e.text.startswith("UAV 3:")]
+    assert [t.split(" ")[2] for t in texts] == ["fault", "its", "join", "fault", "join"], texts
+    assert texts[-1].startswith("UAV 3: join done in") and m.fstate[2] == FState.ACTIVE
+    assert not [v for v in m.core.funnels.violations if v[1] != 2]
+    assert pair.min_separation() > 30.0
+    assert float(np.linalg.norm(m.last_result.h[:, :3], axis=1).max()) < 0.1
 
 
 @pytest.mark.parametrize("ax", [10.0, 20.0])
