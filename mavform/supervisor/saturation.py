@@ -44,6 +44,7 @@ class SaturationWatch:
         self.ticks = np.zeros(n, dtype=np.int64)
         self.violated = np.zeros(n, dtype=bool)
         self.needed = max(1, int(round(BEYOND_OUT_S / dt_s)))
+        self.window_s = round(self.needed * dt_s, 3)
         self._violations_seen = 0
         #: followers taken out and kept in the join (:meth:`keep_joining`), and their unsaturated ticks since
         self.held = np.zeros(n, dtype=bool)
@@ -80,10 +81,7 @@ class SaturationWatch:
             f_hat = float(np.linalg.norm(res.f_hat[i]))
             m.event(mavlink.MAV_SEVERITY_CRITICAL,
                     f"UAV {i + 1}: its command at the {m.scn.command_limit_mps2:g} m/s² limit for "
-                    f"{self.ticks_s(m):g} s and out of its funnel (fault estimate {f_hat:.1f} m/s²; the leader's "
+                    f"{self.window_s:g} s and out of its funnel (fault estimate {f_hat:.1f} m/s²; the leader's "
                     f"path and the wind need {need:.1f} m/s² besides): beyond its control authority, out of the "
                     f"graph (its neighbours no longer follow it), flown to its slot by the join")
         return rows
-
-    def ticks_s(self, m) -> float:
-        return round(self.needed * m.scn.dt_s, 3)
