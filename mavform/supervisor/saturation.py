@@ -79,8 +79,12 @@ class SaturationWatch:
             self.held[i], self._free[i] = True, 0
             need = float(np.linalg.norm(m.table.accel_enu[0])) + float(m.scn.disturbance.d_bar_mps2)
             f_hat = float(np.linalg.norm(res.f_hat[i]))
+            cap = m.scn.command_limit_mps2
+            asked = float(np.linalg.norm(res.u[i]))
+            limit = (f"the {cap:g} m/s² limit" if asked >= cap * (1 - 1e-9)
+                     else f"what its airframe can fly ({asked:.1f} m/s² there)")     # an attitude output's clip
             m.event(mavlink.MAV_SEVERITY_CRITICAL,
-                    f"UAV {i + 1}: its command at the {m.scn.command_limit_mps2:g} m/s² limit for "
+                    f"UAV {i + 1}: its command at {limit} for "
                     f"{self.window_s:g} s and out of its funnel (fault estimate {f_hat:.1f} m/s²; the leader's "
                     f"path and the wind need {need:.1f} m/s² besides): beyond its control authority, out of the "
                     f"graph (its neighbours no longer follow it), flown to its slot by the join")

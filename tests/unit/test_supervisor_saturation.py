@@ -87,3 +87,25 @@ def test_a_fault_within_the_command_limit_is_compensated_not_taken_out(ax):
     assert m.counters.saturated_out == 0 and (m.fstate == FState.ACTIVE).all()
     assert not [e for e in pair.texts() if "beyond its control authority" in e.text]
     assert float(np.linalg.norm(m.last_result.h[:, :3], axis=1).max()) < 0.6
+
+
+def test_on_an_attitude_output_the_limit_named_is_what_the_airframe_can_fly():
+    """paper-realistic.toml through px4-attitude, 40 m/s² on UAV 2 at 8 s: its command is clipped to what the
+    airframe can fly (≈ 15 m/s² there), below the 30 m/s² cap, and the CRITICAL line says so; out of the graph,
+    the others stay in their funnels."""
+    from pathlib import Path
+
+    from mavform.scenario import load_scenario
+    from mavform.supervisor.state import SupervisorOptions
+    from sitl.fleet_model import FleetConfig, FleetModel
+
+    base = load_scenario(Path(__file__).resolve().parents[2] / "scenarios" / "paper-realistic.toml")
+    scn = short(10.0, scn=base, faults=[step(2, 8.0, 40.0)])
+    pair = PeerPair(scn, GAINS, options=SupervisorOptions(set_timeout_s=0.01, output="px4-attitude"))
+    pair.fleet = FleetModel(scn, FleetConfig(airframe="realistic"))
+    pair.run_until(11.2)
+    m = pair.machine
+    said = [e.text for e in pair.texts() if "beyond its control authority" in e.text]
+    assert said and said[0].startswith("UAV 2: its command at what its airframe can fly ("), said
+    assert m.fstate[1] == FState.JOIN and m.counters.saturated_out == 1
+    assert not [v for v in m.core.funnels.violations if v[1] != 1]
