@@ -259,11 +259,6 @@ def check_threshold(scn) -> None:
             f"use control.threshold = 'sampled'")
 
 
-def discretise_double_integrator(dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(e^{ΛT}, ∫₀ᵀ e^{Λs} ds 𝔓): the exact ZOH discretisation of Ξ̇ = ΛΞ + 𝔓u (:func:`~mavform.core.model.zoh`)."""
-    return zoh_double_integrator(dt)
-
-
 MAX_GAP_SAMPLES = 100      # a follower silent longer than this restarts its residual when it comes back
 
 
@@ -302,7 +297,7 @@ class FaultDetector:
         self.n = n
         self.dt = dt
         self.gamma = threshold(gamma_gain, d_bar, dt, rule)
-        self.phi, self.gam_u = discretise_double_integrator(dt)
+        self.phi, self.gam_u = zoh_double_integrator(dt)
         self.a_z = exp_lambda(dt, gamma_gain)
         self.x_hat: np.ndarray | None = None
         self.z = np.zeros((n, 6))

@@ -21,7 +21,7 @@ from mavform.core.model import G_PRINTED, LAMBDA, PFRAK, zoh_double_integrator
 from mavform.errors import MavformError
 
 __all__ = ["G_PRINTED", "LAMBDA", "PFRAK", "GainSet", "hand_gains", "hand_observer", "observer_error_matrix",
-           "sampled_radius"]
+           "perturbation_in_y", "sampled_radius"]
 
 
 @dataclass(frozen=True)
@@ -126,6 +126,12 @@ def hand_gains(kp: float = 9.0, kv: float = 6.0, s_range: tuple[float, float] = 
     return GainSet(K, K.copy(), L, G, s_range, "hand")
 
 
+def perturbation_in_y(scn) -> tuple[np.ndarray, np.ndarray]:
+    """W and M' = M D∞⁻¹, D∞ = diag((M ρ∞,c)²): ΔK in the coordinates of y (module docstring)."""
+    d_inf = (scn.funnel.M * scn.funnel.rho_inf) ** 2
+    return np.asarray(scn.W, float), np.asarray(scn.M, float) / d_inf[None, :]
+
+
 def sampled_radius(gains: GainSet, scn) -> float:
     """Spectral radius of the law's sampled tracking loop on ``scn``: max |eig(Φ − λΓ(K1 + F W M'))| over the
     modes λ of H + C and F ∈ {−I, 0, +I}, at the funnel's least gain (S = I), with (Φ, Γ) the ZOH at
@@ -134,8 +140,8 @@ def sampled_radius(gains: GainSet, scn) -> float:
     and a gains.json are not checked otherwise). Cheap: no LMI, no scipy."""
     phi, gam = zoh_double_integrator(scn.dt_s)
     lams = np.linalg.eigvals(laplacian(scn.adjacency) + np.diag(np.asarray(scn.pinning, dtype=float)))
-    d_inf = (scn.funnel.M * scn.funnel.rho_inf) ** 2
-    wm = np.asarray(scn.W, float) @ (np.asarray(scn.M, float) / d_inf[None, :])
+    w, m_y = perturbation_in_y(scn)
+    wm = w @ m_y
     ks = np.stack([gains.K1 + f * wm for f in (-1.0, 0.0, 1.0)])                     # (3, 3, 6)
     loops = phi[None, None] - lams[None, :, None, None] * np.einsum("ij,cjk->cik", gam, ks)[:, None]
     return float(np.abs(np.linalg.eigvals(loops.reshape(-1, 6, 6))).max())

@@ -80,10 +80,10 @@ def test_lost_follower_is_dropped_and_unreachable_reported():
 def test_applied_command_correction_removes_a_late_setpoint_false_alarm():
     """A setpoint applied one step late looks like a fault unless the echo of the applied command is used."""
     import numpy as np
-    from mavform.core.detection import discretise_double_integrator
+    from mavform.core.model import zoh_double_integrator
 
     scn = load_scenario()
-    phi, gam = discretise_double_integrator(scn.dt_s)
+    phi, gam = zoh_double_integrator(scn.dt_s)
     results = {}
     for use_echo in (False, True):
         core = FormationCore(scn, hand_gains())

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from mavform.core.detection import (FaultDetector, check_threshold, discretise_double_integrator, paper_threshold,
+from mavform.core.detection import (FaultDetector, check_threshold, paper_threshold,
                                     residual_gains, sampled_threshold, step_detection_time, threshold)
 from mavform.core.gains import LAMBDA
 from mavform.core.model import PFRAK, exp_lambda, zoh, zoh_double_integrator
@@ -23,7 +23,7 @@ DT = 0.02
 
 
 def fly(detector, steps, accel_fn, u_fn, x0=None, t0=0.0, fresh_fn=None):
-    phi, gam = discretise_double_integrator(DT)
+    phi, gam = zoh_double_integrator(DT)
     x = np.array([[0, 0, 100, 20, 0, 1.5]], float) if x0 is None else x0
     events, residuals = [], []
     for k in range(steps):
@@ -43,7 +43,7 @@ def test_paper_threshold_is_dbar_over_4_5_for_gamma_5():
 
 
 def test_discretisation_by_hand():
-    phi, gam = discretise_double_integrator(0.1)
+    phi, gam = zoh_double_integrator(0.1)
     np.testing.assert_allclose(phi[:3, 3:], 0.1 * np.eye(3))
     np.testing.assert_allclose(gam[:3], 0.005 * np.eye(3))
     np.testing.assert_allclose(gam[3:], 0.1 * np.eye(3))
@@ -100,7 +100,7 @@ def test_naive_zoh_discretisation_would_alarm_at_t0():
     aug[:6, 6:] = 5.0 * np.eye(6)
     e = sl.expm(aug * DT)
     ad, bd = e[:6, :6], e[:6, 6:]
-    phi, _ = discretise_double_integrator(DT)
+    phi, _ = zoh_double_integrator(DT)
     x = np.array([0, 0, 100, 20, 0, 0.0])
     xh = x.copy()
     worst = 0.0
@@ -165,7 +165,7 @@ def test_gain_is_the_closed_form_and_below_the_l1_bound(dt, g):
 
 def fly_sub(detector, steps, d_fn, sub=1):
     """Exact double-integrator plant, d piecewise constant on T/sub (sub > 1: d varies within the sample)."""
-    phi, gam = discretise_double_integrator(detector.dt / sub)
+    phi, gam = zoh_double_integrator(detector.dt / sub)
     x = np.array([[0, 0, 100, 20, 0, 1.5]], float)
     res = np.empty(steps)
     for k in range(steps):
@@ -180,7 +180,7 @@ def fly_sub(detector, steps, d_fn, sub=1):
 def disturbances(dt, g, steps, rng):
     """Worst-case-like d sequences, ‖d‖ ≤ d̄: name -> (d_fn(k, j) -> (3,), substeps)."""
     a_z = sl.expm((LAMBDA - g * np.eye(6)) * dt)
-    _, gam_u = discretise_double_integrator(dt)
+    _, gam_u = zoh_double_integrator(dt)
     # aligned with the impulse response for a generic output direction v: d_j ∥ (A_z^{N-1-j} Γ_u)ᵀ v
     v = rng.standard_normal(6)
     v /= np.linalg.norm(v)
@@ -286,7 +286,7 @@ def test_section5_detection_delays_unchanged():
 def step_against_the_wind(g: float, dt: float, ratio: float, d_bar: float = 0.6) -> float:
     """Detection delay (s) of a step fault of ratio·d̄ against a constant wind at d̄ in the opposite direction,
     the wind on from t = 0 (its residual settled at the onset); inf: not detected within 20 s."""
-    phi, gam = discretise_double_integrator(dt)
+    phi, gam = zoh_double_integrator(dt)
     det = FaultDetector(1, gamma_gain=g, d_bar=d_bar, dt=dt)
     e = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
     x = np.array([[0, 0, 100, 20, 0, 1.5]], float)

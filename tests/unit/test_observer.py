@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mavform.core.detection import discretise_double_integrator
+from mavform.core.model import zoh_double_integrator
 from mavform.core.gains import G_PRINTED, hand_observer, observer_error_matrix
 from mavform.core.observer import EventTriggeredObserver
 
@@ -15,7 +15,7 @@ def run(rule, hold, f_fn, steps=600, G=None, L=None, amp=1.0):
     ob = EventTriggeredObserver(1, L=Ld if L is None else L, G=Gd if G is None else G, dt=DT, eta=0.5,
                                 pi_gain=1.0, min_interval_s=0.025, rule=rule, hold=hold,
                                 perturbation_amplitude=amp)
-    phi, gam = discretise_double_integrator(DT)
+    phi, gam = zoh_double_integrator(DT)
     x = np.array([[0, 0, 100, 20, 0, 1.5]], float)
     fired_at, est = [], []
     for k in range(steps):

@@ -17,6 +17,7 @@ Results are frozen dataclasses; their ``to_json()`` gives the entries of gains.j
 is :mod:`mavform.gainsfile`'s job: the core does no I/O.
 """
 
+from mavform.core.gains import perturbation_in_y
 from mavform.core.model import zoh
 from mavform.core.synthesis.driver import format_report, synthesize_for_scenario
 from mavform.core.synthesis.observer import (
@@ -59,7 +60,6 @@ from mavform.core.synthesis.tracking import (
     _spectrum_partition,
     compiled_tracking_lmi,
     design_tracking,
-    perturbation_in_y,
     tracking_lmi,
     tracking_lmi_full,
 )

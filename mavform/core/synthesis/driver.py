@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from mavform.core.gains import GainSet
+from mavform.core.gains import GainSet, perturbation_in_y
 from mavform.core.synthesis.observer import design_observer
 from mavform.core.synthesis.printed import PrintedTheorem3, printed_theorem3
 from mavform.core.synthesis.solver import _NOT_OURS, SOLVER, one_line
 from mavform.core.synthesis.spectrum import graph_spectrum
-from mavform.core.synthesis.tracking import design_tracking, perturbation_in_y
+from mavform.core.synthesis.tracking import design_tracking
 from mavform.core.synthesis.verify import composite_index, verify_tracking
 from mavform.errors import SynthesisInfeasible
 

@@ -40,12 +40,6 @@ class TrackingProblem:
     s_lo: float = 1.0
 
 
-def perturbation_in_y(scn) -> tuple[np.ndarray, np.ndarray]:
-    """W and M' = M D∞⁻¹, D∞ = diag((M ρ∞,c)²): ΔK in the coordinates of y (gains.py)."""
-    d_inf = (scn.funnel.M * scn.funnel.rho_inf) ** 2
-    return np.asarray(scn.W, float), np.asarray(scn.M, float) / d_inf[None, :]
-
-
 def _c_vertices(tp: TrackingProblem) -> list[complex]:
     """Vertices of a triangle containing the arc {e^{jφ}: |φ| ≤ θ_max} of c = λ/|λ|: (cos θ, ±sin θ) and the
     meeting point of the tangents at ±θ, 1/cos θ (one vertex for a real spectrum)."""
