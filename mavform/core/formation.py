@@ -113,6 +113,9 @@ class FormationCore:
         self.compensate = ctl.compensate if variant == "proposed" else "never"
         self.join_spec = JoinSpec.from_scenario(scn)
         self.joining = np.zeros(n, dtype=bool)
+        #: joining followers whose join must not end yet, whatever their error (the caller sets and clears it:
+        #: mavform.supervisor.saturation keeps a follower beyond its authority here until it has authority)
+        self.join_held = np.zeros(n, dtype=bool)
         self._last_u: np.ndarray | None = None
         if isinstance(realisable, str):
             if realisable != "airframe":
@@ -304,7 +307,7 @@ class FormationCore:
             # within the command limit, as the law's command is (the guidance is, but with the compensation of a
             # large fault it asked more than the limit, and the vehicle flew it clamped)
             u[rows] = limit_norm(u[rows] - comp[rows, None] * f_hat[rows], self.u_max)[0]
-        done = rows & join_done(h, spec.M * spec.rho0, self.join_spec)
+        done = rows & ~self.join_held & join_done(h, spec.M * spec.rho0, self.join_spec)
         if done.any():
             self.joining = rows & ~done
         return u, np.flatnonzero(done).tolist()

@@ -357,9 +357,8 @@ class RunPhase:
         pub.summarise(res)
         self._tick_events(T, res, values=True)
         if self.echoes.clamped_out:
-            rows, self.echoes.clamped_out = self.echoes.clamped_out, []
-            self.counters.clamped_out += self._take_out(T, rows)
-        beyond = self.saturation.update(self, res, self.fstate == _ACTIVE)
+            self._take_out_clamped(T)
+        beyond = self.saturation.update(self, res)
         if beyond:                      # out of the graph, still flown (to its slot, clear of the others)
             for i in beyond:
                 followers.start_join(self, i, T, res.h[i], " (beyond its control authority)")
@@ -370,18 +369,17 @@ class RunPhase:
         if self.duration_s is not None and t >= self.duration_s - 1e-9:
             self._events.append(Finished(t))
 
-    def _take_out(self, T: int, rows: list[int]) -> int:
-        """Followers flying clamped commands (:mod:`mavform.supervisor.echoes`): out of the graph and held; back
-        through the join when the operator switches them to OFFBOARD again. Returns how many went out."""
-        out = 0
+    def _take_out_clamped(self, T: int) -> None:
+        """The followers the echoes found flying clamped commands (:mod:`mavform.supervisor.echoes`): out of the
+        graph and held; back through the join when the operator switches them to OFFBOARD again."""
+        rows, self.echoes.clamped_out = self.echoes.clamped_out, []
         for i in rows:
             if self.fstate[i] in (_ACTIVE, _JOIN):
                 followers.leave(self, i, FState.OUT)
                 self.held_out[i] = True
+                self.counters.clamped_out += 1
                 self.set_mode(i + 2, "LOITER")
-                out += 1
         followers.apply_graph(self, T)
-        return out
 
     def _tick_events(self, T: int, res, *, values: bool = False) -> None:
         """What a tick found, announced: detections, clearings, joins done. Also for a blind tick (a missed set
@@ -405,13 +403,7 @@ class RunPhase:
             pub.detected_reported[ev.uav - 1] = False
             self.event(mavlink.MAV_SEVERITY_NOTICE, f"UAV {ev.uav}: fault cleared |z|={ev.residual:.2f}")
         if res.joined:
-            done, held = self.saturation.keep_joining(res.joined)
-            if held:                    # beyond its authority: in its join until it has authority again
-                rows = np.zeros(self.n, dtype=bool)
-                rows[held] = True
-                core.begin_join(rows)
-            if done:
-                followers.joined(self, done, T)
+            followers.joined(self, res.joined, T)
 
     def _publish_funnel_changes(self, T: int) -> None:
         """``mf_funnel`` for every funnel changed in the tick of T, once at its end: by the core step (a funnel

@@ -26,6 +26,9 @@ from __future__ import annotations
 import numpy as np
 
 from mavform.link.codec import mavlink
+from mavform.supervisor.state import FState
+
+_ACTIVE = int(FState.ACTIVE)           # fstate holds plain ints (see mavform.supervisor.run)
 
 #: how long a follower must be saturated and out of its funnel, without a break, to be taken out, s. Short: its
 #: neighbours follow it out of their own funnels within 0.2 s (the 60 m/s² fault above: UAV 3 left its funnel
@@ -38,7 +41,8 @@ RELEASE_S = 1.0
 
 
 class SaturationWatch:
-    """Per follower, how long (in ticks) its command has been at the limit, and whether it left its funnel since."""
+    """Per follower, how long (in ticks) its command has been at the limit, and whether it left its funnel since.
+    The followers it took out are held in their join by the core (:attr:`FormationCore.join_held`)."""
 
     def __init__(self, n: int, dt_s: float):
         self.ticks = np.zeros(n, dtype=np.int64)
@@ -46,46 +50,51 @@ class SaturationWatch:
         self.needed = max(1, int(round(BEYOND_OUT_S / dt_s)))
         self.window_s = round(self.needed * dt_s, 3)
         self._violations_seen = 0
-        #: followers taken out and kept in the join (:meth:`keep_joining`), and their unsaturated ticks since
-        self.held = np.zeros(n, dtype=bool)
-        self._free = np.zeros(n, dtype=np.int64)
+        self._counting = False                  # some follower saturated at the last tick (ticks not all 0)
+        self._free = np.zeros(n, dtype=np.int64)    # a held follower's ticks with its command below the limit
         self._release = max(1, int(round(RELEASE_S / dt_s)))
+        self._holding = False                   # some follower held in its join (core.join_held not all False)
 
-    def keep_joining(self, done: list[int]) -> tuple[list[int], list[int]]:
-        """Of the followers whose join the core found done: (those that may enter the graph, those held in it)."""
-        return [i for i in done if not self.held[i]], [i for i in done if self.held[i]]
-
-    def update(self, m, res, active: np.ndarray) -> list[int]:
-        """One tick's result ``res`` (:class:`~mavform.core.formation.TickResult`) for the followers flying in the
-        formation (``active``, (n,) bool): the rows to take out now (each announced on ``m``'s GCS link)."""
-        violations = m.core.funnels.violations
-        new = violations[self._violations_seen:]
-        self._violations_seen = len(violations)
-        if self.held.any():                     # released after RELEASE_S with its join command below the limit
-            u = res.u[self.held]
+    def update(self, m, res) -> list[int]:
+        """One tick's result ``res`` (:class:`~mavform.core.formation.TickResult`) of ``m``'s formation: the rows
+        of followers flying in it (ACTIVE) to take out now, each announced on ``m``'s GCS link and held in its
+        join. Two Python tests and one reduction on a tick where nobody is saturated or held."""
+        core = m.core
+        violations = core.funnels.violations
+        new = ()
+        if len(violations) != self._violations_seen:
+            new = violations[self._violations_seen:]
+            self._violations_seen = len(violations)
+        if self._holding:                       # released after RELEASE_S with its join command below the limit
+            held = core.join_held
+            u = res.u[held]
             free = np.einsum("ij,ij->i", u, u) < (m.scn.command_limit_mps2 * (1 - 1e-9)) ** 2
-            self._free[self.held] = np.where(free, self._free[self.held] + 1, 0)
-            self.held &= self._free < self._release
-        if not res.saturated.any() and not self.ticks.any():
+            self._free[held] = np.where(free, self._free[held] + 1, 0)
+            held &= self._free < self._release
+            self._holding = bool(held.any())
+        if not self._counting and not res.saturated.any():
             return []
-        saturated = res.saturated & active & m.core.detector.detected
+        saturated = res.saturated & (m.fstate == _ACTIVE) & core.detector.detected
         self.ticks = np.where(saturated, self.ticks + 1, 0)
+        self._counting = bool(saturated.any())
         self.violated &= saturated
         for _, i, _, _ in new:
             self.violated[i] |= saturated[i]
         rows = np.flatnonzero((self.ticks >= self.needed) & self.violated).tolist()
         for i in rows:
             self.ticks[i], self.violated[i] = 0, False
-            self.held[i], self._free[i] = True, 0
-            need = float(np.linalg.norm(m.table.accel_enu[0])) + float(m.scn.disturbance.d_bar_mps2)
-            f_hat = float(np.linalg.norm(res.f_hat[i]))
-            cap = m.scn.command_limit_mps2
-            asked = float(np.linalg.norm(res.u[i]))
-            limit = (f"the {cap:g} m/s² limit" if asked >= cap * (1 - 1e-9)
-                     else f"what its airframe can fly ({asked:.1f} m/s² there)")     # an attitude output's clip
-            m.event(mavlink.MAV_SEVERITY_CRITICAL,
-                    f"UAV {i + 1}: its command at {limit} for "
-                    f"{self.window_s:g} s and out of its funnel (fault estimate {f_hat:.1f} m/s²; the leader's "
-                    f"path and the wind need {need:.1f} m/s² besides): beyond its control authority, out of the "
-                    f"graph (its neighbours no longer follow it), flown to its slot by the join")
+            core.join_held[i], self._free[i], self._holding = True, 0, True
+            m.event(mavlink.MAV_SEVERITY_CRITICAL, self._why(m, res, i))
         return rows
+
+    def _why(self, m, res, i: int) -> str:
+        need = float(np.linalg.norm(m.table.accel_enu[0])) + float(m.scn.disturbance.d_bar_mps2)
+        f_hat = float(np.linalg.norm(res.f_hat[i]))
+        cap = m.scn.command_limit_mps2
+        asked = float(np.linalg.norm(res.u[i]))
+        limit = (f"the {cap:g} m/s² limit" if asked >= cap * (1 - 1e-9)
+                 else f"what its airframe can fly ({asked:.1f} m/s² there)")     # an attitude output's clip
+        return (f"UAV {i + 1}: its command at {limit} for {self.window_s:g} s and out of its funnel (fault "
+                f"estimate {f_hat:.1f} m/s²; the leader's path and the wind need {need:.1f} m/s² besides): beyond "
+                f"its control authority, out of the graph (its neighbours no longer follow it), flown to its slot "
+                f"by the join")

@@ -65,7 +65,7 @@ def test_a_follower_beyond_authority_is_kept_joining_until_its_fault_is_gone_the
     pair.gcs_param_set(3, "SIM_FLT_AY", 30.0)
     pair.run_until(9.0)
     m = pair.machine
-    assert m.fstate[2] == FState.JOIN and m.saturation.held[2]
+    assert m.fstate[2] == FState.JOIN and m.core.join_held[2]
     pair.gcs_param_set(3, "SIM_FLT_AX", 0.0)
     pair.gcs_param_set(3, "SIM_FLT_AY", 0.0)
     pair.run_until(31.2)
