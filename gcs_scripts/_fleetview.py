@@ -73,8 +73,8 @@ STATES = (("fault detected", "DETECTED"), ("fault cleared", "ACTIVE"), ("lost", 
           ("out of the formation", "OUT"), ("back in", "JOINING"), ("join starts", "JOINING"),
           ("in its slot", "WAITING"), ("join done", "ACTIVE"), ("in the formation", "ACTIVE"),
           ("restarted", "LOST"))
-#: said anywhere in the text of a follower the supervisor takes out and holds (clamped below the path's need,
-#: saturated out of its funnel: mavform/supervisor/echoes.py, saturation.py)
+#: said anywhere in the text of a follower the supervisor takes out and holds (clamped below the path's need:
+#: mavform/supervisor/echoes.py); one beyond its authority joins ("join starts (beyond …)", saturation.py)
 TAKEN_OUT = "out of the formation, holding"
 #: states about the follower's place in the formation, shown instead of the detector's healthy / DETECTED
 SHOWN_OVER_DETECTION = ("LOST", "OUT", "JOINING", "WAITING")

@@ -45,8 +45,9 @@ def zoh(A: np.ndarray, B: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]
 def exp_lambda(t: float, decay: float = 0.0) -> np.ndarray:
     """e^{(Λ − decay·I) t} = e^{−decay·t} (I + Λt), exact since Λ² = 0 and I commutes with Λ (6, 6).
 
-    ``decay`` = Γ gives the detector's A_z = e^{(Λ−Γ)T} of (15) (within 2 ulp of ``scipy.linalg.expm``'s Padé
-    value, a test); ``decay`` = 0 the plant's e^{Λt}."""
+    ``decay`` = Γ gives the detector's A_z = e^{(Λ−Γ)T} of (15) (within 4 ulp of ``scipy.linalg.expm``'s Padé
+    value for ΓT ≤ 0.1, 16 for ΓT ≤ 1, where scipy's own rounding grows: a test); ``decay`` = 0 the plant's
+    e^{Λt}."""
     return math.exp(-decay * t) * (np.eye(6) + LAMBDA * t)
 
 
