@@ -135,7 +135,12 @@ def _scheduled(log: RunLog, f, t_end: float) -> _Fault:
 
 def _faults(log: RunLog, scn) -> list:
     t_end = float(log.t[-1])
-    faults = [_scheduled(log, f, t_end) for f in scn.faults]
+    # a follower whose fleet announced another schedule than the scenario's (meta["fault_schedule_mismatch"]: a
+    # fleet of another --scenario): judged against the fault it announced (kind and size unknown), not the file's
+    other = {m["uav"]: m["announced_s"] for m in log.meta.get("fault_schedule_mismatch") or ()}
+    faults = [_scheduled(log, f, t_end) for f in scn.faults if f.uav not in other]
+    faults += [_Fault(uav, tau, "announced", tau, tau <= 0.0, "the fleet's announcement")
+               for uav, tau in sorted(other.items()) if tau is not None]
     for lf in log.meta.get("live_faults", ()):
         kind = "live loss" if lf["param"] == "SIM_FLT_DELTA" else "live step"
         faults.append(_Fault(int(lf["uav"]), float(lf["onset_s"]), kind, float(lf["onset_s"]), False))

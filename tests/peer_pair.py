@@ -178,23 +178,31 @@ class PeerPair:
         while self.fleet.t_s < t_s - 1e-9:
             self.step()
 
+    def _from_gcs(self, k: int, data: bytes, codec: MavCodec) -> list:
+        """A ground station's datagram to vehicle k on its GCS link: what the vehicle sends on its supervisor
+        link meanwhile (a changed parameter's broadcast, a text) reaches the machine, as over UDP; returns the
+        messages it answers on the GCS link."""
+        answers = []
+        for _, o in self.fleet.receive(k, Link.GCS, data, ("127.0.0.1", 14550)):
+            if o.link is Link.SUPERVISOR:
+                self._to_machine(k, o.data, self.t_s)
+            elif o.link is Link.GCS:
+                answers.extend(codec.decode(o.data))
+        self._pump()
+        return answers
+
     def gcs_command(self, k: int, command: int, *params) -> list[int]:
         """A COMMAND_LONG from a ground station (sysid 255) to vehicle k on its GCS link; the ACK results."""
         codec = MavCodec(255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
         p = list(params) + [0.0] * (7 - len(params))
         data = codec.encode(mavlink.MAVLink_command_long_message(k + 1, 1, command, 0, *p))
-        results = []
-        for _, o in self.fleet.receive(k, Link.GCS, data, ("127.0.0.1", 14550)):
-            for msg in codec.decode(o.data):
-                if msg.get_type() == "COMMAND_ACK" and msg.command == command:
-                    results.append(msg.result)
-        return results
+        return [msg.result for msg in self._from_gcs(k, data, codec)
+                if msg.get_type() == "COMMAND_ACK" and msg.command == command]
 
     def gcs_param_set(self, k: int, name: str, value: float) -> None:
         codec = MavCodec(255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
-        data = codec.encode(mavlink.MAVLink_param_set_message(k + 1, 1, name.encode(), float(value),
-                                                              mavlink.MAV_PARAM_TYPE_REAL32))
-        self.fleet.receive(k, Link.GCS, data, ("127.0.0.1", 14550))
+        self._from_gcs(k, codec.encode(mavlink.MAVLink_param_set_message(
+            k + 1, 1, name.encode(), float(value), mavlink.MAV_PARAM_TYPE_REAL32)), codec)
 
     def gcs_set_mode(self, k: int, name: str) -> list[int]:
         main, sub = PX4_MODES[name]

@@ -335,6 +335,15 @@ def supervisor_run_folder(out_dir: Path, scn, *, sup: Supervisor, sysid: int, ga
         print(f"mavform: note: the fleet's wind seed (SIM_DIST_SEED) of UAV {', '.join(map(str, other))} is not "
               f"this scenario's (seed {scn.seed}): was the fleet started with another --seed? The metrics compare "
               f"no estimate with a true fault or wind", file=sys.stderr, flush=True)
+    mismatch = log.meta.get("fault_schedule_mismatch") or []
+    if mismatch and truth is not None:
+        said = "; ".join(f"UAV {m['uav']}: " + ("none announced" if m["announced_s"] is None else
+                                                 f"one announced at {m['announced_s']:g} s")
+                         + ", the scenario's " + ("none" if m["scenario_s"] is None else f"at {m['scenario_s']:g} s")
+                         for m in mismatch)
+        print(f"mavform: note: the fleet's scheduled faults are not this scenario's ({said}): was the fleet "
+              f"started with another --scenario? Those followers' detections are judged against the faults the "
+              f"fleet announced (their size unknown)", file=sys.stderr, flush=True)
     if sup.core is not None:
         log.meta["within_certified_range"] = sup.core.within_certified_range
     est = sup.machine.estimator          # the detector runs this far behind: the run's last samples it never saw

@@ -30,9 +30,12 @@ OUTPUT_REFUSED = "SET_ATTITUDE_TARGET refused: the ideal airframe"
 #: how it says it flies acceleration setpoints through attitude loops (sitl.vehicle.ACCEL_LAGGED_TEXT: the
 #: realistic and JSBSim airframes), where the paper's law, designed for the point mass, diverges
 ACCEL_LAGGED = "accel setpoints flown through the attitude loops"
-#: decoded by pymavlink: HEARTBEAT, COMMAND_ACK, STATUSTEXT, and -1 (not MAVLink 2: MAVLink 1, garbage)
+#: decoded by pymavlink: HEARTBEAT, COMMAND_ACK, STATUSTEXT, PARAM_VALUE (answers and changes; rare), and -1 (not
+#: MAVLink 2: MAVLink 1, garbage)
 SLOW_MSGIDS = frozenset({-1, mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
-                         mavlink.MAVLINK_MSG_ID_STATUSTEXT})
+                         mavlink.MAVLINK_MSG_ID_STATUSTEXT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE})
+#: the SITL parameters that must agree with the scenario (FleetEvents.vehicle_param), REAL32; asked in this order
+CONTRACT_PARAMS = ("SIM_DIST_MAX",)
 ROUTE_CONFIRM = 3                  # accepted samples from a new address before a vehicle's route moves there
 
 
@@ -129,6 +132,11 @@ class Receiving:
             elif mtype == "LOCAL_POSITION_NED":          # MAVLink 1 from some other autopilot
                 if self._on_sample(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)):
                     self._learn(src, via, addr)
+            elif mtype == "PARAM_VALUE":
+                name = msg.param_id.split("\x00", 1)[0] if isinstance(msg.param_id, str) else ""
+                if (src >= 2 and name in CONTRACT_PARAMS and msg.param_type == mavlink.MAV_PARAM_TYPE_REAL32
+                        and msg.param_value == msg.param_value):     # not NaN
+                    self.vehicle_param(k, name, float(msg.param_value))
             elif mtype == "POSITION_TARGET_LOCAL_NED":
                 self._on_target(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx,
                                     msg.afy, msg.afz, msg.yaw, msg.yaw_rate, msg.type_mask, msg.coordinate_frame))

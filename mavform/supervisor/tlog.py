@@ -359,7 +359,9 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     f_true = d_true = None
     expected = [wind_seed(scn, i + 1) for i in range(n)]
     other_wind = [i + 1 for i in range(n) if wind_seeds[i] is not None and wind_seeds[i] != expected[i]]
-    if armed and truth is not None and not other_wind:
+    clock = _fault_clock(n, t0_ms, armed, activations, at_start, scn.dt_s)
+    other_faults = _schedule_mismatch(scn, armed, wind_seeds, clock["fault_activations"], live, float(t[-1]))
+    if armed and truth is not None and not other_wind and not other_faults:
         faults, wind = truth
         f_true, d_true = np.zeros((K, n, 3)), np.zeros((K, n, 3))
         dt = scn.dt_s
@@ -380,7 +382,7 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
                   guard, reinit, None, meta={"variant": "proposed", "source": str(path), "t0_ms": t0_ms,
                                           "armed_by_supervisor": armed, "live_faults": live,
                                           "wind_seed_mismatch": other_wind,
-                                          **_fault_clock(n, t0_ms, armed, activations, at_start, scn.dt_s)},
+                                          "fault_schedule_mismatch": other_faults, **clock},
                   bound=bound, in_funnel=in_funnel)
 
 
@@ -398,6 +400,39 @@ def _fault_clock(n: int, t0_ms: int, armed: bool, activations, at_start, dt_s: f
         if not armed and tau0[i] is None:
             tau0[i] = round(offset, 6)
     return {"flight_time_at_start_s": tau0, "fault_activations": seen, "fault_params_at_start": at_start}
+
+
+def _schedule_mismatch(scn, armed: bool, wind_seeds, seen: list[dict], live: list[dict], t_end: float) -> list:
+    """The followers whose scheduled fault, as the fleet announced it (``scheduled fault active at τ s``), is not
+    the scenario's: a fleet started with another ``--scenario`` (the metrics would judge detection against faults
+    that were never flown: a real detection counted as a false alarm, a fault that never acted "never
+    detected"). Judged only where it can be: this supervisor armed the fleet (τ = t), the follower is a mavform
+    SITL (it answered SIM_DIST_SEED), and no fault was set live on it (which replaces the schedule). The
+    scenario's first fault of a follower is announced at its onset (to the 10 ms the text gives, a sample
+    later at most); one due in the run's last two samples may not have been. Returns ``[{"uav", "announced_s",
+    "scenario_s"}]`` (None: none)."""
+    if not armed:
+        return []
+    dt = scn.dt_s
+    first: dict[int, float] = {}
+    for f in scn.faults:
+        if f.delta > 0 or any(a != 0 for a in f.amplitude_mps2):
+            first.setdefault(f.uav, float(f.onset_s))
+    told: dict[int, float] = {}
+    for a in seen:
+        told.setdefault(a["uav"], a["flight_time_s"])
+    live_uavs = {int(lf["uav"]) for lf in live}
+    out = []
+    for i, answered in enumerate(wind_seeds):
+        uav = i + 1
+        if answered is None or uav in live_uavs:
+            continue
+        want, got = first.get(uav), told.get(uav)
+        if want is not None and want > t_end - 2 * dt:
+            want = None if got is None else want          # not due within the run: only an early one is wrong
+        if (want is None) != (got is None) or (want is not None and abs(want - got) > dt + 0.011):
+            out.append({"uav": uav, "announced_s": got, "scenario_s": want})
+    return out
 
 
 def _funnel_bounds(t_us: np.ndarray, n: int, events: list[tuple], scn, published=None) -> np.ndarray | None:

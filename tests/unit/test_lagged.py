@@ -157,7 +157,9 @@ def test_a_start_arm_lost_on_the_link_is_sent_again_within_a_few_samples(k):
     pair, r = jittery(PAPER, 4, duration_s=8.0, jitter_from_s=0.0, drop_down=drop_down)
     assert len(lost) == 3
     armed = [c.t_s for c in pair.modes if c.k == k and c.armed]
-    assert armed and 0.0 < armed[0] - lost[0] <= 0.12, (lost, armed)
+    # the fourth attempt 3 samples after the first, delivered up to 2 steps late (the link's down delay), the
+    # retry clock (telemetry time) up to 2 samples behind on this link: 0.14 s at most (a 1 s retry: > 1 s)
+    assert armed and 0.0 < armed[0] - lost[0] <= 0.14 + 1e-9, (lost, armed)
     assert r["violations"] == 0 and r["false_alarms"] == [], r
 
 
