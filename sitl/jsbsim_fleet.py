@@ -60,13 +60,21 @@ SURFACE_DEFAULTS = {spec.name: spec.default for spec in SURFACE_PARAMS}
 
 
 def _with_additive_force(model: str, into: Path) -> str | None:
-    """A root directory under ``into`` holding the wheel's ``model`` with the additive force; None if the
-    wheel has no such model."""
-    stock = Path(load_jsbsim().get_default_root_dir()) / "aircraft" / model
+    """A root directory under ``into`` holding the wheel's ``model`` with the additive force, and the wheel's
+    shared ``engine/`` and ``systems/`` folders (most models name their engine and propeller there: c172x's
+    ``eng_io320``; only J3Cub carries its own); None if the wheel has no such model."""
+    wheel = Path(load_jsbsim().get_default_root_dir())
+    stock = wheel / "aircraft" / model
     xml = stock / f"{model}.xml"
     if not xml.is_file():
         return None
     shutil.copytree(stock, into / "aircraft" / model)
+    for shared in ("engine", "systems"):
+        if (wheel / shared).is_dir():
+            try:
+                (into / shared).symlink_to(wheel / shared, target_is_directory=True)
+            except OSError:                       # no symlinks here: a copy (a few MB, once per fleet)
+                shutil.copytree(wheel / shared, into / shared)
     copy = into / "aircraft" / model / f"{model}.xml"
     copy.write_text(xml.read_text().replace("</fdm_config>", additive_force_xml() + "</fdm_config>"))
     return str(into)

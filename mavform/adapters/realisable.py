@@ -25,8 +25,10 @@ class Realisable:
     """The per-axis box of accelerations an attitude output (``profile``) can realise at each follower's flight
     path, less ``margin_mps2`` (room for the energy loop and the wind)."""
 
-    def __init__(self, profile: AttitudeProfile = AttitudeProfile(), margin_mps2: float = 0.5):
+    def __init__(self, profile: AttitudeProfile = AttitudeProfile(), margin_mps2: float = 0.5, *,
+                 label: str = "the airframe's profile"):
         self.profile, self.margin_mps2 = profile, float(margin_mps2)
+        self.label = label               # what the profile is of, for the errors (the machine names it)
 
     def clip(self, u_enu: np.ndarray, velocity_enu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """u (n, 3) ENU clipped into the box at the velocities (n, 3) ENU; (clipped u, saturated (n,))."""
@@ -50,6 +52,14 @@ class Realisable:
         speed = scn.leader.speed_mps if speed_mps is None else speed_mps
         b = self.bounds(np.array([[speed, 0.0, 0.0]]))
         a_min = float(min(b.lateral_max[0], b.normal_max[0], b.tangential_max[0]))
+        if not a_min > 0:            # beyond its top speed (no forward acceleration left), or below its stall
+            from mavform.errors import ScenarioError
+
+            raise ScenarioError(
+                f"leader.speed_mps: at {speed:g} m/s in level flight, {self.label} has no acceleration left "
+                f"(lateral {b.lateral_max[0]:.1f}, upward {b.normal_max[0]:.1f}, forward "
+                f"{b.tangential_max[0]:.1f} m/s²): no formation can be flown there; a leader speed inside that "
+                f"envelope (docs/autopilots.md, docs/jsbsim.md)")
         tc, jerk = self.lag(speed)
         return envelope_design(scn, gains_for, attitude_tc_s=tc, accel_min_mps2=a_min, jerk_max_mps3=jerk)
 

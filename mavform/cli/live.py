@@ -94,13 +94,16 @@ class StopSignals:
     def load(self, ns):
         """The run's inputs (:class:`~mavform.cli.options.RunInputs`) and gains, loaded (and synthesized on a cache
         miss) outside the loop; None if a stop signal came first (the caller returns :meth:`exit_status`)."""
-        from mavform.cli.options import load_inputs, warn_beyond_authority, warn_unstable_gains
+        from mavform.cli.options import (load_inputs, warn_beyond_authority, warn_unprofiled_airframe,
+                                         warn_unstable_gains)
 
         try:
             with self.outside_loop():
                 inputs = load_inputs(ns)
                 warn_beyond_authority(inputs.scn, self.cmd, getattr(ns, "output", None),
                                       getattr(ns, "airframe", None))
+                warn_unprofiled_airframe(inputs.scn, self.cmd, getattr(ns, "output", None),
+                                         getattr(ns, "airframe", None))
                 gains = inputs.gains()
                 warn_unstable_gains(inputs.scn, gains, self.cmd)
                 return inputs, gains

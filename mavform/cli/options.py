@@ -327,6 +327,31 @@ def warn_beyond_authority(scn: Scenario, cmd: str, output: str | None = None, ai
     return lines
 
 
+def warn_unprofiled_airframe(scn: Scenario, cmd: str, output: str | None = None, airframe: str | None = None
+                             ) -> str | None:
+    """One stderr line if an attitude output flies a JSBSim aircraft the supervisor has no measured profile of
+    (:func:`mavform.adapters.attitude.profile_for_airframe`: J3Cub only): the law's envelope and the funnel are then
+    designed for the output's default airframe (the realistic Skywalker's), not for this one. Returns the line."""
+    from mavform.adapters.attitude import profile_for_airframe
+
+    output, airframe, _ = resolve_output(scn, output, airframe)
+    if output == "accel" or not airframe.startswith("jsbsim:") or profile_for_airframe(airframe) is not None:
+        return None
+    line = (f"mavform {cmd}: warning: no attitude profile is measured for {airframe} (only jsbsim:J3Cub, "
+            f"docs/jsbsim.md): the supervisor designs the law's envelope and funnels for the {output} output's "
+            f"default airframe instead, not for this aircraft; the fleet flies it with "
+            f"{'its tuned' if airframe.removeprefix('jsbsim:') in _tuned_models() else 'PX4 default'} "
+            f"attitude-loop gains")
+    print(line, file=sys.stderr, flush=True)
+    return line
+
+
+def _tuned_models() -> set[str]:
+    from sitl.fw_attitude_loop import MODEL_GAINS
+
+    return set(MODEL_GAINS)
+
+
 def warn_unstable_gains(scn: Scenario, gains: GainSet, cmd: str) -> str | None:
     """One stderr line if ``gains`` do not hold the law's sampled tracking loop at the scenario's period
     (:func:`mavform.core.gains.sampled_radius` ≥ 1: hand gains or a gains.json flown at a slower sampling or on

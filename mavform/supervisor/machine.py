@@ -148,7 +148,10 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
                 extra["answer_samples"] = True
             self.adapter = make_adapter(self.output, self.outbox.framer, **extra)
             kind = SlewRealisable if self.output == "ardupilot-slew" else Realisable
-            self.realisable = kind(self.adapter.profile,
+            label = (f"{scn.control.airframe}'s measured profile" if profile is not None else
+                     f"the {self.output} output's default profile (no profile is measured for the airframe "
+                     f"{scn.control.airframe})")
+            self.realisable = kind(self.adapter.profile, label=label,
                                    **({} if profile is None else {"margin_mps2": CLIP_MARGIN_MPS2}))
         #: the envelope-derived law and funnel for an attitude output (mavform.core.envelope; control.design);
         #: self.scn / self.gains are then the designed ones, which the run folder's metrics must use too

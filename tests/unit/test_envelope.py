@@ -246,3 +246,16 @@ def test_the_join_climbs_at_its_climb_ratio_and_descends_at_its_descent_ratio():
     u_weak = join_accel(xi, leader, offsets, np.zeros(3), weak)
     assert u_steep[0, 2] > 5.0 * u_weak[0, 2] > 0.0                  # climbing: held to the airframe's excess thrust
     assert u_weak[1, 2] == pytest.approx(u_steep[1, 2]) and u_weak[1, 2] < 0.0   # descending: as before
+
+
+def test_a_leader_faster_than_the_profile_can_fly_is_a_scenario_error_naming_the_speed():
+    """40 m/s is beyond the realistic Skywalker's level top speed (forward bound −8.1 m/s² there): the design used
+    to raise a bare ValueError, a traceback out of `mavform demo`, and now says which field and why."""
+    from mavform.errors import ScenarioError
+
+    fast = dataclasses.replace(PAPER, leader=dataclasses.replace(PAPER.leader, speed_mps=40.0))
+    with pytest.raises(ScenarioError) as err:
+        Realisable(AirframeParams().attitude_profile(), label="the Skywalker's profile").design(fast)
+    msg = str(err.value)
+    assert msg.startswith("leader.speed_mps: at 40 m/s in level flight, the Skywalker's profile has no "
+                          "acceleration left") and "forward -8.1 m/s²" in msg and "\n" not in msg

@@ -88,3 +88,28 @@ def test_the_jsbsim_fleet_starts_trimmed_in_its_leader_s_turn():
     _fly(model, 1)
     a = (model.state.velocity[0] - v0) / model.dt
     assert np.hypot(a[0], a[1]) == pytest.approx(25.0 ** 2 / 150.0, abs=0.5)
+
+
+@pytest.mark.parametrize("model", ["c172x", "pa28"])
+def test_a_wheel_model_whose_engine_is_shared_loads_and_trims(model, tmp_path):
+    """Most of the wheel's aircraft name their engine and propeller in its shared engine/ folder (c172x's
+    eng_io320; only J3Cub carries its own): the fleet's copy of the model (with the additive force) used to
+    hold aircraft/ only, and `--airframe jsbsim:c172x` failed with "not found or not loadable"."""
+    from sitl.jsbsim_airframe import JsbsimAirframe, JsbsimConfig
+    from sitl.jsbsim_fleet import _with_additive_force
+
+    root = _with_additive_force(model, tmp_path)
+    a = JsbsimAirframe([[0.0, 0.0, -400.0]], 45.0, 0.0, config=JsbsimConfig(model=model, root_dir=root))
+    assert a.has_additive_force and 0.3 < a.trim.throttle[0] < 1.0
+
+
+def test_an_aircraft_without_a_measured_profile_is_warned_of_before_the_flight(capsys):
+    from mavform.cli.options import warn_unprofiled_airframe
+
+    scn = load_scenario(CUB)
+    assert warn_unprofiled_airframe(scn, "demo") is None                   # J3Cub: measured
+    assert warn_unprofiled_airframe(scn, "demo", "accel", "jsbsim:c172p") is None     # no envelope designed
+    line = warn_unprofiled_airframe(scn, "demo", None, "jsbsim:c172p")
+    assert line.startswith("mavform demo: warning: no attitude profile is measured for jsbsim:c172p")
+    assert "its tuned attitude-loop gains" in line and line in capsys.readouterr().err
+    assert "PX4 default attitude-loop gains" in warn_unprofiled_airframe(scn, "demo", None, "jsbsim:c172x")
