@@ -7,7 +7,7 @@ integer number of physics steps), and the turbulence generator is seeded from th
 arguments give the same state arrays bit for bit. JSBSim reads its aircraft files from the root directory
 (the wheel's, or the caller's aircraft directory) when the object is built.
 
-**Frames.** The local NED frame has its origin at :class:`NedOrigin` (``lat_deg``, ``lon_deg``, ``alt_m``);
+**Frames.** The local NED frame has its origin at :class:`~sitl.ned_origin.NedOrigin` (``lat_deg``, ``lon_deg``, ``alt_m``);
 JSBSim's geodetic state (WGS-84 latitude φ, longitude λ, height above sea level h) maps to it flat-earth
 about the origin, with the WGS-84 radii of curvature at the origin latitude φ₀:
 
@@ -55,10 +55,9 @@ import numpy as np
 
 from mavform.errors import MavformError
 from sitl.fw_attitude_loop import AttitudeGains, FwAttitudeLoop, gains_for, surfaces
+from sitl.ned_origin import NedOrigin  # noqa: F401 - the frames of this module (and its public name)
 
 FT = 0.3048
-_WGS84_A_M = 6378137.0
-_WGS84_E2 = 6.69437999014e-3
 #: the over-bank margin beyond the loop's bank limit
 OVERBANK_MARGIN_RAD = np.deg2rad(10.0)
 #: thrust ≈ (1 − δ) · healthy thrust when the volumetric efficiency is scaled by (1 − δ)**THRUST_EXPONENT
@@ -88,6 +87,22 @@ class JsbsimModelError(MavformError, ValueError):
     """The aircraft model could not be loaded from the root directory."""
 
 
+def _models_there(root, model: str) -> str:
+    """", the models there: …" for an error about a ``model`` that is not (each ``aircraft/<m>/<m>.xml``), or ""
+    when there are none, or the model is there (it failed to load for another reason, which JSBSim printed)."""
+    import os
+
+    folder = os.path.join(str(root), "aircraft")
+    try:
+        names = sorted((m for m in os.listdir(folder) if os.path.isfile(os.path.join(folder, m, f"{m}.xml"))),
+                       key=str.lower)
+    except OSError:
+        return ""
+    if not names or model in names:
+        return ""
+    return f"; the models there: {', '.join(names)}"
+
+
 def load_jsbsim():
     """The ``jsbsim`` module, imported on first use; one clear line if it is missing."""
     try:
@@ -105,43 +120,6 @@ def additive_force_xml(name: str = ADDITIVE_FORCE) -> str:
     return (f'<external_reactions>\n <force name="{name}" frame="LOCAL" unit="LBS">\n'
             '  <location unit="IN"><x>0</x><y>0</y><z>0</z></location>\n'
             '  <direction><x>1</x><y>0</y><z>0</z></direction>\n </force>\n</external_reactions>\n')
-
-
-# ----------------------------------------------------------------------------------------------------------
-# geodetic <-> local NED (module docstring)
-
-@dataclass(frozen=True)
-class NedOrigin:
-    """The local NED origin and its flat-earth scale factors (module docstring)."""
-
-    lat_deg: float = 47.397742      # PX4 SITL's default home (Zurich), any point will do
-    lon_deg: float = 8.545594
-    alt_m: float = 300.0
-
-    def _radii(self) -> tuple[float, float]:
-        s = np.sin(np.deg2rad(self.lat_deg))
-        w = 1.0 - _WGS84_E2 * s * s
-        r_n = _WGS84_A_M / np.sqrt(w)
-        return r_n * (1.0 - _WGS84_E2) / w, r_n
-
-    def to_ned(self, lat_rad: np.ndarray, lon_rad: np.ndarray, alt_m: np.ndarray) -> np.ndarray:
-        """(n,) geodetic latitude, longitude (rad), height above sea level (m) → (n, 3) NED, m."""
-        r_m, r_n = self._radii()
-        out = np.empty((np.shape(lat_rad)[0], 3))
-        out[:, 0] = (lat_rad - np.deg2rad(self.lat_deg)) * (r_m + self.alt_m)
-        lat0 = np.deg2rad(self.lat_deg)
-        out[:, 1] = (lon_rad - np.deg2rad(self.lon_deg)) * (r_n + self.alt_m) * np.cos(lat0)
-        out[:, 2] = self.alt_m - alt_m
-        return out
-
-    def to_geodetic(self, ned: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The inverse of :meth:`to_ned`: (n, 3) NED → latitude, longitude (rad), height above sea level (m).
-        """
-        ned = np.asarray(ned, dtype=float)
-        r_m, r_n = self._radii()
-        lat = np.deg2rad(self.lat_deg) + ned[:, 0] / (r_m + self.alt_m)
-        lon = np.deg2rad(self.lon_deg) + ned[:, 1] / ((r_n + self.alt_m) * np.cos(np.deg2rad(self.lat_deg)))
-        return lat, lon, self.alt_m - ned[:, 2]
 
 
 @dataclass(frozen=True)
@@ -253,7 +231,8 @@ class JsbsimAirframe:
             fdm = jsbsim.FGFDMExec(root, None)
             fdm.set_debug_level(0)
             if not fdm.load_model(config.model):
-                raise JsbsimModelError(f"model {config.model!r}: not found or not loadable under {root!r}")
+                raise JsbsimModelError(f"model {config.model!r}: not found or not loadable under {root!r}"
+                                       + _models_there(root, config.model))
             fdm.set_dt(self.physics_dt_s)
             fdm["simulation/randomseed"] = seeds[i]
             fdm["ic/lat-geod-rad"] = lat[i]

@@ -225,3 +225,12 @@ def test_the_turn_trim_writes_nothing_on_stdout(capfd):
     JsbsimAirframe(np.zeros((2, 3)), 25.0, 0.0, roll_rad=np.array([20 * DEG, -15 * DEG]))
     print("after")
     assert capfd.readouterr().out == "before\nafter\n"
+
+
+def test_an_unknown_model_is_one_line_listing_the_models_there():
+    with pytest.raises(JsbsimModelError) as err:
+        JsbsimAirframe([[0.0, 0.0, -300.0]], 25.0, 0.0, config=JsbsimConfig(model="Nope"))
+    msg = str(err.value)
+    assert msg.startswith("model 'Nope': not found or not loadable") and "\n" not in msg
+    listed = msg.split("; the models there: ")[1].split(", ")
+    assert {"J3Cub", "c172x", "c172p", "pa28"} <= set(listed) and "Nope" not in listed
