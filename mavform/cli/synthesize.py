@@ -8,9 +8,11 @@ scenario starts without solving.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 from mavform.cli.options import CACHE_HELP, add_command, add_scenario_options, load_inputs
+from mavform.errors import MavformError
 from mavform.gains_default import store_synthesized, synthesize
 from mavform.gainsfile import write_gains
 
@@ -31,6 +33,12 @@ def run(ns: argparse.Namespace) -> int:
     from mavform.core.synthesis import format_report   # cvxpy is loaded only by the commands that solve
 
     scn = load_inputs(ns).scn
+    if ns.json:                                        # before seconds of solving, not after them
+        folder = os.path.dirname(os.path.abspath(ns.json))
+        if not os.path.isdir(folder):
+            raise MavformError(f"--json {ns.json}: no such folder {folder}")
+        if not os.access(folder, os.W_OK):
+            raise MavformError(f"--json {ns.json}: the folder {folder} is not writable")
     t0 = time.perf_counter()
     gains = synthesize(scn, printed=True)             # this command reports the printed LMI's verdict
     print(format_report(gains))

@@ -70,6 +70,15 @@ def test_reproduce_writes_the_metrics_schema(tmp_path):
     assert all((out / f).stat().st_size > 20_000 for f in figures)
 
 
+def test_synthesize_refuses_a_json_path_it_cannot_write_before_solving(tmp_path):
+    """Before, it solved for seconds and then failed on the missing folder."""
+    proc = run("synthesize", "--json", str(tmp_path / "missing" / "gains.json"))
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [f"mavform synthesize: error: --json {tmp_path / 'missing' / 'gains.json'}"
+                                                f": no such folder {tmp_path / 'missing'}"]
+    assert "total (synthesis" not in proc.stdout
+
+
 def test_synthesize_writes_gains_json(tmp_path):
     out = tmp_path / "gains.json"
     proc = run("synthesize", "--json", str(out))
