@@ -95,3 +95,23 @@ def test_a_fleet_of_the_scenario_s_faults_is_judged_by_the_file(tmp_path):
     assert [(ev["uav"], ev["kind"], ev["detection"]) for ev in fm["events"]] == [(1, "step", "detected"),
                                                                                (4, "step", "detected")]
     assert fm["false_alarms"] == 0
+
+
+def test_plot_tlog_says_why_the_truth_is_missing(tmp_path):
+    """It said "the supervisor took over a flying fleet, mf_armed = 0" of a fleet this supervisor had armed."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    scn = short(4.0, faults=[_step(1, 2.0)])
+    _flown(tmp_path, scn, dataclasses.replace(scn, faults=(_step(4, 1.5),)))
+    script = Path(__file__).resolve().parents[2] / "gcs_scripts" / "plot_tlog"
+    as_file = tmp_path / "supervisor.toml"         # the supervisor's scenario, as a file
+    as_file.write_text('base = "paper"\n[scenario]\nduration_s = 4.0\n[[faults]]\nuav = 1\nonset_s = 2.0\n'
+                       'amplitude_mps2 = [2.0, 1.0, 0.0]\nshape = ["const", "const", "const"]\n')
+    proc = subprocess.run([sys.executable, str(script), str(tmp_path / "sup.tlog"), "--out", str(tmp_path / "f"),
+                           "--scenario", str(as_file)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert ("missing: the fault truth f + d (the scheduled faults the fleet announced for UAV 1, 4 are not this "
+            "scenario's: give --scenario the fleet's)") in proc.stdout
