@@ -225,13 +225,17 @@ class FleetModel:
         """Follower rows whose step touched the envelope (``clamped``; the leader's target is its feed-forward,
         not an echo): the acceleration a healthy airframe (no fault, no wind) flew
         with their command from the same state — what their echo reports instead of the command, so that the
-        supervisor's detector is told what was flown (the envelope clamped it), not what was asked. None: none
-        touched it (the usual case; the echo is the command, byte for byte as before)."""
+        supervisor's detector is told what was flown (the envelope clamped it), not what was asked. A row whose
+        healthy twin did not touch the envelope (the fault or the wind took the vehicle there) flew its command
+        and echoes it: Δv/dt over a curved step is the command only to ≈ 1e-3 m/s², which the supervisor read as a
+        setpoint nobody sent. None: none touched it (the usual case; the echo is the command, byte for byte)."""
         rows = np.flatnonzero(clamped[1:]) + 1
         if not rows.size:
             return None
-        twin, _ = physics.step(physics.State.from_packed(old.x[rows]), u[rows], self.dt)
-        flown = (twin.velocity - old.velocity[rows]) / self.dt
+        twin, touched = physics.step(physics.State.from_packed(old.x[rows]), u[rows], self.dt)
+        if not touched.any():       # the fault or the wind took it to the envelope: a healthy one flew u itself
+            return None
+        rows, flown = rows[touched], ((twin.velocity - old.velocity[rows]) / self.dt)[touched]
         return dict(zip(rows.tolist(), flown))
 
     def _step_airframes(self, released: np.ndarray, tau: np.ndarray) -> None:

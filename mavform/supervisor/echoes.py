@@ -9,6 +9,9 @@ command computed at the last tick is matched against the follower's last :data:`
 * **clamped**: it is one of them scaled down along itself (the vehicle's own acceleration limit, e.g. the
   SITL's ``SIM_ACC_MAX`` set below what the law asks); below what flying the leader's path against the wind
   bound needs, the follower cannot fly the formation at all;
+* **at its speed bound**: it is the last command less a component along the follower's velocity (the ideal
+  airframe at 40 or 12 m/s clamps its tangential acceleration; a wind or a fault can take it there whatever the
+  law asks, and a lateral command held over a step then has a component along the track of ≈ 1e-3 m/s²);
 * **not the supervisor's**: it is none of them (another client commanding the vehicle, or a setpoint more than
   the history late).
 
@@ -40,6 +43,9 @@ CLAMP_MIN_MPS2 = 0.2
 #: funnel and its neighbours theirs before it was taken out; with 1 s, in real time, it had left its own
 #: (6 samples, |h|/bound up to 1.55); whether it goes is decided by its limit against the need, not the window
 CLAMP_WINDOW_S = 0.4
+#: an echo that differs from the last command by a vector within this angle of the velocity is a speed-band clamp
+#: (the vehicle's own envelope): the velocity of the sample that ended the step, ≈ 1e-3 rad from the step's mean
+ALONG_TRACK_RAD = 0.01
 
 
 def same(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -48,6 +54,16 @@ def same(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     runs at every tick with an echo)."""
     d = np.abs(a - b)
     return np.maximum(np.maximum(d[..., 0], d[..., 1]), d[..., 2]) <= ECHO_TOLERANCE_MPS2
+
+
+def _along_track(diff: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """Whether each difference (r, 3) between an echo and the command lies along the velocity (r, 3), within
+    :data:`ALONG_TRACK_RAD` (a zero difference does not: it is a match, judged before)."""
+    speed2 = (velocity * velocity).sum(axis=1)
+    dot = (diff * velocity).sum(axis=1)
+    d2 = (diff * diff).sum(axis=1)
+    perp2 = d2 - dot * dot / np.where(speed2 > 1e-12, speed2, np.inf)
+    return (d2 > 0) & (speed2 > 1.0) & (perp2 <= (ALONG_TRACK_RAD ** 2) * d2)
 
 
 def uavs(numbers: list[int], most: int = 8) -> str:
@@ -77,10 +93,12 @@ class EchoWatch:
         h[1:] = h[:-1]
         h[0] = u
 
-    def watch(self, m, t: float, applied: np.ndarray, echoed: np.ndarray, late: np.ndarray) -> None:
+    def watch(self, m, t: float, applied: np.ndarray, echoed: np.ndarray, late: np.ndarray,
+              velocity: np.ndarray | None = None) -> None:
         """One tick's echoes: ``applied`` (n, 3) ENU, ``echoed`` the rows with an echo, ``late`` those whose echo
-        is not the last command. On time (the usual tick) nothing is matched; a clamp is looked for only among
-        the echoes that are none of the recent commands, and its average kept only once one was seen."""
+        is not the last command, ``velocity`` (n, 3) ENU the followers' at the tick (None: no speed-band test).
+        On time (the usual tick) nothing is matched; a clamp is looked for only among the echoes that are none of
+        the recent commands, and its average kept only once one was seen."""
         stale = clamped = None
         if late.any():
             rows = np.flatnonzero(late)
@@ -89,16 +107,21 @@ class EchoWatch:
             found = match.any(axis=0)
             steps = np.where(found, match.argmax(axis=0), COMMAND_HISTORY)
             clamp = np.zeros(rows.size, dtype=bool)
+            banded = np.zeros(rows.size, dtype=bool)
             if not found.all():
                 clamp[~found] = self._clamps(rows[~found], echo[~found])
                 if clamp.any():
                     self._clamp_seen = True
                     clamped = np.zeros(late.size, dtype=bool)
                     clamped[rows[clamp]] = True
-            old = (steps >= LATE_STEPS) & ~clamp
+                rest = ~found & ~clamp
+                if velocity is not None and rest.any():
+                    banded[rest] = _along_track(echo[rest] - self.history[0, rows[rest]], velocity[rows[rest]])
+                    m.counters.setpoints_envelope += int(np.count_nonzero(banded))
+            old = (steps >= LATE_STEPS) & ~clamp & ~banded
             stale = np.zeros(late.size, dtype=bool)
             stale[rows] = old
-            unmatched = ~found & ~clamp
+            unmatched = ~found & ~clamp & ~banded
             self._seen[0, rows] += found & old
             self._seen[1, rows] += unmatched
             m.counters.setpoints_stale += int(np.count_nonzero(old))

@@ -273,7 +273,7 @@ class RunPhase:
                     if self.adapter is None:      # an attitude output's echo is what the attitude realised,
                         if self.lagged.any():         # as is the echo of an airframe with attitude loops
                             echo, late = echo & ~self.lagged, late & ~self.lagged
-                        self.echoes.watch(self, t, applied, echo, late)
+                        self.echoes.watch(self, t, applied, echo, late, xi[1:, 3:])
             if self._unreleased.any() and T != self.T_r:
                 fresh = self._check_release(T, prev_dr, fresh)
         if la is not None:

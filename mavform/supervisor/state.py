@@ -144,6 +144,7 @@ class SupervisorCounters:
     setpoints_stale: int = 0          # of those, the ones LATE_STEPS or more steps old (echoes.LATE_STEPS)
     setpoints_unmatched: int = 0      # of those, the ones none of the last COMMAND_HISTORY commands (echoes.py)
     setpoints_clamped: int = 0        # of those, the ones a command clamped by the vehicle (echoes.py)
+    setpoints_envelope: int = 0       # of those, the ones the vehicle flew at its speed bound (echoes.py)
     clamped_out: int = 0              # followers taken out of the formation for flying clamped commands
     saturated_out: int = 0            # out of the graph into the join: beyond authority (saturation.py)
     saturated_ticks: int = 0          # follower-ticks whose command the output could not fly as given (clipped)
