@@ -20,6 +20,7 @@ import numpy as np
 from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.link.codec import mavlink
 from mavform.link.params import FAULT_PARAM_NAMES, SIM_PARAMS, ParamSpec, ParamValueError
+from mavform.link.params import SURFACE_PARAMS as LINK_SURFACE_PARAMS
 from mavform.plant.world import wind_seed
 from sitl.profiles import PX4, ParamEncoding, Profile, decode_param, encode_param
 
@@ -45,11 +46,7 @@ def param_specs(index: int, scn, profile: Profile = PX4) -> tuple[ParamSpec, ...
 
 
 #: a JSBSim scenario's surface faults (sitl/jsbsim_fleet.py reads them at every step; docs/jsbsim.md)
-SURFACE_PARAMS = (
-    ParamSpec("SIM_FLT_AIL_EFF", 1.0, 0.0, 1.0, doc="aileron effectiveness (1 healthy, 0 stuck at trim)"),
-    ParamSpec("SIM_FLT_ELV_EFF", 1.0, 0.0, 1.0, doc="elevator effectiveness (1 healthy, 0 stuck at trim)"),
-    ParamSpec("SIM_FLT_AIL_BIAS", 0.0, -1.0, 1.0, doc="aileron offset, normalised (a partial hard-over)"),
-)
+SURFACE_PARAMS = tuple(LINK_SURFACE_PARAMS.values())
 SURFACE_PARAM_NAMES = tuple(s.name for s in SURFACE_PARAMS)
 
 

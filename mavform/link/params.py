@@ -82,6 +82,14 @@ SIM_PARAMS: dict[str, ParamSpec] = {p.name: p for p in (
     ParamSpec("SIM_DIST_SEED", 0, 0, 2 ** 24, True, "seed of the wind (disturbance) generator"),
 )}
 
+#: The JSBSim airframes' surface faults: only their vehicles have these (after SIM_PARAMS; sitl/params.py,
+#: docs/jsbsim.md).
+SURFACE_PARAMS: dict[str, ParamSpec] = {p.name: p for p in (
+    ParamSpec("SIM_FLT_AIL_EFF", 1.0, 0.0, 1.0, doc="aileron effectiveness (1 healthy, 0 stuck at trim)"),
+    ParamSpec("SIM_FLT_ELV_EFF", 1.0, 0.0, 1.0, doc="elevator effectiveness (1 healthy, 0 stuck at trim)"),
+    ParamSpec("SIM_FLT_AIL_BIAS", 0.0, -1.0, 1.0, doc="aileron offset, normalised (a partial hard-over)"),
+)}
+
 #: The parameters that together define a vehicle's fault (writing one replaces the fault with all of them).
 FAULT_PARAM_NAMES = ("SIM_FLT_AX", "SIM_FLT_AY", "SIM_FLT_AZ", "SIM_FLT_DELTA", "SIM_FLT_SHAPE", "SIM_FLT_FREQ",
                      "SIM_FLT_START")
@@ -91,11 +99,13 @@ SHAPES = {"const": 0, "constant": 0, "sine": 1, "ramp": 2, "omc": 3, "one-minus-
 
 
 def check_param(name: str, value: float) -> float:
-    """``value`` as a float if ``name`` (a :data:`SIM_PARAMS` name) accepts it; :class:`ParamValueError`
-    (a ValueError) naming the parameter, its range and the value otherwise. NaN and ±inf are refused."""
-    spec = SIM_PARAMS.get(name)
+    """``value`` as a float if ``name`` (a :data:`SIM_PARAMS` or :data:`SURFACE_PARAMS` name) accepts it;
+    :class:`ParamValueError` (a ValueError) naming the parameter, its range and the value otherwise. NaN and ±inf
+    are refused."""
+    spec = SIM_PARAMS.get(name) or SURFACE_PARAMS.get(name)
     if spec is None:
-        raise ParamValueError(f"{name}: not a SIM_ parameter (expected one of {', '.join(SIM_PARAMS)})")
+        raise ParamValueError(f"{name}: not a SIM_ parameter (expected one of "
+                              f"{', '.join([*SIM_PARAMS, *SURFACE_PARAMS])})")
     return spec.check(value)
 
 

@@ -338,3 +338,38 @@ async def test_inject_fault_writes_integer_parameters_in_the_vehicles_encoding(s
     assert proc.returncode == 0, out.decode() + err.decode()
     assert "confirmed" in out.decode() and re.search(r"SIM_FLT_SHAPE\s+=\s+1\s+ok", out.decode()), out.decode()
     assert params["SIM_FLT_SHAPE"] == 1.0 and params["SIM_DIST_SEED"] == 4321.0 and params["SIM_FLT_AX"] == 1.0
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("airframe", ["jsbsim", "ideal"])
+async def test_inject_fault_sets_a_jsbsim_surface_fault_and_says_when_the_airframe_has_none(scenario, airframe):
+    """``--aileron-eff 0 --elevator-eff 0.5`` on a JSBSim follower: both in force and read back. On the ideal
+    airframe, which has no surfaces, one line saying so (before, there was no option, and `param set` by hand
+    waited out three attempts for an answer that never comes)."""
+    import asyncio
+    import dataclasses
+
+    pytest.importorskip("jsbsim")
+    from mavform.scenario import load_scenario
+    from sitl.fleet import Fleet, FleetOptions
+
+    scn = scenario if airframe == "ideal" else load_scenario(str(ROOT / "scenarios" / "jsbsim-cub.toml"))
+    scn = dataclasses.replace(scn, faults=())
+    with Listener(0) as sink:
+        opts = FleetOptions(gcs_addr=("127.0.0.1", sink.port), gcs_base_port=0, sup_base_port=0,
+                            sup_target_base_port=sink.port, sup_single_port=True, followers=1)
+        async with asyncio.timeout(60), Fleet(scn.with_followers(1), opts) as fleet:
+            proc = await asyncio.create_subprocess_exec(
+                *script("inject_fault", "--sysid", "2", "--port", str(fleet.gcs_ports[1]), "--aileron-eff", "0",
+                        "--elevator-eff", "0.5"),
+                stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, cwd=ROOT)
+            out, err = await proc.communicate()
+            params = dict(fleet.model.vehicles[1].params)
+    if airframe == "jsbsim":
+        assert proc.returncode == 0, out.decode() + err.decode()
+        assert params["SIM_FLT_AIL_EFF"] == 0.0 and params["SIM_FLT_ELV_EFF"] == 0.5
+        assert re.search(r"SIM_FLT_ELV_EFF\s+=\s+0.5\s+ok", out.decode()), out.decode()
+    else:
+        assert proc.returncode == 1 and "SIM_FLT_AIL_EFF" not in params
+        assert err.decode().strip() == ("inject_fault: error: sysid 2 has no parameter SIM_FLT_AIL_EFF (surface "
+                                        "faults are the JSBSim airframes': mavform-sitl --airframe jsbsim:MODEL)")
