@@ -200,9 +200,17 @@ class PeerPair:
                 if msg.get_type() == "COMMAND_ACK" and msg.command == command]
 
     def gcs_param_set(self, k: int, name: str, value: float) -> None:
+        """A ground station's PARAM_SET, encoded as a GCS encodes for this vehicle (an INT32 parameter bytewise
+        on PX4, a C cast on ArduPilot: a REAL32 2.0 for SIM_FLT_SHAPE was refused as 1073741824)."""
+        from mavform.link.params import encode_param
+
         codec = MavCodec(255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
-        self._from_gcs(k, codec.encode(mavlink.MAVLink_param_set_message(
-            k + 1, 1, name.encode(), float(value), mavlink.MAV_PARAM_TYPE_REAL32)), codec)
+        table = self.fleet.vehicles[k].parameters
+        spec = table.spec(name) if name in table else None
+        raw, kind = float(value), mavlink.MAV_PARAM_TYPE_REAL32
+        if spec is not None and spec.is_int:
+            raw, kind = encode_param(value, True, table.encoding), spec.mav_type
+        self._from_gcs(k, codec.encode(mavlink.MAVLink_param_set_message(k + 1, 1, name.encode(), raw, kind)), codec)
 
     def gcs_set_mode(self, k: int, name: str) -> list[int]:
         main, sub = PX4_MODES[name]

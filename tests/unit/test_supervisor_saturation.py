@@ -109,3 +109,27 @@ def test_on_an_attitude_output_the_limit_named_is_what_the_airframe_can_fly():
     assert said and said[0].startswith("UAV 2: its command at what its airframe can fly ("), said
     assert m.fstate[1] == FState.JOIN and m.counters.saturated_out == 1
     assert not [v for v in m.core.funnels.violations if v[1] != 1]
+
+
+def test_a_ramp_set_from_a_gcs_is_compensated_until_it_is_beyond_authority_then_taken_out():
+    """SIM_FLT_SHAPE 2 (a ramp) and SIM_FLT_AX 4 m/s² per s on UAV 2 from a GCS at t = 1 s: compensated while it
+    is within the 30 m/s² limit less what the path needs (about 7 s), then out of the graph into the join; the
+    others in their funnels, ≤ 0.5 m after 5 s, and apart."""
+    pair = PeerPair(short(11.0, faults=()), GAINS)
+    pair.run_until(2.2)
+    pair.gcs_param_set(2, "SIM_FLT_SHAPE", 2)
+    pair.gcs_param_set(2, "SIM_FLT_AX", 4.0)
+    assert pair.fleet.vehicles[2].params["SIM_FLT_SHAPE"] == 2.0       # the INT32 as a GCS encodes it
+    m, worst = pair.machine, 0.0
+    while pair.fleet.t_s < 12.2:
+        pair.step()
+        if m.t_s >= 5.0:                            # after the start-up transient, as the acceptance numbers
+            worst = max(worst, others_error_m(m, 1))
+    [out] = pair.texts_about(2, "beyond its control authority, out of the graph")
+    # 4 m/s² per s: 30 less the path's 4.6 after 6.3 s, 30 after 7.5 s (the path's need points partly against
+    # the fault); out when the command saturated and the follower left its funnel: 7.5 s here
+    assert 6.3 < out.t_s - 1.0 < 8.5
+    assert m.counters.saturated_out == 1 and m.fstate[1] == FState.JOIN
+    assert pair.texts_about(2, "fault detected")[0].t_s < out.t_s
+    assert worst <= 0.5 and not [v for v in m.core.funnels.violations if v[1] != 1]
+    assert pair.min_separation([0, 1, 3, 4]) > 30.0
