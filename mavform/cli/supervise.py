@@ -117,9 +117,18 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
 
     t0 = time.perf_counter()
     with stop.outside_loop():
-        stop.run_loop(main())
+        try:
+            stop.run_loop(main())
+        except MavformError:
+            if sup.t_s is None:              # no HEARTBEAT within the timeout, ...: keep a run folder only of something
+                _discard_if_nothing_heard(out, sup.machine.options.sysid)
+            raise
         if sup.t_s is None:
-            print(f"mavform supervise: stopped before the formation started; tlog in {out}", file=sys.stderr)
+            if _discard_if_nothing_heard(out, sup.machine.options.sysid):
+                print("mavform supervise: stopped before the formation started (nothing heard from any vehicle: "
+                      "no run folder kept)", file=sys.stderr)
+            else:
+                print(f"mavform supervise: stopped before the formation started; tlog in {out}", file=sys.stderr)
             return stop.exit_status(otherwise=1)
         doc = supervisor_run_folder(out, sup.machine.scn, sup=sup,      # the designed scenario
                                     sysid=sup.machine.options.sysid,
@@ -135,3 +144,21 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
         print(f"mavform supervise: error: {sup.abort_reason}", file=sys.stderr, flush=True)
         return stop.exit_status(otherwise=1)
     return stop.exit_status()
+
+
+def _discard_if_nothing_heard(out, own_sysid: int) -> bool:
+    """Remove the run folder ``out`` of a supervisor that heard no vehicle (its tlog holds only its own packets:
+    before, every `supervise` started without a fleet left a folder with a tlog of its own HEARTBEATs); True if
+    removed. A tlog with anything else in it (a vehicle heard, a stray sysid, refused packets) is kept: it is what
+    tells why the formation did not start."""
+    from mavform.supervisor.tlog import iter_tlog
+
+    tlog = out / SUPERVISOR_TLOG
+    try:
+        if any(msg.get_srcSystem() != own_sysid for _, msg in iter_tlog(tlog)):
+            return False
+        tlog.unlink(missing_ok=True)
+        out.rmdir()                          # only if nothing else is in it
+    except OSError:
+        return False
+    return True

@@ -100,7 +100,7 @@ def test_help_explains_every_command():
         assert cmd in proc.stdout
 
 
-def test_supervise_without_a_fleet_is_one_line_exit_2():
+def test_supervise_without_a_fleet_is_one_line_exit_2(tmp_path):
     """The discovery timeout is raised inside the supervisor's TaskGroup; the CLI still prints one line."""
     import socket
 
@@ -108,11 +108,27 @@ def test_supervise_without_a_fleet_is_one_line_exit_2():
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     proc = run("supervise", "--base-port", str(port), "--single-port", "--gcs", "127.0.0.1:9",
-               "--discover-timeout", "1", timeout=60)
+               "--discover-timeout", "1", "--out", str(tmp_path / "run"), timeout=60)
     assert proc.returncode == 2, proc.stderr
     errors = [line for line in proc.stderr.splitlines() if "error" in line]
     assert len(errors) == 1 and "no HEARTBEAT" in errors[0]
     assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "run").exists()          # nothing heard: no folder holding a tlog of our HEARTBEATs
+
+
+def test_a_run_folder_of_a_supervisor_that_heard_something_is_kept(tmp_path):
+    from mavform.cli.supervise import _discard_if_nothing_heard
+    from mavform.link.codec import MavCodec, mavlink
+    from mavform.supervisor.tlog import TlogWriter
+
+    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3)
+    for who, kept in ((200, False), (77, True)):       # only our own HEARTBEATs; a stray vehicle's too
+        out = tmp_path / f"run-{who}"
+        out.mkdir()
+        with TlogWriter(out / "supervisor.tlog") as tlog:
+            tlog.write_many([MavCodec(200, 191).encode(hb)], 1)
+            tlog.write_many([MavCodec(who, 1).encode(hb)], 2)
+        assert _discard_if_nothing_heard(out, 200) is not kept and out.exists() is kept
 
 
 # ---------------------------------------------------------------------------------------------- argparse
