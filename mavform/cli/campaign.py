@@ -95,6 +95,9 @@ def run(ns: argparse.Namespace) -> int:
     from mavform.campaign.runner import open_client, run_campaign
 
     cdir, family, base, state = _setup(ns)
+    from mavform.cli.options import note_offline_airframe
+
+    note_offline_airframe(base, "campaign")
     done = cdir.done_runs()
     todo = [i for i in range(state["runs"]) if i not in done]
     stop, received = threading.Event(), []

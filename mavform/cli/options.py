@@ -327,6 +327,23 @@ def warn_beyond_authority(scn: Scenario, cmd: str, output: str | None = None, ai
     return lines
 
 
+def note_offline_airframe(scn: Scenario, cmd: str) -> str | None:
+    """One stderr line if the scenario names an airframe or an output the offline loop does not fly: it flies the
+    paper's point mass with acceleration commands (``mavform.reproduce``), whatever ``control.airframe`` and
+    ``control.output`` say; those are flown over MAVLink by ``mavform demo``. Before, `reproduce --scenario
+    scenarios/jsbsim-cub.toml` printed point-mass results without a word. Returns the line."""
+    ctl = scn.control
+    if ctl.airframe == "ideal" and ctl.output == "accel":
+        return None
+    named = [f"control.{k} = {v}" for k, v in (("airframe", ctl.airframe), ("output", ctl.output))
+             if v not in ("ideal", "accel")]
+    line = (f"mavform {cmd}: note: offline, every run flies the paper's point mass with acceleration commands; "
+            f"this scenario's {' and '.join(named)} {'are' if len(named) > 1 else 'is'} flown over MAVLink by "
+            f"`mavform demo --scenario FILE`")
+    print(line, file=sys.stderr, flush=True)
+    return line
+
+
 def warn_unprofiled_airframe(scn: Scenario, cmd: str, output: str | None = None, airframe: str | None = None
                              ) -> str | None:
     """One stderr line if an attitude output flies a JSBSim aircraft the supervisor has no measured profile of

@@ -19,7 +19,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 
 from mavform.cli.options import (CACHE_HELP, add_command, add_gains_option, add_run_folder_options,
-                                 add_scenario_options, load_inputs, warn_beyond_authority,
+                                 add_scenario_options, load_inputs, note_offline_airframe, warn_beyond_authority,
                                  warn_unstable_gains)
 from mavform.cli.runfolder import GAINS_JSON, METRICS_JSON, make_run_dir, summary_table, write_run_folder
 from mavform.gainsfile import write_gains
@@ -87,6 +87,7 @@ def run(ns: argparse.Namespace) -> int:
     inputs = load_inputs(ns)
     out = make_run_dir(ns.out, "reproduce")             # a bad --out before the synthesis, not after it
     warn_beyond_authority(inputs.scn, "reproduce", "accel", "ideal")     # offline: the paper's point mass
+    note_offline_airframe(inputs.scn, "reproduce")
     scn, gains = inputs.scn, inputs.gains()
     warn_unstable_gains(scn, gains, "reproduce")
     t0 = time.perf_counter()

@@ -435,3 +435,20 @@ def test_the_supervisors_default_sysid_leaves_a_large_fleet_alone():
     scn = load_scenario().with_followers(250)
     sup = Supervisor(scn, hand_gains(), SupervisorOptions(base_port=0, shared_port=True))
     assert sup.options.sysid == sup.machine.options.sysid == 252
+
+
+def test_offline_commands_say_they_fly_the_point_mass_whatever_the_scenario_s_airframe(capsys):
+    """`reproduce --scenario scenarios/jsbsim-cub.toml` printed point-mass results without a word."""
+    from pathlib import Path
+
+    from mavform.cli.options import note_offline_airframe
+
+    root = Path(__file__).resolve().parents[2]
+    assert note_offline_airframe(load_scenario(), "reproduce") is None
+    line = note_offline_airframe(load_scenario(str(root / "scenarios" / "jsbsim-cub.toml")), "reproduce")
+    assert line == ("mavform reproduce: note: offline, every run flies the paper's point mass with acceleration "
+                    "commands; this scenario's control.airframe = jsbsim:J3Cub and control.output = px4-attitude "
+                    "are flown over MAVLink by `mavform demo --scenario FILE`")
+    assert capsys.readouterr().err == line + "\n"
+    realistic = note_offline_airframe(load_scenario(str(root / "scenarios" / "paper-realistic.toml")), "campaign")
+    assert realistic.startswith("mavform campaign: note:") and "control.airframe = realistic" in realistic
