@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import re
 import signal
 import sys
 import time
@@ -359,8 +360,16 @@ def supervisor_run_folder(out_dir: Path, scn, *, sup: Supervisor, sysid: int, ga
                             figures=figures)
 
 
+#: the supervisor's event for a follower whose wind bound is above the scenario's (FleetEvents.vehicle_param)
+WIND_BOUND_EVENT = re.compile(r"^UAV (\d+): its wind bound SIM_DIST_MAX \S+ m/s² is above")
+
+
 def print_summary(doc: dict, out: Path, wall_s: float) -> None:
     print(summary_table({"proposed": doc["controllers"]["proposed"]}, doc.get("detect_time_s")))
+    windy = sorted({int(hit.group(1)) for e in doc.get("events", ()) if (hit := WIND_BOUND_EVENT.match(e["text"]))})
+    if windy and doc["controllers"]["proposed"]["fault"]["false_alarms"]:
+        print(f"  (false alarms: the fleet's wind bound of UAV {', '.join(map(str, windy))} was above this "
+              f"scenario's d̄, for which the threshold is made: alarms are expected there)")
     link = doc["link"]
     figures = doc.get("figures")
     # what went wrong on the link, said only when it did (an attitude output's echo is not the command sent)

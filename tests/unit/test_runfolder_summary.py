@@ -172,3 +172,24 @@ def test_errors_that_include_time_out_of_the_funnel_are_marked():
     for p in per_uav:
         p["outside_funnel_after_5s_s"] = 0.0
     assert not summary_table(metrics).splitlines()[2].strip().startswith("(after 5 s")
+
+
+@pytest.mark.parametrize("false_alarms", [0, 4])
+def test_false_alarms_of_a_fleet_windier_than_the_scenario_are_tied_to_its_warning(monkeypatch, capsys,
+                                                                                    false_alarms):
+    """The warnings came at t = 0 and the summary's "false alarms 4" many lines later, unexplained."""
+    from pathlib import Path
+
+    from mavform.cli import live
+
+    monkeypatch.setattr(live, "summary_table", lambda *a, **k: "")
+    link = {"ticks": 300, "samples_missing": 0, "samples_dropped": 0, "errors": 0}
+    events = [{"t_s": 0.0, "text": f"UAV {k}: its wind bound SIM_DIST_MAX 1.5 m/s² is above this scenario's d̄ "
+                                   f"0.6 m/s²: …"} for k in (3, 1)] + [{"t_s": 0.1, "text": "UAV 2: fault detected"}]
+    doc = {"t_final_s": 6.0, "controllers": {"proposed": {"fault": {"false_alarms": false_alarms}}}, "link": link,
+           "events": events}
+    live.print_summary(doc, Path("out"), 1.0)
+    said = [line for line in capsys.readouterr().out.splitlines() if "wind bound" in line]
+    assert said == ([] if not false_alarms else [
+        "  (false alarms: the fleet's wind bound of UAV 1, 3 was above this scenario's d̄, for which the threshold "
+        "is made: alarms are expected there)"])
