@@ -120,8 +120,9 @@ def run(ns: argparse.Namespace, stream=sys.stdout) -> int:
         try:
             stop.run_loop(main())
         except MavformError:
-            if sup.t_s is None:              # no HEARTBEAT within the timeout, ...: keep a run folder only of something
-                _discard_if_nothing_heard(out, sup.machine.options.sysid)
+            # no HEARTBEAT within the timeout, ...: keep a run folder only of something heard
+            if sup.t_s is None and _discard_if_nothing_heard(out, sup.machine.options.sysid):
+                print(f"mavform supervise: nothing heard from any vehicle: {out} not kept", file=sys.stderr)
             raise
         if sup.t_s is None:
             if _discard_if_nothing_heard(out, sup.machine.options.sysid):

@@ -114,6 +114,7 @@ def test_supervise_without_a_fleet_is_one_line_exit_2(tmp_path):
     assert len(errors) == 1 and "no HEARTBEAT" in errors[0]
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "run").exists()          # nothing heard: no folder holding a tlog of our HEARTBEATs
+    assert f"nothing heard from any vehicle: {tmp_path / 'run'} not kept" in proc.stderr
 
 
 def test_a_run_folder_of_a_supervisor_that_heard_something_is_kept(tmp_path):
