@@ -31,7 +31,7 @@ DISARMED, not stepped); JSBSim trims each aircraft level at that speed and headi
 climb-rate error is gone after the first step: that step's echo is measured from the reported velocity, so
 the jump is an echoed acceleration, not a fault.
 
-**Surface faults by parameter** (:data:`sitl.params.SURFACE_PARAM_NAMES`, JSBSim scenarios):
+**Surface faults by parameter** (:data:`mavform.link.params.SURFACE_PARAMS`, JSBSim scenarios):
 ``SIM_FLT_AIL_EFF`` / ``SIM_FLT_ELV_EFF`` ∈ [0, 1] (1 healthy; 0 = the surface stuck at its trim) multiply
 the aileron / elevator effectiveness 1 − δ; ``SIM_FLT_AIL_BIAS`` ∈ [−1, 1] an aileron offset (a partial
 hard-over). The fleet reads them from the vehicles' parameters at every step (:meth:`JsbsimFleet.bind`).
@@ -50,13 +50,13 @@ import numpy as np
 
 from mavform.adapters.attitude import AttitudeProfile, accel_to_attitude, profile_for_airframe
 from mavform.frames import enu_to_ned, ned_to_enu
+from mavform.link.params import SURFACE_PARAMS
 from mavform.plant import physics
 from mavform.plant.trajectory import Reference
 from sitl.jsbsim_airframe import JsbsimAirframe, JsbsimConfig, additive_force_xml, load_jsbsim
-from sitl.params import SURFACE_PARAMS
 
 #: the surface-fault parameters (sitl/params.py adds them to a JSBSim scenario's table) and their healthy values
-SURFACE_DEFAULTS = {spec.name: spec.default for spec in SURFACE_PARAMS}
+SURFACE_DEFAULTS = {name: spec.default for name, spec in SURFACE_PARAMS.items()}
 
 
 def _with_additive_force(model: str, into: Path) -> str | None:

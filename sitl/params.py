@@ -19,8 +19,7 @@ import numpy as np
 
 from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.link.codec import mavlink
-from mavform.link.params import FAULT_PARAM_NAMES, SIM_PARAMS, ParamSpec, ParamValueError
-from mavform.link.params import SURFACE_PARAMS as LINK_SURFACE_PARAMS
+from mavform.link.params import FAULT_PARAM_NAMES, SIM_PARAMS, SURFACE_PARAMS, ParamSpec, ParamValueError
 from mavform.plant.world import wind_seed
 from sitl.profiles import PX4, ParamEncoding, Profile, decode_param, encode_param
 
@@ -41,13 +40,8 @@ def param_specs(index: int, scn, profile: Profile = PX4) -> tuple[ParamSpec, ...
     sim = tuple(replace(spec, default=from_scenario[name]) if name in from_scenario else spec
                 for name, spec in SIM_PARAMS.items())
     if str(scn.control.airframe).startswith("jsbsim:"):
-        sim += SURFACE_PARAMS
+        sim += tuple(SURFACE_PARAMS.values())      # read by sitl/jsbsim_fleet.py at every step
     return own + sim
-
-
-#: a JSBSim scenario's surface faults (sitl/jsbsim_fleet.py reads them at every step; docs/jsbsim.md)
-SURFACE_PARAMS = tuple(LINK_SURFACE_PARAMS.values())
-SURFACE_PARAM_NAMES = tuple(s.name for s in SURFACE_PARAMS)
 
 
 class Parameters:

@@ -98,11 +98,16 @@ FAULT_PARAM_NAMES = ("SIM_FLT_AX", "SIM_FLT_AY", "SIM_FLT_AZ", "SIM_FLT_DELTA", 
 SHAPES = {"const": 0, "constant": 0, "sine": 1, "ramp": 2, "omc": 3, "one-minus-cos": 3}
 
 
+def param_spec(name: str) -> ParamSpec | None:
+    """The spec of a :data:`SIM_PARAMS` or :data:`SURFACE_PARAMS` parameter; None for any other name."""
+    return SIM_PARAMS.get(name) or SURFACE_PARAMS.get(name)
+
+
 def check_param(name: str, value: float) -> float:
     """``value`` as a float if ``name`` (a :data:`SIM_PARAMS` or :data:`SURFACE_PARAMS` name) accepts it;
     :class:`ParamValueError` (a ValueError) naming the parameter, its range and the value otherwise. NaN and ±inf
     are refused."""
-    spec = SIM_PARAMS.get(name) or SURFACE_PARAMS.get(name)
+    spec = param_spec(name)
     if spec is None:
         raise ParamValueError(f"{name}: not a SIM_ parameter (expected one of "
                               f"{', '.join([*SIM_PARAMS, *SURFACE_PARAMS])})")
