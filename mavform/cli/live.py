@@ -19,7 +19,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import re
 import signal
 import sys
 import time
@@ -354,19 +353,16 @@ def supervisor_run_folder(out_dir: Path, scn, *, sup: Supervisor, sysid: int, ga
     log.meta["estimator_lag_s"] = 0.0 if est is None else est.lag * scn.dt_s
     extra = {"source": "MAVLink SITL (supervisor tlog)", **extra,
              "formations": int(sup.machine.formations),   # > 1: restarted (leader back, a gap); metrics: the first
+             "wind_bound_above_d_bar": sorted(sup.machine.windy),     # UAVs whose fleet's d̄ was above the file's
              "link": {k: int(v) for k, v in vars(sup.counters).items()},
              "events": [{"t_s": (None if t != t else t), "text": text} for t, text in sup.events]}
     return write_run_folder(out_dir, scn, {"proposed": log}, gains_source=gains_source, extra=extra,
                             figures=figures)
 
 
-#: the supervisor's event for a follower whose wind bound is above the scenario's (FleetEvents.vehicle_param)
-WIND_BOUND_EVENT = re.compile(r"^UAV (\d+): its wind bound SIM_DIST_MAX \S+ m/s² is above")
-
-
 def print_summary(doc: dict, out: Path, wall_s: float) -> None:
     print(summary_table({"proposed": doc["controllers"]["proposed"]}, doc.get("detect_time_s")))
-    windy = sorted({int(hit.group(1)) for e in doc.get("events", ()) if (hit := WIND_BOUND_EVENT.match(e["text"]))})
+    windy = doc.get("wind_bound_above_d_bar")
     if windy and doc["controllers"]["proposed"]["fault"]["false_alarms"]:
         print(f"  (false alarms: the fleet's wind bound of UAV {', '.join(map(str, windy))} was above this "
               f"scenario's d̄, for which the threshold is made: alarms are expected there)")

@@ -11,7 +11,7 @@ Each is found on the wire by the receiving side (:mod:`mavform.supervisor.receiv
   the formation, a follower's takes it out for the run;
 * a SITL follower whose wind bound (its ``SIM_DIST_MAX``, asked at every start and broadcast when a GCS changes
   it) is above the scenario's d̄: said, since the detector's threshold assumes the scenario's
-  (:meth:`FleetEvents.vehicle_param`).
+  (:meth:`FleetEvents.wind_bound`).
 
 :meth:`FleetEvents.abort` is the one way a formation is given up: once, followers held if it flies, an
 :class:`~mavform.supervisor.state.Aborted` event for the edge (which exits 2 or 1: ``mavform.cli.live``).
@@ -103,29 +103,28 @@ class FleetEvents:
         self.abort(f"{who} (sysid {sysid}) signs its MAVLink 2 packets and refuses unsigned commands: start "
                    f"supervise with the fleet's --signing-key FILE", f"sysid {sysid} signs, no key here")
 
-    def vehicle_param(self, k: int, name: str, value: float) -> None:
-        """A follower's PARAM_VALUE of ``name`` (an answer to the start's request, or a GCS's change). The SITL's
-        ``SIM_DIST_MAX``, the bound d̄ of its wind, is a contract with the scenario, whose d̄ the detector's
+    def wind_bound(self, k: int, value: float) -> None:
+        """Follower k's PARAM_VALUE of ``SIM_DIST_MAX`` (an answer to the start's request, or a GCS's change): the
+        SITL's bound d̄ of its wind, a contract with the scenario, whose d̄ the detector's
         threshold γ is derived from: a fleet started with another scenario (or changed from a GCS) broke it
         without a word (a fleet of d̄ 1.5 against a supervisor of 0.6: false alarms on all four followers within
         0.25 s, unexplained). Above the scenario's: said once per value (a WARNING), and when it is back within
         (INFO); nothing else changes, the scenario stays the contract (a real autopilot has no such parameter, and
         nothing is said). The other contract, ``SIM_ACC_MAX``, shows in the echoes (:mod:`echoes`)."""
-        if name != "SIM_DIST_MAX":
-            return
         bound = float(self.scn.disturbance.d_bar_mps2)
         beyond = value > bound * (1 + 1e-6) + 1e-6        # REAL32: 0.6 is 0.60000002
-        said = self._param_said.get((k, name))
+        said = self._wind_said.get(k)
         if beyond and said != value:
             self.event(mavlink.MAV_SEVERITY_WARNING,
                        f"UAV {k}: its wind bound SIM_DIST_MAX {value:g} m/s² is above this scenario's d̄ "
                        f"{bound:g} m/s²: the fault detector's threshold holds for winds up to d̄ only, so its "
                        f"alarms may be false (supervise --scenario with the fleet's)")
-            self._param_said[(k, name)] = value
+            self._wind_said[k] = value
+            self.windy.add(k)
         elif not beyond and said is not None:
             self.event(mavlink.MAV_SEVERITY_INFO,
                        f"UAV {k}: its wind bound SIM_DIST_MAX {value:g} m/s² is within this scenario's d̄ again")
-            del self._param_said[(k, name)]
+            del self._wind_said[k]
 
     def abort(self, reason: str, short: str) -> None:
         """The formation cannot be flown (:class:`Aborted`, once): hold the followers if it runs, else do not

@@ -124,7 +124,8 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
         self.counters = SupervisorCounters()
         self.extra_vehicles: set[int] = set()      # sysids of vehicles heard beyond the scenario's (not flown)
         self.restarted: set[int] = set()        # vehicles k that restarted under us (their clock reset)
-        self._param_said: dict[tuple[int, str], float] = {}     # (k, SIM_* name) -> the value warned of
+        self._wind_said: dict[int, float] = {}  # follower k -> the wind bound above d̄ warned of (FleetEvents)
+        self.windy: set[int] = set()            # followers k ever warned of so (the run folder's summary)
         self._restart_run = [(0, -1)] * self.v                  # (old samples in a row, the last one's time)
         self._rx_from: tuple | None = None                       # (via, addr) of the datagram being read
         self.table = SampleTable(v)

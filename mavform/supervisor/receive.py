@@ -17,6 +17,7 @@ from mavform.link.codec import MavCodec, mavlink
 from mavform.link.ports import Address
 from mavform.link.signing import ALWAYS_EXEMPT, Reason
 from mavform.supervisor.state import FState, Phase
+from mavform.supervisor.tlog import WIND_BOUND_PARAM
 
 log = logging.getLogger("mavform.supervisor.machine")     # one logger for the machine
 
@@ -34,8 +35,6 @@ ACCEL_LAGGED = "accel setpoints flown through the attitude loops"
 #: MAVLink 2: MAVLink 1, garbage)
 SLOW_MSGIDS = frozenset({-1, mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
                          mavlink.MAVLINK_MSG_ID_STATUSTEXT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE})
-#: the SITL parameters that must agree with the scenario (FleetEvents.vehicle_param), REAL32; asked in this order
-CONTRACT_PARAMS = ("SIM_DIST_MAX",)
 ROUTE_CONFIRM = 3                  # accepted samples from a new address before a vehicle's route moves there
 
 
@@ -133,10 +132,9 @@ class Receiving:
                 if self._on_sample(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)):
                     self._learn(src, via, addr)
             elif mtype == "PARAM_VALUE":
-                name = msg.param_id.split("\x00", 1)[0] if isinstance(msg.param_id, str) else ""
-                if (src >= 2 and name in CONTRACT_PARAMS and msg.param_type == mavlink.MAV_PARAM_TYPE_REAL32
+                if (src >= 2 and msg.param_id == WIND_BOUND_PARAM and msg.param_type == mavlink.MAV_PARAM_TYPE_REAL32
                         and msg.param_value == msg.param_value):     # not NaN
-                    self.vehicle_param(k, name, float(msg.param_value))
+                    self.wind_bound(k, float(msg.param_value))
             elif mtype == "POSITION_TARGET_LOCAL_NED":
                 self._on_target(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx,
                                     msg.afy, msg.afz, msg.yaw, msg.yaw_rate, msg.type_mask, msg.coordinate_frame))

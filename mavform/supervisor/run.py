@@ -18,10 +18,9 @@ from mavform.frames import enu_to_ned, ned_to_enu
 from mavform.link.codec import mavlink
 from mavform.supervisor import followers
 from mavform.supervisor.echoes import EchoWatch, same
-from mavform.supervisor.receive import CONTRACT_PARAMS
 from mavform.supervisor.samples import propagate_samples
 from mavform.supervisor.saturation import SaturationWatch
-from mavform.supervisor.tlog import FAULT_STATE_PARAMS, WIND_SEED_PARAM
+from mavform.supervisor.tlog import FAULT_STATE_PARAMS, WIND_BOUND_PARAM, WIND_SEED_PARAM
 from mavform.supervisor.state import Finished, FormationStarted, FState, Phase
 
 # the states as plain ints for the per-tick array comparisons (an IntEnum member is looked up through
@@ -60,8 +59,7 @@ class RunPhase:
             self.estimator.reset(T, self._unreleased)
         lost = self.table.last_tb[1:] < T - self.options.lost_timeout_s * 1000
         self.request_sample_interval()
-        self._request_params(lost, (WIND_SEED_PARAM, *CONTRACT_PARAMS)
-                             + (FAULT_STATE_PARAMS if self.takeover else ()))
+        self._request_params(lost, (WIND_SEED_PARAM, WIND_BOUND_PARAM) + (FAULT_STATE_PARAMS if self.takeover else ()))
         self._send_gcs(mavlink.MAVLink_named_value_int_message(T & 0xFFFFFFFF, b"mf_t0", T))
         self.publisher.funnel_spec(self.outbox, self.core.funnels.spec)
         # the estimator's lag in samples: mf_state's estimator fields (f̂, ‖z‖, trigger, detected) are of that
@@ -104,7 +102,7 @@ class RunPhase:
         """Ask every follower heard for these parameters at the start; the answers are logged, and read by
         read_runlog (docs/supervisor.md "tlog and metrics"). Every start: SIM_DIST_SEED, the SITL's wind seed, so
         that the true wind is replayed only for a fleet of this scenario's seed; SIM_DIST_MAX, checked against
-        the scenario's d̄ as it arrives (:meth:`FleetEvents.vehicle_param`). A take-over's: the fault
+        the scenario's d̄ as it arrives (:meth:`FleetEvents.wind_bound`). A take-over's: the fault
         parameters (SIM_FLT_*: non-zero while a fault acts, SIM_FLT_START its onset in the vehicle's flight time,
         the clock of its scheduled faults), the faults acting at t = 0. An autopilot without them does not
         answer, and nothing is checked."""

@@ -172,6 +172,8 @@ LIVE_FAULT_PARAMS = ("SIM_FLT_AX", "SIM_FLT_AY", "SIM_FLT_AZ", "SIM_FLT_DELTA")
 FAULT_STATE_PARAMS = LIVE_FAULT_PARAMS + ("SIM_FLT_START",)
 #: what every start asks every follower (RunPhase._request_params): the SITL's wind seed, against the scenario's
 WIND_SEED_PARAM = "SIM_DIST_SEED"
+#: and its wind bound, against the scenario's d̄ (FleetEvents.wind_bound)
+WIND_BOUND_PARAM = "SIM_DIST_MAX"
 #: a PARAM_VALUE later than this after the start answers no request of the start (a lost answer, then a change)
 ANSWER_MS = 1000
 #: the STATUSTEXT a SITL vehicle sends when its scheduled fault starts acting (sitl/vehicle.py check_timers)

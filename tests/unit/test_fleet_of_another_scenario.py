@@ -35,6 +35,7 @@ def test_a_fleet_of_a_windier_scenario_is_said_for_every_follower_before_its_fir
         assert "1.5 m/s² is above this scenario's d̄ 0.6 m/s²" in warned[0].text
         alarms = pair.texts_about(uav, "fault detected")
         assert all(a.t_s >= warned[0].t_s for a in alarms)
+    assert pair.machine.windy == {1, 2, 3, 4}            # what the run folder's summary names
 
 
 def test_the_fleet_of_the_scenario_is_not_warned_of():

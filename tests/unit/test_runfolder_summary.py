@@ -184,10 +184,8 @@ def test_false_alarms_of_a_fleet_windier_than_the_scenario_are_tied_to_its_warni
 
     monkeypatch.setattr(live, "summary_table", lambda *a, **k: "")
     link = {"ticks": 300, "samples_missing": 0, "samples_dropped": 0, "errors": 0}
-    events = [{"t_s": 0.0, "text": f"UAV {k}: its wind bound SIM_DIST_MAX 1.5 m/s² is above this scenario's d̄ "
-                                   f"0.6 m/s²: …"} for k in (3, 1)] + [{"t_s": 0.1, "text": "UAV 2: fault detected"}]
     doc = {"t_final_s": 6.0, "controllers": {"proposed": {"fault": {"false_alarms": false_alarms}}}, "link": link,
-           "events": events}
+           "wind_bound_above_d_bar": [1, 3]}       # what supervisor_run_folder records from the machine
     live.print_summary(doc, Path("out"), 1.0)
     said = [line for line in capsys.readouterr().out.splitlines() if "wind bound" in line]
     assert said == ([] if not false_alarms else [
