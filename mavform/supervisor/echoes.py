@@ -62,7 +62,7 @@ def _along_track(diff: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     speed2 = (velocity * velocity).sum(axis=1)
     dot = (diff * velocity).sum(axis=1)
     d2 = (diff * diff).sum(axis=1)
-    perp2 = d2 - dot * dot / np.where(speed2 > 1e-12, speed2, np.inf)
+    perp2 = d2 - dot * dot / np.maximum(speed2, 1.0)      # below 1 m/s there is no track (False below)
     return (d2 > 0) & (speed2 > 1.0) & (perp2 <= (ALONG_TRACK_RAD ** 2) * d2)
 
 

@@ -430,8 +430,8 @@ def _schedule_mismatch(scn, armed: bool, wind_seeds, seen: list[dict], live: lis
         if answered is None or uav in live_uavs:
             continue
         want, got = first.get(uav), told.get(uav)
-        if want is not None and want > t_end - 2 * dt:
-            want = None if got is None else want          # not due within the run: only an early one is wrong
+        if got is None and want is not None and want > t_end - 2 * dt:
+            want = None                                   # due at the run's end: its announcement may not have come
         if (want is None) != (got is None) or (want is not None and abs(want - got) > dt + 0.011):
             out.append({"uav": uav, "announced_s": got, "scenario_s": want})
     return out
