@@ -8,7 +8,8 @@ fault is unknown (a supervisor run without the simulator's truth), ``detect_dela
 place the fault on its clock: ``fault_metrics``), ``active_at_start`` when not even that is known; ``threshold``
 for an infinite γ; ``envelope_saturations`` when the log cannot know it (the
 supervisor's tlog: only the SITL sees its envelope); ``within_certified_range`` when the run's log does not
-carry the controller's verdict.
+carry the controller's verdict; an event's ``guaranteed_*`` unless it is a scheduled step and its UAV's first fault
+(``guaranteed_detection_s`` also when that step is below the guaranteed level).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import math
 
 import numpy as np
 
+from mavform.core.detection import step_detection_level, step_detection_time
 from mavform.core.ppc import FunnelSpec
 from mavform.runlog import RunLog
 
@@ -97,6 +99,8 @@ class _Fault:
     detection is judged from: ``max(onset_run_s, 0)``, 0 for a fault acting at the start, inf for one that cannot
     have started by the end, None when unknown; ``clock`` how ``onset_run_s`` was placed."""
 
+    spec = None         # the scenario's FaultSpec of a scheduled fault
+
     def __init__(self, uav: int, onset_s, kind: str, onset_run_s=None, active=None, clock="run", start_s=None):
         self.uav, self.onset_s, self.kind, self.clock = uav, onset_s, kind, clock
         self.onset_run_s, self.active_at_start = onset_run_s, active
@@ -138,7 +142,11 @@ def _faults(log: RunLog, scn) -> list:
     # a follower whose fleet announced another schedule than the scenario's (meta["fault_schedule_mismatch"]: a
     # fleet of another --scenario): judged against the fault it announced (kind and size unknown), not the file's
     other = {m["uav"]: m["announced_s"] for m in log.meta.get("fault_schedule_mismatch") or ()}
-    faults = [_scheduled(log, f, t_end) for f in scn.faults if f.uav not in other]
+    faults = []
+    for f in scn.faults:
+        if f.uav not in other:
+            faults.append(_scheduled(log, f, t_end))
+            faults[-1].spec = f
     faults += [_Fault(uav, tau, "announced", tau, tau <= 0.0, "the fleet's announcement")
                for uav, tau in sorted(other.items()) if tau is not None]
     for lf in log.meta.get("live_faults", ()):
@@ -188,6 +196,7 @@ def fault_metrics(log: RunLog, scn) -> dict:
               "active_at_start": spec.active_at_start, "onset_clock": spec.clock, "magnitude": None,
               "detection": "after_end", "detect_delay_s": None, "outside_funnel_s": None,
               "estimate_rms_after_detect": None, "estimate_rms_vs_fault": None}
+        ev.update(_guarantee(spec, scn, first=not any(f.uav == spec.uav for f in faults[:len(events)])))
         events.append(ev)
         if spec.start_s is None:
             ev["detection"] = "onset_unknown"
@@ -222,6 +231,22 @@ def fault_metrics(log: RunLog, scn) -> dict:
                     np.sqrt(np.mean(np.sum((log.f_true[window, i] - log.f_hat[window, i]) ** 2, axis=1))))
     return {"false_alarms": false_alarms, "unattributed_detections": len(early) - false_alarms,
             "threshold": _finite(log.gamma), "events": events}
+
+
+def _guarantee(fault: _Fault, scn, *, first: bool) -> dict:
+    """What the detector guarantees for a scheduled step (docs/control.md): ``guaranteed_level_mps2``, the size
+    above which a constant fault is seen for every wind within d̄, and ``guaranteed_detection_s``, the time from
+    its onset within which this one is (null below the level). Both null for any other fault, and for a step that
+    is not its UAV's first fault (an earlier fault's part of the residual may cancel it)."""
+    out = {"guaranteed_level_mps2": None, "guaranteed_detection_s": None}
+    spec = fault.spec
+    if spec is None or spec.kind != "step" or not first:
+        return out
+    args = (scn.gamma_gain, scn.disturbance.d_bar_mps2, scn.dt_s)
+    out["guaranteed_level_mps2"] = step_detection_level(*args, rule=scn.control.threshold)
+    size = float(np.linalg.norm(spec.amplitude_mps2))
+    out["guaranteed_detection_s"] = _finite(step_detection_time(*args, size, rule=scn.control.threshold))
+    return out
 
 
 def _outside_funnel_s(t: np.ndarray, in_funnel: np.ndarray, start: float, end: float) -> float:

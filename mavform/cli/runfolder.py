@@ -125,6 +125,17 @@ def _judged_from(ev: dict) -> float | None:
     return 0.0 if ev.get("active_at_start") else float("inf")
 
 
+def _guaranteed(ev: dict) -> str:
+    """`` (guaranteed within 0.14 s)`` for a step the detector guarantees, `` (below the 1.22 m/s² a detection is
+    guaranteed for)`` for one it does not, else nothing (metrics ``guaranteed_*``, docs/control.md)."""
+    level, within = ev.get("guaranteed_level_mps2"), ev.get("guaranteed_detection_s")
+    if level is None:
+        return ""
+    if within is None:
+        return f" (a step below the {level:.2f} m/s² a detection is guaranteed for)"
+    return f" (guaranteed within {within:.2f} s)"
+
+
 def _fault_where(ev: dict) -> str:
     """An event's fault and its onset: the scenario's (= the run's clock) in a normal run; at a take-over
     (``onset_clock`` other than the run's) on the run's clock where the metrics placed it, else in the vehicle's
@@ -198,6 +209,7 @@ def summary_table(metrics: dict, detect_time_s: dict | None = None) -> str:
                 seen = "already detected (an earlier fault of this UAV)"
             else:
                 seen = "never detected" if ev["detect_delay_s"] is None else f"detected after {ev['detect_delay_s']:.2f} s"
+                seen += _guaranteed(ev)
                 outside = ev.get("outside_funnel_s") or 0.0
                 if outside >= 0.05:             # the delay is not the detector's alone: say whose
                     seen += f" ({outside:.1f} s of it out of its funnel: out of the formation or joining)"

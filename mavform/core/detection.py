@@ -217,13 +217,10 @@ def step_detection_time(gamma_gain: float, d_bar: float, dt: float, magnitude_mp
     period is added. As k → ∞ √(a_k² + b_k²) → G_d, hence the guaranteed level ‖f‖ > (γ + bound) / G_d ≈ 2.03 d̄
     (ERRATA 6). At the paper's Γ = 5, T = 0.02 s: 0.38 s for ‖f‖ = 2.5 d̄, 0.14 s for 5 d̄; it scales about as
     1/Γ (Γ ≥ 3.8 keeps 2.5 d̄ within 0.5 s at T = 0.02 s; Γ = 0.6 needs 4.6 s)."""
-    if magnitude_mps2 <= 0:
+    if not magnitude_mps2 > step_detection_level(gamma_gain, d_bar, dt, rule=rule):
         return math.inf
     th = sampled_threshold(gamma_gain, d_bar, dt)
-    gamma = threshold(gamma_gain, d_bar, dt, rule)
-    need = (gamma + th.bound) / magnitude_mps2
-    if th.disturbance_gain <= need:
-        return math.inf
+    need = (threshold(gamma_gain, d_bar, dt, rule) + th.bound) / magnitude_mps2
     a_z, _, _, e_tau, weights = _step_kernel(float(gamma_gain), float(dt))
     per_step = np.einsum("q,qij->ij", weights, e_tau)        # ∫₀ᵀ e^{Λτ}𝔓 dτ (exact: the integrand is affine)
     total, power = np.zeros((6, 3)), np.eye(6)
@@ -233,6 +230,13 @@ def step_detection_time(gamma_gain: float, d_bar: float, dt: float, magnitude_mp
         if np.linalg.norm(total[:, 0]) > need:                   # [a_k; 0; 0; b_k; 0; 0]: the gain √(a_k² + b_k²)
             return (k + 1) * dt
     return math.inf
+
+
+def step_detection_level(gamma_gain: float, d_bar: float, dt: float, *, rule: str = "sampled") -> float:
+    """The size ‖f‖ (m/s²) above which a constant fault is detected for every wind ‖d(t)‖ ≤ d̄: (γ + bound) / G_d
+    (:func:`step_detection_time`; ≈ 2.03 d̄, ERRATA 6). A smaller step may be seen, or not, depending on the wind."""
+    th = sampled_threshold(gamma_gain, d_bar, dt)
+    return float((threshold(gamma_gain, d_bar, dt, rule) + th.bound) / th.disturbance_gain)
 
 
 def threshold(gamma_gain: float, d_bar: float, dt: float, rule: str = "sampled") -> float:

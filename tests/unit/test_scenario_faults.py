@@ -142,3 +142,52 @@ def test_a_fault_inside_the_estimators_lag_at_the_end_is_after_the_end(two_on_on
     assert fault_metrics(log, scn)["events"][0]["detection"] == "after_end"
     log.meta["estimator_lag_s"] = 0.04                                      # it saw the onset's next sample
     assert fault_metrics(log, scn)["events"][0]["detection"] in ("detected", "not_detected")
+
+
+GUARANTEES = """base = "paper"
+[scenario]
+duration_s = 14.0
+[[faults]]
+uav = 1
+onset_s = 8.0
+amplitude_mps2 = [2.0, -1.0, 0.0]
+[[faults]]
+uav = 2
+onset_s = 8.0
+amplitude_mps2 = [0.3, 0.0, 0.0]
+[[faults]]
+uav = 3
+onset_s = 8.0
+delta = 0.3
+[[faults]]
+uav = 3
+onset_s = 11.0
+amplitude_mps2 = [3.0, 0.0, 0.0]
+"""
+
+
+def test_a_step_carries_the_detection_time_the_detector_guarantees_and_meets_it(tmp_path):
+    """metrics.json and the summary say, for a UAV's first fault when it is a step, the size above which a step is
+    seen for every wind within d̄ and the time within which this one is (docs/control.md); the run meets it."""
+    from mavform.cli.runfolder import summary_table
+    from mavform.core.detection import step_detection_level, step_detection_time
+
+    path = tmp_path / "g.toml"
+    path.write_text(GUARANTEES)
+    scn = load_scenario(path)
+    log = simulate(scn, default_gains(scn, "hand"))
+    big, small, loss, second = fault_metrics(log, scn)["events"]
+    args = (scn.gamma_gain, scn.disturbance.d_bar_mps2, scn.dt_s)
+    level = step_detection_level(*args)
+    assert 2.0 * scn.disturbance.d_bar_mps2 < level < 2.1 * scn.disturbance.d_bar_mps2      # ≈ 2.03 d̄ (ERRATA 6)
+    assert big["guaranteed_level_mps2"] == small["guaranteed_level_mps2"] == pytest.approx(level)
+    within = step_detection_time(*args, float(np.hypot(2.0, 1.0)))
+    assert 0.0 < within < 0.5 and big["guaranteed_detection_s"] == pytest.approx(within)
+    assert big["detection"] == "detected" and big["detect_delay_s"] <= within
+    assert small["guaranteed_detection_s"] is None                  # 0.3 m/s² is below the level: nothing promised
+    for ev in (loss, second):       # a loss, and a step after an earlier fault of its UAV: no guarantee said
+        assert ev["guaranteed_level_mps2"] is None and ev["guaranteed_detection_s"] is None
+    text = summary_table({"proposed": controller_metrics(log, scn)})
+    assert f"UAV 1 step      at   8.0 s: detected after {big['detect_delay_s']:.2f} s (guaranteed within " \
+           f"{within:.2f} s)" in text
+    assert f"(a step below the {level:.2f} m/s² a detection is guaranteed for)" in text
