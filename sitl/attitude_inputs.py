@@ -41,6 +41,7 @@ PX4, OFFBOARD (``src/modules/mavlink/mavlink_receiver.cpp`` ``handle_message_set
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -156,6 +157,9 @@ class ArduPlaneInputs:
         if int(coordinate_frame) != MAV_FRAME_LOCAL_OFFSET_NED:
             self.ignored[i] += 1
             return [Ignored(i, "SET_POSITION_TARGET_LOCAL_NED", "not-offset-frame")]
+        if not math.isfinite(z):
+            self.ignored[i] += 1
+            return [Ignored(i, "SET_POSITION_TARGET_LOCAL_NED", "non-finite")]
         base = current_alt_m if np.isnan(self.guided_alt_m[i]) else self.guided_alt_m[i]
         self.guided_alt_m[i] = base - float(z)
         return [AltitudeChanged(i, float(self.guided_alt_m[i]), -float(z))]
@@ -168,8 +172,17 @@ class ArduPlaneInputs:
             return [Ignored(i, "SET_POSITION_TARGET_GLOBAL_INT", "not-guided")]
         if not int(type_mask) & 0b1111111111111011:
             return []
+        if not math.isfinite(alt_m):
+            self.ignored[i] += 1
+            return [Ignored(i, "SET_POSITION_TARGET_GLOBAL_INT", "non-finite")]
         self.guided_alt_m[i] = float(alt_m)
         return [AltitudeChanged(i, float(alt_m), None)]
+
+    def reset(self, i: int) -> None:
+        """A mode change (ArduPlane's ``Mode::enter``): nothing forced any more, the guided altitude the vehicle's."""
+        self.last_rpy_s[i] = _NEVER
+        self.last_throttle_s[i] = _NEVER
+        self.guided_alt_m[i] = np.nan
 
     def forced(self, now: float) -> np.ndarray:
         """(n, 4) bool: roll, pitch, yaw, throttle currently forced (``0 < now − last < GUIDED_TIMEOUT``, as
@@ -201,6 +214,8 @@ CMD_GUIDED_CHANGE_SPEED, CMD_GUIDED_CHANGE_ALTITUDE, CMD_GUIDED_CHANGE_HEADING =
 #: GLOBAL_RELATIVE_ALT(_INT) 3/6 above home, GLOBAL_TERRAIN_ALT(_INT) 10/11 above terrain
 ALT_FRAMES = {0: "absolute", 5: "absolute", 3: "above-home", 6: "above-home", 10: "above-terrain",
               11: "above-terrain"}
+#: AP_Common Location.h: an altitude beyond ±83 km is DENIED
+LOCATION_ALT_MAX_M = 83000.0
 #: guidedHeading PID default P (ArduPlane Parameters.h: ``AC_PID guidedHeading{5000.0, 0.0, 0.0, ...}``)
 GUIDED_HEADING_P_CD_PER_RAD = 5000.0
 
@@ -226,11 +241,16 @@ class ArduPlaneSlew:
 
     def handle(self, i: int, command: int, frame: int, param1: float, param2: float, param3: float, z: float,
                guided: bool) -> int:
-        """One COMMAND_INT; returns the MAV_RESULT ArduPlane answers."""
+        """One COMMAND_INT; returns the MAV_RESULT ArduPlane answers. A parameter the command reads that is NaN or
+        infinite (or an altitude beyond :data:`LOCATION_ALT_MAX_M`) is DENIED: nothing non-finite is stored."""
         if command not in (CMD_GUIDED_CHANGE_SPEED, CMD_GUIDED_CHANGE_ALTITUDE, CMD_GUIDED_CHANGE_HEADING):
             return MAV_RESULT_UNSUPPORTED
         if not guided:
             return MAV_RESULT_FAILED
+        altitude = command == CMD_GUIDED_CHANGE_ALTITUDE
+        if not all(math.isfinite(v) for v in ((param3, z) if altitude else (param1, param2, param3))) \
+                or (altitude and abs(z) > LOCATION_ALT_MAX_M):
+            return MAV_RESULT_DENIED
         if command == CMD_GUIDED_CHANGE_SPEED:
             lo, hi = self.airspeed_range_mps
             if int(param1) != 0 or not lo <= param2 <= hi:
@@ -250,6 +270,11 @@ class ArduPlaneSlew:
         self.heading_type[i] = int(param1)
         self.accel_limit_mps2[i] = max(param3, 0.05)
         return MAV_RESULT_ACCEPTED
+
+    def reset(self, i: int) -> None:
+        """A mode change (ArduPlane's ``Mode::enter``): no heading, airspeed or altitude target any more."""
+        self.heading_rad[i] = self.airspeed_mps[i] = self.altitude_m[i] = np.nan
+        self.heading_type[i] = -1
 
     def roll(self, course_or_heading_rad: np.ndarray) -> np.ndarray:
         """The bank ``ModeGuided::update`` commands for the heading targets (rad, NaN where none): the P term

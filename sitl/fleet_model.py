@@ -136,7 +136,11 @@ class FleetModel:
             if v.flies_setpoint(now):
                 self.u[i] = v.setpoint_enu
             elif not only_dirty or v.command_dirty:
-                self.u[i] = v.own_command(pos[i], vel[i])
+                u = v.own_command(pos[i], vel[i])
+                if not np.isfinite(u).all():    # a target no input check caught: fly straight, never stop the fleet
+                    v.counters.commands_nonfinite += 1
+                    u = np.zeros(3)
+                self.u[i] = u
 
     def begin_sample(self, now_ts: int | None = None) -> list[tuple[int, Outgoing]]:
         """Timers, commands and the telemetry of the current sample k (call once per sample); ``now_ts``: the

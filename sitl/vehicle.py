@@ -33,6 +33,7 @@ from sitl.profiles import profile as profile_named
 from sitl.statustext import ChunkIds, statustext_chunks
 from sitl.telemetry import MSG, Link, Outgoing, Telemetry
 from sitl.vehicle_attitude import AttitudeEndpoint
+from sitl.vehicle_ground import MISSION_HANDLERS, GroundEndpoint
 from sitl.vehicle_data import (  # noqa: F401  (re-exported: the vehicle's data types)
     Counters, FaultActivated, ModeChanged, ParamChanged, SetpointRejected, VehicleConfig, _bad_command_param,
 )
@@ -48,7 +49,7 @@ REFUSAL_TEXT_INTERVAL_S = 1.0   # STATUSTEXT about refused setpoints at most onc
 SIGNING_TEXT_INTERVAL_S = 1.0   # STATUSTEXT about refused (unsigned, badly signed ...) packets at most this often
 
 
-class Vehicle(AttitudeEndpoint):
+class Vehicle(AttitudeEndpoint, GroundEndpoint):
     """One vehicle's MAVLink endpoint and autopilot (pure).
 
     Parameters
@@ -111,6 +112,7 @@ class Vehicle(AttitudeEndpoint):
         onset = float(faults.onset[self.index])
         self._schedule_onset = onset if math.isfinite(onset) and self._row_has_fault() else None
         self._init_attitude(config.airframe)      # the attitude-level messages (sitl/vehicle_attitude.py)
+        self._init_ground()                       # parameters, missions, protocol version (sitl/vehicle_ground.py)
 
     # -- identity / state --------------------------------------------------------------------------------
     @property
@@ -266,6 +268,9 @@ class Vehicle(AttitudeEndpoint):
                    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: MSG.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                    mavlink.MAV_CMD_GET_HOME_POSITION: MSG.MAVLINK_MSG_ID_HOME_POSITION}[cmd]
             mid = int(msg.param1) if mid is None else mid
+            if mid == wire.ID_PROTOCOL_VERSION:
+                self._ack(out, link, addr, msg, cmd, self._protocol_version(out, link, addr))
+                return
             reply = self.tele.one_off(mid, now)
             self._ack(out, link, addr, msg, cmd,
                       mavlink.MAV_RESULT_ACCEPTED if reply is not None else mavlink.MAV_RESULT_DENIED)
@@ -274,6 +279,14 @@ class Vehicle(AttitudeEndpoint):
             return
         elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self.tele.set_interval(link, int(msg.param1), msg.param2, now)
+        elif cmd == mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            self._ack(out, link, addr, msg, cmd, mavlink.MAV_RESULT_ACCEPTED)   # the ACK first, as PX4
+            self._protocol_version(out, link, addr)
+            return
+        elif cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            self._ack(out, link, addr, msg, cmd, mavlink.MAV_RESULT_ACCEPTED)
+            self._message_interval(int(msg.param1), out, link, addr)
+            return
         else:
             self.counters.commands_unsupported += 1
             result = mavlink.MAV_RESULT_UNSUPPORTED
@@ -320,6 +333,8 @@ class Vehicle(AttitudeEndpoint):
         elif outcome.changed:
             if ap.mode is not mode_before or event is Event.ARM:
                 self.guidance.relatch()
+            if ap.mode is not mode_before:
+                self._entered_mode()
             if ap.mode is Mode.MISSION and mode_before is not Mode.MISSION and self.flight_time_s > 0.0:
                 self.guidance.resume_mission()          # back on the mission from where it is (sitl/guidance.py)
             if ap.armed and not armed_before:
@@ -343,41 +358,7 @@ class Vehicle(AttitudeEndpoint):
             self._text_at[kind] = now
             self._text(out, mavlink.MAV_SEVERITY_WARNING, text, link, addr)
 
-    # -- parameters --------------------------------------------------------------------------------------
-    def _on_param_list(self, msg, link, addr, now, out):
-        if not self._for_me(msg):
-            return
-        for spec in self.parameters.specs:
-            self._send(out, link, self.parameters.value_message(spec.name), addr)
-
-    def _on_param_read(self, msg, link, addr, now, out):
-        if not self._for_me(msg):
-            return
-        name = self.parameters.name_at(msg.param_index) if msg.param_index >= 0 else msg.param_id
-        if name is not None and name in self.parameters:
-            self._send(out, link, self.parameters.value_message(name), addr)
-        else:
-            self.counters.params_unknown += 1
-
-    def _on_param_set(self, msg, link, addr, now, out):
-        if not self._for_me(msg):
-            return
-        name = msg.param_id
-        if name not in self.parameters:
-            self.counters.params_unknown += 1
-            self._refusal(out, now, "unknown parameter", f"unknown parameter {name}", link, addr)
-            return
-        ok = self.set_param(name, self.parameters.decode(name, float(msg.param_value)), now)
-        if not ok:
-            spec = self.parameters.spec(name)
-            self._refusal(out, now, ("param refused", name),
-                          f"{name}: {msg.param_value:g} refused [{spec.minimum:g}, {spec.maximum:g}]", link, addr)
-        value = self.parameters.value_message(name)
-        self._send(out, link, value, addr)           # the answer, to the requester
-        if ok:                                        # a change: on every link, as ArduPilot broadcasts it
-            for lk in Link:
-                self._send(out, lk, value)
-
+    # -- parameters (the ground-station handlers: sitl/vehicle_ground.py) ---------------------------------
     def set_param(self, name: str, value: float, now: float) -> bool:
         """Set a parameter (takes effect at once); False (and nothing changed) if the value is refused."""
         if not self.parameters.accept(name, value):
@@ -401,23 +382,16 @@ class Vehicle(AttitudeEndpoint):
         i = self.index
         return bool(np.any(self.faults.amplitude[i] != 0) or self.faults.delta[i] != 0)
 
-    # -- mission -----------------------------------------------------------------------------------------
-    def _on_mission_list(self, msg, link, addr, now, out):
-        if not self._for_me(msg):
-            return
-        self._send(out, link, mavlink.MAVLink_mission_count_message(
-            msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type), addr)
-
     _HANDLERS = {
         "SET_POSITION_TARGET_LOCAL_NED": AttitudeEndpoint._on_position_target,
         "SET_ATTITUDE_TARGET": AttitudeEndpoint._on_attitude_target,
         "COMMAND_LONG": _on_command,
         "COMMAND_INT": AttitudeEndpoint._on_command_int,
         "SET_MODE": _on_set_mode,
-        "PARAM_REQUEST_LIST": _on_param_list,
-        "PARAM_REQUEST_READ": _on_param_read,
-        "PARAM_SET": _on_param_set,
-        "MISSION_REQUEST_LIST": _on_mission_list,
+        "PARAM_REQUEST_LIST": GroundEndpoint._on_param_list,
+        "PARAM_REQUEST_READ": GroundEndpoint._on_param_read,
+        "PARAM_SET": GroundEndpoint._on_param_set,
+        **MISSION_HANDLERS,
         "SYSTEM_TIME": AttitudeEndpoint._on_system_time,
     }
 

@@ -13,7 +13,8 @@ the endpoint and this file the per-profile rules of :mod:`sitl.attitude_inputs`:
   nothing, as on a real ArduPlane). On the ideal airframe (the paper's plant, which only takes accelerations)
   both profiles keep flying mavform's acceleration extension, as before.
 * COMMAND_INT to an ArduPlane: MAV_CMD_DO_REPOSITION (192) moves the guided point (the loiter centre and
-  altitude; ACCEPTED in GUIDED or with the CHANGE_MODE flag, else FAILED, as
+  altitude; a position out of range, an altitude not finite or beyond 83 km, or a non-global frame DENIED; ACCEPTED
+  in GUIDED, or with the CHANGE_MODE flag after switching to GUIDED, else FAILED, as
   ``handle_command_int_do_reposition``), MAV_CMD_GUIDED_CHANGE_HEADING / _SPEED / _ALTITUDE (43000-43002) are
   validated by :class:`sitl.attitude_inputs.ArduPlaneSlew` and ACKed with its MAV_RESULT; the heading's bank
   (``ArduPlaneSlew.roll``) is flown as the roll target; once a speed or altitude was ACCEPTED, pitch and
@@ -38,14 +39,30 @@ import numpy as np
 
 from mavform.link.codec import mavlink
 from sitl.attitude_inputs import (
-    ArduPlaneInputs, ArduPlaneLimits, ArduPlaneSlew, Px4Limits, Px4OffboardInputs,
+    LOCATION_ALT_MAX_M, ArduPlaneInputs, ArduPlaneLimits, ArduPlaneSlew, Px4Limits, Px4OffboardInputs,
 )
 from sitl.autopilot import Mode
 from sitl.tecs import SlewTecs
-from sitl.telemetry import EARTH_RADIUS_M, ORIGIN_LAT_DEG, ORIGIN_LON_DEG, Link
+from sitl.telemetry import EARTH_RADIUS_M, ORIGIN_ALT_M, ORIGIN_LAT_DEG, ORIGIN_LON_DEG, Link
 
 STREAM_MAX_GAP_S = 0.5
 GUIDED_COMMANDS = (43000, 43001, 43002)
+PLANE_GUIDED = 15                       # ArduPlane's GUIDED custom mode
+_ABSOLUTE_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
+_RELATIVE_FRAMES = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
+
+
+def _global_altitude_up(frame: int, z: float) -> float | None:
+    """A global frame's altitude z as metres above home (the terrain is flat at home); None for a z that is not
+    finite or beyond LOCATION_ALT_MAX_M, or a frame without an altitude frame."""
+    if not (math.isfinite(z) and abs(z) <= LOCATION_ALT_MAX_M):
+        return None
+    if frame in _RELATIVE_FRAMES:
+        return float(z)
+    if frame in _ABSOLUTE_FRAMES:
+        return float(z) - ORIGIN_ALT_M
+    return None
 
 
 class AttitudeEndpoint:
@@ -159,7 +176,7 @@ class AttitudeEndpoint:
         if not self._for_me(msg):
             return
         if cmd == mavlink.MAV_CMD_DO_REPOSITION:
-            result = self._reposition(msg, now)
+            result = self._reposition(msg, now, out, link, addr)
         else:
             result = self.slew.handle(0, cmd, msg.frame, msg.param1, msg.param2, msg.param3, msg.z, self.guided)
             if result == mavlink.MAV_RESULT_ACCEPTED and cmd == 43001:
@@ -167,17 +184,39 @@ class AttitudeEndpoint:
                 self.command_dirty = True
         self._ack(out, link, addr, msg, cmd, result)
 
-    def _reposition(self, msg, now) -> int:
-        if not (self.guided or int(msg.param2) & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE):
-            return mavlink.MAV_RESULT_FAILED
-        if msg.frame not in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT):
+    def _reposition(self, msg, now, out, link, addr) -> int:
+        """MAV_CMD_DO_REPOSITION as ``handle_command_int_do_reposition``: a latitude or longitude out of range
+        (``check_latlng``), an altitude that is not finite or beyond ``LOCATION_ALT_MAX_M``, or a frame other than
+        a global one → DENIED; then in GUIDED, or with the CHANGE_MODE flag (the vehicle switches to GUIDED first:
+        QGroundControl's "go to location", MAVSDK's ``goto_location``), the guided point moves there → ACCEPTED;
+        else FAILED."""
+        up = _global_altitude_up(msg.frame, msg.z)
+        if not (abs(msg.x) <= 90e7 and abs(msg.y) <= 180e7) or up is None:
             return mavlink.MAV_RESULT_DENIED
+        flags = int(msg.param2) if math.isfinite(msg.param2) else 0
+        if not self.guided:
+            if not flags & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+                return mavlink.MAV_RESULT_FAILED
+            guided = self.profile.mode_of_custom(PLANE_GUIDED)
+            if self._set_mode(guided, now, out, link, addr, "GUIDED",
+                              (msg.get_srcSystem(), msg.get_srcComponent())) != mavlink.MAV_RESULT_ACCEPTED:
+                return mavlink.MAV_RESULT_FAILED
         north = math.radians(msg.x / 1e7 - ORIGIN_LAT_DEG) * EARTH_RADIUS_M
         east = math.radians(msg.y / 1e7 - ORIGIN_LON_DEG) * EARTH_RADIUS_M * math.cos(math.radians(ORIGIN_LAT_DEG))
         self.guided_centre_enu = (east, north)
-        self.guided_alt_m = float(msg.z)
+        self.guided_alt_m = up
         self.command_dirty = True
         return mavlink.MAV_RESULT_ACCEPTED
+
+    def _entered_mode(self) -> None:
+        """Every mode change: ArduPlane's GUIDED starts at the point where it is entered (``ModeGuided::_enter``),
+        not at an earlier DO_REPOSITION's, and ``Mode::enter`` clears the slew targets and the forced attitude."""
+        self.guided_centre_enu = self.guided_alt_m = None
+        if self.slew is not None:               # ArduPlane: no target and no forced attitude survives it
+            self.slew.reset(0)
+            self.att_inputs.reset(0)
+            if self.tecs is not None:
+                self.tecs.reset()
 
     # -- what the airframe flies ------------------------------------------------------------------------
     def attitude_targets(self, now: float, course_rad: float) -> tuple[float, float, float]:

@@ -33,6 +33,7 @@ COMMAND_PARAMS = {
     mavlink.MAV_CMD_REQUEST_MESSAGE: ((1, _uint_upto(0xFFFFFF), "a message id"),),
     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: ((1, _uint_upto(0xFFFFFF), "a message id"), (2, _finite, "finite")),
     mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: (),
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: ((1, _uint_upto(0xFFFFFF), "a message id"),),
 }
 
 
@@ -110,7 +111,9 @@ class Counters:
     refused: dict = field(default_factory=lambda: {r: 0 for r in RefusalReason})
     commands_unsupported: int = 0
     commands_bad_params: int = 0      # a parameter the command uses was NaN, infinite or out of range: DENIED
+    commands_nonfinite: int = 0       # the vehicle's own guidance gave a non-finite command: flown as 0 (straight)
     params_refused: int = 0
+    params_lists_paced: int = 0       # PARAM_REQUEST_LISTs beyond the pace (sitl/vehicle_ground.py): not answered
     params_unknown: int = 0
     lockstep_timeouts: int = 0
     #: packets refused by signing, per :class:`~mavform.link.signing.Reason` (only with a key)

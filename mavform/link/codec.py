@@ -138,6 +138,15 @@ class MavCodec:
         self.sent += 1
         return data
 
+    def encode_payload(self, msg_id: int, payload: bytes) -> bytes:
+        """One packet of a message the dialect lacks (:data:`mavform.link.wire.ID_PROTOCOL_VERSION`) from its
+        packed payload, with this codec's identity, sequence number (and signature)."""
+        mav = self._tx
+        data = wire.frame_v2(mav.seq, self.system_id, self.component_id, msg_id, payload, self.signer)
+        mav.seq = (mav.seq + 1) & 0xFF
+        self.sent += 1
+        return data
+
     def decode_setpoint(self, data: bytes, signed: bool = False) -> wire.SetpointFields | None:
         """Fast path of :meth:`decode` for the hot message (:func:`mavform.link.wire.decode_setpoint`): the fields
         of ``data`` if it is exactly one unsigned (``signed``: signed, the signature not checked) full-length

@@ -90,6 +90,10 @@ assert mavlink.MAVLink_set_position_target_local_ned_message.unpacker.format.lst
 
 #: msgid -> its crc_extra byte
 _EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in mavlink.mavlink_map.items()}
+#: PROTOCOL_VERSION (300: version, min, max uint16; two uint8[8] hashes): pymavlink 2.4.50's dialect lacks it,
+#: QGroundControl asks for it (MAV_CMD_REQUEST_PROTOCOL_VERSION) and PX4 answers it; framed by :func:`frame_v2`
+ID_PROTOCOL_VERSION = 300
+_EXTRA.setdefault(ID_PROTOCOL_VERSION, bytes((217,)))
 
 
 def mavlink2_crc(body, msg_id: int) -> int | None:
