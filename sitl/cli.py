@@ -151,7 +151,17 @@ async def _run(scn, options, duration) -> None:
         s = fleet.stats
         refused = f", {s.socket_errors} datagrams the system refused to send" if s.socket_errors else ""
         print(f"mavform-sitl: stopped at t={fleet.t_s:.2f} s ({s.steps} steps, {s.lockstep_timeouts} lockstep "
-              f"timeouts, {s.handler_errors} handler errors{refused})", flush=True)
+              f"timeouts, {s.handler_errors} handler errors{refused}{_refused_input(fleet.model)})", flush=True)
+
+
+def _refused_input(model) -> str:
+    """What the vehicles received and did not act on, for the stop line (nothing when all was well): undecodable
+    packets, commands with bad parameters, paced parameter lists."""
+    vs = model.vehicles
+    parts = [(sum(v.bad_packets for v in vs), "undecodable packets"),
+             (sum(v.counters.commands_bad_params for v in vs), "commands refused for their parameters"),
+             (sum(v.counters.params_lists_paced for v in vs), "parameter lists paced")]
+    return "".join(f", {n} {what}" for n, what in parts if n)
 
 
 def _terminate_like_ctrl_c() -> None:

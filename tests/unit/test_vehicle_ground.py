@@ -209,3 +209,17 @@ def test_a_refused_integer_parameter_says_the_value_it_read():
     assert text == "SIM_FLT_SHAPE: 1065353216 refused [0, 3] (param_value 1 read as this vehicle encodes integers)"
     replies = peer.send(2, M.MAVLink_param_set_message(2, 1, b"SIM_DIST_MAX", -1.0, M.MAV_PARAM_TYPE_REAL32))
     assert "".join(m.text for m in replies if m.get_type() == "STATUSTEXT").startswith("SIM_DIST_MAX: -1 refused [")
+
+
+def test_the_fleet_stop_line_counts_what_the_vehicles_did_not_act_on():
+    from sitl.cli import _refused_input
+
+    model, peer = _flying("px4")
+    assert _refused_input(model) == ""
+    model.receive(1, Link.GCS, b"\xfd\x09garbage", ("gcs", 1))
+    model.receive(0, Link.GCS, bytes(range(40)), ("gcs", 1))
+    peer.cmd(2, M.MAV_CMD_COMPONENT_ARM_DISARM, NAN)
+    for _ in range(PARAM_LISTS_PER_WINDOW + 3):
+        peer.send(2, M.MAVLink_param_request_list_message(2, 1))
+    assert _refused_input(model) == (", 2 undecodable packets, 1 commands refused for their parameters, "
+                                     "3 parameter lists paced")
