@@ -33,7 +33,8 @@ received; then the model advances one physics step for all vehicles.
 * Lockstep: when some follower is in OFFBOARD or streaming setpoints (or every follower, with
   ``lockstep_wait_all``), the step waits until each of them has sent a valid setpoint whose ``time_boot_ms``
   equals sample k's, or until ``lockstep_timeout_s`` of wall time (then the last setpoint is used and the
-  timeout counted). With nobody to wait for, lockstep paces at ``speedup``.
+  timeout counted, and those followers are not waited for again until they send: a supervisor that has gone
+  costs one timeout, not one per step). With nobody to wait for, lockstep paces at ``speedup``.
 """
 
 from __future__ import annotations
@@ -479,6 +480,7 @@ class Fleet:
                 self.stats.lockstep_timeouts += 1
                 for i in self._pending:
                     vehicles[i].counters.lockstep_timeouts += 1
+                self.model.lockstep_timed_out(self._pending)
         self._pending = set()
         self._pending_ms = -1
 

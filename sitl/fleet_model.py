@@ -102,6 +102,7 @@ class FleetModel:
         self.saturated_steps = np.zeros(n, dtype=np.int64)
         self._clamped_echo: dict | None = None    # vehicle -> the acceleration flown where the envelope clamped
         self._sampled = False
+        self._lockstep_silent: dict[int, tuple] = {}     # follower -> its answer_marks when a wait timed out
 
     def __len__(self) -> int:
         return len(self.vehicles)
@@ -187,11 +188,22 @@ class FleetModel:
     def lockstep_waiting(self, wait_all: bool = False) -> list[int]:
         """Followers that must answer the current sample in lockstep (streaming, answering with SYSTEM_TIME, or in
         PX4's OFFBOARD, which needs a stream; all if asked). An ArduPlane in GUIDED without any of these loiters
-        on its own: nobody to wait for."""
+        on its own: nobody to wait for. Nor is a follower that let a wait time out (:meth:`lockstep_timed_out`)
+        and has sent nothing since: a supervisor that has gone would otherwise hold every step for the timeout
+        until its stream is 0.5 s of *simulation* time old (25 s of wall at 1 s per step; the fleet paces at
+        ``--speedup`` instead, its HEARTBEATs on time)."""
         now = self.t_s
+        silent = self._lockstep_silent
         return [i for i, v in enumerate(self.vehicles[1:], start=1)
-                if wait_all or v.streaming(now) or v.ticking(now)
-                or (v.autopilot.mode is Mode.OFFBOARD and v.profile.offboard_needs_stream)]
+                if (wait_all or v.streaming(now) or v.ticking(now)
+                    or (v.autopilot.mode is Mode.OFFBOARD and v.profile.offboard_needs_stream))
+                and silent.get(i) != v.answer_marks]
+
+    def lockstep_timed_out(self, indices) -> None:
+        """Followers that did not answer a lockstep wait: not waited for again until they send a setpoint or a
+        SYSTEM_TIME (:attr:`sitl.vehicle.Vehicle.answer_marks` moves)."""
+        for i in indices:
+            self._lockstep_silent[i] = self.vehicles[i].answer_marks
 
     def advance(self) -> None:
         """One physics step k -> k+1 for the whole fleet, with the commands in force (one vectorised call)."""

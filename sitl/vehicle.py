@@ -132,6 +132,11 @@ class Vehicle(AttitudeEndpoint, GroundEndpoint):
     def param_count(self) -> int:
         return len(self.parameters)
 
+    @property
+    def answer_marks(self) -> tuple:
+        """When the latest setpoint (or attitude target) and SYSTEM_TIME arrived: moves whenever one does."""
+        return self._sp_last, self._tick_last
+
     def streaming(self, now: float) -> bool:
         """Valid setpoints arrive at >= 2 Hz (the last one is at most 0.5 s old)."""
         return self._sp_last is not None and now - self._sp_last <= STREAM_MAX_GAP_S + 1e-9

@@ -328,6 +328,27 @@ async def test_lockstep_same_seed_same_telemetry_twice(fleet_env):
     assert per(first, 2)[0] != per(first, 2)[-1]
 
 
+async def test_a_lockstep_fleet_whose_supervisor_left_waits_once_then_paces(fleet_env):
+    """The responder streams setpoints until 2.0 s and then goes (a supervisor that stopped): the fleet waits
+    for one sample, times out once, and then paces at its speedup with its HEARTBEATs. Before, every step
+    waited the whole timeout until the stream was 0.5 s of simulation time old: 25 timeouts (25 s of wall at
+    the default 1 s, the fleet's HEARTBEATs gone meanwhile), and every further step in OFFBOARD too."""
+    def respond(rec):
+        if rec.type != "LOCAL_POSITION_NED" or rec.sysid == 1 or rec.msg.time_boot_ms >= 2000:
+            return None
+        return [accel_setpoint(rec.sysid, rec.msg.time_boot_ms, (0.0, 0.0, 0.0))]
+    async with asyncio.timeout(60), fleet_env(responder=respond, lockstep=True, lockstep_timeout_s=0.2,
+                                              speedup=10.0) as env:
+        await env.fleet.wait_time(1.9)
+        assert env.fleet.model.lockstep_waiting() == [1, 2, 3, 4]      # all four streaming: waited for
+        assert env.fleet.stats.lockstep_timeouts == 0
+        await env.fleet.wait_time(5.5)
+        assert env.fleet.stats.lockstep_timeouts == 1
+        assert env.fleet.model.lockstep_waiting() == []
+        beats = [r.t_ms for r in env.sup.of("HEARTBEAT", 2) if r.t_ms > 2000]
+        assert len(beats) >= 2
+
+
 async def test_paced_fleet_time_is_the_last_sample_sent(fleet_env):
     """Paced (real time .. speedup 4) the sample is computed ahead of its tick, but the fleet's time is the last
     sample actually sent: its telemetry is already on the wire, and the model is at most one sample ahead."""
