@@ -88,7 +88,8 @@ def _with_base(doc: dict, here: Path, seen: tuple[Path, ...]) -> tuple[dict, set
         elif isinstance(value, dict) and isinstance(own[key], dict):
             inherited.update(f"{key}.{k}" for k in value if k not in own[key])
     merged = layered(own, base)
-    if "scenario" in merged and "name" not in own.get("scenario", {}):
+    own_scenario = own.get("scenario", {})
+    if isinstance(merged.get("scenario"), dict) and isinstance(own_scenario, dict) and "name" not in own_scenario:
         merged["scenario"] = {k: v for k, v in merged["scenario"].items() if k != "name"}   # the file's own name
     return merged, inherited
 

@@ -237,6 +237,15 @@ def test_an_unknown_table_is_named_as_the_files_own(tmp_path):
         assert "comes from base" not in msg
 
 
+@pytest.mark.parametrize("text", ['scenario = 5\n', '[[scenario]]\nseed = 2\n', 'graph = "ring"\n',
+                                  '[[leader]]\nspeed_mps = 20\n'])
+def test_a_table_given_as_a_value_is_named_with_or_without_a_base(tmp_path, text):
+    """Was, with ``base = "paper"`` only: TypeError / AttributeError tracebacks out of the base merge."""
+    for prefix in ('base = "paper"\n', ""):
+        with pytest.raises(ScenarioError, match=r"^(scenario|graph|leader): expected a table"):
+            load_scenario(write(tmp_path, "value.toml", prefix + text))
+
+
 def test_a_file_that_is_not_utf8_is_one_error_line(tmp_path):
     binary = tmp_path / "binary.toml"
     binary.write_bytes(b"\xff\xfe\x00[scenario]\n")
