@@ -7,7 +7,8 @@ already used, even when the wall clock has stepped back (MAVLink's signing rule:
 
 A key file holds the 32-byte secret key: raw (``mavform keygen`` writes 32 random bytes, mode 0600), or as 64
 hex digits; any other text is a *passphrase* and the key is its SHA-256, as MAVProxy's ``signing key PASSPHRASE``
-derives it (so a MAVProxy operator can hold the same key).
+derives it (so a MAVProxy operator can hold the same key). Bytes that are none of these (not UTF-8, or with control
+characters: a truncated or damaged copy of a key) are refused, not hashed as a passphrase.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ def generate_key(path, *, overwrite: bool = False) -> Path:
     """Write 32 random bytes (``os.urandom``) to ``path``, mode 0600 (created so, never readable by others);
     refuses an existing file unless ``overwrite``."""
     path = Path(path)
+    if path.is_dir():
+        raise KeyFileError(f"--out {path}: is a folder; give a file name (e.g. {path / 'mavform.key'})")
     flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
     try:
         fd = os.open(path, flags, 0o600)
@@ -87,8 +90,22 @@ def _key(path: Path) -> bytes:
         if len(key) != KEY_LEN:
             if not text:
                 raise KeyFileError(f"--signing-key {path}: empty (expected 32 bytes, 64 hex digits or a passphrase)")
+            if not _is_text(text):
+                raise KeyFileError(
+                    f"--signing-key {path}: {len(data)} bytes that are not a key (32 bytes, or 64 hex digits) nor "
+                    f"a text passphrase: a damaged or truncated copy of a key? (mavform keygen writes 32 bytes)")
             key = hashlib.sha256(text).digest()
     return key
+
+
+def _is_text(data: bytes) -> bool:
+    """UTF-8 without control characters (a tab allowed): what a passphrase typed into a file is; a binary key of
+    the wrong length is not (its random bytes are almost never valid UTF-8)."""
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        return False
+    return not any((ord(c) < 32 and c != "\t") or 0x7F <= ord(c) < 0xA0 for c in text)
 
 
 def timestamp_path(key_path) -> Path:
