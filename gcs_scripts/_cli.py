@@ -14,6 +14,7 @@ The pure state behind ``monitor`` is in ``_fleetview.py``.
 from __future__ import annotations
 
 import argparse
+import errno
 import select
 import socket
 import sys
@@ -95,10 +96,15 @@ class UdpMav:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind(bind)
+        except socket.gaierror as exc:          # a host name that does not resolve: the user's input
+            self.sock.close()
+            raise ScriptError(f"cannot listen on udp {bind[0]}:{bind[1]}: host {bind[0]!r} does not resolve "
+                              f"({exc.strerror or exc})") from None
         except OSError as exc:
             self.sock.close()
-            raise ScriptError(f"cannot listen on udp {bind[0]}:{bind[1]}: {exc.strerror or exc} "
-                              f"(is another ground station already on that port?)", EXIT_FAILURE) from None
+            hint = " (is another ground station already on that port?)" if exc.errno == errno.EADDRINUSE else ""
+            raise ScriptError(f"cannot listen on udp {bind[0]}:{bind[1]}: {exc.strerror or exc}{hint}",
+                              EXIT_FAILURE) from None
         self.sock.setblocking(False)
         self._mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self._parsers: dict[tuple, mavlink.MAVLink] = {}

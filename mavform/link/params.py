@@ -43,9 +43,10 @@ class ParamSpec:
 
     @property
     def range_text(self) -> str:
-        """The accepted values as a user reads them: ``0 .. 1e+06 or -1``."""
+        """The accepted values as a user reads them: ``0 .. 1000000 or -1``."""
         kind = "an integer " if self.is_int else ""
-        return f"{kind}{self.minimum:g} .. {self.maximum:g}" + "".join(f" or {v:g}" for v in self.allowed_extra)
+        return f"{kind}{_num(self.minimum)} .. {_num(self.maximum)}" + "".join(f" or {_num(v)}"
+                                                                            for v in self.allowed_extra)
 
     @property
     def mav_type(self) -> int:
@@ -63,8 +64,13 @@ class ParamSpec:
         if self.is_int and v != int(v):
             raise ParamValueError(f"{self.name}: expected {self.range_text}, got {v:g}")
         if not (self.minimum <= v <= self.maximum or v in self.allowed_extra):
-            raise ParamValueError(f"{self.name}: expected {self.range_text}, got {v:g}")
+            raise ParamValueError(f"{self.name}: expected {self.range_text}, got {_num(v)}")
         return v
+
+
+def _num(v: float) -> str:
+    """A value as a user typed it: an integer in full (16777216, not 1.67772e+07), else ``:g``."""
+    return str(int(v)) if float(v).is_integer() and abs(v) < 1e15 else f"{v:g}"
 
 
 #: The simulator's parameters, in PARAM_VALUE order (after the vehicle's own, ``sitl/params.py``).

@@ -282,6 +282,14 @@ def test_plot_tlog_draws_the_figures_of_a_demo_run(tmp_path):
     ("mavproxy_fleet", ["--source-system", "200", "--dry-run"], "--source-system"),
     ("mavproxy_fleet", ["--master", "udpin:h:99999", "--dry-run"], "HOST:PORT"),
     ("plot_tlog", ["/nonexistent.tlog"], "no such file"),
+    # a user's probe: these misnamed the cause, exited 1, or were silently accepted
+    ("monitor", ["--listen", "nohost.invalid:36552", "--once"], "'nohost.invalid' does not resolve"),
+    ("monitor", ["--listen", "udpout:127.0.0.1:36552"], "monitor listens"),
+    ("monitor", ["--expect", "2"], "only with --once"),
+    ("inject_fault", ["--host", "nohost.invalid", "--sysid", "2", "--accel", "1", "0", "0"], "--host"),
+    ("inject_fault", ["--source-system", "200", "--sysid", "2", "--accel", "1", "0", "0"], "--source-system"),
+    ("inject_fault", ["--source-system", "3", "--sysid", "3", "--accel", "1", "0", "0"], "the vehicle's 3"),
+    ("inject_fault", ["--sysid", "2", "--dist-seed", "99999999"], "0 .. 16777216, got 99999999"),
 ])
 def test_bad_input_is_one_line_and_exit_2(name, args, word):
     res = run_script(name, *args, timeout=30)
