@@ -153,7 +153,7 @@ def load(key: str) -> GainSet | None:
         extra = {k: v for k, v in stored.items() if k not in _GAINSET_FIELDS}
         gains = GainSet.from_json(stored, source=stored["source"])
         return dataclasses.replace(gains, extra=extra)
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):     # no entry (the write says why a folder is a file)
         return None
     except (OSError, ValueError, KeyError, TypeError, AttributeError, MavformError) as exc:
         log.warning("mavform: gains cache: ignoring %s (%s); solving again", path, " ".join(str(exc).split()))
@@ -180,8 +180,11 @@ def store(key: str, gains: GainSet, inputs: dict | None = None) -> Path | None:
     except OSError as exc:
         if tmp is not None:
             Path(tmp).unlink(missing_ok=True)
-        log.warning("mavform: gains cache: cannot write %s (%s); the gains are not cached", path,
-                    exc.strerror or exc)
+        why = exc.strerror or exc
+        blocker = next((p for p in (path.parent, *path.parent.parents) if p.exists() and not p.is_dir()), None)
+        if blocker is not None:             # e.g. MAVFORM_CACHE_DIR naming a file: 'File exists' said nothing
+            why = f"{blocker} is a file, not a folder; set {CACHE_DIR_ENV} to a folder"
+        log.warning("mavform: gains cache: cannot write %s (%s); the gains are not cached", path, why)
         return None
 
 

@@ -213,6 +213,9 @@ def test_an_unwritable_cache_costs_a_warning_not_the_run(tmp_path, monkeypatch, 
     with caplog.at_level(logging.WARNING, logger="mavform.gaincache"):
         gains = gaincache.cached(SCN, OPTIONS, solve)
     assert gains is solve.gains and "cannot write" in caplog.text
+    # the warning names the file in the way (it said 'Not a directory' / 'File exists'), and nothing more
+    assert f"{blocker} is a file, not a folder; set {gaincache.CACHE_DIR_ENV} to a folder" in caplog.text
+    assert "ignoring" not in caplog.text and len(caplog.records) == 1
 
 
 def test_the_cache_folder(tmp_path, monkeypatch):
