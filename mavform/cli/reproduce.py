@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 from mavform.cli.options import (CACHE_HELP, add_command, add_gains_option, add_run_folder_options,
                                  add_scenario_options, load_inputs, note_offline_airframe, warn_beyond_authority,
@@ -85,7 +86,18 @@ def simulate_variants(scn, gains, *, figures: bool = False, workers: int | None 
 
 def run(ns: argparse.Namespace) -> int:
     inputs = load_inputs(ns)
+    existed = ns.out is not None and Path(ns.out).is_dir()
     out = make_run_dir(ns.out, "reproduce")             # a bad --out before the synthesis, not after it
+    created = not (existed and out.resolve() == Path(ns.out).resolve())
+    try:
+        return _reproduce(ns, inputs, out)
+    except BaseException:               # a run that wrote nothing (out of memory, SIGTERM) leaves no empty folder
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+        raise
+
+
+def _reproduce(ns: argparse.Namespace, inputs, out: Path) -> int:
     warn_beyond_authority(inputs.scn, "reproduce", "accel", "ideal")     # offline: the paper's point mass
     note_offline_airframe(inputs.scn, "reproduce")
     scn, gains = inputs.scn, inputs.gains()

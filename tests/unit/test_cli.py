@@ -297,6 +297,21 @@ def test_a_run_too_long_to_hold_in_memory_is_one_line(monkeypatch, capsys):
     assert err.count("\n") == 1
 
 
+def test_a_run_that_wrote_nothing_leaves_no_empty_run_folder(monkeypatch, capsys, tmp_path):
+    """Was: the out-of-memory line, and an empty --out folder left behind; a folder the user had is kept."""
+    import mavform.cli.reproduce
+
+    def too_big(ns, inputs, out):
+        raise MemoryError("Unable to allocate 364. TiB")
+
+    monkeypatch.setattr(mavform.cli.reproduce, "_reproduce", too_big)
+    assert main(["reproduce", "--out", str(tmp_path / "new")]) == 2
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "mine").mkdir()
+    assert main(["reproduce", "--out", str(tmp_path / "mine")]) == 2
+    assert (tmp_path / "mine").is_dir()
+
+
 @pytest.mark.parametrize("command", ["reproduce", "supervise", "demo"])
 def test_an_out_that_is_a_file_is_one_line_naming_out(command, tmp_path, capsys):
     """``supervise --out /etc/passwd`` said 'is not empty' and wrote /etc/passwd-2/; reproduce said
