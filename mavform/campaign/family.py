@@ -152,7 +152,20 @@ def _family_table(table, where: str) -> dict:
     out["gains"] = gains
     out["controllers"] = _value(CHOICES, table.get("controllers", list(VARIANTS)), f"{where}family.controllers",
                                 VARIANTS)
+    twice = duplicate(out["controllers"])
+    if twice:                                   # each would fly again and double its rows and the report's counts
+        raise FamilyError(f"{where}family.controllers: {twice!r} given twice; each controller once")
     return out
+
+
+def duplicate(names) -> str | None:
+    """The first name that ``names`` holds twice, else None."""
+    seen = set()
+    for name in names:
+        if name in seen:
+            return name
+        seen.add(name)
+    return None
 
 
 def _check(spec: DrawSpec, duration_s: float, where: str) -> None:

@@ -15,7 +15,9 @@ cancelled, the buffer flushed; the table then holds exactly the runs whose resul
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
+import logging
 import os
 import threading
 import time
@@ -32,6 +34,16 @@ from mavform.campaign.task import run_draw
 POLL_S = 0.5
 #: Dask retries of a task that raised (run_draw itself never raises: this is for Dask's own failures)
 RETRIES = 2
+#: seconds a ``--scheduler`` has to answer, TCP connect and Dask's handshake included (``--connect-timeout``)
+CONNECT_TIMEOUT_S = 30.0
+#: seconds between two looks at the stop flag while the scheduler is checked
+CHECK_POLL_S = 0.1
+#: seconds (at most a tenth of the timeout) between the end of Dask's connect retries and the deadline
+CHECK_GRACE_S = 1.0
+#: seconds a LocalCluster's worker process has to leave after a stop before it is killed
+STOP_KILL_S = 0.5
+NOT_DASK = ("is it a Dask scheduler? (a scheduler listens on 8786 by default; 8787 is its dashboard, which "
+            "speaks HTTP)")
 
 
 @dataclass
@@ -44,21 +56,120 @@ class Outcome:
     wall_s: float
 
 
-def open_client(scheduler: str | None, workers: int | None):
-    """A Dask client: of the scheduler at ``scheduler`` (``tcp://HOST:8786``), else of an embedded LocalCluster
-    with ``workers`` single-threaded worker processes (default: one per core). Its scheduler's HTTP server
-    (the dashboard, when bokeh is installed) takes a free port (``:0``), never the default 8787 that a real
-    scheduler on this machine may hold. Returns (client, cluster or None); the caller closes both."""
+def _handshake_error(address: str, exc: BaseException) -> str:
+    """What went wrong in :func:`_identity`, one line naming ``--scheduler``."""
+    from distributed.comm.core import CommClosedError
+
+    what = f"--scheduler {address}"
+    if isinstance(exc, CommClosedError):        # a listener that hung up on Dask's opening message
+        return f"{what}: the server closed the connection in Dask's handshake; {NOT_DASK}"
+    if isinstance(exc, OSError):                 # refused, unreachable, no such host: retried until the timeout
+        return f"{what}: cannot connect ({' '.join(str(exc).split())}); is the scheduler running?"
+    return f"{what}: does not speak Dask's protocol (its reply is no Dask message); {NOT_DASK}"
+
+
+async def _identity(address: str, timeout_s: float) -> dict:
+    """The scheduler's ``identity`` reply, through Dask's own connect (its handshake) and one request."""
+    from distributed.comm import connect
+    from distributed.core import send_recv
+    from distributed.security import Security
+
+    comm = await connect(address, timeout=timeout_s, **Security().get_connection_args("client"))
+    try:
+        return await send_recv(comm, op="identity")
+    finally:
+        comm.abort()
+
+
+async def _check(address: str, timeout_s: float, stop: threading.Event, clock) -> bool:
+    deadline = clock() + timeout_s
+    # Dask's connect gives up its retries a little earlier, so a silence at the deadline is a connection it made
+    task = asyncio.ensure_future(_identity(address, timeout_s - min(CHECK_GRACE_S, timeout_s / 10)))
+    try:
+        while not task.done():
+            if stop.is_set():
+                return False
+            if clock() >= deadline:
+                raise CampaignError(f"--scheduler {address}: no answer in Dask's protocol within {timeout_s:g} s "
+                                    f"(the connection was accepted); {NOT_DASK}")
+            await asyncio.wait({task}, timeout=min(CHECK_POLL_S, max(deadline - clock(), 0.0)))
+        try:
+            reply = task.result()
+        except Exception as exc:             # MemoryError too: an HTTP reply read as a frame length (3 EiB)
+            raise CampaignError(_handshake_error(address, exc)) from None
+        kind = reply.get("type") if isinstance(reply, dict) else None
+        if not isinstance(kind, str) or "Scheduler" not in kind:
+            raise CampaignError(f"--scheduler {address}: speaks Dask's protocol but is a {kind or 'peer'}, not a "
+                                f"scheduler (point --scheduler at the scheduler, tcp://HOST:8786)")
+        return True
+    finally:
+        if not task.done():
+            task.cancel()
+            await asyncio.wait({task})
+
+
+def check_scheduler(address: str, timeout_s: float, stop: threading.Event, clock=time.monotonic) -> bool:
+    """Whether the Dask scheduler at ``address`` answers within ``timeout_s``, handshake included; False if
+    ``stop`` was set first. Raises :class:`CampaignError` (one line naming ``--scheduler``) for an address that
+    does not parse, refuses, never answers or answers in another protocol.
+
+    Why a check before :class:`distributed.Client`: its ``timeout`` bounds the TCP connect only. A listener that
+    accepts and says nothing held ``Client()`` forever (its handshake read has no timeout; the main thread
+    waits in ``Event.wait`` loops that a signal handler cannot end), and an HTTP server's ``HTTP/1.1`` read as
+    a frame length was a MemoryError. Here the whole exchange runs under one deadline, polled with ``stop``."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    scheme, location = parse_address(address)
+    try:
+        if scheme in ("tcp", "tls"):
+            parse_host_port(location)
+    except ValueError as exc:               # not an address: 'missing port number in address ...'
+        raise CampaignError(f"--scheduler {address!r}: {exc} (expected tcp://HOST:8786)") from None
+    return asyncio.run(_check(address, timeout_s, stop, clock))
+
+
+def open_client(scheduler: str | None, workers: int | None, *, stop: threading.Event | None = None,
+                connect_timeout_s: float = CONNECT_TIMEOUT_S):
+    """A Dask client: of the scheduler at ``scheduler`` (``tcp://HOST:8786``, checked first by
+    :func:`check_scheduler`), else of an embedded LocalCluster with ``workers`` single-threaded worker
+    processes (default: one per core). Its scheduler's HTTP server (the dashboard, when bokeh is installed)
+    takes a free port (``:0``), never the default 8787 that a real scheduler on this machine may hold; its
+    workers log errors only (their warnings are the GIL-bound tasks' "event loop unresponsive" and, at a stop,
+    the cancelled tasks). Returns (client, cluster or None), or (None, None) when ``stop`` was set during the
+    check; the caller closes both (:func:`close_cluster`)."""
     from distributed import Client, LocalCluster
 
     if scheduler:
-        try:
-            return Client(scheduler, timeout="30s"), None
-        except ValueError as exc:           # not an address: 'missing port number in address ...'
-            raise CampaignError(f"--scheduler {scheduler!r}: {exc} (expected tcp://HOST:8786)") from None
+        t0 = time.monotonic()
+        if not check_scheduler(scheduler, connect_timeout_s, stop or threading.Event()):
+            return None, None
+        left_s = max(connect_timeout_s - (time.monotonic() - t0), 1.0)
+        return Client(scheduler, timeout=f"{left_s}s"), None
     cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                           dashboard_address=":0")
+                           dashboard_address=":0", silence_logs=logging.ERROR)
     return Client(cluster), cluster
+
+
+def close_cluster(cluster, *, stopped: bool) -> None:
+    """Close an embedded LocalCluster. After a stop its worker processes get :data:`STOP_KILL_S` to leave
+    before they are killed (a Nanny's own default is 5 s, which made a SIGTERM take 5-6 s): the draws they
+    fly are cancelled anyway, and nothing they hold is kept. The driver's Dask loggers say nothing meanwhile."""
+    if not stopped:
+        cluster.close()
+        return
+
+    async def kill_workers():
+        await asyncio.gather(*(n.close(timeout=STOP_KILL_S) for n in list(cluster.workers.values())),
+                             return_exceptions=True)
+
+    log = logging.getLogger("distributed")
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        cluster.sync(kill_workers)
+        cluster.close()
+    finally:
+        log.setLevel(level)
 
 
 def window(client) -> int:

@@ -33,6 +33,7 @@ from mavform.campaign.families import BUILTIN
 from mavform.campaign.family import Family, FamilyError, parse_family
 from mavform.campaign.rows import SCHEMA
 from mavform.campaign.tomlout import dumps
+from mavform.core.formation import VARIANTS
 from mavform.errors import MavformError
 from mavform.scenario import builtin_dir, builtin_names, load_scenario
 
@@ -44,6 +45,33 @@ FILE_MODE = 0o644
 
 class CampaignError(MavformError, ValueError):
     """A campaign folder or its options do not fit together (one line, as every user error)."""
+
+
+#: what ``--resume`` reads from ``campaign.json``: key -> (what it must be, its check)
+STATE_KEYS = {
+    "family": ("a non-empty string", lambda v: isinstance(v, str) and bool(v)),
+    "family_file": ("a non-empty string", lambda v: isinstance(v, str) and bool(v)),
+    "runs": ("an integer >= 1", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1),
+    "seed": ("an integer >= 0", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0),
+    "controllers": (f"a non-empty list of distinct names from {list(VARIANTS)}",
+                    lambda v: isinstance(v, list) and bool(v) and all(isinstance(c, str) and c in VARIANTS
+                                                                      for c in v) and len(set(v)) == len(v)),
+}
+
+
+def check_state(doc, source: str) -> dict:
+    """``doc`` (a parsed campaign.json) if it holds what :data:`STATE_KEYS` says; else one line naming
+    ``source`` and the first key that is missing or wrong."""
+    if not isinstance(doc, dict):
+        raise CampaignError(f"{source}: damaged, expected a JSON object, got {type(doc).__name__}")
+    for key, (expected, ok) in STATE_KEYS.items():          # a wrong value first: the likelier edit
+        if key in doc and not ok(doc[key]):
+            raise CampaignError(f"{source}: damaged, {key}: expected {expected}, got {doc[key]!r}")
+    missing = [key for key in STATE_KEYS if key not in doc]
+    if missing:
+        raise CampaignError(f"{source}: damaged, missing {', '.join(missing)} (expected the keys "
+                            f"{', '.join(STATE_KEYS)})")
+    return doc
 
 
 def read_family(path: Path) -> tuple[Family, str]:
@@ -117,26 +145,49 @@ class CampaignDir:
     def exists(self) -> bool:
         return (self.root / CAMPAIGN_JSON).exists()
 
-    def create(self, family_text: str, base, state: dict) -> None:
-        """A new campaign: refuses a folder that holds anything but an empty folder."""
+    def check_new(self) -> None:
+        """Refuse ``--out`` for a new campaign unless it is an empty folder or can be made one; writes nothing
+        (the command checks the scheduler between this and :meth:`create`)."""
+        for folder in (self.root, *self.root.parents):
+            if folder.exists() and not folder.is_dir():
+                what = "a file" if folder == self.root else f"under {folder}, a file"
+                raise CampaignError(f"--out {self.root}: {what}, not a folder")
+            if folder.exists():
+                break
         if self.root.exists() and any(self.root.iterdir()):
             hint = "; add --resume to finish it" if self.exists() else ""
             raise CampaignError(f"--out {self.root}: not empty{hint} (a campaign folder is never overwritten)")
-        self.parts.mkdir(parents=True, exist_ok=True)
-        self.scenarios.mkdir(exist_ok=True)
+
+    def create(self, family_text: str, base, state: dict) -> None:
+        """A new campaign: refuses a folder that holds anything but an empty folder."""
+        self.check_new()
+        try:
+            self.parts.mkdir(parents=True, exist_ok=True)
+            self.scenarios.mkdir(exist_ok=True)
+        except OSError as exc:
+            raise CampaignError(f"--out {self.root}: cannot create the folder ({exc.strerror})") from None
         write_text(self.root / FAMILY_TOML, family_text)
         write_text(self.root / BASE_TOML, dumps(scenario_doc(base), "The base scenario of this campaign's family."))
         self.write_state(state)
 
     def reopen(self) -> tuple[Family, object, dict]:
         """The stored family (its base from ``base.toml``) and state of an existing campaign (``--resume``)."""
+        if self.root.exists() and not self.root.is_dir():
+            raise CampaignError(f"--resume: --out {self.root} is a file, not a campaign folder")
         if not self.exists():
             raise CampaignError(f"--resume: {self.root} holds no campaign ({CAMPAIGN_JSON} is missing)")
         family, _ = read_family(self.root / FAMILY_TOML)
         return family, load_scenario(self.root / BASE_TOML), self.state()
 
     def state(self) -> dict:
-        return json.loads((self.root / CAMPAIGN_JSON).read_text())
+        """``campaign.json``, checked (:func:`check_state`)."""
+        path = self.root / CAMPAIGN_JSON
+        try:
+            doc = json.loads(path.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise CampaignError(f"{path}: damaged, not JSON ({exc}); --resume needs the file as the campaign "
+                                f"wrote it") from None
+        return check_state(doc, str(path))
 
     def write_state(self, state: dict) -> None:
         write_text(self.root / CAMPAIGN_JSON, json.dumps(state, indent=2) + "\n")

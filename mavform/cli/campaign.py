@@ -1,6 +1,6 @@
 """``mavform campaign``: Monte Carlo runs of a scenario family on Dask (issue 13, docs/campaigns.md).
 
-    mavform campaign --family FILE --runs N --out DIR [--scheduler tcp://HOST:8786] [--resume]
+    mavform campaign --family FILE --runs N --out DIR [--scheduler tcp://HOST:8786 [--connect-timeout S]] [--resume]
 
 Draws ``seed … seed + N − 1`` of the family (:mod:`mavform.campaign`), each flown offline with the chosen
 controllers on an embedded LocalCluster (one single-threaded worker per core) or on the scheduler given; the
@@ -23,14 +23,31 @@ from mavform.cli.options import CACHE_HELP, add_command, non_negative_int
 from mavform.core.formation import VARIANTS
 
 DEFAULT_RUNS = 1000
+#: ``--connect-timeout`` (mavform.campaign.runner.CONNECT_TIMEOUT_S, not imported: --help needs no Dask)
+CONNECT_TIMEOUT_S = 30.0
 
 
 def _controllers(text: str) -> tuple[str, ...]:
+    from mavform.campaign.family import duplicate
+
     names = tuple(n.strip() for n in text.split(",") if n.strip())
     bad = [n for n in names if n not in VARIANTS]
     if not names or bad:
         raise argparse.ArgumentTypeError(f"expected a comma-separated list of {', '.join(VARIANTS)}, got {text!r}")
+    twice = duplicate(names)
+    if twice:                       # it would fly twice: every row doubled, the report's counts too
+        raise argparse.ArgumentTypeError(f"{twice!r} given twice in {text!r}; name each controller once")
     return names
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text!r}")
+    return value
 
 
 def _positive_int(text: str) -> int:
@@ -53,7 +70,11 @@ def add_parser(sub) -> None:
                    help=f"number of draws (default: {DEFAULT_RUNS}; with --resume: the campaign's, or more)")
     p.add_argument("--out", metavar="DIR", required=True, help="campaign folder (new or empty; or --resume)")
     p.add_argument("--scheduler", metavar="URL", default=None,
-                   help="a running Dask scheduler, tcp://HOST:8786 (default: an embedded LocalCluster)")
+                   help="a running Dask scheduler, tcp://HOST:8786 (default: an embedded LocalCluster); checked "
+                        "before DIR is written")
+    p.add_argument("--connect-timeout", type=_seconds, default=CONNECT_TIMEOUT_S, metavar="S",
+                   help=f"seconds the --scheduler has to answer, TCP connect and Dask's handshake included "
+                        f"(default: {CONNECT_TIMEOUT_S:g})")
     p.add_argument("--workers", type=_positive_int, default=None, metavar="N",
                    help="LocalCluster worker processes (default: one per core)")
     p.add_argument("--controllers", type=_controllers, default=None, metavar="LIST",
@@ -67,10 +88,12 @@ def add_parser(sub) -> None:
 
 
 def _setup(ns):
-    """(campaign dir, family, base scenario, state) for a new campaign or ``--resume``."""
+    """(campaign dir, family, base scenario, state, the family file's text or None) for a new campaign or
+    ``--resume``, checked; nothing is written (a new campaign's folder is made once the Dask client is up)."""
     from mavform.campaign.store import CampaignDir, CampaignError, open_family
 
     cdir = CampaignDir(Path(ns.out))
+    text = None
     if ns.resume:
         family, base, state = cdir.reopen()
         if ns.family is not None or ns.seed is not None or ns.controllers is not None:
@@ -85,20 +108,20 @@ def _setup(ns):
         state = {"family": family.name, "family_file": ns.family or "paper", "runs": ns.runs or DEFAULT_RUNS,
                  "seed": family.seed if ns.seed is None else ns.seed,
                  "controllers": list(ns.controllers or family.controllers), "status": "new"}
-        cdir.create(text, base, state)
+        cdir.check_new()
     family = dataclasses.replace(family, seed=state["seed"], controllers=tuple(state["controllers"]))
-    return cdir, family, base, state
+    return cdir, family, base, state, text
 
 
 def run(ns: argparse.Namespace) -> int:
     from mavform.campaign.progress import Progress
-    from mavform.campaign.runner import open_client, run_campaign
+    from mavform.campaign.runner import close_cluster, open_client, run_campaign
 
-    cdir, family, base, state = _setup(ns)
+    cdir, family, base, state, family_text = _setup(ns)
     from mavform.cli.options import note_offline_airframe
 
     note_offline_airframe(base, "campaign")
-    done = cdir.done_runs()
+    done = cdir.done_runs() if ns.resume else set()
     todo = [i for i in range(state["runs"]) if i not in done]
     stop, received = threading.Event(), []
 
@@ -107,26 +130,23 @@ def run(ns: argparse.Namespace) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    client = cluster = outcome = None
     try:
+        if todo:                    # the scheduler first: a bad --scheduler leaves --out as it was
+            client, cluster = open_client(ns.scheduler, ns.workers, stop=stop, connect_timeout_s=ns.connect_timeout)
+        if client is None and family_text is not None:
+            print(f"mavform campaign: stopped before the first draw; nothing written to {cdir.root}",
+                  file=sys.stderr)
+            return 128 + (received[0] if received else signal.SIGTERM)
+        if family_text is not None:
+            cdir.create(family_text, base, state)
         state["status"] = "running"
         cdir.write_state(state)
         print(f"mavform campaign: {family.name}, {len(todo)} of {state['runs']} draws to run "
               f"({len(done)} done), controllers {','.join(family.controllers)}, into {cdir.root}", file=sys.stderr)
-        try:
-            client, cluster = open_client(ns.scheduler, ns.workers) if todo and not stop.is_set() else (None, None)
-        except BaseException:            # no scheduler (a bad --scheduler, a refused connection): nothing ran
-            state["status"] = "interrupted"
-            cdir.write_state(state)
-            raise
-        try:
+        if client is not None:
             progress = Progress(state["runs"], len(done), sys.stderr, time.monotonic())
-            outcome = run_campaign(client, family, base, cdir, todo, stop=stop, progress=progress) if client \
-                else None
-        finally:
-            if client is not None:
-                client.close()
-            if cluster is not None:
-                cluster.close()
+            outcome = run_campaign(client, family, base, cdir, todo, stop=stop, progress=progress)
         table = cdir.consolidate()
         runs_done = len(set(table["run"].to_pylist()))
         state.update(done=runs_done, errors=len({r for r, e in zip(table["run"].to_pylist(),
@@ -134,6 +154,10 @@ def run(ns: argparse.Namespace) -> int:
                      status="complete" if runs_done >= state["runs"] else "interrupted")
         cdir.write_state(state)
     finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            close_cluster(cluster, stopped=stop.is_set())
         for s, handler in previous.items():
             signal.signal(s, handler)
     session = f"; this session {outcome.ran} in {outcome.wall_s:.1f} s" if outcome else ""
@@ -148,4 +172,3 @@ def run(ns: argparse.Namespace) -> int:
         report = write_report(cdir, table, state)
         print(f"mavform campaign: report in {report}", file=sys.stderr)
     return 0
-

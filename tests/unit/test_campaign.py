@@ -252,10 +252,62 @@ def test_report_has_every_section_and_its_figures(tmp_path):
 
 
 def test_a_scheduler_that_is_not_an_address_is_one_line(tmp_path, capsys):
-    """``--scheduler foo`` was a ValueError traceback from distributed, exit 1."""
+    """``--scheduler foo`` was a ValueError traceback from distributed, exit 1; the folder is not written (the
+    scheduler is checked first), so the same command with a good address then runs."""
     assert main(["campaign", "--runs", "1", "--out", str(tmp_path / "c"), "--scheduler", "foo"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert err[-1] == ("mavform campaign: error: --scheduler 'foo': missing port number in address 'foo' "
                        "(expected tcp://HOST:8786)"), err
-    state = json.loads((tmp_path / "c" / "campaign.json").read_text())
-    assert state["status"] == "interrupted"                   # not "running": nothing runs, --resume starts it
+    assert not (tmp_path / "c").exists()
+
+
+def _error_line(capsys) -> str:
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1, err
+    return err[0]
+
+
+def test_a_controller_given_twice_is_refused_naming_controllers(tmp_path, capsys):
+    """``--controllers proposed,proposed`` flew it twice: every row doubled (22 rows for 11 followers)."""
+    with pytest.raises(SystemExit) as exit_:
+        main(["campaign", "--runs", "1", "--out", str(tmp_path / "c"), "--controllers", "proposed,proposed"])
+    assert exit_.value.code == 2
+    line = _error_line(capsys)
+    assert line.startswith("mavform campaign: error: argument --controllers: 'proposed' given twice"), line
+    assert not (tmp_path / "c").exists()
+    with pytest.raises(FamilyError, match="family.controllers: 'baseline_hinf' given twice"):
+        parse_family({"family": {"controllers": ["baseline_hinf", "proposed", "baseline_hinf"]}}, "twice.toml")
+
+
+@pytest.mark.parametrize("text, message", [
+    ("garbage\n", "damaged, not JSON (Expecting value: line 1 column 1"),
+    ('{"runs": "x"}', "damaged, runs: expected an integer >= 1, got 'x'"),
+    ('{"runs": 2}', "damaged, missing family, family_file, seed, controllers"),
+    ('{"family": "f", "family_file": "f.toml", "runs": 2, "seed": 0, "controllers": ["pid"]}',
+     "damaged, controllers: expected a non-empty list of distinct names"),
+    ("[1, 2]", "damaged, expected a JSON object, got list"),
+    ("\udcff", "damaged, not JSON ('utf-8' codec can't decode"),
+])
+def test_a_damaged_campaign_json_is_one_line_naming_the_file_on_resume(tmp_path, capsys, text, message):
+    """Were tracebacks: json.decoder.JSONDecodeError for garbage, KeyError: 'seed' for {"runs": "x"}."""
+    cdir = CampaignDir(tmp_path / "c")
+    cdir.create("[family]\n", BASE, {})
+    (cdir.root / "campaign.json").write_bytes(text.encode("utf-8", "surrogateescape"))
+    assert main(["campaign", "--out", str(cdir.root), "--resume"]) == 2
+    line = _error_line(capsys)
+    assert line.startswith(f"mavform campaign: error: {cdir.root / 'campaign.json'}: {message}"), line
+
+
+def test_out_that_is_a_file_or_under_one_is_one_line_naming_out(tmp_path, capsys):
+    """Was: 'Not a directory: c1/report.md', which did not say which option."""
+    report = tmp_path / "c1" / "report.md"
+    report.parent.mkdir()
+    report.write_text("# a report\n")
+    assert main(["campaign", "--runs", "1", "--out", str(report)]) == 2
+    assert _error_line(capsys) == f"mavform campaign: error: --out {report}: a file, not a folder"
+    assert main(["campaign", "--runs", "1", "--out", str(report / "sub")]) == 2
+    assert _error_line(capsys) == (f"mavform campaign: error: --out {report / 'sub'}: under {report}, a file, "
+                                   f"not a folder")
+    assert main(["campaign", "--out", str(report), "--resume"]) == 2
+    assert _error_line(capsys).startswith(f"mavform campaign: error: --resume: --out {report} is a file")
+    assert report.read_text() == "# a report\n"
