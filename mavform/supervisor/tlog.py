@@ -4,6 +4,8 @@ Each record is an 8-byte big-endian timestamp (µs since the Unix epoch, wall cl
 packet. The supervisor writes everything it receives (split into packets) and everything it sends, and flushes
 whole records every tick (:class:`TlogWriter`), so a run killed by a signal — even ``kill -9`` — leaves a log that
 parses to its last whole record (``kill -9`` in the middle of a write can tear the last record: see the writer).
+The records are read by :func:`~mavform.supervisor.tlog_reader.iter_tlog`, which resynchronises after damaged
+bytes (overwritten, inserted, in front, a torn tail) and counts what it skipped (:class:`TlogDamage`).
 
 :func:`read_runlog` rebuilds a :class:`~mavform.runlog.RunLog` from a supervisor tlog, for the metrics
 (DESIGN §7) and the figures, from what is on the wire only:
@@ -49,6 +51,7 @@ from __future__ import annotations
 import os
 import re
 import struct
+import sys
 import time
 from pathlib import Path
 
@@ -62,6 +65,7 @@ from mavform.core.detection import threshold
 from mavform.runlog import RunLog
 from mavform.supervisor.publish import FOLLOWERS_PER_CHUNK, FUNNEL_NAME, FUNNEL_SPEC_NAME, STATE_FIELDS, STATE_NAME
 from mavform.supervisor.samples import propagate_samples
+from mavform.supervisor.tlog_reader import TlogDamage, iter_tlog
 
 _TS = struct.Struct(">Q")
 
@@ -79,9 +83,10 @@ class TlogWriter:
     ``kill -9`` *during* a write is the one exception, and no tlog writer can avoid it without padding records:
     Linux checks for a fatal signal before it copies each page (folio) of a ``write`` and returns what it has
     copied (``generic_perform_write``), so the last record can be cut where it crosses a page boundary. The file
-    then ends on a page boundary with less than one record torn off, and readers stop there cleanly, as with the
-    torn tail of any append-only log: :func:`iter_tlog` and pymavlink's tlog reader (so ``mavlogdump.py``) yield
-    every whole record and no BAD_DATA (a test cuts a log at every byte of its last records).
+    then ends on a page boundary with less than one record torn off, and readers stop there, as with the torn
+    tail of any append-only log: :func:`iter_tlog` and pymavlink's tlog reader (so ``mavlogdump.py``) yield
+    every whole record and no BAD_DATA (a test cuts a log at every byte of its last records); ``iter_tlog``
+    counts the torn bytes (:class:`TlogDamage`), and :func:`read_runlog` says so on stderr.
     """
 
     AUTO_FLUSH_BYTES = 1 << 16
@@ -141,31 +146,6 @@ class TlogWriter:
         self.close()
 
 
-def iter_tlog(path):
-    """Yield (timestamp_us, message) for every packet of a tlog; undecodable records are skipped."""
-    data = Path(path).read_bytes()
-    mav = mavlink.MAVLink(None)
-    mav.robust_parsing = True
-    i, n = 0, len(data)
-    while i + 8 < n:
-        (ts,) = _TS.unpack_from(data, i)
-        j = i + 8
-        magic = data[j]
-        if magic == mavlink.PROTOCOL_MARKER_V2 and j + 10 <= n:
-            length = 12 + data[j + 1] + (13 if data[j + 2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)
-        elif magic == mavlink.PROTOCOL_MARKER_V1 and j + 6 <= n:
-            length = 8 + data[j + 1]
-        else:
-            return          # not a tlog record boundary: stop rather than guess
-        packet = data[j:j + length]
-        i = j + length
-        try:
-            msg = mav.decode(bytearray(packet))
-        except Exception:  # noqa: BLE001 - a corrupt record is skipped
-            continue
-        yield ts, msg
-
-
 #: the fault parameters whose PARAM_VALUE (broadcast by a vehicle when set) marks a live fault's onset
 LIVE_FAULT_PARAMS = ("SIM_FLT_AX", "SIM_FLT_AY", "SIM_FLT_AZ", "SIM_FLT_DELTA")
 #: what a take-over asks every follower at its start (RunPhase._start): the fault acting now and its onset in τ
@@ -194,11 +174,14 @@ def _name(msg) -> str:
     return name.rstrip("\x00")
 
 
-def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog:
+def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None, warn: bool = True) -> RunLog:
     """Rebuild the run of the first formation segment of a supervisor tlog (see the module docstring).
 
     ``truth``: what only the simulator knows, ``(faults, wind)`` as made for the scenario by the plant
     (``fleet_faults(scn), fleet_wind(scn)``), fresh (the wind is advanced here); None: ``f_true``/``d_true`` None.
+    Damaged bytes in the part read are skipped (:mod:`mavform.supervisor.tlog_reader`), recorded in
+    ``meta["tlog_damage"]`` (:meth:`TlogDamage.as_dict`; absent from a clean log) and, with ``warn``, told in one
+    line on stderr (``warning: FILE: 1000 bytes skipped in 1 damaged region(s) (records after them kept)``).
     """
     n = scn.n_followers
     t0_ms = None
@@ -219,7 +202,8 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
     autopilot: list[int | None] = [None] * (n + 1)   # HEARTBEAT autopilot per vehicle (how its params are encoded)
     at_start: list[dict | None] = [None] * n   # per follower: SIM_FLT_* in force at the start
     activations: list[tuple[int, float, int]] = []   # (follower, τ announced, time_boot_ms of its sample)
-    for _, msg in iter_tlog(path):
+    damage = TlogDamage()
+    for _, msg in iter_tlog(path, damage):
         mtype = msg.get_type()
         src = msg.get_srcSystem()
         if src == supervisor_sysid:
@@ -287,6 +271,8 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
                     activations.append((src - 2, float(hit.group(1)), last_tb[src - 1] + round(scn.dt_s * 1000)))
             elif mtype == "POSITION_TARGET_LOCAL_NED" and src == 1:
                 leader_acc.setdefault(int(msg.time_boot_ms), np.array([msg.afx, msg.afy, msg.afz]))
+    if damage.regions and warn:
+        print(f"warning: {path}: {damage.describe()}", file=sys.stderr)
     if t0_ms is None or not ticks:
         raise ValueError(f"{path}: no formation ticks (no mf_t0 / mf_state records from sysid {supervisor_sysid})")
 
@@ -380,12 +366,12 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None) -> RunLog
             wind.advance(dt)
             k_sim += 1
     gamma = threshold(scn.gamma_gain, scn.disturbance.d_bar_mps2, scn.dt_s, scn.control.threshold)
+    meta = {"variant": "proposed", "source": str(path), "t0_ms": t0_ms, "armed_by_supervisor": armed,
+            "live_faults": live, "wind_seed_mismatch": other_wind, "fault_schedule_mismatch": other_faults, **clock}
+    if damage.regions:
+        meta["tlog_damage"] = damage.as_dict()
     return RunLog(t, leader, xi, u, h, f_hat, residual, triggers, f_true, d_true, detect_time, gamma,
-                  guard, reinit, None, meta={"variant": "proposed", "source": str(path), "t0_ms": t0_ms,
-                                          "armed_by_supervisor": armed, "live_faults": live,
-                                          "wind_seed_mismatch": other_wind,
-                                          "fault_schedule_mismatch": other_faults, **clock},
-                  bound=bound, in_funnel=in_funnel)
+                  guard, reinit, None, meta=meta, bound=bound, in_funnel=in_funnel)
 
 
 def _fault_clock(n: int, t0_ms: int, armed: bool, activations, at_start, dt_s: float) -> dict:
