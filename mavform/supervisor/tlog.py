@@ -190,6 +190,7 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None, warn: boo
     samples: list[dict[int, np.ndarray]] = [dict() for _ in range(n + 1)]   # per vehicle: tb -> NED (6,)
     leader_acc: dict[int, np.ndarray] = {}
     setpoints: list[dict[int, np.ndarray]] = [dict() for _ in range(n)]
+    echoes: list[dict[int, np.ndarray]] = [dict() for _ in range(n)]   # POSITION_TARGET_LOCAL_NED per follower
     guard = reinit = 0
     last_tb = [-1] * (n + 1)
     param_seen: dict[tuple[int, str], float] = {}
@@ -271,8 +272,17 @@ def read_runlog(path, scn, *, supervisor_sysid: int = 200, truth=None, warn: boo
                     activations.append((src - 2, float(hit.group(1)), last_tb[src - 1] + round(scn.dt_s * 1000)))
             elif mtype == "POSITION_TARGET_LOCAL_NED" and src == 1:
                 leader_acc.setdefault(int(msg.time_boot_ms), np.array([msg.afx, msg.afy, msg.afz]))
+            elif mtype == "POSITION_TARGET_LOCAL_NED":
+                echoes[src - 2].setdefault(int(msg.time_boot_ms), np.array([msg.afx, msg.afy, msg.afz]))
     if damage.regions and warn:
         print(f"warning: {path}: {damage.describe()}", file=sys.stderr)
+    step_ms = round(scn.dt_s * 1000)
+    for i in range(n):
+        if not setpoints[i]:
+            # a ground station's log: the setpoints went to the vehicles only, but each vehicle echoes the command
+            # it flies (at sample k the one of sample k - 1, sitl/fleet_model.py), at the GCS link's rate: u from
+            # those, so the positions between samples are not propagated as if nothing accelerated them
+            setpoints[i] = {tb - step_ms: a for tb, a in echoes[i].items()}
     if t0_ms is None or not ticks:
         raise ValueError(f"{path}: no formation ticks (no mf_t0 / mf_state records from sysid {supervisor_sysid})")
 
