@@ -16,7 +16,7 @@ from pathlib import Path
 
 from mavform.errors import ScenarioError
 from mavform.scenario_model import (  # noqa: F401  (the scenario's types, re-exported for its users)
-    FAULT_SHAPES, Control, Disturbance, FaultSpec, Funnel, Leader, Scenario, preflight,
+    FAULT_SHAPES, Control, Disturbance, FaultSpec, Funnel, Leader, Scenario, preflight, with_followers_checked,
 )
 from mavform.scenario_schema import validate
 

@@ -13,6 +13,9 @@ import numpy as np
 from mavform.errors import ScenarioError
 
 FAULT_SHAPES = ("const", "sin", "one_minus_cos", "ramp")
+#: an extra follower of :meth:`Scenario.with_followers` is at least this far from every other slot: the V
+#: pattern's spacing between ranks (30 m back, 30 m out)
+EXTRA_SPACING_M = 30.0 * 2 ** 0.5
 _SHAPE_KIND = {"const": "step", "sin": "sine", "one_minus_cos": "sine", "ramp": "ramp"}
 
 
@@ -138,7 +141,9 @@ class Scenario:
         The first followers keep the scenario's graph and offsets; every extra follower is pinned to the leader
         and linked both ways to the previous extra one, so H + C stays diagonalisable with a real spectrum
         (the extra block is symmetric), as the decomposed synthesis assumes. Extra offsets continue the
-        V pattern 30 m further back per pair. Faults on followers beyond ``n`` are dropped.
+        V pattern 30 m further back per pair, skipping a slot closer than :data:`EXTRA_SPACING_M` (the pattern's own
+        spacing) to a taken one (a file's formation may hold the pattern's first slots). Faults on followers beyond
+        ``n`` are dropped. The caller runs :func:`preflight` on the result (the separation condition (10)).
         """
         if n == self.n_followers:
             return self
@@ -155,11 +160,32 @@ class Scenario:
             adjacency[i, i - 1] = adjacency[i - 1, i] = 1.0
         offsets = np.zeros((n, 3))
         offsets[:k] = self.offsets_m[:k]
+        slot = k                            # the V pattern's next candidate (its i-th slot: 30 m back per pair)
         for i in range(k, n):
-            rank = 1 + i // 2
-            offsets[i] = [-30.0 * rank, 30.0 * rank * (1 if i % 2 == 0 else -1), 0.0]
+            while True:                     # skip a candidate within the pattern's own spacing of a taken slot
+                rank = 1 + slot // 2
+                candidate = np.array([-30.0 * rank, 30.0 * rank * (1 if slot % 2 == 0 else -1), 0.0])
+                slot += 1
+                if not i or np.linalg.norm(offsets[:i] - candidate, axis=1).min() >= EXTRA_SPACING_M - 1e-9:
+                    break
+            offsets[i] = candidate
         faults = tuple(f for f in self.faults if f.uav <= n)
         return replace(self, pinning=pinning, adjacency=adjacency, offsets_m=offsets, faults=faults)
+
+
+def with_followers_checked(scn: Scenario, n: int, option: str = "--followers") -> tuple[Scenario, list[int]]:
+    """:meth:`Scenario.with_followers` for a command line's ``--followers N``, checked as a file is
+    (:func:`preflight`: it was not, and a file's formation extended by the V pattern could put two followers in
+    one slot, flown 0.0 m apart); an error names the option. Returns the scenario and the UAVs whose faults were
+    dropped (beyond ``n``), for the caller to say."""
+    out = scn.with_followers(n)
+    if out is scn:
+        return out, []
+    try:
+        preflight(out)
+    except ScenarioError as exc:
+        raise type(exc)(f"{option} {n}: the formation extended to {n} followers fails: {exc}") from None
+    return out, sorted({f.uav for f in scn.faults if f.uav > n})
 
 
 def preflight(scn: Scenario) -> None:

@@ -18,7 +18,7 @@ import sys
 try:                         # Ctrl-C while the fleet starts (numpy loads): no traceback
     from mavform.errors import MavformError
     from mavform.link import ports
-    from mavform.scenario import load_scenario
+    from mavform.scenario import load_scenario, with_followers_checked
 except KeyboardInterrupt:
     sys.stderr.write("mavform-sitl: interrupted\n")
     raise SystemExit(0) from None           # as a Ctrl-C once it runs (main)
@@ -200,7 +200,10 @@ def main(argv: list[str] | None = None) -> int:
             autopilot=args.autopilot, airframe=args.airframe)
         options.check()
         if args.followers is not None:
-            scn.with_followers(args.followers)
+            _, dropped = with_followers_checked(scn, args.followers)
+            if dropped:
+                print(f"mavform-sitl: warning: --followers {args.followers}: the scenario's faults on UAV "
+                      f"{', '.join(map(str, dropped))} are not flown (no such follower)", file=sys.stderr)
         asyncio.run(_run(scn, options, args.duration))
     except MavformError as exc:
         print(f"mavform-sitl: error: {exc}", file=sys.stderr)

@@ -18,7 +18,7 @@ from mavform.core.gains import GainSet, sampled_radius
 from mavform.errors import MavformError
 from mavform.gains_default import default_gains
 from mavform.link import ports
-from mavform.scenario import Control, Scenario, load_scenario
+from mavform.scenario import Control, Scenario, load_scenario, with_followers_checked
 
 #: ``--gains`` values that name a design; anything else is a gains.json path.
 GAINS_DESIGNS = ("synthesized", "hand")
@@ -292,7 +292,7 @@ def load_inputs(ns: argparse.Namespace) -> RunInputs:
     anything else is a gains.json path."""
     scn = load_scenario(ns.scenario)
     if getattr(ns, "followers", None) is not None:
-        scn = scn.with_followers(ns.followers)
+        scn = checked_followers(scn, ns.followers, f"mavform {getattr(ns, 'command', '')}".rstrip())
     seed, duration, gains = (getattr(ns, k, None) for k in ("seed", "duration", "gains"))
     if seed is not None:
         scn = dataclasses.replace(scn, seed=seed)
@@ -306,6 +306,15 @@ def load_inputs(ns: argparse.Namespace) -> RunInputs:
             raise MavformError("--gains: expected 'synthesized', 'hand' or a gains.json path, got ''")
         gains_file = gains
     return RunInputs(scn, departures(scn, gains_file), gains_file, use_cache=not getattr(ns, "no_cache", False))
+
+
+def checked_followers(scn: Scenario, n: int, prog: str, option: str = "--followers") -> Scenario:
+    """:func:`mavform.scenario.with_followers_checked`, its dropped faults said in one stderr line."""
+    out, dropped = with_followers_checked(scn, n, option)
+    if dropped:
+        print(f"{prog}: warning: {option} {n}: the scenario's faults on UAV {', '.join(map(str, dropped))} are not "
+              f"flown (no such follower)", file=sys.stderr, flush=True)
+    return out
 
 
 def warn_beyond_authority(scn: Scenario, cmd: str, output: str | None = None, airframe: str | None = None

@@ -281,3 +281,38 @@ def test_a_follower_too_close_to_the_leader_is_refused_before_flight(tmp_path):
         load_scenario(path)
     far = offsets.replace("[-8.0, 0.0, 0.0]", "[-26.0, 0.0, 0.0]")
     assert load_scenario(write(tmp_path, "far.toml", f'base = "paper"\n[formation]\noffsets_m = {far}\n'))
+
+
+TWO_BACK = """base = "paper"
+faults = []
+[graph]
+pinning = [1, 1]
+adjacency = [[0, 1], [1, 0]]
+[formation]
+offsets_m = [[-60.0, 60.0, 0.0], [-60.0, -60.0, 0.0]]
+"""
+
+
+def test_extra_followers_never_take_a_files_slot_and_the_extension_is_checked(tmp_path, capsys):
+    """Was: ``--followers 4`` on this file put UAVs 3 and 4 on the V pattern's (-60, ±60), UAVs 1 and 2's own
+    slots: flown 0.0 m apart, accepted (the separation condition (10) was checked on the file, not on its
+    extension)."""
+    from mavform.cli import main
+    from mavform.scenario_model import EXTRA_SPACING_M
+
+    scn = load_scenario(write(tmp_path, "two.toml", TWO_BACK)).with_followers(4)
+    gaps = [np.linalg.norm(a - b) for i, a in enumerate(scn.offsets_m) for b in scn.offsets_m[i + 1:]]
+    assert min(gaps) >= EXTRA_SPACING_M - 1e-9
+    ref = load_scenario()                                    # the built-in's extension is what it was
+    assert ref.with_followers(6).offsets_m[4:].tolist() == [[-90.0, 90.0, 0.0], [-90.0, -90.0, 0.0]]
+    # an extension that fails (10) is refused before the flight, naming the option; dropped faults are said
+    wide = write(tmp_path, "wide.toml", TWO_BACK.replace('[formation]', '[formation]\nsafe_distance_m = 45.0')
+                 .replace("-60.0, 60.0", "-100.0, 100.0").replace("-60.0, -60.0", "-100.0, -100.0"))
+    load_scenario(wide)                                      # the file itself is fine
+    assert main(["reproduce", "--scenario", str(wide), "--followers", "4", "--no-figures",
+                 "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "--followers 4: the formation extended to 4 followers fails:" in err and err.count("\n") == 1
+    assert main(["reproduce", "--followers", "2", "--no-figures", "--duration", "2", "--gains", "hand",
+                 "--out", str(tmp_path / "r2")]) == 0
+    assert "--followers 2: the scenario's faults on UAV 3 are not flown (no such follower)" in capsys.readouterr().err
