@@ -94,8 +94,8 @@ class StopSignals:
     def load(self, ns):
         """The run's inputs (:class:`~mavform.cli.options.RunInputs`) and gains, loaded (and synthesized on a cache
         miss) outside the loop; None if a stop signal came first (the caller returns :meth:`exit_status`)."""
-        from mavform.cli.options import (load_inputs, warn_beyond_authority, warn_unprofiled_airframe,
-                                         warn_unstable_gains)
+        from mavform.cli.options import (check_observer_interval, load_inputs, warn_beyond_authority,
+                                         warn_unprofiled_airframe, warn_unstable_gains)
 
         try:
             with self.outside_loop():
@@ -106,6 +106,7 @@ class StopSignals:
                                          getattr(ns, "airframe", None))
                 gains = inputs.gains()
                 warn_unstable_gains(inputs.scn, gains, self.cmd)
+                check_observer_interval(inputs.scn, gains, self.cmd)
                 return inputs, gains
         except KeyboardInterrupt:
             print(f"mavform {self.cmd}: stopped before the run started", file=sys.stderr)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from mavform.core.gains import GainSet, sampled_radius
-from mavform.errors import MavformError
+from mavform.errors import MavformError, ScenarioError
 from mavform.gains_default import default_gains
 from mavform.link import ports
 from mavform.scenario import Control, Scenario, load_scenario, with_followers_checked
@@ -376,6 +376,41 @@ def _tuned_models() -> set[str]:
     from sitl.fw_attitude_loop import MODEL_GAINS
 
     return set(MODEL_GAINS)
+
+
+def check_observer_interval(scn: Scenario, gains: GainSet, cmd: str) -> str | None:
+    """The fault observer over events ``trigger.min_interval_s`` apart
+    (:func:`mavform.core.observer.event_interval_radius`): a radius ≥ 1 diverges (refused, one line, exit 2: the
+    estimates of a 0.5 s run reached 1e31 m/s², read by the supervisor as a loss of authority), one above
+    :data:`~mavform.core.observer.EVENT_INTERVAL_MARGIN` keeps no margin (one stderr line; the run goes on).
+    Each names the largest interval, a multiple of the sample period, that keeps the margin. Not for the
+    paper's zero-order hold or the periodic rule (an event at every sample). Returns the warning line."""
+    from mavform.core.formation import observer_gains
+    from mavform.core.observer import EVENT_INTERVAL_MARGIN, event_interval_radius
+
+    ctl = scn.control
+    if ctl.trigger_hold != "model" or ctl.trigger == "periodic":
+        return None
+    L, G = observer_gains(scn, gains)
+    amp = scn.observer_perturbation
+    radius = event_interval_radius(L, G, scn.min_interval_s, amp)
+    if radius <= EVENT_INTERVAL_MARGIN:
+        return None
+    k, good = 1, None
+    while k * scn.dt_s < scn.min_interval_s - 1e-12:
+        if event_interval_radius(L, G, k * scn.dt_s, amp) > EVENT_INTERVAL_MARGIN:
+            break
+        good, k = k * scn.dt_s, k + 1
+    hint = (f"trigger.min_interval_s <= {good:g} s keeps a margin" if good is not None
+            else "no shorter interval keeps a margin with these observer gains")
+    what = (f"trigger.min_interval_s = {scn.min_interval_s:g}: over events that far apart the fault observer's "
+            f"error {'grows' if radius >= 1 else 'barely shrinks'} (spectral radius {radius:.3g} per interval"
+            f"{'' if radius >= 1 else f', above {EVENT_INTERVAL_MARGIN:g}'}; docs/control.md)")
+    if radius >= 1.0:
+        raise ScenarioError(f"{what}: its fault estimates diverge; {hint}")
+    line = f"mavform {cmd}: warning: {what}: expect poor fault estimates; {hint}"
+    print(line, file=sys.stderr, flush=True)
+    return line
 
 
 def warn_unstable_gains(scn: Scenario, gains: GainSet, cmd: str) -> str | None:

@@ -20,8 +20,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from mavform.cli.options import (CACHE_HELP, add_command, add_gains_option, add_run_folder_options,
-                                 add_scenario_options, load_inputs, note_offline_airframe, warn_beyond_authority,
-                                 warn_unstable_gains)
+                                 add_scenario_options, check_observer_interval, load_inputs, note_offline_airframe,
+                                 warn_beyond_authority, warn_unstable_gains)
 from mavform.cli.runfolder import GAINS_JSON, METRICS_JSON, make_run_dir, summary_table, write_run_folder
 from mavform.gainsfile import write_gains
 from mavform.reproduce import simulate, simulate_many
@@ -102,6 +102,7 @@ def _reproduce(ns: argparse.Namespace, inputs, out: Path) -> int:
     note_offline_airframe(inputs.scn, "reproduce")
     scn, gains = inputs.scn, inputs.gains()
     warn_unstable_gains(scn, gains, "reproduce")
+    check_observer_interval(scn, gains, "reproduce")
     t0 = time.perf_counter()
     logs = simulate_variants(scn, gains, figures=not ns.no_figures)
     t_sim = time.perf_counter() - t0

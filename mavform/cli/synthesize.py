@@ -11,7 +11,7 @@ import argparse
 import os
 import time
 
-from mavform.cli.options import CACHE_HELP, add_command, add_scenario_options, load_inputs
+from mavform.cli.options import CACHE_HELP, add_command, add_scenario_options, check_observer_interval, load_inputs
 from mavform.errors import MavformError
 from mavform.gains_default import store_synthesized, synthesize
 from mavform.gainsfile import write_gains
@@ -42,6 +42,7 @@ def run(ns: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     gains = synthesize(scn, printed=True)             # this command reports the printed LMI's verdict
     print(format_report(gains))
+    check_observer_interval(scn, gains, "synthesize")
     print(f"total (synthesis + verification): {time.perf_counter() - t0:.2f} s")
     if not ns.no_cache:
         store_synthesized(scn, gains)

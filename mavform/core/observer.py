@@ -213,3 +213,50 @@ class EventTriggeredObserver:
     def trigger_fraction(self) -> np.ndarray:
         """Events / samples per follower."""
         return self.event_count / np.maximum(self.sample_count, 1)
+
+
+#: below this spectral radius of the error over one minimum interval (:func:`event_interval_radius`) the
+#: observer keeps a margin; Section 5's ℓ0 = 0.025 s: 0.76. Measured on Section 5 (docs/control.md): ℓ0 = 0.2 / 0.3 s
+#: (radius 0.88 / 0.89) 0 funnel violations, 0.25 s (0.93) 82, 0.35 s (1.25) 271 and f̂ at 845 % of f + d
+EVENT_INTERVAL_MARGIN = 0.9
+
+
+def event_interval_radius(L: np.ndarray, G: np.ndarray, interval_s: float, amplitude: float = 0.0) -> float:
+    """Spectral radius of the observer's error over one event period ``interval_s``, the worst of the gain
+    perturbation frozen at −a, 0, +a (``hold="model"``).
+
+    With the fault constant and no wind, the errors e = [Ξ̂ − Ξ, f̂ − f, Ξ* − Ξ] of (21) with the model hold obey
+    ė_Ξ = (Λ − L̄) e_Ξ + 𝔓 e_f + L̄ e*, ė_f = G L̄ (e* − e_Ξ), ė* = Λ e* + 𝔓 e_f, and an event resets e* = 0. When
+    the rule wants an event at every allowed instant (the error large) the events are ℓ0 apart, and the error
+    over one period is R e^{A ℓ0} (R zeroes e*): a radius ≥ 1 grows it at every event, whatever the rule (the
+    fault estimates of a ℓ0 = 0.5 s run reached 1e31 m/s²). The paper gives no bound on ℓ0 (it only keeps
+    Zeno behaviour out)."""
+    radius = 0.0
+    reset = np.eye(15)
+    reset[9:, 9:] = 0.0
+    for p in {-amplitude, 0.0, amplitude}:
+        Lp = L + p * np.eye(6)
+        A = np.zeros((15, 15))
+        A[:6, :6] = LAMBDA - Lp
+        A[:6, 6:9] = PFRAK
+        A[:6, 9:] = Lp
+        A[6:9, :6] = -G @ Lp
+        A[6:9, 9:] = G @ Lp
+        A[9:, 6:9] = PFRAK
+        A[9:, 9:] = LAMBDA
+        radius = max(radius, float(np.abs(np.linalg.eigvals(reset @ _expm(A * interval_s))).max()))
+    return radius
+
+
+def _expm(M: np.ndarray) -> np.ndarray:
+    """e^M by scaling and squaring a degree-16 Taylor polynomial (numpy only: ``supervise``'s start path loads
+    no scipy, issue 12); to ≈ 1e-14 relative for the small matrices here (scipy's ``expm`` in a test)."""
+    s = max(0, int(np.ceil(np.log2(max(np.abs(M).sum(axis=1).max(), 1e-300) / 0.25))))
+    A = M / 2.0 ** s
+    out = term = np.eye(M.shape[0])
+    for k in range(1, 17):
+        term = term @ A / k
+        out = out + term
+    for _ in range(s):
+        out = out @ out
+    return out
