@@ -123,6 +123,7 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
         self.duration_s = duration_s
         self.counters = SupervisorCounters()
         self.extra_vehicles: set[int] = set()      # sysids of vehicles heard beyond the scenario's (not flown)
+        self._other_supervisor_at = None            # where a HEARTBEAT with our sysid came from (said once)
         self.restarted: set[int] = set()        # vehicles k that restarted under us (their clock reset)
         self._wind_said: dict[int, float] = {}  # follower k -> the wind bound above d̄ warned of (FleetEvents)
         self.windy: set[int] = set()            # followers k ever warned of so (the run folder's summary)

@@ -103,7 +103,9 @@ class Receiving:
             src = msg.get_srcSystem()
             if not 1 <= src <= v:
                 self.counters.unknown_sysid += 1
-                if (src != self.options.sysid and msg.get_type() == "HEARTBEAT"
+                if msg.get_type() == "HEARTBEAT" and src == self.options.sysid:
+                    self._another_supervisor(addr)
+                elif (msg.get_type() == "HEARTBEAT"
                         and msg.type not in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)):
                     self.extra_vehicles.add(src)        # a vehicle the scenario does not have (said at the start)
                 continue
@@ -138,6 +140,18 @@ class Receiving:
             elif mtype == "POSITION_TARGET_LOCAL_NED":
                 self._on_target(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx,
                                     msg.afy, msg.afz, msg.yaw, msg.yaw_rate, msg.type_mask, msg.coordinate_frame))
+
+    def _another_supervisor(self, addr: Address) -> None:
+        """A HEARTBEAT with our own sysid: another supervisor is on this link (this one listening on a GCS port a
+        flying supervisor's telemetry reaches). Both would command the followers, and the second's stop would
+        loiter the first's formation: said once, at WARNING (a probe had a second `supervise` on the GCS port
+        take the fleet over as "a fleet in flight", without a word)."""
+        if self._other_supervisor_at is None:
+            self._other_supervisor_at = addr
+            self.event(mavlink.MAV_SEVERITY_WARNING,
+                       f"another supervisor (sysid {self.options.sysid}, from {addr[0]}:{addr[1]}) is on this link: "
+                       f"two supervisors would command the same followers; stop one (or give this one "
+                       f"--sysid and the fleet's supervisor link)")
 
     def _from_route(self, sysid: int, via: int, addr: Address) -> bool:
         """Whether a HEARTBEAT, an ACK or an echo of ``sysid`` comes from where its samples come from (any address

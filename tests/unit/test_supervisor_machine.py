@@ -429,3 +429,23 @@ def test_a_silent_fleet_is_reported_again_while_the_supervisor_waits():
     assert len(silent) == 3 and silent[0] == "no telemetry for 3 s (wall)"
     assert all("still waiting for the fleet" in text and "SIGTERM" in text for text in silent[1:])
     assert [int(text.split()[3]) for text in silent[1:]] == [34, 65]
+
+
+def test_another_supervisors_heartbeat_is_said_once():
+    """A second ``supervise`` listening on a port a flying supervisor's telemetry reaches (its GCS port) took the
+    fleet over as "a fleet in flight" without a word; both then commanded the followers. A HEARTBEAT with our own
+    sysid from elsewhere is now said, once."""
+    from mavform.link.codec import MavCodec
+
+    pair = PeerPair(short(4.0, faults=()), GAINS)
+    pair.run_until(2.0)
+    assert not pair.first_text("another supervisor")
+    other = MavCodec(200, 191)
+    beat = other.encode(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                                          0, 0, mavlink.MAV_STATE_ACTIVE, 3))
+    for _ in range(5):
+        pair.machine.receive_datagram(beat, ("127.0.0.1", 31999), pair.t_s, 0)
+    pair.run_until(3.0)
+    said = [e for e in pair.texts() if "another supervisor" in e.text]
+    assert len(said) == 1 and "127.0.0.1:31999" in said[0].text and said[0].severity == mavlink.MAV_SEVERITY_WARNING
+    assert pair.machine.counters.errors == 0
