@@ -121,6 +121,7 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
         self.future_tol_ms = max(3 * self.dt_ms, 60)     # a sample may lead the fleet's clock by this much
         self._route_candidate: dict[int, tuple[int, Address, int]] = {}   # sysid -> (via, addr, samples)
         self.duration_s = duration_s
+        self.finished = False                       # --duration reached: no tick after the one that ended it
         self.counters = SupervisorCounters()
         self.extra_vehicles: set[int] = set()      # sysids of vehicles heard beyond the scenario's (not flown)
         self._other_supervisor_at = None            # where a HEARTBEAT with our sysid came from (said once)
@@ -412,8 +413,9 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
     # the tick (telemetry time)
     def _tick(self, T: int) -> None:
         self.counters.ticks += 1
-        if self.aborted is not None:         # abort(): nothing more is started or streamed
-            return
+        if self.aborted is not None or self.finished:     # abort(), or --duration reached: nothing more is ticked
+            return                          # (a lockstep fleet's next sample came before the shell stopped: the
+                                            # run's log ended 0.02 s after --duration, a fault at its end "missed")
         phase = self.phase
         if phase is Phase.DISCOVER:
             if self.hb_seen.all():
@@ -447,6 +449,7 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
             elif self.duration_s is not None and self.T_r is not None and \
                     (T - self.T_r) / 1000.0 >= self.duration_s - 1e-9:
                 self._events.append(Finished((T - self.T_r) / 1000.0))   # the clock ran on: --duration ends it
+                self.finished = True
             return
         self._formation_tick(T)
 

@@ -369,6 +369,7 @@ class RunPhase:
         self._publish_funnel_changes(T)
         if self.duration_s is not None and t >= self.duration_s - 1e-9:
             self._events.append(Finished(t))
+            self.finished = True
 
     def _take_out_clamped(self, T: int) -> None:
         """The followers the echoes found flying clamped commands (:mod:`mavform.supervisor.echoes`): out of the

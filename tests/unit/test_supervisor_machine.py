@@ -449,3 +449,14 @@ def test_another_supervisors_heartbeat_is_said_once():
     said = [e for e in pair.texts() if "another supervisor" in e.text]
     assert len(said) == 1 and "127.0.0.1:31999" in said[0].text and said[0].severity == mavlink.MAV_SEVERITY_WARNING
     assert pair.machine.counters.errors == 0
+
+
+def test_the_run_ends_at_its_duration_not_a_tick_later():
+    """``demo --lockstep --duration 20``: the fleet's next sample came before the shell stopped, and was ticked:
+    the log ended at 20.02 s and UAV 2's fault at 20.0 s was 'never detected' (offline: 'after the end')."""
+    pair = PeerPair(short(3.0, faults=()), GAINS, duration_s=3.0)
+    pair.run_until(5.0)
+    m = pair.machine
+    finished = [e for e in pair.events if isinstance(e, Finished)]
+    assert len(finished) == 1 and finished[0].t_s == pytest.approx(3.0)
+    assert m.finished and m.t_s == pytest.approx(3.0)
