@@ -292,3 +292,21 @@ def test_a_failing_printed_theorem3_is_recorded_not_raised(scn, monkeypatch):
     monkeypatch.setattr(driver, "printed_theorem3", boom)
     out = driver._printed_diagnostic(scn)
     assert out.to_json() == {"status": "error", "reason": "_Panic: solver panicked"}
+
+
+def test_an_eta_the_comparison_observer_lmi_cannot_meet_does_not_block_the_gains():
+    """``trigger.eta = 1`` (the paper's range is [0, 1]): the observer LMI, a comparison design only, is infeasible,
+    and that refused the whole synthesis with a dump of 12 tuples naming no key. Now the gains flown (the
+    structured observer) come, the report says the comparison is infeasible, and ``observer_G = "lmi"``, which
+    flies it, is refused in a line naming trigger.eta."""
+    import dataclasses
+
+    from mavform.core.synthesis import design_observer, design_observer_lmi
+    from mavform.errors import SynthesisInfeasible
+    from mavform.scenario import load_scenario
+
+    scn = dataclasses.replace(load_scenario(), eta=1.0)
+    obs = design_observer(scn)
+    assert obs.lmi_design is None and obs.to_json()["lmi_design"] is None and obs.slowest_tau_s < 1.0
+    with pytest.raises(SynthesisInfeasible, match=r"observer_G = 'lmi'.*trigger\.eta = 1 .*a smaller trigger\.eta"):
+        design_observer_lmi(scn)

@@ -105,11 +105,12 @@ def format_report(gains: GainSet) -> str:
                      f"{e.get('sample_period_s')} s; observer slowest tau = "
                      f"{e.get('observer', {}).get('slowest_tau_s', float('nan')):.3f} s")
         obs = e.get("observer", {})
-        lmi = obs.get("lmi_design", {})
+        lmi = obs.get("lmi_design")
+        compare = ("infeasible at this trigger.eta (control.observer_G = \"lmi\" cannot fly it)" if lmi is None else
+                   f"alpha = {lmi.get('alpha')}, g = {lmi.get('g')}, slowest tau = "
+                   f"{lmi.get('slowest_tau_s', float('nan')):.3f} s (control.observer_G = \"lmi\")")
         lines.append(f"observer: {obs.get('design')} (poles at -{obs.get('pole')}); LMI certificate with the "
-                     f"trigger error: {obs.get('lmi_certificate_with_trigger')}; LMI design for comparison: "
-                     f"alpha = {lmi.get('alpha')}, g = {lmi.get('g')}, slowest tau = "
-                     f"{lmi.get('slowest_tau_s', float('nan')):.3f} s (control.observer_G = \"lmi\")")
+                     f"trigger error: {obs.get('lmi_certificate_with_trigger')}; LMI design for comparison: {compare}")
         cert = obs.get("certificate", {})
         rs = cert.get("repeated_scalar", {})
         if rs:

@@ -237,7 +237,7 @@ class ObserverDesign:
     pole: float
     lmi_certificate_with_trigger: str
     certificate: ObserverCertificate
-    lmi_design: ObserverLMIDesign
+    lmi_design: ObserverLMIDesign | None     # None: the comparison LMI is infeasible at this η
     lmi_solve_time_s: float
     eta: float
     amplitude: float
@@ -246,7 +246,8 @@ class ObserverDesign:
         """The ``observer`` entry of gains.json (DESIGN §9)."""
         return {"alpha": self.alpha, "g": self.g, "slowest_tau_s": self.slowest_tau_s, "design": self.design,
                 "pole": self.pole, "lmi_certificate_with_trigger": self.lmi_certificate_with_trigger,
-                "certificate": self.certificate.to_json(), "lmi_design": self.lmi_design.to_json(),
+                "certificate": self.certificate.to_json(),
+                "lmi_design": None if self.lmi_design is None else self.lmi_design.to_json(),
                 "eta": self.eta, "amplitude": self.amplitude}
 
 
@@ -298,8 +299,11 @@ def _design_observer(eta: float, pi_gain: float, amp: float, alpha: float) -> Ob
     else:
         eta_cert = 0.0
     t_solve += poly.solve_time_s
-    lmi = _design_observer_lmi(eta, pi_gain, amp, alpha)
-    t_solve += lmi.lmi_solve_time_s
+    try:                            # a comparison only (control.observer_G = "lmi" flies it): never blocks the gains
+        lmi = _design_observer_lmi(eta, pi_gain, amp, alpha)
+        t_solve += lmi.lmi_solve_time_s
+    except SynthesisInfeasible:     # e.g. trigger.eta = 1: the S-procedure bound on (23) leaves no margin
+        lmi = None
     certificate = ObserverCertificate(cert_status, CERT_ALPHA, poly_no_trigger, poly_eta, eta, eta_cert,
                                       gain, w_peak, eta_sg)
     return ObserverDesign(L, G, None, OBSERVER_POLE, tau_s, "pole placement", OBSERVER_POLE, cert_status,
@@ -325,5 +329,8 @@ def _design_observer_lmi(eta: float, pi_gain: float, amp: float, alpha: float) -
             tau_s = observer_slowest_tau(L, G, amp)
             if tau_s < 1.0:
                 return ObserverLMIDesign(L, G, a, g, tau_s, t_solve, tuple(tried))
-    raise SynthesisInfeasible("infeasible", f"observer LMI: no (alpha, g) gave a verified slowest τ < 1 s: {tried}")
+    raise SynthesisInfeasible("infeasible", f"control.observer_G = 'lmi': the observer LMI gives no verified slowest "
+                                            f"τ < 1 s at trigger.eta = {eta:g} (tried alpha 1.5 / 1.25 / 1, g 2-6: "
+                                            f"{sum(t[2] == 'infeasible' for t in tried)} of {len(tried)} infeasible); "
+                                            f"a smaller trigger.eta, or observer_G = 'designed'")
 
