@@ -37,7 +37,8 @@ def add_parser(sub) -> None:
     add_scenario_options(p)
     add_gains_option(p)
     add_run_folder_options(p, contents="metrics.json, gains.json and the figures",
-                           duration_help="time to simulate, s (default: the scenario's, 40 s)")
+                           duration_help=lambda scn: f"time to simulate, s (default: the scenario's, "
+                                                     f"{scn.duration_s:g} s)")
     p.set_defaults(func=run)
 
 

@@ -219,6 +219,9 @@ def test_demo_help_describes_the_scenario_in_use(tmp_path, capsys):
         main(["demo", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "leader + 4 followers" in text and "(default: the scenario's, 40 s)" in text
+    with pytest.raises(SystemExit):                 # reproduce said 40 s whatever the file
+        main(["reproduce", "--scenario", str(six), "--help"])
+    assert "(default: the scenario's, 25 s)" in " ".join(capsys.readouterr().out.split())
 
 
 def test_funnel_start_defaults_to_predicted_and_the_paper_start_is_selectable(tmp_path):
