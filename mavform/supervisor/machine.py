@@ -125,6 +125,7 @@ class SupervisorMachine(Receiving, RunPhase, FleetEvents):
         self.counters = SupervisorCounters()
         self.extra_vehicles: set[int] = set()      # sysids of vehicles heard beyond the scenario's (not flown)
         self._other_supervisor_at = None            # where a HEARTBEAT with our sysid came from (said once)
+        self._two_sources: set[int] = set()         # sysids whose samples also came from a second address (said)
         self.restarted: set[int] = set()        # vehicles k that restarted under us (their clock reset)
         self._wind_said: dict[int, float] = {}  # follower k -> the wind bound above d̄ warned of (FleetEvents)
         self.windy: set[int] = set()            # followers k ever warned of so (the run folder's summary)

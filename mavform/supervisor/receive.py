@@ -36,6 +36,7 @@ ACCEL_LAGGED = "accel setpoints flown through the attitude loops"
 SLOW_MSGIDS = frozenset({-1, mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
                          mavlink.MAVLINK_MSG_ID_STATUSTEXT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE})
 ROUTE_CONFIRM = 3                  # accepted samples from a new address before a vehicle's route moves there
+ROUTE_SILENT_S = 0.5               # ... and only once its route has sent no accepted sample for this long (wall)
 
 
 class Receiving:
@@ -66,6 +67,8 @@ class Receiving:
                 self.counters.unknown_sysid += 1
                 continue
             if msgid == wire.ID_LOCAL_POSITION_NED:
+                if self._foreign_sample(src, via, addr):
+                    continue
                 if self._on_sample(src - 1, wire.unpack(wire.LOCAL_POSITION, payload)):
                     sampled.append(src - 1)
                     self._learn(src, via, addr)
@@ -131,6 +134,8 @@ class Receiving:
                 elif src >= 2 and self.adapter is None and text.startswith(ACCEL_LAGGED):
                     self.accel_lagged(k)
             elif mtype == "LOCAL_POSITION_NED":          # MAVLink 1 from some other autopilot
+                if self._foreign_sample(src, via, addr):
+                    continue
                 if self._on_sample(k, (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)):
                     self._learn(src, via, addr)
             elif mtype == "PARAM_VALUE":
@@ -152,6 +157,25 @@ class Receiving:
                        f"another supervisor (sysid {self.options.sysid}, from {addr[0]}:{addr[1]}) is on this link: "
                        f"two supervisors would command the same followers; stop one (or give this one "
                        f"--sysid and the fleet's supervisor link)")
+
+    def _foreign_sample(self, sysid: int, via: int, addr: Address) -> bool:
+        """Whether a sample of ``sysid`` comes from another address than its route while the route streams (an
+        accepted sample from it within :data:`ROUTE_SILENT_S` of wall time): then it is not taken, only counted,
+        and the first is said (a probe on an unsigned link: a forger's samples at 200 Hz moved a follower's route
+        and took its setpoints, all four detectors fired; two samples an hour ahead ended the run). A route that
+        has gone quiet (a fleet restarted on another port, a NAT rebinding) moves after :data:`ROUTE_CONFIRM`
+        samples from the new address, as before. Signing refuses forged samples outright (docs/security.md)."""
+        route = self.outbox.routes.get(sysid)
+        if route is None or route == (via, addr) or self._last_rx_s - self.sample_rx_s[sysid - 1] > ROUTE_SILENT_S:
+            return False
+        self.counters.foreign_source += 1
+        if sysid not in self._two_sources:
+            self._two_sources.add(sysid)
+            self.event(mavlink.MAV_SEVERITY_WARNING,
+                       f"sysid {sysid} heard from two addresses ({route[1][0]}:{route[1][1]}, its samples' route, and "
+                       f"{addr[0]}:{addr[1]}): the second's samples are ignored while the first streams (a second "
+                       f"fleet, or a forger: sign the link, docs/security.md)")
+        return True
 
     def _from_route(self, sysid: int, via: int, addr: Address) -> bool:
         """Whether a HEARTBEAT, an ACK or an echo of ``sysid`` comes from where its samples come from (any address

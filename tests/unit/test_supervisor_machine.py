@@ -354,9 +354,13 @@ def test_one_forged_packet_moves_nothing():
     for data in (future, huge, *[hb] * 10, b"\xfd" * 65_000):
         m.receive_datagram(data, spy, pair.t_s, 0)
     c = m.counters
-    assert c.samples_future == 1 and c.samples_invalid == 1 and c.oversize_datagrams == 1
+    # from another address while the follower streams: not even judged (samples and HEARTBEATs alike)
+    assert c.foreign_source == 12 and c.samples_future == 0 and c.samples_invalid == 0 and c.oversize_datagrams == 1
+    for data in (future, huge):                  # the same from the follower's own address: judged, refused
+        m.receive_datagram(data, route[1], pair.t_s, 0)
+    assert c.samples_future == 1 and c.samples_invalid == 1
     assert m.outbox.routes[3] == route and c.routes_moved == 0
-    assert c.foreign_source == 10 and c.out_events == 0 and m.fstate[1] == FState.ACTIVE
+    assert c.out_events == 0 and m.fstate[1] == FState.ACTIVE
     sent_before = pair.setpoints_to.get(2, 0)
     pair.run_until(12.0)
     assert pair.setpoints_to[2] - sent_before >= int(7.5 / DT)          # still every sample, to the real address
@@ -460,3 +464,33 @@ def test_the_run_ends_at_its_duration_not_a_tick_later():
     finished = [e for e in pair.events if isinstance(e, Finished)]
     assert len(finished) == 1 and finished[0].t_s == pytest.approx(3.0)
     assert m.finished and m.t_s == pytest.approx(3.0)
+
+
+def test_samples_from_a_second_address_are_ignored_while_the_route_streams():
+    """A probe on an unsigned link: a forger sending sysid 3's LOCAL_POSITION_NED (2 m off, one step ahead) from its
+    own address moved the follower's route after 3 samples and took its setpoints; all four detectors fired, 111
+    funnel violations. Now its samples are counted, the first said, and the formation flies on."""
+    from mavform.link.codec import MavCodec
+
+    pair = PeerPair(short(10.0, faults=()), GAINS)
+    forger, orig = MavCodec(3, 1), pair._to_machine
+
+    def with_forger(k, data, now_s):
+        orig(k, data, now_s)
+        if k != 2 or not 3.0 <= pair.t_s < 7.0:
+            return
+        for m in MavCodec(250, 190).decode(data):
+            if m.get_type() == "LOCAL_POSITION_NED":
+                for _ in range(4):              # 200 Hz against the vehicle's 50
+                    fake = forger.encode(mavlink.MAVLink_local_position_ned_message(
+                        m.time_boot_ms + 20, m.x + 2.0, m.y, m.z, m.vx, m.vy, m.vz))
+                    pair.machine.receive_datagram(fake, ("127.0.0.1", 31000), now_s, 0)
+    pair._to_machine = with_forger
+    pair.run_until(10.0)
+    m = pair.machine
+    said = [e for e in pair.texts() if "heard from two addresses" in e.text]
+    assert len(said) == 1 and "sysid 3" in said[0].text and "127.0.0.1:31000" in said[0].text
+    assert m.counters.routes_moved == 0 and m.counters.foreign_source >= 4 * 150
+    assert m.outbox.routes[3] == (0, pair.addr(2))
+    assert not m.core.detector.detected.any() and len(m.core.funnels.violations) == 0
+    assert float(np.linalg.norm(m.last_result.h[:, :3], axis=1).max()) < 0.05
