@@ -95,7 +95,9 @@ def test_an_attitude_output_for_the_other_autopilot_is_refused_at_discovery(outp
 @pytest.mark.parametrize("output,autopilot", [("px4-attitude", "px4"), ("ardupilot-attitude", "ardupilot")])
 def test_attitude_output_flies_the_matching_profile_without_sockets(output, autopilot):
     scn = dataclasses.replace(load_scenario("scenarios/paper-realistic.toml"), duration_s=3.0)
-    pair = PeerPair(scn, hand_gains(), options=SupervisorOptions(set_timeout_s=0.01, output=output), duration_s=3.0)
+    # no --duration: the peer pair does not stop the supervisor, which ticks nothing after its end (the last sample
+    # asserted answered below is 4.28 s, after a 3 s formation that started at 1.2 s)
+    pair = PeerPair(scn, hand_gains(), options=SupervisorOptions(set_timeout_s=0.01, output=output))
     pair.fleet = FleetModel(scn, FleetConfig(autopilot=autopilot, airframe="realistic"))
     pair.run_until(4.3)
     m = pair.machine
