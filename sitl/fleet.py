@@ -45,7 +45,6 @@ import logging
 import math
 import os
 import select
-import socket
 import time
 
 from mavform import keyfile
@@ -54,64 +53,13 @@ from mavform.link import ports
 from mavform.link.signing import GcsPolicy, timestamp_of_unix_s
 from sitl.fleet_model import FleetConfig, FleetModel, Link
 from sitl.fleet_options import FleetError, FleetOptions, FleetStats  # noqa: F401 - re-exported (sitl.fleet API)
+from sitl.fleet_sockets import Endpoint, open_socket
 
 log = logging.getLogger(__name__)
 
 PRECISE_PERIOD_S = 0.005       # pacing periods at least this long: compute ahead, send in a burst at the tick
 LEAD_SLACK_S = 0.0025          # lead = recent compute time + this (asyncio's sleep wakes up to ~1 ms late)
 FINE_WAIT_S = 0.001            # the last part of the wait onto a tick is a spin on the clock (at most this)
-
-
-MAX_DRAIN = 64                 # datagrams read from one socket per reader callback (then the loop gets a turn)
-RECV_SIZE = 65535
-
-
-class _Endpoint:
-    """One bound, non-blocking UDP socket of a vehicle's link, read by an event-loop reader that drains it.
-
-    Not an ``asyncio.DatagramProtocol``: its transport costs one selector round trip and ~20-30 µs of Python per
-    datagram, and 250 followers' setpoints arrive within a few milliseconds. The fleet's step also reads every
-    socket that epoll says is readable directly (:meth:`Fleet._drain`), without yielding to the loop. ``sendto``
-    goes straight to the socket: a refusal (a full buffer, ICMP unreachable) is a counted drop, as the transport
-    counted it through ``error_received``."""
-
-    __slots__ = ("fleet", "index", "link", "sock", "fd", "port")
-
-    def __init__(self, fleet: "Fleet", index: int, link: Link, sock: socket.socket):
-        self.fleet, self.index, self.link, self.sock = fleet, index, link, sock
-        self.fd = sock.fileno()
-        self.port = sock.getsockname()[1]
-
-    def read(self) -> int:
-        """Handle every datagram waiting (at most MAX_DRAIN); how many were read."""
-        recv, on, stats = self.sock.recvfrom, self.fleet._on_datagram, self.fleet.stats
-        index, link = self.index, self.link
-        for count in range(MAX_DRAIN):
-            try:
-                data, addr = recv(RECV_SIZE)
-            except (BlockingIOError, InterruptedError):
-                return count
-            except OSError:         # ICMP port unreachable from an earlier sendto, etc.: counted, not fatal
-                stats.socket_errors += 1
-                continue
-            on(index, link, data, addr)
-        return MAX_DRAIN
-
-    def close(self) -> None:
-        if self.sock.fileno() >= 0:
-            self.sock.close()
-
-
-def _open_socket(host: str, port: int) -> socket.socket:
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_DGRAM)
-    try:
-        sock.setblocking(False)
-        sock.bind((host, port))
-    except OSError:
-        sock.close()
-        raise
-    return sock
 
 
 class Fleet:
@@ -153,8 +101,8 @@ class Fleet:
         self.gcs_targets = [tuple(options.gcs_addr)] * n
         self._targets = {Link.GCS: self.gcs_targets, Link.SUPERVISOR: self.sup_targets}
         self._names = HostNames([options.gcs_addr[0], host]) or None    # the names among them (None: numeric)
-        self._transports: dict[Link, list[_Endpoint]] = {Link.GCS: [], Link.SUPERVISOR: []}
-        self._by_fd: dict[int, _Endpoint] = {}
+        self._transports: dict[Link, list[Endpoint]] = {Link.GCS: [], Link.SUPERVISOR: []}
+        self._by_fd: dict[int, Endpoint] = {}
         self._loop = None
         self.gcs_ports: list[int] = []
         self.sup_ports: list[int] = []
@@ -186,7 +134,7 @@ class Fleet:
                 for k in range(len(self.model)):
                     port = 0 if base == 0 else base + k
                     try:
-                        ep = _Endpoint(self, k, link, _open_socket(self.options.bind_host, port))
+                        ep = Endpoint(self, k, link, open_socket(self.options.bind_host, port))
                     except OSError as exc:
                         raise FleetError(f"--bind / base port: cannot bind {self.options.bind_host}:{port} "
                                          f"({exc.strerror})") from None
