@@ -166,7 +166,7 @@ class Scenario:
                 rank = 1 + slot // 2
                 candidate = np.array([-30.0 * rank, 30.0 * rank * (1 if slot % 2 == 0 else -1), 0.0])
                 slot += 1
-                if not i or np.linalg.norm(offsets[:i] - candidate, axis=1).min() >= EXTRA_SPACING_M - 1e-9:
+                if np.linalg.norm(offsets[:i] - candidate, axis=1).min() >= EXTRA_SPACING_M - 1e-9:   # i >= k >= 1
                     break
             offsets[i] = candidate
         faults = tuple(f for f in self.faults if f.uav <= n)

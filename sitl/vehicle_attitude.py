@@ -39,7 +39,7 @@ import numpy as np
 
 from mavform.link.codec import mavlink
 from sitl.attitude_inputs import (
-    LOCATION_ALT_MAX_M, ArduPlaneInputs, ArduPlaneLimits, ArduPlaneSlew, Px4Limits, Px4OffboardInputs,
+    ALT_FRAMES, LOCATION_ALT_MAX_M, ArduPlaneInputs, ArduPlaneLimits, ArduPlaneSlew, Px4Limits, Px4OffboardInputs,
 )
 from sitl.autopilot import Mode
 from sitl.tecs import SlewTecs
@@ -48,21 +48,16 @@ from sitl.telemetry import EARTH_RADIUS_M, ORIGIN_ALT_M, ORIGIN_LAT_DEG, ORIGIN_
 STREAM_MAX_GAP_S = 0.5
 GUIDED_COMMANDS = (43000, 43001, 43002)
 PLANE_GUIDED = 15                       # ArduPlane's GUIDED custom mode
-_ABSOLUTE_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
-_RELATIVE_FRAMES = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
 
 
 def _global_altitude_up(frame: int, z: float) -> float | None:
-    """A global frame's altitude z as metres above home (the terrain is flat at home); None for a z that is not
-    finite or beyond LOCATION_ALT_MAX_M, or a frame without an altitude frame."""
-    if not (math.isfinite(z) and abs(z) <= LOCATION_ALT_MAX_M):
+    """A global frame's altitude z as metres above home (the terrain is flat at home; the frames are ArduPlane's,
+    :data:`~sitl.attitude_inputs.ALT_FRAMES`); None for a z that is not finite or beyond LOCATION_ALT_MAX_M, or a
+    frame without an altitude frame."""
+    kind = ALT_FRAMES.get(int(frame))
+    if kind is None or not (math.isfinite(z) and abs(z) <= LOCATION_ALT_MAX_M):
         return None
-    if frame in _RELATIVE_FRAMES:
-        return float(z)
-    if frame in _ABSOLUTE_FRAMES:
-        return float(z) - ORIGIN_ALT_M
-    return None
+    return float(z) - ORIGIN_ALT_M if kind == "absolute" else float(z)
 
 
 class AttitudeEndpoint:

@@ -21,6 +21,7 @@ A mixin of :class:`sitl.vehicle.Vehicle` (its handlers table names these methods
 from __future__ import annotations
 
 import collections
+import math
 import struct
 
 from mavform.link import wire
@@ -78,7 +79,7 @@ class GroundEndpoint:
         ok = self.set_param(name, value, now)
         if not ok:
             spec = self.parameters.spec(name)
-            how = "" if value == msg.param_value or value != value else \
+            how = "" if value == msg.param_value or math.isnan(value) else \
                 f" (param_value {msg.param_value:g} read as this vehicle encodes integers)"
             self._refusal(out, now, ("param refused", name),
                           f"{name}: {value:.10g} refused [{spec.minimum:g}, {spec.maximum:g}]{how}", link, addr)
